@@ -1,0 +1,34 @@
+"""Tabular MDPs and planning. Knows nothing of GPs or NumPyro."""
+
+from __future__ import annotations
+
+from .planning import (
+    ConvergenceWarning,
+    SoftSolution,
+    Solution,
+    occupancy,
+    policy_value,
+    soft_value_iteration,
+    value_iteration,
+)
+from .demos import Demonstrations, sample_demonstrations, state_action_counts
+from .metrics import ValueScore, expected_value_difference, policy_return, value_score
+from .tabular import TabularMDP
+
+__all__ = [
+    "ConvergenceWarning",
+    "Demonstrations",
+    "ValueScore",
+    "expected_value_difference",
+    "policy_return",
+    "sample_demonstrations",
+    "state_action_counts",
+    "value_score",
+    "Solution",
+    "SoftSolution",
+    "TabularMDP",
+    "occupancy",
+    "policy_value",
+    "soft_value_iteration",
+    "value_iteration",
+]

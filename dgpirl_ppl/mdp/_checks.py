@@ -1,0 +1,81 @@
+"""Eager input checks shared by the planners, the demonstrations and the likelihood.
+
+Each raises ``ValueError``/``TypeError`` naming the argument, before any
+compilation; traced values (inside ``jit``) skip the value checks.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .tabular import TabularMDP
+
+
+def _is_tracer(x: Any) -> bool:
+    return isinstance(x, jax.core.Tracer)
+
+
+def _check_mdp(mdp: Any) -> None:
+    if not isinstance(mdp, TabularMDP):
+        raise TypeError(f"mdp must be a TabularMDP; got {type(mdp).__name__}")
+
+
+def _float_array(x: Any, name: str) -> jax.Array:
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        if jnp.issubdtype(x.dtype, jnp.complexfloating):
+            raise TypeError(f"{name} must be real; got dtype {x.dtype}")
+        x = x.astype(jnp.result_type(float))
+    return x
+
+
+def _check_reward(mdp: TabularMDP, reward: Any, name: str = "reward") -> jax.Array:
+    reward = _float_array(reward, name)
+    S, A = mdp.num_states, mdp.num_actions
+    if reward.shape not in ((S,), (S, A)):
+        raise ValueError(
+            f"{name} must have shape (S,) = ({S},) or (S, A) = ({S}, {A}); got {reward.shape}"
+        )
+    if not _is_tracer(reward) and not bool(jnp.all(jnp.isfinite(reward))):
+        raise ValueError(f"{name} contains non-finite values")
+    return reward
+
+
+def _check_policy(mdp: TabularMDP, policy: Any) -> jax.Array:
+    policy = jnp.asarray(policy)
+    S, A = mdp.num_states, mdp.num_actions
+    if policy.shape == (S,) and jnp.issubdtype(policy.dtype, jnp.integer):
+        if not _is_tracer(policy) and (int(policy.min()) < 0 or int(policy.max()) >= A):
+            raise ValueError(f"policy actions must lie in [0, {A})")
+        return jax.nn.one_hot(policy, A, dtype=mdp.probs.dtype)
+    if policy.shape != (S, A):
+        raise ValueError(
+            f"policy must be (S, A) = ({S}, {A}) probabilities or (S,) integer actions; "
+            f"got shape {policy.shape}"
+        )
+    policy = _float_array(policy, "policy")
+    if not _is_tracer(policy):
+        p = np.asarray(policy, dtype=np.float64)
+        if not np.all(np.isfinite(p)) or p.min() < 0:
+            raise ValueError("policy must hold finite, non-negative probabilities")
+        if np.abs(p.sum(-1) - 1).max() > 1e-5:
+            raise ValueError("policy rows must sum to 1 (within 1e-5)")
+    return policy
+
+
+def _check_start(mdp: TabularMDP, start: Any, dtype) -> jax.Array:
+    S = mdp.num_states
+    if start is None:
+        return jnp.full((S,), 1.0 / S, dtype)
+    start = _float_array(start, "start").astype(dtype)
+    if start.shape != (S,):
+        raise ValueError(f"start must have shape (S,) = ({S},); got {start.shape}")
+    if not _is_tracer(start):
+        p = np.asarray(start, dtype=np.float64)
+        if not np.all(np.isfinite(p)) or p.min() < 0 or abs(p.sum() - 1) > 1e-5:
+            raise ValueError("start must be a probability distribution over states")
+    return start

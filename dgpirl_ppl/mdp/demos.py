@@ -1,0 +1,203 @@
+"""Demonstrations: a validated container and vectorised rollouts."""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._checks import _check_mdp, _check_policy, _check_start, _is_tracer
+from .tabular import TabularMDP
+
+__all__ = ["Demonstrations", "sample_demonstrations", "state_action_counts"]
+
+
+@jax.tree_util.register_pytree_node_class
+class Demonstrations:
+    """N demonstrated trajectories of (up to) T steps.
+
+    Args:
+        states: (N, T) integer array of visited states.
+        actions: (N, T) integer array of the actions taken there.
+        lengths: (N,) integer array of valid lengths (default: all T). Steps at
+            or beyond a trajectory's length are padding and ignored everywhere;
+            their entries may hold anything (e.g. -1).
+
+    Indices are checked against an MDP with :meth:`validate` (the likelihood
+    and the models call it); construction checks shapes, integrality and that
+    valid entries are non-negative.
+    """
+
+    def __init__(self, states: Any, actions: Any, lengths: Any = None):
+        states_np, actions_np = np.asarray(states), np.asarray(actions)
+        if states_np.ndim == 1:
+            states_np, actions_np = states_np[None], np.asarray(actions_np)[None]
+        if states_np.ndim != 2:
+            raise ValueError(f"states must have shape (N, T); got {states_np.shape}")
+        if actions_np.shape != states_np.shape:
+            raise ValueError(
+                f"actions must have the same shape as states {states_np.shape}; got {actions_np.shape}"
+            )
+        for name, arr in (("states", states_np), ("actions", actions_np)):
+            if not np.issubdtype(arr.dtype, np.integer):
+                if np.issubdtype(arr.dtype, np.floating) and np.all(arr == np.round(arr)):
+                    continue
+                raise TypeError(f"{name} must be an integer array; got dtype {arr.dtype}")
+        N, T = states_np.shape
+        if lengths is None:
+            lengths_np = np.full((N,), T, np.int32)
+        else:
+            lengths_np = np.asarray(lengths)
+            if lengths_np.shape != (N,):
+                raise ValueError(f"lengths must have shape (N,) = ({N},); got {lengths_np.shape}")
+            if not np.issubdtype(lengths_np.dtype, np.integer):
+                raise TypeError(f"lengths must be integers; got dtype {lengths_np.dtype}")
+            if lengths_np.min(initial=0) < 0 or lengths_np.max(initial=0) > T:
+                raise ValueError(f"lengths must lie in [0, T] = [0, {T}]")
+        mask = np.arange(T)[None, :] < lengths_np[:, None]
+        if (states_np[mask] < 0).any():
+            raise ValueError("states must be non-negative at every valid step")
+        if (actions_np[mask] < 0).any():
+            raise ValueError("actions must be non-negative at every valid step")
+        self.states = jnp.asarray(np.where(mask, states_np, 0), jnp.int32)
+        self.actions = jnp.asarray(np.where(mask, actions_np, 0), jnp.int32)
+        self.lengths = jnp.asarray(lengths_np, jnp.int32)
+
+    def tree_flatten(self):
+        return (self.states, self.actions, self.lengths), None
+
+    @classmethod
+    def tree_unflatten(cls, _, children):
+        obj = object.__new__(cls)
+        obj.states, obj.actions, obj.lengths = children
+        return obj
+
+    @classmethod
+    def from_array(cls, trajectories: Any) -> Demonstrations:
+        """Build from an (N, T, 2) array of (state, action) pairs, -1 marking padding.
+
+        Padding must come at the end of a trajectory.
+        """
+        traj = np.asarray(trajectories)
+        if traj.ndim != 3 or traj.shape[-1] != 2:
+            raise ValueError(f"trajectories must have shape (N, T, 2); got {traj.shape}")
+        valid = traj[..., 0] >= 0
+        lengths = valid.sum(-1)
+        if not np.array_equal(valid, np.arange(traj.shape[1])[None] < lengths[:, None]):
+            raise ValueError("trajectories: padding (-1) must come after the valid steps")
+        return cls(traj[..., 0], traj[..., 1], lengths.astype(np.int32))
+
+    @property
+    def num(self) -> int:
+        """N, the number of trajectories."""
+        return int(self.states.shape[0])
+
+    @property
+    def length(self) -> int:
+        """T, the padded trajectory length."""
+        return int(self.states.shape[1])
+
+    @property
+    def mask(self) -> jax.Array:
+        """(N, T) bool, True at valid steps."""
+        return jnp.arange(self.length)[None, :] < self.lengths[:, None]
+
+    def as_array(self) -> jax.Array:
+        """(N, T, 2) int array of (state, action) pairs, -1 at padding."""
+        pairs = jnp.stack([self.states, self.actions], axis=-1)
+        return jnp.where(self.mask[..., None], pairs, -1)
+
+    def validate(self, mdp: TabularMDP, name: str = "demos") -> Demonstrations:
+        """Check the indices against ``mdp``; raise ``ValueError`` naming ``name``."""
+        if any(_is_tracer(x) for x in (self.states, self.actions, self.lengths)):
+            return self
+        mask = np.arange(self.length)[None, :] < np.asarray(self.lengths)[:, None]
+        s, a = np.asarray(self.states)[mask], np.asarray(self.actions)[mask]
+        if s.size and s.max() >= mdp.num_states:
+            raise ValueError(
+                f"{name} visit state {s.max()}, outside the MDP's {mdp.num_states} states "
+                "(demonstrations from another MDP?)"
+            )
+        if a.size and a.max() >= mdp.num_actions:
+            raise ValueError(
+                f"{name} take action {a.max()}, outside the MDP's {mdp.num_actions} actions"
+            )
+        return self
+
+    def __len__(self) -> int:
+        return self.num
+
+    def __repr__(self) -> str:
+        return (
+            f"Demonstrations(num={self.num}, length={self.length}, steps={int(self.lengths.sum())})"
+        )
+
+
+def state_action_counts(demos: Demonstrations, num_states: int, num_actions: int) -> jax.Array:
+    """(S, A) visit counts of the valid demonstrated steps."""
+    w = demos.mask.astype(jnp.result_type(float))
+    flat = demos.states * num_actions + demos.actions
+    counts = jax.ops.segment_sum(w.reshape(-1), flat.reshape(-1), num_states * num_actions)
+    return counts.reshape(num_states, num_actions)
+
+
+@partial(jax.jit, static_argnames=("num", "length"))
+def _rollout(key, mdp, policy, start, num, length):
+    k0, kt = jax.random.split(key)
+    s0 = jax.random.categorical(k0, jnp.log(start), shape=(num,)).astype(jnp.int32)
+    log_policy = jnp.log(policy)
+    log_probs = jnp.log(mdp.probs)
+
+    def step(s, key):
+        ka, ks = jax.random.split(key)
+        a = jax.random.categorical(ka, log_policy[s]).astype(jnp.int32)  # (num,)
+        k = jax.random.categorical(ks, log_probs[s, a])
+        return mdp.successors[s, a, k], (s, a)
+
+    _, (states, actions) = jax.lax.scan(step, s0, jax.random.split(kt, length))
+    return states.T, actions.T
+
+
+def sample_demonstrations(
+    key: jax.Array,
+    mdp: TabularMDP,
+    policy: Any,
+    num: int = 64,
+    length: int = 8,
+    start: Any = None,
+) -> Demonstrations:
+    """Roll out ``num`` trajectories of ``length`` steps, vectorised in JAX.
+
+    Each trajectory starts from ``start``, takes ``a_t ~ policy(. | s_t)`` and
+    moves to ``s_{t+1} ~ P(. | s_t, a_t)`` (the MDP's stochastic transitions).
+
+    Args:
+        key: a ``jax.random`` key.
+        mdp: the MDP.
+        policy: (S, A) action probabilities (e.g. ``soft_value_iteration(...).policy``).
+        num: N, the number of trajectories.
+        length: T, the steps per trajectory.
+        start: (S,) start distribution, or an int start state (default uniform).
+
+    Returns:
+        :class:`Demonstrations` with (N, T) states and actions.
+    """
+    _check_mdp(mdp)
+    for name, val in (("num", num), ("length", length)):
+        if isinstance(val, bool) or int(val) != val or val < 1:
+            raise ValueError(f"{name} must be a positive integer; got {val}")
+    policy = _check_policy(mdp, policy)
+    if start is not None and np.ndim(start) == 0:
+        s = int(start)
+        if not 0 <= s < mdp.num_states:
+            raise ValueError(f"start state must lie in [0, {mdp.num_states}); got {s}")
+        start = jax.nn.one_hot(s, mdp.num_states, dtype=policy.dtype)
+    start = _check_start(mdp, start, policy.dtype)
+    states, actions = _rollout(key, mdp, policy, start, int(num), int(length))
+    demos = object.__new__(Demonstrations)
+    demos.states, demos.actions = states.astype(jnp.int32), actions.astype(jnp.int32)
+    demos.lengths = jnp.full((int(num),), int(length), jnp.int32)
+    return demos

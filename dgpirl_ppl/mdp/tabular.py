@@ -1,0 +1,191 @@
+"""Tabular MDPs with sparse (successor-list) transitions.
+
+The layout is the IRL toolkit's ``sa_s``/``sa_p``: for every state ``s`` and
+action ``a`` a short list of ``K`` successor states and their probabilities,
+0-based here.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["TabularMDP", "PROB_ATOL"]
+
+#: Rows of ``probs`` must sum to one within this absolute tolerance.
+PROB_ATOL = 1e-6
+
+
+def _is_tracer(x: Any) -> bool:
+    return isinstance(x, jax.core.Tracer)
+
+
+@jax.tree_util.register_pytree_node_class
+class TabularMDP:
+    """A finite MDP with ``S`` states, ``A`` actions and ``K`` successors per pair.
+
+    Args:
+        successors: (S, A, K) integer array; ``successors[s, a, k]`` is the k-th
+            possible next state after taking action ``a`` in state ``s``.
+            Repeated entries are allowed (their probabilities add).
+        probs: (S, A, K) float array; ``probs[s, a, k]`` is the probability of
+            moving to ``successors[s, a, k]``. Each (s, a) row sums to one
+            within :data:`PROB_ATOL`.
+        discount: the discount factor, in [0, 1).
+
+    The MDP is a JAX pytree: it passes through ``jit`` and ``vmap`` (the
+    discount is static, the arrays are leaves). Inputs are validated eagerly on
+    construction; a ``ValueError`` names the argument at fault.
+
+    Example:
+        >>> P = np.full((2, 1, 2), 0.5); succ = np.array([[[0, 1]], [[1, 0]]])
+        >>> mdp = TabularMDP(succ, P, discount=0.9)
+        >>> mdp.num_states, mdp.num_actions
+        (2, 1)
+    """
+
+    def __init__(self, successors: Any, probs: Any, discount: float = 0.9):
+        successors, probs = _validate(successors, probs, discount)
+        self.successors = successors
+        self.probs = probs
+        self.discount = float(discount)
+
+    # -- pytree protocol ---------------------------------------------------
+    def tree_flatten(self):
+        return (self.successors, self.probs), self.discount
+
+    @classmethod
+    def tree_unflatten(cls, discount, children):
+        obj = object.__new__(cls)
+        obj.successors, obj.probs = children
+        obj.discount = discount
+        return obj
+
+    # -- constructors ------------------------------------------------------
+    @classmethod
+    def from_dense(cls, P: Any, discount: float = 0.9, *, max_successors: int | None = None):
+        """Build from a dense transition tensor.
+
+        Args:
+            P: (S, A, S) array, ``P[s, a, s2]`` the probability of ``s -> s2``
+                under ``a``.
+            discount: the discount factor, in [0, 1).
+            max_successors: K, the successor-list width; by default the largest
+                number of non-zero entries in any (s, a) row. A row with more
+                non-zero entries than this is an error.
+
+        Returns:
+            The equivalent :class:`TabularMDP`.
+        """
+        P = np.asarray(P)
+        if P.ndim != 3 or P.shape[0] != P.shape[2]:
+            raise ValueError(f"P must have shape (S, A, S); got shape {P.shape}")
+        if not np.issubdtype(P.dtype, np.number) or np.issubdtype(P.dtype, np.complexfloating):
+            raise TypeError(f"P must be a real array; got dtype {P.dtype}")
+        if not np.all(np.isfinite(P)):
+            raise ValueError("P contains non-finite values")
+        nnz = (P != 0).sum(-1)
+        k = int(max(1, nnz.max())) if max_successors is None else int(max_successors)
+        if nnz.max() > k:
+            raise ValueError(
+                f"P has a row with {nnz.max()} successors, more than max_successors={k}"
+            )
+        # Stable sort puts non-zero entries first, in increasing state order.
+        order = np.argsort(P == 0, axis=-1, kind="stable")[..., :k]
+        probs = np.take_along_axis(P, order, axis=-1)
+        # Pad unused slots with a self-loop of probability zero.
+        pad = probs == 0
+        states = np.broadcast_to(np.arange(P.shape[0])[:, None, None], order.shape)
+        successors = np.where(pad, states, order)
+        return cls(successors, probs, discount)
+
+    # -- views -------------------------------------------------------------
+    @property
+    def num_states(self) -> int:
+        return int(self.successors.shape[-3])
+
+    @property
+    def num_actions(self) -> int:
+        return int(self.successors.shape[-2])
+
+    @property
+    def num_successors(self) -> int:
+        return int(self.successors.shape[-1])
+
+    def to_dense(self) -> jax.Array:
+        """The (S, A, S) dense transition tensor (for small MDPs and tests)."""
+        S = self.num_states
+        onehot = jax.nn.one_hot(self.successors, S, dtype=self.probs.dtype)
+        return jnp.einsum("sak,sakt->sat", self.probs, onehot)
+
+    def __repr__(self) -> str:
+        return (
+            f"TabularMDP(num_states={self.num_states}, num_actions={self.num_actions}, "
+            f"num_successors={self.num_successors}, discount={self.discount})"
+        )
+
+
+def _validate(successors: Any, probs: Any, discount: Any):
+    """Check shapes, ranges and types; return the arrays as JAX arrays."""
+    if isinstance(discount, bool) or not isinstance(discount, (int, float, np.number)):
+        if _is_tracer(discount) or (hasattr(discount, "shape") and np.ndim(discount) == 0):
+            if _is_tracer(discount):
+                raise TypeError("discount must be a concrete Python float, not a traced value")
+            discount = float(discount)
+        else:
+            raise TypeError(f"discount must be a float; got {type(discount).__name__}")
+    if not np.isfinite(discount) or not 0.0 <= float(discount) < 1.0:
+        raise ValueError(f"discount must lie in [0, 1); got {discount}")
+
+    traced = _is_tracer(successors) or _is_tracer(probs)
+    succ_np = successors if traced else np.asarray(successors)
+    probs_np = probs if traced else np.asarray(probs)
+    if succ_np.ndim != 3:
+        raise ValueError(f"successors must have rank 3 (S, A, K); got shape {succ_np.shape}")
+    if probs_np.ndim != 3:
+        raise ValueError(f"probs must have rank 3 (S, A, K); got shape {probs_np.shape}")
+    if succ_np.shape != probs_np.shape:
+        raise ValueError(
+            f"successors and probs must have the same shape (S, A, K); got "
+            f"{succ_np.shape} and {probs_np.shape}"
+        )
+    if min(succ_np.shape) == 0:
+        raise ValueError(f"successors must have S, A, K >= 1; got shape {succ_np.shape}")
+    S = succ_np.shape[0]
+
+    if not traced:
+        if succ_np.dtype == bool or not (
+            np.issubdtype(succ_np.dtype, np.integer) or np.issubdtype(succ_np.dtype, np.floating)
+        ):
+            raise TypeError(f"successors must be an integer array; got dtype {succ_np.dtype}")
+        if np.issubdtype(succ_np.dtype, np.floating):
+            if not np.all(np.isfinite(succ_np)):
+                raise ValueError("successors contains non-finite values")
+            if not np.all(succ_np == np.round(succ_np)):
+                raise ValueError("successors must hold integer state indices; found non-integers")
+        if succ_np.min() < 0 or succ_np.max() >= S:
+            bad = succ_np[(succ_np < 0) | (succ_np >= S)].ravel()[0]
+            raise ValueError(f"successors must lie in [0, {S}); found index {bad}")
+        if not (
+            np.issubdtype(probs_np.dtype, np.floating) or np.issubdtype(probs_np.dtype, np.integer)
+        ):
+            raise TypeError(f"probs must be a float array; got dtype {probs_np.dtype}")
+        if not np.all(np.isfinite(probs_np)):
+            raise ValueError("probs contains non-finite values")
+        if probs_np.min() < 0:
+            raise ValueError(f"probs must be non-negative; found {probs_np.min()}")
+        row_sums = probs_np.sum(-1)
+        err = np.abs(row_sums - 1.0)
+        if err.max() > PROB_ATOL:
+            s, a = np.unravel_index(np.argmax(err), err.shape)
+            raise ValueError(
+                f"probs rows must sum to 1 within {PROB_ATOL}; row (s={s}, a={a}) sums to "
+                f"{row_sums[s, a]:.9g}"
+            )
+        succ_np = succ_np.astype(np.int32)
+        if not np.issubdtype(probs_np.dtype, np.floating):
+            probs_np = probs_np.astype(np.float64)
+    return jnp.asarray(succ_np, dtype=jnp.int32), jnp.asarray(probs_np)
