@@ -1,0 +1,208 @@
+"""Planners against dense numpy brute force and the MATLAB toolkit's vectors."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+import dgpirl_ppl as dp
+
+from . import reference as ref
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+
+SHAPES = [(1, 1, 1), (6, 2, 1), (9, 3, 4), (25, 5, 5), (40, 4, 2)]
+
+
+@pytest.mark.parametrize("S,A,K", SHAPES)
+@pytest.mark.parametrize("per_action", [False, True])
+def test_against_brute_force(S, A, K, per_action):
+    succ, probs = ref.random_mdp(S * 100 + A * 10 + K, S, A, K)
+    gamma = 0.85
+    mdp = dp.TabularMDP(succ, probs, gamma)
+    P = ref.dense(succ, probs)
+    rng = np.random.default_rng(S)
+    reward = rng.normal(size=(S, A) if per_action else (S,))
+
+    q, v, pi = ref.soft_vi(P, reward, gamma)
+    sol = dp.soft_value_iteration(mdp, reward, tol=1e-12)
+    assert bool(sol.converged)
+    # max|dV| <= tol bounds the error by tol / (1 - gamma).
+    assert_allclose(sol.v, v, atol=1e-10)
+    assert_allclose(sol.q, q, atol=1e-10)
+    assert_allclose(sol.policy, pi, atol=1e-10)
+    assert_allclose(sol.policy.sum(1), 1.0, atol=1e-12)
+
+    qh, vh, ah = ref.hard_vi(P, reward, gamma)
+    hard = dp.value_iteration(mdp, reward, tol=1e-13)
+    assert_allclose(hard.v, vh, atol=1e-10)
+    assert_allclose(hard.q, qh, atol=1e-10)
+    assert_array_equal(hard.action, ah)  # random rewards: no ties
+    assert_array_equal(hard.policy, np.eye(A)[ah])
+
+    for policy in (pi, np.eye(A)[ah]):
+        assert_allclose(
+            dp.policy_value(mdp, policy, reward),
+            ref.policy_value(P, policy, reward, gamma),
+            atol=1e-10,
+        )
+        assert_allclose(dp.occupancy(mdp, policy), ref.occupancy(P, policy, gamma), atol=1e-12)
+    start = rng.dirichlet(np.ones(S))
+    assert_allclose(dp.occupancy(mdp, pi, start), ref.occupancy(P, pi, gamma, start), atol=1e-12)
+    # Integer actions are accepted as a deterministic policy.
+    assert_allclose(dp.occupancy(mdp, ah), ref.occupancy(P, np.eye(A)[ah], gamma), atol=1e-12)
+
+
+def test_occupancy_mass():
+    succ, probs = ref.random_mdp(3, 12, 3, 3)
+    mdp = dp.TabularMDP(succ, probs, 0.9)
+    pi = np.full((12, 3), 1 / 3)
+    assert_allclose(dp.occupancy(mdp, pi).sum(), 1 / (1 - 0.9), rtol=1e-12)
+
+
+def _toolkit(name):
+    d = np.load(DATA / f"{name}.npz")
+    return d, dp.TabularMDP(d["sa_s_0based"], d["sa_p"], float(d["discount"]))
+
+
+@pytest.mark.parametrize("name", ["ow16_det07", "ow16_det10", "bw12_det07", "bw12_det10"])
+@pytest.mark.parametrize("k", [0, 1, 2, 3])
+def test_toolkit_tight(name, k):
+    d, mdp = _toolkit(name)
+    r = d[f"r{k}_r"]
+    reward = r[:, 0] if np.all(r == r[:, :1]) else r  # exercise both layouts
+    sol = dp.soft_value_iteration(mdp, reward, tol=1e-12)
+    assert_allclose(sol.v, d[f"r{k}_lin_v_tight"], atol=1e-8)
+    assert_allclose(sol.q, d[f"r{k}_lin_q_tight"], atol=1e-8)
+    assert_allclose(sol.policy, d[f"r{k}_lin_p_tight"], atol=1e-8)
+    assert_allclose(dp.occupancy(mdp, sol.policy), d[f"r{k}_lin_D_tight"], atol=1e-8)
+
+    hard = dp.value_iteration(mdp, reward)
+    assert_allclose(hard.v, d[f"r{k}_std_v_tight"], atol=1e-8)
+    assert_allclose(hard.q, d[f"r{k}_std_q_tight"], atol=1e-8)
+    # Greedy actions agree except at exact ties (moves clipped by a wall give the
+    # same successors), where MATLAB's pick follows its rounding; ours takes the
+    # first tied action. Both are optimal there.
+    theirs = d[f"r{k}_std_p_tight_0based"]
+    q_ref = d[f"r{k}_std_q_tight"]
+    differ = np.flatnonzero(np.asarray(hard.action) != theirs)
+    assert len(differ) <= 0.02 * mdp.num_states
+    for s in differ:
+        assert (
+            abs(q_ref[s, theirs[s]] - q_ref[s, int(hard.action[s])]) < 1e-12 * abs(q_ref[s]).max()
+        )
+        assert int(hard.action[s]) == int(
+            np.flatnonzero(np.isclose(q_ref[s], q_ref[s].max(), rtol=1e-12))[0]
+        )
+    if len(differ) == 0:
+        assert_allclose(dp.occupancy(mdp, hard.action), d[f"r{k}_std_D_tight"], atol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["ow16_det07", "bw12_det10"])
+def test_toolkit_loose(name):
+    """The toolkit's own 1e-4 arrays, within what that threshold allows.
+
+    Stopping at max|dV| < 1e-4 leaves V off by up to 1e-4 * g / (1 - g) = 9e-4
+    (g = 0.9); the occupancy iteration has the same bound relative to its mass.
+    """
+    d, mdp = _toolkit(name)
+    bound = 1e-4 * 0.9 / (1 - 0.9)
+    for k in range(4):
+        sol = dp.soft_value_iteration(mdp, d[f"r{k}_r"], tol=1e-12)
+        assert np.abs(sol.v - d[f"r{k}_lin_v"]).max() <= bound
+        assert np.abs(sol.q - d[f"r{k}_lin_q"]).max() <= bound
+        assert np.abs(sol.policy - d[f"r{k}_lin_p"]).max() <= 2 * bound
+        D = dp.occupancy(mdp, sol.policy)
+        assert np.abs(D - d[f"r{k}_lin_D"]).max() <= 10 * bound * D.max()
+        hard = dp.value_iteration(mdp, d[f"r{k}_r"])
+        assert np.abs(hard.v - d[f"r{k}_std_v"]).max() <= bound
+
+
+def test_highway_soft_reference():
+    d = np.load(DATA / "hw32_s0_cont_outlaw.npz")
+    mdp = dp.TabularMDP(d["sa_s_0based"], d["sa_p"], float(d["discount"]))
+    sol = dp.soft_value_iteration(mdp, d["r_sa"], tol=1e-12)
+    bound = 1e-4 * 0.9 / (1 - 0.9)
+    assert np.abs(sol.v - d["soft_v"]).max() <= bound
+    assert np.abs(sol.q - d["soft_q"]).max() <= bound
+
+
+def test_unconverged_is_reported():
+    d, mdp = _toolkit("ow16_det07")
+    with pytest.warns(dp.ConvergenceWarning, match="did not converge"):
+        sol = dp.soft_value_iteration(mdp, d["r1_r"], max_iter=3)
+    assert not bool(sol.converged)
+    assert int(sol.iterations) <= 3 + 1
+    with pytest.warns(dp.ConvergenceWarning, match="value_iteration did not converge"):
+        hard = dp.value_iteration(mdp, d["r1_r"], max_iter=3)
+    assert not bool(hard.converged)
+
+    # Inside jit the warning still reaches the user (through a debug callback).
+    @jax.jit
+    def v(r):
+        return dp.soft_value_iteration(mdp, r, max_iter=3).v
+
+    with pytest.warns(dp.ConvergenceWarning):
+        jax.block_until_ready(v(jnp.asarray(d["r1_r"])))
+        jax.effects_barrier()
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert bool(dp.soft_value_iteration(mdp, d["r1_r"]).converged)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_dtype_follows_reward(dtype):
+    d, mdp = _toolkit("bw12_det07")
+    r = jnp.asarray(d["r1_r"], dtype)
+    sol = dp.soft_value_iteration(mdp, r)
+    assert sol.v.dtype == dtype and sol.q.dtype == dtype and sol.log_policy.dtype == dtype
+    assert bool(sol.converged)
+    tol = 1e-3 if dtype == jnp.float32 else 1e-6
+    assert_allclose(sol.v, d["r1_lin_v_tight"], atol=tol, rtol=tol)
+    hard = dp.value_iteration(mdp, r)
+    assert hard.v.dtype == dtype
+    assert dp.occupancy(mdp, sol.policy).dtype == dtype
+    assert dp.policy_value(mdp, sol.policy, r).dtype == dtype
+
+
+@pytest.mark.parametrize(
+    "reward, match",
+    [
+        (np.zeros(5), r"reward must have shape \(S,\) = \(144,\) or \(S, A\) = \(144, 5\)"),
+        (np.zeros((144, 4)), r"reward must have shape"),
+        (np.full(144, np.nan), r"reward contains non-finite values"),
+    ],
+)
+def test_bad_reward(reward, match):
+    _, mdp = _toolkit("bw12_det07")
+    with pytest.raises(ValueError, match=match):
+        dp.soft_value_iteration(mdp, reward)
+    with pytest.raises(ValueError, match=match):
+        dp.value_iteration(mdp, reward)
+
+
+def test_bad_arguments():
+    _, mdp = _toolkit("bw12_det07")
+    with pytest.raises(TypeError, match="mdp must be a TabularMDP"):
+        dp.soft_value_iteration(np.zeros((3, 3)), np.zeros(3))
+    with pytest.raises(ValueError, match="tol must be positive"):
+        dp.soft_value_iteration(mdp, np.zeros(144), tol=0.0)
+    with pytest.raises(ValueError, match="max_iter must be >= 1"):
+        dp.soft_value_iteration(mdp, np.zeros(144), max_iter=0)
+    with pytest.raises(ValueError, match=r"policy must be \(S, A\)"):
+        dp.occupancy(mdp, np.ones((144, 2)))
+    with pytest.raises(ValueError, match="policy rows must sum to 1"):
+        dp.occupancy(mdp, np.ones((144, 5)))
+    with pytest.raises(ValueError, match=r"policy actions must lie in \[0, 5\)"):
+        dp.occupancy(mdp, np.full(144, 7))
+    with pytest.raises(ValueError, match="start must be a probability distribution"):
+        dp.occupancy(mdp, np.full((144, 5), 0.2), start=np.ones(144))
+    with pytest.raises(ValueError, match=r"start must have shape"):
+        dp.occupancy(mdp, np.full((144, 5), 0.2), start=np.ones(3) / 3)
