@@ -12,8 +12,8 @@ from .likelihood import MaxEntIRL, maxent_irl_factor, maxent_log_likelihood
 from .mdp import (
     ConvergenceWarning,
     Demonstrations,
-    Solution,
     SoftSolution,
+    Solution,
     TabularMDP,
     ValueScore,
     expected_value_difference,

@@ -53,8 +53,8 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _adam_step(opt, loss, w, state):
-    import optax
     import jax
+    import optax
 
     g = jax.grad(loss)(w)
     updates, state = opt.update(g, state, w)

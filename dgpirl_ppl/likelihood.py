@@ -154,9 +154,7 @@ class MaxEntIRL(Distribution):
         self.log_policy = sol.log_policy
         self.policy = sol.policy
         self.start = _check_start(mdp, start, reward.dtype)
-        super().__init__(
-            batch_shape=(), event_shape=(self.length, 2), validate_args=validate_args
-        )
+        super().__init__(batch_shape=(), event_shape=(self.length, 2), validate_args=validate_args)
 
     @constraints.dependent_property(is_discrete=True, event_dim=2)
     def support(self):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from .demos import Demonstrations, sample_demonstrations, state_action_counts
+from .metrics import ValueScore, expected_value_difference, policy_return, value_score
 from .planning import (
     ConvergenceWarning,
     SoftSolution,
@@ -11,8 +13,6 @@ from .planning import (
     soft_value_iteration,
     value_iteration,
 )
-from .demos import Demonstrations, sample_demonstrations, state_action_counts
-from .metrics import ValueScore, expected_value_difference, policy_return, value_score
 from .tabular import TabularMDP
 
 __all__ = [

@@ -135,6 +135,8 @@ def state_action_reward(mdp: TabularMDP, reward: jax.Array) -> jax.Array:
 def _expected_next(mdp: TabularMDP, v: jax.Array) -> jax.Array:
     """(S, A): sum_k P_k(s, a) v(succ_k(s, a))."""
     probs = mdp.probs.astype(v.dtype)
+    if mdp.shared_successors:
+        return jnp.einsum("sak,sk->sa", probs, v[mdp.successors[:, 0, :]])
     return jnp.einsum("sak,sak->sa", probs, v[mdp.successors])
 
 
@@ -192,8 +194,14 @@ def _policy_matvec(mdp: TabularMDP, policy: jax.Array, x: jax.Array) -> jax.Arra
 
 def _policy_pushforward(mdp: TabularMDP, policy: jax.Array, d: jax.Array) -> jax.Array:
     """(P_pi^T d)(s') = sum_{s, a, k: succ = s'} d(s) pi(a|s) P_k(s, a)."""
-    w = d[:, None, None] * policy[:, :, None] * mdp.probs.astype(d.dtype)
-    return jax.ops.segment_sum(w.reshape(-1), mdp.successors.reshape(-1), mdp.num_states)
+    probs = mdp.probs.astype(d.dtype)
+    if mdp.shared_successors:
+        w = d[:, None] * jnp.einsum("sa,sak->sk", policy, probs)
+        idx = mdp.successors[:, 0, :]
+    else:
+        w = d[:, None, None] * policy[:, :, None] * probs
+        idx = mdp.successors
+    return jax.ops.segment_sum(w.reshape(-1), idx.reshape(-1), mdp.num_states)
 
 
 @partial(jax.jit, static_argnames=("max_iter",))

@@ -52,16 +52,21 @@ class TabularMDP:
         self.successors = successors
         self.probs = probs
         self.discount = float(discount)
+        # Grid worlds list the same successors under every action; the
+        # planners then gather S*K values per backup instead of S*A*K.
+        self.shared_successors = not _is_tracer(successors) and bool(
+            np.all(np.asarray(successors) == np.asarray(successors)[:, :1, :])
+        )
 
     # -- pytree protocol ---------------------------------------------------
     def tree_flatten(self):
-        return (self.successors, self.probs), self.discount
+        return (self.successors, self.probs), (self.discount, self.shared_successors)
 
     @classmethod
-    def tree_unflatten(cls, discount, children):
+    def tree_unflatten(cls, aux, children):
         obj = object.__new__(cls)
         obj.successors, obj.probs = children
-        obj.discount = discount
+        obj.discount, obj.shared_successors = aux
         return obj
 
     # -- constructors ------------------------------------------------------

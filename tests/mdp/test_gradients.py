@@ -57,7 +57,9 @@ def test_grad_matches_closed_form(problem):
     S = P.shape[0]
     counts = np.zeros(S)
     init = np.zeros(S)
-    for s, a in zip(np.asarray(demos.states).ravel(), np.asarray(demos.actions).ravel(), strict=True):
+    for s, a in zip(
+        np.asarray(demos.states).ravel(), np.asarray(demos.actions).ravel(), strict=True
+    ):
         counts[s] += 1
         init[s] += 1
         init -= GAMMA * P[s, a]

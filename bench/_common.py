@@ -1,0 +1,35 @@
+"""Shared helpers for the benchmark scripts (not part of the package)."""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import time
+
+import jax
+import numpy as np
+
+
+def header(dtype: str) -> str:
+    """One line: date, machine, versions, dtype."""
+    import numpyro
+
+    cpu = platform.processor() or platform.machine()
+    return (
+        f"# {datetime.datetime.now():%Y-%m-%d %H:%M} | {platform.node()} {cpu}, "
+        f"{os.cpu_count()} cores, {jax.devices()[0].platform} | python {platform.python_version()}, "
+        f"jax {jax.__version__}, numpyro {numpyro.__version__} | dtype {dtype}"
+    )
+
+
+def median_ms(fn, *args, repeats: int = 7, min_time: float = 0.3) -> float:
+    """Median wall milliseconds of ``fn(*args)`` (blocked), after one warm-up call."""
+    jax.block_until_ready(fn(*args))
+    times = []
+    start = time.perf_counter()
+    while len(times) < repeats or (time.perf_counter() - start < min_time and len(times) < 50):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(times))
