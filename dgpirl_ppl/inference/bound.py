@@ -1,0 +1,153 @@
+"""The paper's lower bound as a deterministic SVI loss.
+
+For the DGP-IRL model and :class:`~dgpirl_ppl.inference.PaperGuide` (paper eq. 9):
+
+.. math::
+
+    L = L_M + L_G - L_{KL} + L_B - \\frac{n m_1}{2} \\log(2\\pi/\\lambda),
+
+    L_M = \\log p(M | r = K_{\\tilde D Z} K_{ZZ}^{-1} \\tilde f), \\quad
+    L_G = \\log N(\\tilde f | 0, K_{ZZ}), \\quad
+    L_{KL} = \\sum_m KL(N(\\tilde v^m, G_m) \\| N(0, K_{WW})),
+
+    L_B = -\\frac{\\lambda}{2} \\sum_m tr(\\Sigma_B + A G_m A^T).
+
+It is computed through the model and the guide, site by site, rather than
+re-implemented beside them: the guide is run once to read its point values
+and moments, the model is run conditioned on those values, and then
+
+* an observed site (the demonstrations) adds its log-likelihood (L_M);
+* a latent site the guide marks ``kl`` (q(V)) subtracts the analytic KL;
+* a latent site the guide marks with a ``mean`` and ``var`` (q(B) = p(B|V, X))
+  adds nothing -- q and p cancel exactly;
+* a point-mass site adds the model's log density at the point (L_G for f);
+  if the model marks it as a Gaussian ``noisy_copy_of`` a site with q-variance
+  ``var`` (D = B + noise), the expectation over that site adds
+  ``-sum(var) / (2 sigma^2)`` (L_B; the constant is the log density at the mean).
+
+Every term is exact, so the loss is deterministic and equals the Monte-Carlo
+ELBO (``Trace_ELBO``) in expectation. Deeper stacks add one KL, one L_B and one
+constant per layer.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpyro.distributions as dist
+from numpyro.distributions import kl_divergence
+from numpyro.handlers import condition, seed, substitute, trace
+from numpyro.infer.elbo import ELBO
+
+__all__ = ["PaperBound", "bound_terms"]
+
+
+def _site_log_prob(site) -> jax.Array:
+    lp = site["fn"].log_prob(site["value"])
+    if site.get("scale") is not None:
+        lp = site["scale"] * lp
+    return jnp.sum(lp)
+
+
+def bound_terms(
+    rng_key: jax.Array, param_map: dict, model: Any, guide: Any, *args: Any, **kwargs: Any
+) -> dict[str, jax.Array]:
+    """The bound's contributions by site (positive = adds to the bound).
+
+    Returns:
+        dict site name -> () array; their sum is the bound. For the two-layer
+        model: ``"demos"`` = L_M, ``"f"`` = L_G, ``"V"`` = -L_KL, ``"D"`` =
+        L_B - (n m1 / 2) log(2 pi / lambda), ``"B"`` = 0.
+    """
+    key_g, key_m = jax.random.split(rng_key)
+    guide_tr = trace(seed(substitute(guide, data=param_map), key_g)).get_trace(*args, **kwargs)
+    values, meta = {}, {}
+    for name, site in guide_tr.items():
+        if site["type"] != "sample" or site["is_observed"]:
+            continue
+        m = site["infer"].get("paper_bound", {})
+        meta[name] = m
+        if m.get("kl"):
+            values[name] = site["fn"].mean
+        elif "mean" in m:
+            values[name] = m["mean"]
+        else:
+            values[name] = site["value"]
+    model_tr = trace(
+        seed(substitute(condition(model, data=values), data=param_map), key_m)
+    ).get_trace(*args, **kwargs)
+    terms = {}
+    for name, site in model_tr.items():
+        if site["type"] != "sample":
+            continue
+        if name not in values:
+            if site["is_observed"]:
+                terms[name] = _site_log_prob(site)
+                continue
+            raise ValueError(f"PaperBound: the guide has no site {name!r} of the model")
+        m = meta[name]
+        if m.get("kl"):
+            terms[name] = -_kl(guide_tr[name]["fn"], site["fn"])
+        elif "var" in m:
+            terms[name] = jnp.zeros(())  # q(B) = p(B | V, X): the terms cancel
+        else:
+            lp = _site_log_prob(site)
+            copy_of = site["infer"].get("paper_bound", {}).get("noisy_copy_of")
+            if copy_of is not None:
+                var = meta[copy_of]["var"]
+                noise_var = jnp.broadcast_to(_base(site["fn"]).scale ** 2, var.shape)
+                lp = lp - 0.5 * jnp.sum(var / noise_var)
+            terms[name] = lp
+    return terms
+
+
+def _kl(q, p) -> jax.Array:
+    """Summed KL(q || p); Gaussians in closed form with triangular solves.
+
+    (NumPyro's registered MVN-MVN KL forms batched inverses and is ~1000x
+    slower here.)
+    """
+    qb, pb = _base(q), _base(p)
+    if isinstance(qb, dist.MultivariateNormal) and isinstance(pb, dist.MultivariateNormal):
+        shape = jnp.broadcast_shapes(qb.loc.shape, pb.loc.shape)
+        K = shape[-1]
+        Lq = jnp.broadcast_to(qb.scale_tril, shape + (K,))
+        Lp = jnp.broadcast_to(pb.scale_tril, shape + (K,))
+        diff = jnp.broadcast_to(qb.loc - pb.loc, shape)
+        M = jax.scipy.linalg.solve_triangular(Lp, Lq, lower=True)
+        z = jax.scipy.linalg.solve_triangular(Lp, diff[..., None], lower=True)[..., 0]
+        logdet_p = jnp.sum(jnp.log(jnp.diagonal(Lp, axis1=-2, axis2=-1)), -1)
+        logdet_q = jnp.sum(jnp.log(jnp.diagonal(Lq, axis1=-2, axis2=-1)), -1)
+        kl = 0.5 * (jnp.sum(M**2, (-2, -1)) + jnp.sum(z**2, -1) - K) + logdet_p - logdet_q
+        return jnp.sum(kl)
+    return jnp.sum(kl_divergence(q, p))
+
+
+def _base(fn):
+    while hasattr(fn, "base_dist"):
+        fn = fn.base_dist
+    return fn
+
+
+class PaperBound(ELBO):
+    """The paper's analytic lower bound as an SVI loss (deterministic, no sampling).
+
+    Drops into ``numpyro.infer.SVI(model, guide, optimizer, loss=PaperBound())``
+    like ``Trace_ELBO``; ``loss`` returns the negative bound. Use it with
+    :class:`~dgpirl_ppl.inference.PaperGuide` on
+    :func:`~dgpirl_ppl.models.dgpirl`; it also accepts guides made only of
+    point masses (then it is the exact MAP objective).
+    """
+
+    can_infer_discrete = False
+
+    def __init__(self):
+        super().__init__(num_particles=1)
+
+    def loss_with_mutable_state(
+        self, rng_key, param_map, model, guide, *args, **kwargs
+    ) -> dict[str, Any]:
+        terms = bound_terms(rng_key, param_map, model, guide, *args, **kwargs)
+        return {"loss": -sum(terms.values()), "mutable_state": None}

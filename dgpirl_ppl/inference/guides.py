@@ -1,0 +1,182 @@
+"""The paper's variational family for DGP-IRL, as a NumPyro guide.
+
+.. math::
+
+    q(f) = \\delta(f - \\tilde f), \\quad
+    q(V) = \\prod_m N(v^m | \\tilde v^m, G_m), \\quad
+    q(B) = p(B | V, X), \\quad
+    q(D) = \\delta(D - A \\tilde V)
+
+(paper eq. 7). ``covariance="optimal"`` uses the closed form that maximises
+the bound in G, ``G_m = (K_WW^-1 + lambda A^T A)^-1`` (the same for every m;
+the authors' code uses it); ``"full"`` learns a free lower-Cholesky factor per
+m, ``"diagonal"`` a free diagonal. ``q(D)`` is recomputed from whatever
+features the guide is called with, so a fitted guide predicts D* = A* v~ on a
+transfer world. Every depth of :func:`~dgpirl_ppl.models.dgpirl` is supported
+(each latent layer gets the same family; D of one layer is the input of the
+next).
+
+The guide marks its sites for :class:`~dgpirl_ppl.inference.PaperBound`
+(``infer["paper_bound"]``): q(V) takes an analytic KL, q(B) carries the mean
+and variance of B under q, and the deltas are point values.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpyro
+import numpyro.distributions as dist
+from numpyro.distributions import constraints
+from numpyro.handlers import seed, substitute, trace
+
+from .. import gp
+from ..models import deepgp as dgp
+
+__all__ = ["PaperGuide", "COVARIANCES"]
+
+COVARIANCES = ("optimal", "full", "diagonal")
+
+
+class PaperGuide:
+    """The paper's variational family for :func:`~dgpirl_ppl.models.dgpirl`.
+
+    Behaves like an autoguide: ``PaperGuide(model)`` returns a callable with
+    the model's signature; its parameters are prefixed ``"paper_"`` (the
+    model's own parameters -- W, Z, the fixed defaults -- are shared by name);
+    :meth:`sample_posterior` and :meth:`median` give draws and point values.
+
+    Args:
+        model: :func:`~dgpirl_ppl.models.dgpirl` (or a function carrying its
+            ``paper_structure`` marker).
+        covariance: ``"optimal"`` (closed form, default), ``"full"`` or ``"diagonal"``.
+        init_scale: initial standard deviation of the free covariances.
+
+    Parameters (for a two-layer model): ``paper_V_loc`` (m1, K) = v~ (rows
+    v~^m), ``paper_f_loc`` (K_r,) = f~, and with a free covariance
+    ``paper_V_scale_tril`` (m1, K, K) or ``paper_V_scale`` (m1, K).
+    """
+
+    def __init__(
+        self, model: Any = dgp.dgpirl, *, covariance: str = "optimal", init_scale: float = 0.1
+    ):
+        if getattr(model, "paper_structure", None) != "dgpirl":
+            raise TypeError(
+                "PaperGuide mirrors dgpirl_ppl.models.dgpirl; got a model without its structure "
+                f"({getattr(model, '__name__', model)!r}). Use an autoguide for other models."
+            )
+        if covariance not in COVARIANCES:
+            raise ValueError(f"covariance must be one of {COVARIANCES}; got {covariance!r}")
+        if not init_scale > 0:
+            raise ValueError(f"init_scale must be positive; got {init_scale}")
+        self.model = model
+        self.covariance = covariance
+        self.init_scale = float(init_scale)
+        self.prefix = "paper"
+
+    def __call__(self, features: Any, mdp: Any, demos: Any = None, **options: Any) -> dict:
+        cfg = dgp.configure(features, mdp, demos, **options)
+        n = cfg.num_states
+        h = cfg.X
+        out = {}
+        for l, m in enumerate(cfg.layers):
+            name_v, name_b, name_d = dgp.layer_sites(l)
+            hyper = dgp.layer_hyperparameters(cfg, l, role="guide")
+            mom = dgp.layer_moments(h, hyper)
+            K = mom.L_WW.shape[0]
+
+            def v_init(_key, l=l):
+                return jnp.asarray(cfg.init.latents[l][cfg.init.inducing].T, cfg.X.dtype)
+
+            v_loc = numpyro.param(f"{self.prefix}_{name_v}_loc", v_init)
+            chol = self._covariance(name_v, mom, hyper.lam, m, K)  # (m, K, K)
+            AL = jnp.einsum("sk,mkj->msj", mom.A, chol)
+            var_b = mom.sigma_b[:, None] + jnp.sum(AL**2, -1).T  # (S, m): Var_q[B]
+            d_mean = mom.A @ v_loc.T  # (S, m): D~ = A v~
+            V = numpyro.sample(
+                name_v,
+                dist.MultivariateNormal(v_loc, scale_tril=chol).to_event(1),
+                infer={"paper_bound": {"kl": True}},
+            )
+            with numpyro.plate("states", n, dim=-1):
+                numpyro.sample(
+                    name_b,
+                    dist.Normal(
+                        mom.A @ V.T, dgp.fitc_scale(mom.sigma_b, hyper.kernel.variance)
+                    ).to_event(1),
+                    infer={"paper_bound": {"mean": d_mean, "var": var_b}},
+                )
+                h = numpyro.sample(name_d, dist.Delta(d_mean, event_dim=1))
+            out[name_d] = h
+        # The reward GP's hyperparameters (shared parameters, or point masses
+        # when learned); f is a point mass at f~.
+        Z, _ = dgp.reward_hyperparameters(cfg, role="guide")
+
+        def f_init(_key):
+            return jnp.zeros(Z.shape[0], cfg.X.dtype)
+
+        f_loc = numpyro.param(f"{self.prefix}_f_loc", f_init)
+        out["f"] = numpyro.sample("f", dist.Delta(f_loc, event_dim=1))
+        return out
+
+    def _covariance(self, name_v, mom, lam, m, K):
+        """(m, K, K) lower Cholesky factors of G_m."""
+        if self.covariance == "optimal":
+            chol = gp.optimal_inducing_covariance(mom.L_WW, mom.A, lam).chol
+            return jnp.broadcast_to(chol, (m, K, K))
+        dtype = mom.L_WW.dtype
+        if self.covariance == "full":
+            init = jnp.broadcast_to(self.init_scale * jnp.eye(K, dtype=dtype), (m, K, K))
+            return numpyro.param(
+                f"{self.prefix}_{name_v}_scale_tril", init, constraint=constraints.lower_cholesky
+            )
+        scale = numpyro.param(
+            f"{self.prefix}_{name_v}_scale",
+            jnp.full((m, K), self.init_scale, dtype),
+            constraint=constraints.positive,
+        )
+        return jax.vmap(jnp.diag)(scale)
+
+    # -- autoguide-like helpers -------------------------------------------
+    def sample_posterior(
+        self, rng_key: jax.Array, params: dict, *args: Any, sample_shape: tuple = (), **kwargs: Any
+    ) -> dict:
+        """Draws of every latent site from the fitted guide (needs the model's arguments).
+
+        Returns:
+            dict site -> array of shape ``sample_shape + site shape``.
+        """
+        n = 1
+        for d in sample_shape:
+            n *= int(d)
+        keys = jax.random.split(rng_key, max(n, 1))
+
+        def one(key):
+            tr = trace(seed(substitute(self, data=params), key)).get_trace(*args, **kwargs)
+            return {k: s["value"] for k, s in tr.items() if s["type"] == "sample"}
+
+        draws = jax.vmap(one)(keys)
+        return {k: v.reshape(tuple(sample_shape) + v.shape[1:]) for k, v in draws.items()}
+
+    def median(self, params: dict, *args: Any, **kwargs: Any) -> dict:
+        """Point values: v~, E_q[B] = D~ = A v~, f~ (and learned hyperparameters).
+
+        The model's arguments are needed because q(D) depends on the features.
+        """
+        if not args:
+            raise TypeError("PaperGuide.median needs the model's arguments (features, mdp, ...)")
+        tr = trace(seed(substitute(self, data=params), 0)).get_trace(*args, **kwargs)
+        out = {}
+        for name, site in tr.items():
+            if site["type"] != "sample":
+                continue
+            meta = site["infer"].get("paper_bound", {})
+            if meta.get("kl"):
+                out[name] = site["fn"].mean
+            elif "mean" in meta:
+                out[name] = meta["mean"]
+            else:
+                out[name] = site["value"]
+        return out

@@ -1,0 +1,100 @@
+"""The fitted reward on the training world or a new one, through the model and guide."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+from numpyro.handlers import block, condition, seed, substitute, trace
+from numpyro.primitives import Messenger
+
+from .guides import PaperGuide
+
+__all__ = ["predict_reward", "point_values"]
+
+
+class _LocalMeans(Messenger):
+    """Set the state-indexed latent sites (inside the ``"states"`` plate) to their means."""
+
+    def process_message(self, msg):
+        if msg["type"] != "sample" or msg.get("is_observed"):
+            return
+        if any(f.name == "states" for f in msg["cond_indep_stack"]):
+            msg["value"] = msg["fn"].mean
+
+
+def _is_local(guide_trace_site) -> bool:
+    return any(f.name == "states" for f in guide_trace_site["cond_indep_stack"])
+
+
+def point_values(guide: Any, params: dict, *args: Any, **kwargs: Any) -> dict:
+    """The guide's point estimate of each latent site that does not depend on the states.
+
+    PaperGuide: v~, f~ and, on the world of ``args``, D* = A* v~ (its q(D)).
+    Autoguides: their ``median`` of the global sites (V, f, u, w, hyperparameters);
+    the state-indexed sites (B, D) are left to the model's conditional means.
+    """
+    if isinstance(guide, PaperGuide):
+        return guide.median(params, *args, **kwargs)
+    med = guide.median(params)
+    return {k: v for k, v in med.items() if k in _global_sites(guide, params, args, kwargs)}
+
+
+def _global_sites(guide, params, args, kwargs) -> set[str]:
+    model = getattr(guide, "model", None)
+    if model is None:
+        raise TypeError(
+            "predict_reward needs a guide that knows its model (an AutoGuide or PaperGuide)"
+        )
+    with block():
+        tr = trace(seed(substitute(model, data=params), 0)).get_trace(*args, **kwargs)
+    return {
+        k
+        for k, s in tr.items()
+        if s["type"] == "sample" and not s["is_observed"] and not _is_local(s)
+    }
+
+
+def predict_reward(
+    fit_or_params: Any,
+    features: Any,
+    mdp: Any,
+    *,
+    model: Any = None,
+    guide: Any = None,
+    **model_kwargs: Any,
+) -> jax.Array:
+    """The reward the fitted model assigns to the states of ``features``.
+
+    For DGP-IRL with :class:`PaperGuide` this is the paper's transfer
+    predictor ``r* = K_{D*Z} K_ZZ^-1 f~`` with ``D* = K_{X*W} K_WW^-1 v~``:
+    the guide's point values on the new features, then the model run
+    conditioned on them. For other guides: the guide's median of the global
+    sites, and the state-indexed sites (B, D) at their conditional means under
+    the model -- the same plug-in estimate.
+
+    Args:
+        fit_or_params: a fit result (with ``params``, ``model``, ``guide`` and
+            the training ``model_kwargs``) or a params dict (then pass
+            ``model`` and ``guide``).
+        features: (S*, F) features of the states to predict.
+        mdp: their MDP (S* states).
+        model, guide: override the fit's.
+        **model_kwargs: override the training keyword arguments.
+
+    Returns:
+        (S*,) array.
+    """
+    params = getattr(fit_or_params, "params", fit_or_params)
+    model = model or getattr(fit_or_params, "model", None)
+    guide = guide or getattr(fit_or_params, "guide", None)
+    if model is None or guide is None:
+        raise TypeError("predict_reward needs model= and guide= when given bare params")
+    kwargs = dict(getattr(fit_or_params, "model_kwargs", None) or {})
+    kwargs.update(model_kwargs)
+    kwargs.pop("demos", None)
+    values = point_values(guide, params, features, mdp, None, **kwargs)
+    run = _LocalMeans(condition(substitute(model, data=params), data=values))
+    with block():
+        tr = trace(seed(run, 0)).get_trace(features, mdp, None, **kwargs)
+    return tr["reward"]["value"]

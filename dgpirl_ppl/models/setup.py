@@ -1,0 +1,95 @@
+"""Eager, data-driven initialisation shared by the GP reward models and their guides.
+
+Everything here runs in numpy on concrete arrays, once, when a parameter is
+first created (as the lazy ``init`` of :func:`numpyro.param`); fitted values
+are then substituted and none of it runs again, under ``jit`` or on transfer.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .. import gp
+
+__all__ = ["check_num_inducing", "choose_inducing", "latent_init", "check_layers"]
+
+
+#: Inducing states when ``num_inducing`` is not given (capped at the state count).
+DEFAULT_NUM_INDUCING = 64
+
+
+def check_num_inducing(num_inducing: Any, inducing: Any, num_states: int) -> int:
+    """The inducing-point count to use; ``ValueError`` for a bad request (before any compilation).
+
+    ``None`` means ``min(64, S)``, the toolkit's default.
+    """
+    if inducing is not None:
+        idx = np.asarray(inducing)
+        if idx.ndim != 1 or idx.size < 1 or not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError("inducing must be a non-empty 1-d array of state indices")
+        if idx.min() < 0 or idx.max() >= num_states:
+            raise ValueError(f"inducing must index states in [0, {num_states})")
+        if len(np.unique(idx)) != idx.size:
+            raise ValueError("inducing must not repeat a state")
+        return int(idx.size)
+    if num_inducing is None:
+        return min(DEFAULT_NUM_INDUCING, num_states)
+    if isinstance(num_inducing, bool) or int(num_inducing) != num_inducing or num_inducing < 1:
+        raise ValueError(f"num_inducing must be a positive integer; got {num_inducing}")
+    if num_inducing > num_states:
+        raise ValueError(
+            f"num_inducing={num_inducing} is more inducing points than the {num_states} states"
+        )
+    return int(num_inducing)
+
+
+def choose_inducing(X: Any, demos: Any, num_inducing: int, inducing: Any, seed: int) -> np.ndarray:
+    """(K,) inducing state indices: explicit, or the toolkit's "examplesplus"."""
+    if inducing is not None:
+        return np.asarray(inducing, np.int64)
+    return gp.select_inducing(seed, np.asarray(X), demos, int(num_inducing), "examplesplus")
+
+
+def check_layers(layers: Any) -> tuple[int, ...]:
+    """Validate ``layers`` (latent widths m1, m2, ...)."""
+    if isinstance(layers, (int, np.integer)) and not isinstance(layers, bool):
+        layers = (int(layers),)
+    try:
+        layers = tuple(layers)
+    except TypeError:
+        raise ValueError(
+            f"layers must be a sequence of positive integers; got {layers!r}"
+        ) from None
+    if len(layers) == 0:
+        raise ValueError("layers must name at least one latent layer, e.g. layers=(4,)")
+    for m in layers:
+        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 1:
+            raise ValueError(f"layers must be positive integers; got {layers!r}")
+    return tuple(int(m) for m in layers)
+
+
+def latent_init(h: Any, width: int, seed: int) -> np.ndarray:
+    """(S, width) initial latent coordinates: PCA of the standardised inputs.
+
+    The authors initialise D by PPCA of X; with fewer input dimensions than
+    ``width`` (object world: 4 features, m1 = 6) the extra columns are small
+    random values (standard deviation 0.1 of the leading component's), so
+    every width runs; so are the columns beyond the inputs' rank (all of
+    them for constant inputs).
+    """
+    h = np.asarray(h, np.float64)
+    sd = h.std(0)
+    # Columns constant up to rounding carry no information (an empty object world).
+    keep = sd > 1e-10 * max(1.0, float(np.abs(h).max(initial=0.0)))
+    z = np.where(keep, (h - h.mean(0)) / np.where(keep, sd, 1.0), 0.0)
+    _, s, vt = np.linalg.svd(z, full_matrices=False)
+    rank = int(np.sum(s > 1e-8 * max(float(s.max(initial=0.0)), 1e-300)))
+    k = min(width, rank)
+    scores = z @ vt[:k].T
+    if k < width:
+        rng = np.random.default_rng(seed)
+        scale = 0.1 * scores[:, 0].std() if k > 0 else 1.0
+        scores = np.concatenate([scores, scale * rng.standard_normal((h.shape[0], width - k))], 1)
+    return scores

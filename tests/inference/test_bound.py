@@ -1,0 +1,229 @@
+"""The paper's bound: an independent float64 transcription, the Monte-Carlo ELBO, optimal G."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import optax
+import pytest
+from numpy.testing import assert_allclose
+from numpyro.handlers import seed, substitute, trace
+from numpyro.infer import SVI, Trace_ELBO, TraceMeanField_ELBO
+from scipy.special import logsumexp
+
+import dgpirl_ppl as dp
+from dgpirl_ppl.inference import PaperBound, PaperGuide, bound_terms
+
+from ..mdp import reference as ref
+
+JITTER = 1e-6  # gp.JITTER_SCALE for float64, relative to the kernel variance
+
+
+def _kernel(x1, x2, var, ils, noise, same):
+    """The toolkit's ARD SE kernel with uniform input noise (gpirlkernel.m)."""
+    d2 = (((x1[:, None, :] - x2[None, :, :]) ** 2) * ils).sum(-1)
+    K = var * np.exp(-0.5 * d2) * np.exp(-0.5 * noise * ils.sum())
+    if same:
+        np.fill_diagonal(K, var)
+    return K
+
+
+def _chol(K, var):
+    return np.linalg.cholesky(K + JITTER * var * np.eye(len(K)))
+
+
+def _reference_bound(p, X, mdp, demos, input_connected=False):
+    """L = L_M + L_G - L_KL + L_B - (n m1/2) log(2 pi / lam), from the paper's equations."""
+    n = X.shape[0]
+    g = lambda k: np.asarray(p[k], np.float64)  # noqa: E731
+    W, lam = g("W"), float(g("lambda_default"))
+    var, ils, noise = (
+        float(g("kernel_variance_default")),
+        g("kernel_inv_lengthscales_default"),
+        float(g("kernel_noise_default")),
+    )
+    L_WW = _chol(_kernel(W, W, var, ils, noise, True), var)
+    K_WW = L_WW @ L_WW.T
+    K_XW = _kernel(X, W, var, ils, noise, False)
+    A = K_XW @ np.linalg.inv(K_WW)
+    sigma_b = np.clip(var - np.einsum("sk,sk->s", A, K_XW), 0, None)
+    v = g("paper_V_loc")  # (m1, K)
+    m1, K = v.shape
+    G = np.linalg.inv(np.linalg.inv(K_WW) + lam * A.T @ A)  # closed-form optimum
+    D = A @ v.T
+    kl = sum(
+        0.5 * (np.trace(np.linalg.solve(K_WW, G)) + v[m] @ np.linalg.solve(K_WW, v[m]) - K
+               + np.linalg.slogdet(K_WW)[1] - np.linalg.slogdet(G)[1])
+        for m in range(m1)
+    )  # fmt: skip
+    L_B = -0.5 * lam * sum(np.sum(sigma_b) + np.trace(A @ G @ A.T) for _ in range(m1))
+    const = -0.5 * n * m1 * np.log(2 * np.pi / lam)
+    H = np.concatenate([D, X], 1) if input_connected else D
+    Z, f = g("Z"), g("paper_f_loc")
+    rv, ril, rn = (
+        float(g("reward_kernel_variance_default")),
+        g("reward_kernel_inv_lengthscales_default"),
+        float(g("reward_kernel_noise_default")),
+    )
+    L_ZZ = _chol(_kernel(Z, Z, rv, ril, rn, True), rv)
+    K_ZZ = L_ZZ @ L_ZZ.T
+    r = _kernel(H, Z, rv, ril, rn, False) @ np.linalg.solve(K_ZZ, f)
+    L_G = -0.5 * f @ np.linalg.solve(K_ZZ, f) - 0.5 * np.linalg.slogdet(2 * np.pi * K_ZZ)[1]
+    P = ref.dense(np.asarray(mdp.successors), np.asarray(mdp.probs))
+    q, vv, _ = ref.soft_vi(P, r, mdp.discount)
+    logpi = q - logsumexp(q, axis=1, keepdims=True)
+    s, a = np.asarray(demos.states), np.asarray(demos.actions)
+    L_M = logpi[s, a].sum()
+    return L_M + L_G - kl + L_B + const
+
+
+@pytest.fixture(scope="module")
+def setting():
+    w = dp.worlds.objectworld(size=6, seed=3)
+    demos = w.sample_demonstrations(jax.random.PRNGKey(1), num=4, length=5)
+    return w, demos
+
+
+def _random_params(guide, w, demos, seed, **kw):
+    svi = SVI(dp.models.dgpirl, guide, optax.adam(1e-2), loss=PaperBound())
+    params = svi.get_params(svi.init(jax.random.PRNGKey(0), w.features, w.mdp, demos, **kw))
+    rng = np.random.default_rng(seed)
+    for k in ("paper_V_loc", "paper_f_loc", "Z"):
+        params[k] = params[k] + rng.normal(size=params[k].shape)
+    return params
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"layers": (2,)},
+        {"layers": (3,), "input_connected": True},
+        {"layers": (6,), "inducing": np.arange(0, 36, 3)},
+    ],
+)
+def test_bound_matches_independent_transcription(setting, seed, kw):
+    w, demos = setting
+    guide = PaperGuide(dp.models.dgpirl)
+    params = _random_params(guide, w, demos, seed, **kw)
+    loss = PaperBound().loss(
+        jax.random.PRNGKey(5), params, dp.models.dgpirl, guide, w.features, w.mdp, demos, **kw
+    )
+    expected = _reference_bound(
+        params, np.asarray(w.features), w.mdp, demos, kw.get("input_connected", False)
+    )
+    assert_allclose(-loss, expected, rtol=1e-7, atol=1e-6)
+    # Deterministic: another key, the same number.
+    again = PaperBound().loss(
+        jax.random.PRNGKey(9), params, dp.models.dgpirl, guide, w.features, w.mdp, demos, **kw
+    )
+    assert float(again) == float(loss)
+
+
+@pytest.mark.parametrize("elbo", [Trace_ELBO, TraceMeanField_ELBO])
+def test_monte_carlo_elbo_agrees(setting, elbo):
+    """SVI's stochastic ELBO with the same guide estimates the same bound (4 standard errors)."""
+    w, demos = setting
+    guide = PaperGuide(dp.models.dgpirl)
+    kw = {"layers": (2,)}
+    params = _random_params(guide, w, demos, 0, **kw)
+    exact = -float(
+        PaperBound().loss(
+            jax.random.PRNGKey(0), params, dp.models.dgpirl, guide, w.features, w.mdp, demos, **kw
+        )
+    )
+    one = elbo(num_particles=1)
+    keys = jax.random.split(jax.random.PRNGKey(2), 400)
+    draws = -np.asarray(
+        jax.lax.map(
+            lambda k: one.loss(k, params, dp.models.dgpirl, guide, w.features, w.mdp, demos, **kw),
+            keys,
+        )
+    )
+    se = draws.std(ddof=1) / np.sqrt(len(draws))
+    assert se > 0
+    assert abs(draws.mean() - exact) < 4 * se, (draws.mean(), exact, se)
+
+
+def test_optimal_covariance_is_the_maximum(setting):
+    w, demos = setting
+    kw = {"layers": (2,)}
+    opt_guide = PaperGuide(dp.models.dgpirl)
+    params = _random_params(opt_guide, w, demos, 0, **kw)
+    full = PaperGuide(dp.models.dgpirl, covariance="full")
+    base = SVI(dp.models.dgpirl, full, optax.adam(1e-2), loss=PaperBound())
+    full_params = base.get_params(base.init(jax.random.PRNGKey(0), w.features, w.mdp, demos, **kw))
+    # Put the closed-form G's Cholesky factor into the free guide.
+    gtr = trace(seed(substitute(opt_guide, data=params), 0)).get_trace(
+        w.features, w.mdp, demos, **kw
+    )
+    chol = gtr["V"]["fn"].base_dist.scale_tril
+    for k in params:
+        full_params[k] = params[k]
+    full_params["paper_V_scale_tril"] = chol
+
+    def bound(L):
+        p = dict(full_params, paper_V_scale_tril=L)
+        return -PaperBound().loss(
+            jax.random.PRNGKey(0), p, dp.models.dgpirl, full, w.features, w.mdp, demos, **kw
+        )
+
+    b0 = bound(chol)
+    assert_allclose(
+        b0,
+        -PaperBound().loss(
+            jax.random.PRNGKey(0),
+            params,
+            dp.models.dgpirl,
+            opt_guide,
+            w.features,
+            w.mdp,
+            demos,
+            **kw,
+        ),
+        rtol=1e-10,
+    )
+    grad = jax.grad(bound)(chol)
+    mask = np.tril(np.ones(chol.shape[-2:]))
+    assert np.abs(np.asarray(grad) * mask).max() < 1e-6 * max(1.0, float(np.abs(chol).max()))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        pert = chol + 1e-2 * np.tril(rng.normal(size=chol.shape))
+        assert bound(pert) < b0
+
+
+def test_bound_terms_name_the_paper_terms(setting):
+    w, demos = setting
+    guide = PaperGuide(dp.models.dgpirl)
+    params = _random_params(guide, w, demos, 0, layers=(2,))
+    terms = bound_terms(
+        jax.random.PRNGKey(0),
+        params,
+        dp.models.dgpirl,
+        guide,
+        w.features,
+        w.mdp,
+        demos,
+        layers=(2,),
+    )
+    assert set(terms) == {"V", "B", "D", "f", "demos"}
+    assert float(terms["B"]) == 0.0 and float(terms["V"]) < 0  # -KL
+    assert_allclose(
+        terms["demos"],
+        dp.maxent_log_likelihood(w.mdp, _reward(params, guide, w, demos), demos),
+        rtol=1e-9,
+    )
+
+
+def _reward(params, guide, w, demos):
+    fit = type(
+        "Fit",
+        (),
+        {
+            "params": params,
+            "model": dp.models.dgpirl,
+            "guide": guide,
+            "model_kwargs": {"layers": (2,)},
+        },
+    )
+    return dp.inference.predict_reward(fit, w.features, w.mdp)

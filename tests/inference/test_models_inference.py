@@ -1,0 +1,130 @@
+"""Every model under the paper's guide and the autoguides; deeper stacks; transfer."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from numpy.testing import assert_allclose
+from numpyro.handlers import seed, substitute, trace
+from numpyro.infer import SVI, Predictive, Trace_ELBO
+from numpyro.infer.autoguide import AutoDelta, AutoLowRankMultivariateNormal, AutoNormal
+
+import dgpirl_ppl as dp
+from dgpirl_ppl import gp
+from dgpirl_ppl.inference import PaperBound, PaperGuide, predict_reward
+
+
+@pytest.fixture(scope="module")
+def setting():
+    w = dp.worlds.objectworld(size=6, seed=0)
+    demos = w.sample_demonstrations(jax.random.PRNGKey(0), num=6, length=5)
+    return w, demos
+
+
+class _Fit:
+    def __init__(self, params, model, guide, **kw):
+        self.params, self.model, self.guide, self.model_kwargs = params, model, guide, kw
+
+
+def _run(model, guide, loss, w, demos, steps, lr=1e-2, **kw):
+    svi = SVI(model, guide, optax.adam(lr), loss=loss)
+    res = svi.run(jax.random.PRNGKey(0), steps, w.features, w.mdp, demos, progress_bar=False, **kw)
+    return res
+
+
+@pytest.mark.parametrize("model", [dp.models.maxent, dp.models.gpirl, dp.models.dgpirl])
+@pytest.mark.parametrize("auto", [AutoDelta, AutoNormal, AutoLowRankMultivariateNormal])
+def test_autoguides_drop_in(setting, model, auto):
+    w, demos = setting
+    guide = auto(model)
+    res = _run(model, guide, Trace_ELBO(), w, demos, steps=15)
+    assert np.all(np.isfinite(np.asarray(res.losses)))
+    assert all(np.all(np.isfinite(np.asarray(v))) for v in res.params.values())
+    r = predict_reward(_Fit(res.params, model, guide), w.features, w.mdp)
+    assert r.shape == (36,) and np.all(np.isfinite(r))
+
+
+@pytest.mark.parametrize("guide_fn", [lambda m: PaperGuide(m), lambda m: AutoNormal(m)])
+def test_deeper_stack_trains(setting, guide_fn):
+    w, demos = setting
+    model = dp.models.dgpirl
+    guide = guide_fn(model)
+    loss = PaperBound() if isinstance(guide, PaperGuide) else Trace_ELBO(num_particles=4)
+    res = _run(model, guide, loss, w, demos, steps=150, lr=2e-2, layers=(3, 2))
+    losses = np.asarray(res.losses)
+    assert np.all(np.isfinite(losses))
+    assert losses[-20:].mean() < losses[:20].mean()
+    assert "V2" in trace(seed(substitute(guide, data=res.params), 0)).get_trace(
+        w.features, w.mdp, demos, layers=(3, 2)
+    )
+
+
+@pytest.mark.parametrize("covariance", ["optimal", "full", "diagonal"])
+def test_paper_guide_covariances_train(setting, covariance):
+    w, demos = setting
+    guide = PaperGuide(dp.models.dgpirl, covariance=covariance)
+    res = _run(dp.models.dgpirl, guide, PaperBound(), w, demos, steps=60, layers=(2,))
+    losses = np.asarray(res.losses)
+    assert np.all(np.isfinite(losses)) and losses[-1] < losses[0]
+
+
+def test_transfer_predictor(setting):
+    w, demos = setting
+    model, guide = dp.models.dgpirl, PaperGuide(dp.models.dgpirl)
+    res = _run(model, guide, PaperBound(), w, demos, steps=40, layers=(2,))
+    fit = _Fit(res.params, model, guide, layers=(2,))
+    # On the training features: the fitted reward (the model's "reward" under q).
+    r_train = predict_reward(fit, w.features, w.mdp)
+    pred = Predictive(model, guide=guide, params=res.params, num_samples=2)(
+        jax.random.PRNGKey(0), w.features, w.mdp, demos, layers=(2,)
+    )
+    assert_allclose(pred["reward"][0], r_train, rtol=1e-10)
+    assert_allclose(pred["reward"][1], r_train, rtol=1e-10)  # deltas: no randomness in r
+    # On new features: r* = K_{D*Z} K_ZZ^-1 f~ with D* = K_{X*W} K_WW^-1 v~.
+    new = dp.worlds.objectworld(size=7, seed=11)
+    r_new = predict_reward(fit, new.features, new.mdp)
+    p = res.params
+    kern = lambda pre, x1, x2: gp.ard_se(  # noqa: E731
+        x1, x2, p[f"{pre}kernel_variance_default"], p[f"{pre}kernel_inv_lengthscales_default"],
+        noise_var=p[f"{pre}kernel_noise_default"],
+    )  # fmt: skip
+    gram = lambda pre, x: gp.ard_se_gram(  # noqa: E731
+        x, p[f"{pre}kernel_variance_default"], p[f"{pre}kernel_inv_lengthscales_default"],
+        noise_var=p[f"{pre}kernel_noise_default"],
+    ) + gp.jitter(p[f"{pre}kernel_variance_default"]) * jnp.eye(x.shape[0])  # fmt: skip
+    X = jnp.asarray(new.features)
+    D = kern("", X, p["W"]) @ jnp.linalg.solve(gram("", p["W"]), p["paper_V_loc"].T)
+    expected = kern("reward_", D, p["Z"]) @ jnp.linalg.solve(
+        gram("reward_", p["Z"]), p["paper_f_loc"]
+    )
+    assert r_new.shape == (49,)
+    assert_allclose(r_new, expected, rtol=1e-7, atol=1e-9)
+
+
+def test_predict_reward_needs_model(setting):
+    with pytest.raises(TypeError, match="needs model= and guide="):
+        predict_reward({}, setting[0].features, setting[0].mdp)
+    with pytest.raises(TypeError, match="PaperGuide mirrors"):
+        PaperGuide(dp.models.gpirl)
+    with pytest.raises(ValueError, match="covariance must be one of"):
+        PaperGuide(dp.models.dgpirl, covariance="banded")
+
+
+def test_degenerate_world_stays_finite():
+    """An object world with no objects has constant features: everything still runs."""
+    w = dp.worlds.objectworld(size=6, seed=2)
+    assert np.ptp(w.features, axis=0).max() < 1e-12
+    demos = w.sample_demonstrations(jax.random.PRNGKey(0), num=3, length=4)
+    res = _run(
+        dp.models.dgpirl,
+        PaperGuide(dp.models.dgpirl),
+        PaperBound(),
+        w,
+        demos,
+        steps=10,
+        layers=(3, 2),
+    )
+    assert np.all(np.isfinite(np.asarray(res.losses)))
