@@ -1,0 +1,155 @@
+"""Multiplicative weights apprenticeship learning (Syed & Schapire 2007), as the toolkit runs it.
+
+The game (``MWAL/mwalrun.m``): the learner's reward is ``r = F w`` with ``F``
+the features in [0, 1] plus a constant column and ``w`` a point of the simplex
+over the *doubled* features ``[F, -F]`` folded back (``w = w_+ - w_-``), so
+that weights of either sign are reachable. Each round ``t = 1..T``:
+
+1. ``w_t = W / sum(W)``, folded;
+2. the learner best-responds: greedy value iteration on ``F w_t`` and the
+   discounted occupancy ``D_t`` of that plan from the uniform start
+   (``standardmdpfrequency``), with feature expectations ``mu_t = F^T D_t``;
+3. the adversary updates ``W_k <- W_k beta^{G_k}`` with
+   ``G_k = ((1 - gamma)(mu_t,k - mu_E,k) + 2) / 4`` on the doubled
+   coordinates and ``beta = 1 / (1 + sqrt(2 ln(2 F') / T))`` (``F'`` columns
+   including the constant).
+
+Syed & Schapire output the uniform mixture of the T policies. The toolkit
+instead returns the single round whose feature expectations lie closest (in
+Euclidean norm) to the expert's, and its reward ``F w_t``; so do we.
+
+Departure from the toolkit (``visitation``): the toolkit compares ``mu_E``,
+the expert's discounted counts over the demonstrated horizon (8 steps in the
+benchmarks), with the learner's infinite-horizon occupancy from the uniform
+start. A greedy plan then drives the learner into the reward's best region,
+far from where short demonstrations ever get, and the round closest to the
+expert is the first one, whose folded weights are exactly 0 (a zero reward;
+the tests show it). By default (``"matched"``) the learner's visitation is
+taken over the demonstrations' own horizons from their own start states, the
+statistic ``mu_E`` is; ``visitation="toolkit"`` runs the game as published.
+
+Features: the method assumes features in [0, 1] (so that ``G`` lies in
+[0, 1]). The toolkit feeds it its binary features unchanged; we leave columns
+already in [0, 1] unchanged too and min-max scale any other column to [0, 1]
+over the training states (constant columns become 0). The scaling is folded
+into the returned weights and bias, so ``predict`` takes raw features.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from dgpirl_ppl.mdp import Demonstrations, TabularMDP
+
+from .common import LinearRewardModel, VisitationMatch, check_inputs, check_positive_int
+
+__all__ = ["mwal", "unit_scaling"]
+
+
+def unit_scaling(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-column ``(low, scale)`` with ``(x - low) / scale`` in [0, 1].
+
+    Columns already within [0, 1] keep ``low = 0, scale = 1`` (the toolkit's
+    binary features pass unchanged); the others are min-max scaled, constant
+    ones mapped to 0.
+
+    Args:
+        x: (S, F) features.
+
+    Returns:
+        ``low`` (F,), ``scale`` (F,) positive.
+    """
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    inside = (lo >= 0.0) & (hi <= 1.0)
+    low = np.where(inside, 0.0, lo)
+    scale = np.where(inside, 1.0, np.where(hi > lo, hi - lo, 1.0))
+    return low, scale
+
+
+def mwal(
+    features: Any,
+    mdp: TabularMDP,
+    demos: Demonstrations,
+    *,
+    seed: int = 0,
+    iterations: int = 50,
+    visitation: str = "matched",
+    start: Any = None,
+) -> LinearRewardModel:
+    """Multiplicative weights apprenticeship learning, the toolkit's variant.
+
+    Args:
+        features: (S, F) state features (scaled into [0, 1] where needed; a
+            constant column is appended, as the toolkit's ``all_features``).
+        mdp: the training MDP.
+        demos: the expert's demonstrations.
+        seed: recorded only; the method is deterministic.
+        iterations: T, the rounds of the game (toolkit: 50); also sets beta.
+        visitation: ``"matched"`` (default: the learner's visitation over the
+            demonstrations' horizons from their start states),
+            ``"normalized"`` or ``"toolkit"`` (as published); see
+            :data:`~dgpirl_ppl.baselines.common.VISITATIONS` and the module notes.
+        start: the learner's start distribution for ``"toolkit"`` and
+            ``"normalized"``: ``None``/``"uniform"`` (the toolkit),
+            ``"empirical"`` or an (S,) array.
+
+    Returns:
+        :class:`~dgpirl_ppl.baselines.common.LinearRewardModel` whose reward is
+        ``F w_t`` of the round closest to the expert's feature expectations,
+        expressed over the raw features (``weights``, ``bias``); ``info``
+        holds ``round`` (that round, 0-based), ``feature_gap`` (T,) the
+        distances ``||mu_t - mu_E||``, ``weights_path`` (T, F+1) the folded
+        simplex weights over the scaled features and constant, ``beta``,
+        ``low`` and ``scale`` (the feature scaling).
+    """
+    x = check_inputs(features, mdp, demos, seed)
+    iterations = check_positive_int("iterations", iterations)
+    S, A = mdp.num_states, mdp.num_actions
+    match = VisitationMatch(mdp, demos, visitation, start)
+    gamma = mdp.discount
+
+    low, scale = unit_scaling(x)
+    fb = np.hstack([(x - low) / scale, np.ones((S, 1))])  # (S, F+1) in [0, 1]
+    k = fb.shape[1]
+    mu_e = fb.T @ match.expert  # (F+1,)
+
+    beta = 1.0 / (1.0 + np.sqrt(2.0 * np.log(2 * k) / iterations))
+    log_w = np.zeros(2 * k)  # log W, W = 1 initially
+    weights_path, feature_gap = [], []
+    for t in range(iterations):
+        p = np.exp(log_w - log_w.max())
+        p /= p.sum()
+        w = p[:k] - p[k:]
+        _, _, d = match.plan(np.broadcast_to((fb @ w)[:, None], (S, A)))
+        diff = fb.T @ d - mu_e
+        weights_path.append(w)
+        feature_gap.append(float(np.linalg.norm(diff)))
+        if t < iterations - 1:
+            g = ((1.0 - gamma) * np.concatenate([diff, -diff]) + 2.0) / 4.0
+            log_w += np.log(beta) * g  # W_k <- W_k * beta^G_k, in logs
+
+    best = int(np.argmin(feature_gap))
+    w = weights_path[best]
+    # r = ((x - low) / scale) @ w[:-1] + w[-1], written over the raw features.
+    weights = w[:-1] / scale
+    bias = float(w[-1] - low @ weights)
+    info = dict(
+        round=best,
+        feature_gap=np.asarray(feature_gap),
+        weights_path=np.asarray(weights_path),
+        beta=float(beta),
+        low=low,
+        scale=scale,
+        visitation=visitation,
+        seed=int(seed),
+    )
+    return LinearRewardModel(
+        weights=weights,
+        bias=bias,
+        reward=x @ weights + bias,
+        iterations=iterations,
+        info=info,
+        method="mwal",
+    )
