@@ -1,0 +1,155 @@
+"""One entry point that fits any IRL method with its recommended settings."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+import optax
+from numpyro.infer import Trace_ELBO
+from numpyro.infer.autoguide import AutoDelta, AutoNormal
+
+from .. import baselines, models
+from ..inference import PaperBound, PaperGuide, fit, predict_reward
+from ..mdp import Demonstrations
+
+__all__ = ["RewardModel", "run_method", "METHODS", "GUIDES"]
+
+
+@dataclasses.dataclass
+class RewardModel:
+    """A learned reward and the means to transfer it.
+
+    Attributes:
+        method: the method's name.
+        reward: (S,) float64 reward on the training states.
+        seconds: wall-clock seconds of fitting.
+        fit: the :class:`~dgpirl_ppl.inference.FitResult` for the probabilistic
+            methods (None for the baselines).
+        baseline: the baseline's :class:`~dgpirl_ppl.baselines.LinearRewardModel`.
+        options: the settings used.
+    """
+
+    method: str
+    reward: np.ndarray
+    seconds: float
+    fit: Any = None
+    baseline: Any = None
+    options: dict = dataclasses.field(default_factory=dict)
+
+    def predict(self, features: Any, mdp: Any = None) -> np.ndarray:
+        """(S*,) reward on new states (a transfer world's features and MDP).
+
+        The probabilistic models need the new world's ``mdp`` (their programs
+        take one); the linear baselines do not.
+        """
+        if self.baseline is not None:
+            return np.asarray(self.baseline.predict(features), np.float64)
+        if mdp is None:
+            raise TypeError(f"{self.method}: predict needs the new world's mdp")
+        return np.asarray(predict_reward(self.fit, features, mdp), np.float64)
+
+
+#: Recommended settings of the probabilistic methods: model, guide, loss, optimiser.
+METHODS: dict[str, dict[str, Any]] = {
+    "maxent": dict(model=models.maxent, guide="autodelta", steps=300, lr=0.05),
+    "gpirl": dict(model=models.gpirl, guide="autodelta", steps=500, lr=0.05),
+    "dgpirl": dict(model=models.dgpirl, guide="paper", steps=500, lr=0.05, layers=(4,)),
+}
+
+#: Guide names for the command line.
+GUIDES: dict[str, Callable] = {
+    "paper": PaperGuide,
+    "autodelta": AutoDelta,
+    "autonormal": AutoNormal,
+}
+
+
+def _to_demos(demos: Any) -> Demonstrations:
+    if isinstance(demos, Demonstrations):
+        return demos
+    return Demonstrations.from_array(np.asarray(demos))
+
+
+def run_method(
+    method: str | Callable,
+    features: Any,
+    mdp: Any,
+    demos: Any,
+    seed: int = 0,
+    **options: Any,
+) -> RewardModel:
+    """Fit ``method`` on the user's features, MDP and demonstrations.
+
+    Args:
+        method: ``"maxent"``, ``"gpirl"``, ``"dgpirl"`` (the probabilistic
+            models, fitted by SVI), ``"mmp"``, ``"mwal"``, ``"learch"`` (the
+            baselines), or a NumPyro model function (then pass ``guide=``).
+        features: (S, F) state features.
+        mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`.
+        demos: :class:`~dgpirl_ppl.mdp.Demonstrations` or an (N, T, 2) array.
+        seed: the fit's seed.
+        **options: override the recommended settings. For the probabilistic
+            methods: ``steps``, ``lr``, ``restarts``, ``tol``, ``progress``,
+            ``optimizer`` (an optax transformation), ``guide`` (a name from
+            :data:`GUIDES`, a guide class, or a guide instance), ``loss``;
+            every other option goes to the model (e.g. ``layers=(6, 4)``).
+            For the baselines, options go to the baseline function.
+
+    Returns:
+        :class:`RewardModel`.
+    """
+    demos = _to_demos(demos)
+    if isinstance(method, str) and method in baselines.BASELINES:
+        t0 = time.perf_counter()
+        lin = baselines.BASELINES[method](features, mdp, demos, seed=seed, **options)
+        seconds = time.perf_counter() - t0
+        return RewardModel(method, np.asarray(lin.reward, np.float64), seconds, baseline=lin, options=options)
+    if isinstance(method, str):
+        if method not in METHODS:
+            names = sorted(METHODS) + sorted(baselines.BASELINES)
+            raise ValueError(f"method must be one of {names} or a NumPyro model; got {method!r}")
+        settings = dict(METHODS[method])
+        name = method
+    elif callable(method):
+        if "guide" not in options:
+            raise ValueError("a user model needs guide= (a guide instance or class)")
+        settings = dict(model=method, steps=500, lr=0.02)
+        name = getattr(method, "__name__", "model")
+    else:
+        raise TypeError(f"method must be a name or a NumPyro model; got {type(method).__name__}")
+    settings.update(options)
+    model = settings.pop("model")
+    guide = settings.pop("guide", "autodelta")
+    if isinstance(guide, str):
+        if guide not in GUIDES:
+            raise ValueError(f"guide must be one of {sorted(GUIDES)}; got {guide!r}")
+        guide = GUIDES[guide]
+    if isinstance(guide, type):
+        guide = guide(model)
+    loss = settings.pop("loss", None)
+    if loss is None:
+        loss = PaperBound() if isinstance(guide, PaperGuide) else Trace_ELBO()
+    steps = int(settings.pop("steps"))
+    lr = float(settings.pop("lr"))
+    optimizer = settings.pop("optimizer", None) or optax.adam(lr)
+    restarts = int(settings.pop("restarts", 1))
+    tol = settings.pop("tol", None)
+    progress = bool(settings.pop("progress", False))
+    model_kwargs = settings
+    t0 = time.perf_counter()
+    result = fit(
+        model, guide, features, mdp, demos,
+        steps=steps, optimizer=optimizer, loss=loss, seed=seed, restarts=restarts,
+        progress=progress, tol=tol, **model_kwargs,
+    )  # fmt: skip
+    reward = np.asarray(predict_reward(result, features, mdp), np.float64)
+    jax.block_until_ready(reward)
+    seconds = time.perf_counter() - t0
+    options = dict(model_kwargs, steps=steps, lr=lr, restarts=restarts, guide=type(guide).__name__)
+    return RewardModel(name, reward, seconds, fit=result, options=options)
+
