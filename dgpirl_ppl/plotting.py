@@ -28,7 +28,15 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-__all__ = ["PALETTE", "plot_reward", "plot_rewards", "reward_grid"]
+__all__ = [
+    "PALETTE",
+    "plot_calibration",
+    "plot_loss_trace",
+    "plot_reward",
+    "plot_reward_uncertainty",
+    "plot_rewards",
+    "reward_grid",
+]
 
 #: Object and car colours: primary colours (classes) first, then secondary
 #: colours (categories), as the toolkit's ``lines`` colour map is indexed.
@@ -328,4 +336,350 @@ def plot_rewards(
         ax.set_visible(False)
     if colorbar:
         fig.colorbar(im, ax=list(axes[:count]), shrink=0.85)
+    return fig
+
+
+# -- posterior uncertainty, fitting and calibration ----------------------------
+def plot_reward_uncertainty(
+    world: Any,
+    mean: Any,
+    std: Any,
+    *,
+    titles: tuple[str, str] = ("posterior mean", "posterior std"),
+    cmap: str = "gray",
+    std_cmap: str = "magma",
+) -> Figure:
+    """Draw a posterior reward's mean and standard deviation side by side.
+
+    Each map has its own colour scale and colour bar (the standard deviation's
+    scale starts at 0).
+
+    Args:
+        world: the world (``shape``, ``layout``, ...).
+        mean: (S,) or (S, A) posterior mean reward (averaged over actions).
+        std: (S,) or (S, A) posterior standard deviation, non-negative.
+        titles: the two panels' titles.
+        cmap: colour map of the mean (grey-scale, as :func:`plot_reward`).
+        std_cmap: colour map of the standard deviation.
+
+    Returns:
+        The :class:`~matplotlib.figure.Figure`.
+    """
+    mean_s, std_s = _state_reward(world, mean), _state_reward(world, std)
+    if np.any(std_s < 0) or not np.all(np.isfinite(std_s)):
+        raise ValueError("std must be finite and non-negative")
+    norms = (Normalize(*_limits([mean_s], None, None)), Normalize(*_limits([std_s], 0.0, None)))
+    cmaps = (cmap, std_cmap)
+    if _is_highway(world):
+        fig, groups, _ = _highway_figure(world, list(titles), colorbar=False)
+        for axes, r, c, n in zip(groups, (mean_s, std_s), cmaps, norms, strict=True):
+            im = _draw_panels(axes, world, r, c, n, None)
+            fig.colorbar(im, ax=axes, shrink=0.8)
+        return fig
+    side = _panel_inches(world)
+    fig = Figure(figsize=(2 * side + 1.8, side + 0.3), layout="constrained")
+    axes = fig.subplots(1, 2, squeeze=False)[0]
+    for ax, r, c, n, title in zip(axes, (mean_s, std_s), cmaps, norms, titles, strict=True):
+        im = _draw_panels([ax], world, r, c, n, title)
+        fig.colorbar(im, ax=ax, shrink=0.85)
+    return fig
+
+
+def _loss_rows(losses: Any) -> list[np.ndarray]:
+    if hasattr(losses, "losses") and hasattr(losses, "steps_run"):  # a FitResult
+        return [
+            np.asarray(r[: int(n)], float)
+            for r, n in zip(losses.losses, losses.steps_run, strict=True)
+        ]
+    if isinstance(losses, np.ndarray) or not isinstance(losses, Sequence):
+        arr = np.asarray(losses, dtype=float)
+        if arr.ndim not in (1, 2) or arr.size == 0:
+            raise ValueError(
+                f"losses must be a (steps,) or (restarts, steps) array; got {arr.shape}"
+            )
+        return list(np.atleast_2d(arr))
+    rows = [np.asarray(r, dtype=float).ravel() for r in losses]
+    if not rows or any(r.size == 0 for r in rows):
+        raise ValueError("losses must hold at least one non-empty trace")
+    return rows
+
+
+def plot_loss_trace(
+    losses: Any,
+    ax: Axes | None = None,
+    *,
+    best: int | None = None,
+    yscale: str | None = None,
+    label: str = "loss",
+) -> Axes:
+    """Draw loss (negative ELBO or bound) traces, one line per restart.
+
+    Rejected steps (NaN) leave gaps. The best restart is drawn on top in
+    colour, with its final value marked; the others in grey.
+
+    Args:
+        losses: a (steps,) or (restarts, steps) array (NaN where a step was
+            rejected or not run), a list of per-restart traces, or a fit result
+            with ``losses``, ``steps_run`` and ``best_restart``.
+        ax: the axes; a new figure by default.
+        best: the restart to highlight; by default ``losses.best_restart``
+            for a fit result, else the restart with the lowest final value.
+        yscale: ``"linear"``, ``"log"`` or ``"symlog"``; by default ``"log"``
+            when every value is positive and they span more than two decades,
+            ``"symlog"`` when they change sign and span more than two decades,
+            else ``"linear"``.
+        label: the y-axis label.
+
+    Returns:
+        The :class:`~matplotlib.axes.Axes`.
+    """
+    rows = _loss_rows(losses)
+    finals = [r[np.isfinite(r)][-1] if np.isfinite(r).any() else np.inf for r in rows]
+    if best is None:
+        best = getattr(losses, "best_restart", None)
+        best = int(np.argmin(finals)) if best is None else int(best)
+    if not 0 <= best < len(rows):
+        raise ValueError(f"best must index one of the {len(rows)} restarts; got {best}")
+    values = np.concatenate([r[np.isfinite(r)] for r in rows])
+    if values.size == 0:
+        raise ValueError("losses holds no finite value")
+    if yscale is None:
+        big = np.abs(values).max()
+        small = np.abs(values[values != 0]).min(initial=big)
+        wide = small > 0 and big / small > 100.0
+        yscale = ("log" if values.min() > 0 else "symlog") if wide else "linear"
+    if yscale not in ("linear", "log", "symlog"):
+        raise ValueError(f"yscale must be 'linear', 'log' or 'symlog'; got {yscale!r}")
+    if ax is None:
+        fig = Figure(figsize=(5.5, 3.5), layout="constrained")
+        ax = fig.add_subplot()
+    for i, r in enumerate(rows):
+        if i != best:
+            ax.plot(np.arange(1, r.size + 1), r, color="0.65", lw=0.8, label=None)
+    r = rows[best]
+    ax.plot(np.arange(1, r.size + 1), r, color=_colour(0), lw=1.5, label=f"best (restart {best})")
+    if np.isfinite(finals[best]):
+        last = np.flatnonzero(np.isfinite(r))[-1]
+        ax.plot([last + 1], [r[last]], "o", color=_colour(1), ms=5, zorder=4)
+    ax.set_yscale(yscale)
+    ax.set_xlabel("step")
+    ax.set_ylabel(label)
+    if len(rows) > 1:
+        ax.plot([], [], color="0.65", lw=0.8, label="other restarts")
+    ax.legend(loc="upper right", fontsize="small", frameon=False)
+    return ax
+
+
+def plot_calibration(
+    nominal: Any,
+    observed: Any,
+    labels: Sequence[str] | None = None,
+    ax: Axes | None = None,
+) -> Axes:
+    """Draw the coverage of credible intervals against their nominal level.
+
+    A calibrated posterior lies on the diagonal; below it, intervals are too
+    narrow (over-confident), above it too wide.
+
+    Args:
+        nominal: (K,) nominal levels in [0, 1].
+        observed: (K,) or (M, K) observed coverage in [0, 1], one row per method.
+        labels: M names for the legend.
+        ax: the axes; a new figure by default.
+
+    Returns:
+        The :class:`~matplotlib.axes.Axes`.
+    """
+    nominal = np.asarray(nominal, dtype=float)
+    observed = np.atleast_2d(np.asarray(observed, dtype=float))
+    if nominal.ndim != 1 or nominal.size == 0:
+        raise ValueError(f"nominal must be a non-empty (K,) array; got shape {nominal.shape}")
+    if observed.ndim != 2 or observed.shape[1] != nominal.size:
+        raise ValueError(
+            f"observed must have shape (K,) or (M, K) with K = {nominal.size}; got {observed.shape}"
+        )
+    for name, arr in (("nominal", nominal), ("observed", observed)):
+        finite = arr[np.isfinite(arr)]
+        if np.any(finite < 0) or np.any(finite > 1):
+            raise ValueError(f"{name} levels must lie in [0, 1]")
+    if labels is not None and len(labels) != observed.shape[0]:
+        raise ValueError(f"labels must name the {observed.shape[0]} rows of observed")
+    if ax is None:
+        fig = Figure(figsize=(4.0, 4.0), layout="constrained")
+        ax = fig.add_subplot()
+    ax.plot([0, 1], [0, 1], ls="--", color="0.5", lw=1.0, label="calibrated")
+    order = np.argsort(nominal)
+    for i, row in enumerate(observed):
+        name = None if labels is None else labels[i]
+        ax.plot(nominal[order], row[order], "o-", color=_colour(i), ms=4, label=name)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("nominal level")
+    ax.set_ylabel("observed coverage")
+    ax.legend(loc="upper left", fontsize="small", frameon=False)
+    return ax
+
+
+# -- experiment figures: EVD curves, speeding box plot, latent scatter -----------
+__all__ += ["plot_evd_curves", "plot_latent", "plot_speeding"]
+
+
+def plot_evd_curves(
+    curves: Mapping[str, Any],
+    ax: Axes | None = None,
+    *,
+    title: str | None = None,
+    ylabel: str = "expected value difference",
+    logx: bool = True,
+    colors: Mapping[str, str] | None = None,
+) -> Axes:
+    """Draw EVD against the number of demonstrations, with shaded ±1 std bands.
+
+    The paper's Figures 3, 6 and 7a: one line per method, the band its
+    standard deviation across restarts.
+
+    Args:
+        curves: ``{label: (demos, mean, std)}``, three (K,) arrays each
+            (``std`` may be ``None``: no band).
+        ax: the axes; a new figure by default.
+        title: the panel's title.
+        ylabel: the y-axis label.
+        logx: a base-2 logarithmic x-axis (ticks at the demonstration counts).
+        colors: ``{label: colour}``; by default the palette in order.
+
+    Returns:
+        The :class:`~matplotlib.axes.Axes`.
+    """
+    if not isinstance(curves, Mapping) or len(curves) == 0:
+        raise ValueError("curves must be a non-empty mapping {label: (demos, mean, std)}")
+    if ax is None:
+        fig = Figure(figsize=(5.0, 3.6), layout="constrained")
+        ax = fig.add_subplot()
+    ticks: set[float] = set()
+    for i, (label, curve) in enumerate(curves.items()):
+        if len(curve) != 3:
+            raise ValueError(f"curves[{label!r}] must be (demos, mean, std)")
+        x = np.asarray(curve[0], dtype=float)
+        mean = np.asarray(curve[1], dtype=float)
+        if x.ndim != 1 or mean.shape != x.shape:
+            raise ValueError(f"curves[{label!r}]: demos and mean must be (K,) arrays of one length")
+        order = np.argsort(x)
+        x, mean = x[order], mean[order]
+        colour = (colors or {}).get(label, _colour(i))
+        ax.plot(x, mean, "o-", color=colour, lw=1.5, ms=4, label=label)
+        if curve[2] is not None:
+            std = np.asarray(curve[2], dtype=float)[order]
+            if std.shape != x.shape:
+                raise ValueError(f"curves[{label!r}]: std must match demos in shape")
+            std = np.where(np.isfinite(std), std, 0.0)
+            ax.fill_between(x, mean - std, mean + std, color=colour, alpha=0.2, lw=0)
+        ticks.update(x.tolist())
+    if logx and ticks and min(ticks) > 0:
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(sorted(ticks))
+        ax.set_xticklabels([f"{t:g}" for t in sorted(ticks)])
+        ax.minorticks_off()
+    ax.set_xlabel("number of demonstrations")
+    ax.set_ylabel(ylabel)
+    if title is not None:
+        ax.set_title(title)
+    ax.legend(fontsize="small", frameon=False)
+    return ax
+
+
+def plot_speeding(
+    values: Mapping[str, Any],
+    ax: Axes | None = None,
+    *,
+    expert: Any = None,
+    title: str | None = None,
+    ylabel: str = "probability of speeding",
+) -> Axes:
+    """Box plot of the probability of speeding near police, one box per method.
+
+    The paper's Figure 7b.
+
+    Args:
+        values: ``{label: (R,) probabilities}``, one per restart.
+        ax: the axes; a new figure by default.
+        expert: (R,) the expert's probabilities, drawn as a first grey box.
+        title: the panel's title.
+        ylabel: the y-axis label.
+
+    Returns:
+        The :class:`~matplotlib.axes.Axes`.
+    """
+    if not isinstance(values, Mapping) or len(values) == 0:
+        raise ValueError("values must be a non-empty mapping {label: probabilities}")
+    data = {k: np.asarray(v, dtype=float).ravel() for k, v in values.items()}
+    colours = [_colour(i) for i in range(len(data))]
+    if expert is not None:
+        data = {"expert": np.asarray(expert, dtype=float).ravel(), **data}
+        colours = ["0.6", *colours]
+    for k, v in data.items():
+        if v.size == 0 or np.any(~np.isfinite(v)):
+            raise ValueError(f"values[{k!r}] must be a non-empty array of finite numbers")
+    if ax is None:
+        fig = Figure(figsize=(max(3.5, 0.9 * len(data) + 1.5), 3.6), layout="constrained")
+        ax = fig.add_subplot()
+    box = ax.boxplot(list(data.values()), patch_artist=True, widths=0.6)
+    ax.set_xticks(np.arange(1, len(data) + 1))
+    ax.set_xticklabels(list(data))
+    for patch, colour in zip(box["boxes"], colours, strict=True):
+        patch.set_facecolor(colour)
+        patch.set_alpha(0.5)
+    for med in box["medians"]:
+        med.set_color("black")
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(bottom=0)
+    if title is not None:
+        ax.set_title(title)
+    return ax
+
+
+def plot_latent(
+    inputs: Any,
+    latent: Any,
+    reward: Any,
+    *,
+    input_labels: Sequence[str] = ("x1", "x2"),
+    latent_labels: Sequence[str] = ("d1", "d2"),
+    titles: Sequence[str] = ("input space X", "latent space D"),
+    cmap: str = "coolwarm",
+) -> Figure:
+    """States in two input dimensions next to two latent dimensions, coloured by reward.
+
+    The paper's Figure 5: rewards entangled in the inputs X separate into
+    clusters in DGP-IRL's latent layer D.
+
+    Args:
+        inputs: (S, 2) the states' coordinates in two input dimensions.
+        latent: (S, 2) their coordinates in two latent dimensions.
+        reward: (S,) the true reward (the colour).
+        input_labels, latent_labels: the axes' labels.
+        titles: the two panels' titles.
+        cmap: the colour map.
+
+    Returns:
+        The :class:`~matplotlib.figure.Figure`.
+    """
+    inputs = np.asarray(inputs, dtype=float)
+    latent = np.asarray(latent, dtype=float)
+    reward = np.asarray(reward, dtype=float)
+    S = reward.shape[0] if reward.ndim == 1 else -1
+    for name, arr in (("inputs", inputs), ("latent", latent)):
+        if arr.shape != (S, 2):
+            raise ValueError(f"{name} must have shape (S, 2) with S = {S}; got {arr.shape}")
+    norm = Normalize(*_limits([reward], None, None))
+    fig = Figure(figsize=(8.6, 3.8), layout="constrained")
+    axes = fig.subplots(1, 2)
+    panels = ((inputs, input_labels), (latent, latent_labels))
+    for ax, (xy, labels), title in zip(axes, panels, titles, strict=True):
+        sc = ax.scatter(xy[:, 0], xy[:, 1], c=reward, cmap=cmap, norm=norm, s=14,
+                        edgecolors="none", alpha=0.85)  # fmt: skip
+        ax.set_xlabel(labels[0])
+        ax.set_ylabel(labels[1])
+        ax.set_title(title)
+    fig.colorbar(sc, ax=list(axes), shrink=0.85, label="true reward")
     return fig

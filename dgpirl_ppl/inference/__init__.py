@@ -1,15 +1,37 @@
-"""Inference for the reward models: the paper's guide and bound, fitting, prediction.
+"""Inference for the reward models.
 
 * :class:`PaperGuide` and :class:`PaperBound`: the paper's variational family
   and its exact lower bound, as a NumPyro guide and SVI loss.
-* :func:`predict_reward`: the fitted reward on a (new) world, through the
-  model and the guide.
+* :func:`fit`: SVI with restarts, early stopping and rejected non-finite steps.
+* :func:`run_nuts`, :func:`laplace`: NUTS and the Laplace approximation on the
+  same model programs.
+* :func:`predict_reward`, :func:`sample_posterior`: the fitted reward (point
+  or draws) on the training world or a new one.
+* :func:`to_inference_data`: ArviZ.
 """
 
 from __future__ import annotations
 
+from .arviz_io import to_inference_data
 from .bound import PaperBound, bound_terms
+from .fit import FitResult, fit
 from .guides import PaperGuide
+from .mcmc import LaplaceResult, MCMCResult, laplace, run_nuts
+from .posterior import sample_posterior
 from .predict import point_values, predict_reward
 
-__all__ = ["PaperBound", "PaperGuide", "bound_terms", "point_values", "predict_reward"]
+__all__ = [
+    "FitResult",
+    "LaplaceResult",
+    "MCMCResult",
+    "PaperBound",
+    "PaperGuide",
+    "bound_terms",
+    "fit",
+    "laplace",
+    "point_values",
+    "predict_reward",
+    "run_nuts",
+    "sample_posterior",
+    "to_inference_data",
+]

@@ -1,0 +1,311 @@
+"""fit(): every guide, restarts, early stopping, rejected steps, L-BFGS, saving and resuming."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+import optax
+import pytest
+from numpy.testing import assert_allclose
+from numpyro.infer import init_to_sample
+from numpyro.infer.autoguide import AutoDelta, AutoMultivariateNormal, AutoNormal
+
+import dgpirl_ppl as dp
+from dgpirl_ppl.inference.fit import FitResult, fit
+from dgpirl_ppl.inference.posterior import sample_posterior
+from dgpirl_ppl.worlds import gridworld
+
+
+# -- models --------------------------------------------------------------------
+def linear_model(features, mdp, demos=None, *, num_demos=None, length=None, prior_scale=1.0):
+    """MaxEnt IRL with a linear reward r = X w, w ~ N(0, prior_scale^2 I)."""
+    X = jnp.asarray(features)
+    w = numpyro.sample("w", dist.Normal(0.0, prior_scale).expand([X.shape[1]]).to_event(1))
+    r = numpyro.deterministic("reward", X @ w)
+    pairs, N, T = None, num_demos, length
+    if demos is not None:
+        pairs = demos.as_array() if isinstance(demos, dp.Demonstrations) else jnp.asarray(demos)
+        N, T = pairs.shape[:2]
+    with numpyro.plate("demonstrations", N):
+        numpyro.sample("demos", dp.MaxEntIRL(mdp, r, length=T), obs=pairs)
+
+
+def gauss_model(y):
+    """A conjugate toy (cheap to compile) for the optimiser machinery."""
+    mu = numpyro.sample("mu", dist.Normal(0.0, 10.0))
+    sigma = numpyro.sample("sigma", dist.LogNormal(0.0, 1.0))
+    with numpyro.plate("data", y.shape[0]):
+        numpyro.sample("y", dist.Normal(mu, sigma), obs=y)
+
+
+def bimodal_model():
+    """Two modes, at -2 (weight 0.3) and +2 (weight 0.7)."""
+    x = numpyro.sample("x", dist.Normal(0.0, 3.0))
+    mix = jnp.logaddexp(
+        jnp.log(0.3) + dist.Normal(-2.0, 0.3).log_prob(x),
+        jnp.log(0.7) + dist.Normal(2.0, 0.3).log_prob(x),
+    )
+    numpyro.factor("mix", mix)
+
+
+def nan_model():
+    x = numpyro.sample("x", dist.Normal(0.0, 1.0))
+    numpyro.factor("broken", jnp.nan * x)
+
+
+def point_guide():
+    numpyro.sample("x", dist.Delta(numpyro.param("loc", 0.0)))
+
+
+@functools.cache
+def irl_problem(size: int = 3):
+    """A size x size grid with centred coordinate features and 6 demonstrations."""
+    world = gridworld(size, determinism=0.8)
+    y, x = np.divmod(np.arange(size * size), size)
+    features = np.stack([x, y], axis=1) / (size - 1) - 0.5
+    policy = dp.soft_value_iteration(world.mdp, features @ np.array([2.0, -1.0])).policy
+    demos = dp.sample_demonstrations(jax.random.PRNGKey(0), world.mdp, policy, num=6, length=8)
+    return features, world.mdp, demos
+
+
+Y = np.random.default_rng(0).normal(1.0, 2.0, size=20)
+
+
+# -- tests ---------------------------------------------------------------------
+@functools.cache
+def irl_fit(guide_name: str) -> FitResult:
+    """One fit per guide on the IRL problem, shared by the tests below."""
+    X, mdp, demos = irl_problem()
+    guide = {"delta": AutoDelta, "normal": AutoNormal, "mvn": AutoMultivariateNormal}[guide_name]
+    return fit(
+        linear_model,
+        guide(linear_model),
+        X,
+        mdp,
+        demos,
+        steps=200,
+        optimizer=optax.adam(0.05),
+        restarts=2 if guide_name == "delta" else 1,
+        progress=False,
+    )
+
+
+@pytest.mark.parametrize("guide_name", ["delta", "normal", "mvn"])
+def test_fit_each_guide(guide_name):
+    res = irl_fit(guide_name)
+    R = len(res.final_losses)
+    assert isinstance(res, FitResult)
+    assert res.losses.shape == (R, 200) and res.steps_run.tolist() == [200] * R
+    assert res.rejected.tolist() == [0] * R
+    assert all(np.all(np.isfinite(v)) for v in res.params.values())
+    # The loss fell, and the best restart's final loss is what FitResult reports.
+    assert res.loss < res.losses[res.best_restart, 0]
+    assert np.all(np.isfinite(res.scores)) and res.seconds > 0
+    if guide_name == "delta":  # a point estimate: the MAP, where the score gradient vanishes
+        X, mdp, demos = irl_problem()
+        w = jnp.asarray(res.params["w_auto_loc"])
+        g = jax.jit(jax.grad(lambda w: dp.maxent_log_likelihood(mdp, X @ w, demos) - 0.5 * w @ w))(
+            w
+        )
+        assert_allclose(g, 0.0, atol=1e-2)
+
+
+def test_sample_posterior_training_and_transfer_world():
+    res = irl_fit("normal")
+    X, mdp, _ = irl_problem()
+    draws = sample_posterior(res, X, mdp, num_samples=7, seed=1)
+    assert draws["reward"].shape == (7, 9) and draws["w"].shape == (7, 2)
+    assert_allclose(draws["reward"], draws["w"] @ X.T, rtol=1e-10, atol=1e-12)
+    # A world with more states: the reward follows its features.
+    X2, mdp2, _ = irl_problem(4)
+    draws = sample_posterior(res, X2, mdp2, num_samples=5, seed=1)
+    assert draws["reward"].shape == (5, 16) and "demos" not in draws
+    assert_allclose(draws["reward"], draws["w"] @ X2.T, rtol=1e-10, atol=1e-12)
+
+
+def test_restarts_keep_the_best():
+    guide = AutoDelta(bimodal_model, init_loc_fn=init_to_sample)
+    res = fit(bimodal_model, guide, steps=400, restarts=4, seed=3, progress=False)
+    x = res.final_losses
+    assert res.losses.shape == (4, 400)
+    # Different seeds reached different modes, and the best (lowest score) was kept.
+    assert np.ptp(x) > 0.5
+    assert res.best_restart == int(np.argmin(res.scores))
+    assert res.loss == pytest.approx(res.final_losses.min())
+    assert_allclose(res.params["x_auto_loc"], 2.0, atol=0.05)
+    # Restart r is the same run as a single fit with seed + r.
+    alone = fit(
+        bimodal_model,
+        AutoDelta(bimodal_model, init_loc_fn=init_to_sample),
+        steps=400,
+        seed=3 + res.best_restart,
+        progress=False,
+    )
+    assert_allclose(alone.params["x_auto_loc"], res.params["x_auto_loc"], rtol=1e-12)
+
+
+def test_early_stopping_stops():
+    kwargs = dict(steps=5000, optimizer=optax.adam(0.1), progress=False, window=10)
+    res = fit(gauss_model, AutoDelta(gauss_model), Y, tol=1e-7, **kwargs)
+    n = int(res.steps_run[0])
+    assert 20 <= n < 5000 and res.converged
+    assert np.all(np.isfinite(res.losses[0, :n])) and np.all(np.isnan(res.losses[0, n:]))
+    # The MAP of the toy (flat-ish priors): mean and sd close to the sample's.
+    assert_allclose(res.params["mu_auto_loc"], Y.mean(), atol=0.05)
+    # Without tol every step runs; the convergence report still applies.
+    full = fit(gauss_model, AutoDelta(gauss_model), Y, **{**kwargs, "steps": 300})
+    assert full.steps_run.tolist() == [300]
+
+
+def test_bad_learning_rate_is_rejected_cleanly():
+    with pytest.warns(RuntimeWarning, match="rejected"):
+        res = fit(
+            gauss_model,
+            AutoDelta(gauss_model),
+            Y,
+            steps=60,
+            optimizer=optax.adam(1e300),
+            progress=False,
+        )
+    assert res.rejected[0] > 0 and not res.converged
+    assert all(np.all(np.isfinite(v)) for v in res.params.values())
+    assert np.isfinite(res.loss)
+    assert np.isnan(res.losses).any()  # rejected steps show as gaps
+
+
+def test_no_finite_point_raises():
+    with pytest.raises(FloatingPointError, match="no restart reached a point with a finite loss"):
+        fit(nan_model, point_guide, steps=5, restarts=2, progress=False)
+
+
+def test_lbfgs_on_a_deterministic_loss():
+    res = fit(
+        gauss_model,
+        AutoDelta(gauss_model),
+        Y,
+        steps=200,
+        optimizer=optax.lbfgs(),
+        tol=1e-12,
+        window=2,
+        progress=False,
+    )
+    assert res.info["linesearch"] and res.converged and res.steps_run[0] < 200
+    adam = fit(
+        gauss_model,
+        AutoDelta(gauss_model),
+        Y,
+        steps=3000,
+        optimizer=optax.adam(0.05),
+        progress=False,
+    )
+    # L-BFGS reaches the MAP at least as well as a long Adam run.
+    assert res.loss <= adam.loss + 1e-6
+    assert_allclose(res.params["mu_auto_loc"], adam.params["mu_auto_loc"], atol=1e-3)
+
+
+def test_numpyro_optimizer_and_progress_bar(capsys):
+    res = fit(gauss_model, AutoNormal(gauss_model), Y, steps=40, optimizer=numpyro.optim.Adam(0.05))
+    assert res.rejected.tolist() == [0] and np.isfinite(res.loss)
+    assert "loss" in capsys.readouterr().err
+
+
+def test_save_load_round_trip_and_resume(tmp_path):
+    X, mdp, demos = irl_problem()
+    res = fit(
+        linear_model, AutoDelta(linear_model), X, mdp, demos, steps=40, restarts=2, progress=False
+    )
+    path = tmp_path / "fit.npz"
+    res.save(path)
+    back = FitResult.load(path, model=linear_model, guide=AutoDelta(linear_model))
+    assert list(back.params) == list(res.params)
+    for k, v in res.params.items():
+        assert back.params[k].dtype == v.dtype and np.array_equal(back.params[k], v)
+    for name in ("losses", "final_losses", "scores", "steps_run", "rejected", "restart_converged"):
+        a, b = getattr(res, name), getattr(back, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
+    for name in ("best_restart", "seconds", "converged", "seed"):
+        assert getattr(back, name) == getattr(res, name)
+    assert back.info == {**res.info, "args_saved": True}
+    # The model arguments come back: arrays, the MDP and the demonstrations.
+    X2, mdp2, demos2 = back.model_args
+    assert np.array_equal(X2, X) and mdp2.discount == mdp.discount
+    assert np.array_equal(mdp2.probs, mdp.probs) and np.array_equal(
+        demos2.as_array(), demos.as_array()
+    )
+    # Draws from the reloaded result equal the original's.
+    a = sample_posterior(res, X, mdp, num_samples=3, seed=2)["reward"]
+    b = sample_posterior(back, X, mdp, num_samples=3, seed=2)["reward"]
+    assert np.array_equal(a, b)
+    # Resuming starts where the saved fit stopped (AutoDelta: a deterministic loss).
+    more = fit(
+        linear_model,
+        AutoDelta(linear_model),
+        X,
+        mdp,
+        demos,
+        steps=5,
+        init_params=back,
+        progress=False,
+    )
+    assert_allclose(more.losses[0, 0], res.loss, rtol=1e-10)
+
+
+def test_unsaveable_arguments(tmp_path):
+    def model(y, f=None):
+        gauss_model(y)
+
+    res = fit(model, AutoDelta(model), Y, steps=3, f=len, progress=False)
+    res.save(tmp_path / "r.npz")
+    back = FitResult.load(tmp_path / "r.npz")
+    assert back.info["args_saved"] is False and back.model_args is None and back.model is None
+    with pytest.raises(ValueError, match="no model/guide attached"):
+        sample_posterior(back, None, None)
+
+
+def test_bad_input():
+    g = AutoDelta(gauss_model)
+    with pytest.raises(ValueError, match="steps must be a positive integer"):
+        fit(gauss_model, g, Y, steps=0)
+    with pytest.raises(ValueError, match="restarts must be a positive integer"):
+        fit(gauss_model, g, Y, steps=3, restarts=0)
+    with pytest.raises(ValueError, match="tol must be a positive number"):
+        fit(gauss_model, g, Y, steps=3, tol=-1.0)
+    with pytest.raises(TypeError, match="optimizer must be an optax GradientTransformation"):
+        fit(gauss_model, g, Y, steps=3, optimizer="adam")
+    with pytest.raises(TypeError, match="init_params must be a dict"):
+        fit(gauss_model, g, Y, steps=3, init_params=3)
+    with pytest.raises(TypeError, match="loss must have a loss"):
+        fit(gauss_model, g, Y, steps=3, loss=object())
+    with pytest.raises(TypeError, match="model must be callable"):
+        fit(None, g, Y, steps=3)
+
+
+@pytest.mark.slow  # about 15 s of compilation on two CPU cores
+def test_with_the_paper_guide():
+    """The library's own guide and bound, with L-BFGS (skipped until they exist)."""
+    try:
+        from dgpirl_ppl.inference.bound import PaperBound
+        from dgpirl_ppl.inference.guides import PaperGuide
+        from dgpirl_ppl.models import dgpirl
+    except Exception as err:  # the modules are being written alongside
+        pytest.skip(f"PaperGuide/PaperBound/models not importable: {err}")
+    X, mdp, demos = irl_problem()
+    guide = PaperGuide(dgpirl)
+    res = fit(
+        dgpirl,
+        guide,
+        X,
+        mdp,
+        demos,
+        steps=30,
+        optimizer=optax.lbfgs(),
+        loss=PaperBound(),
+        progress=False,
+    )
+    assert all(np.all(np.isfinite(v)) for v in res.params.values())
+    assert sample_posterior(res, X, mdp, num_samples=2)["reward"].shape == (2, 9)
