@@ -58,7 +58,9 @@ class RewardModel:
 METHODS: dict[str, dict[str, Any]] = {
     "maxent": dict(model=models.maxent, guide="autodelta", steps=300, lr=0.05),
     "gpirl": dict(model=models.gpirl, guide="autodelta", steps=500, lr=0.05),
-    "dgpirl": dict(model=models.dgpirl, guide="paper", steps=500, lr=0.05, layers=(4,)),
+    "dgpirl": dict(
+        model=models.dgpirl, guide="paper", steps=500, lr=0.05, layers=(2,), input_connected=True
+    ),
 }
 
 #: Guide names for the command line.

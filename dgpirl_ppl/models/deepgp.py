@@ -125,7 +125,7 @@ def configure(
     mdp: Any,
     demos: Any = None,
     *,
-    layers: Any = (4,),
+    layers: Any = (2,),
     num_inducing: int | None = None,
     inducing: Any = None,
     input_connected: bool = False,
@@ -270,7 +270,7 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
         features: (S, F) state features X.
         mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`.
         demos: demonstrations to condition on, or ``None`` to simulate them.
-        layers: latent widths ``(m1,)`` (default ``(4,)``) or ``(m1, m2, ...)``.
+        layers: latent widths ``(m1,)`` (default ``(2,)``) or ``(m1, m2, ...)``.
         num_inducing: K, inducing states per layer: the demonstrated states
             topped up at random (the toolkit's "examplesplus"; every
             demonstrated state is kept, so K can exceed it). Default

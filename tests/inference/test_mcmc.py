@@ -163,3 +163,29 @@ def test_laplace_bad_input():
     X, mdp, demos = problem()
     with pytest.raises(ValueError, match="num_samples must be an integer >= 1"):
         laplace(linear_model, X, mdp, demos, num_samples=0)
+
+
+@pytest.mark.slow
+def test_nuts_on_dgpirl_noncentres_b_and_d():
+    """run_nuts's default reparam makes B and D deterministic functions of unit normals."""
+    import dgpirl_ppl as dp
+
+    w = dp.worlds.gridworld(3, features=np.random.default_rng(0).normal(size=(9, 2)))
+    demos = dp.sample_demonstrations(
+        jax.random.PRNGKey(0), w.mdp, w.soft_solution.policy, num=3, length=3
+    )
+    res = dp.inference.run_nuts(
+        dp.models.dgpirl, w.features, w.mdp, demos, num_warmup=15, num_samples=10, num_chains=1,
+        progress=False, layers=(1,), inducing=np.arange(0, 9, 2),
+    )  # fmt: skip
+    assert "B_decentered" in res.samples and "D_decentered" in res.samples
+    assert res.samples["reward"].shape == (1, 10, 9)
+    assert np.all(np.isfinite(res.samples["reward"]))
+
+
+def test_run_nuts_rejects_unknown_reparam():
+    import dgpirl_ppl as dp
+
+    w = dp.worlds.gridworld(3)
+    with pytest.raises(ValueError, match="reparam must be"):
+        dp.inference.run_nuts(dp.models.dgpirl, w.features, w.mdp, None, reparam="yes")
