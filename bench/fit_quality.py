@@ -43,18 +43,25 @@ def main(argv=None):
         for seed in range(args.seeds):
             world = dp.worlds.objectworld(size=args.size, seed=seed)
             transfer = dp.worlds.transfer_worlds(
-                lambda seed: dp.worlds.objectworld(size=args.size, seed=seed), 1000 + 100 * seed, args.transfer
+                lambda seed: dp.worlds.objectworld(size=args.size, seed=seed),
+                1000 + 100 * seed,
+                args.transfer,
             )
             demos = world.sample_demonstrations(jax.random.PRNGKey(seed), num=n, length=8)
             for method in methods:
                 rm = run_method(method, world.features, world.mdp, demos, seed=seed)
                 evd = float(dp.expected_value_difference(world.mdp, world.reward, rm.reward))
                 evd_t = [
-                    float(dp.expected_value_difference(t.mdp, t.reward, rm.predict(t.features, t.mdp)))
+                    float(
+                        dp.expected_value_difference(t.mdp, t.reward, rm.predict(t.features, t.mdp))
+                    )
                     for t in transfer
                 ]
                 rows.setdefault((n, method), []).append((evd, np.mean(evd_t), rm.seconds))
-                print(f"#   N={n} seed={seed} {method}: EVD {evd:.2f}, transfer {np.mean(evd_t):.2f}, {rm.seconds:.1f} s", flush=True)
+                print(
+                    f"#   N={n} seed={seed} {method}: EVD {evd:.2f}, transfer {np.mean(evd_t):.2f}, {rm.seconds:.1f} s",
+                    flush=True,
+                )
     print("| demos | method | train EVD | transfer EVD | fit s |")
     print("|---|---|---|---|---|")
     for (n, method), vals in rows.items():

@@ -1,64 +1,429 @@
-"""The ``dgpirl-ppl`` command line."""
+"""The ``dgpirl-ppl`` command line: demo, fit, sweep, report, latent.
+
+Every subcommand has ``--help``. Computation runs in float32 unless ``--x64``
+is given (then JAX's 64-bit mode is switched on for this process only).
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
+from pathlib import Path
+from typing import Any
 
 __all__ = ["main"]
 
+_WORLDS = ("objectworld", "binaryworld", "highway")
+_PROBABILISTIC = ("maxent", "gpirl", "dgpirl")
+_BASELINES = ("mmp", "mwal", "learch")
+_GUIDES = ("paper", "autonormal", "autodelta")
 
-def _demo(args: argparse.Namespace) -> int:
+
+# -- argument types ------------------------------------------------------------------
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers; got {text!r}"
+        ) from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive integers; got {text!r}")
+    return values
+
+
+def _layers(text: str) -> tuple[int, ...]:
+    return tuple(_int_list(text))
+
+
+def _methods(text: str) -> list[str]:
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [n for n in names if n not in _PROBABILISTIC + _BASELINES]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown method(s) {bad}; choose from {', '.join(_PROBABILISTIC + _BASELINES)}"
+        )
+    return names
+
+
+def _cars(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 2 or min(values) < 0:
+        raise argparse.ArgumentTypeError(f"expected two counts CIVILIAN,POLICE; got {text!r}")
+    return values
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer; got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer; got {text!r}")
+    return value
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {text!r}")
+    return value
+
+
+# -- shared helpers --------------------------------------------------------------------
+def _setup(args: argparse.Namespace) -> None:
     import jax
-    import jax.numpy as jnp
-    import numpy as np
-    import optax
 
-    from . import mdp as mdp_lib
-    from .likelihood import maxent_log_likelihood
-    from .worlds.grid import grid_transitions
+    if getattr(args, "x64", False):
+        jax.config.update("jax_enable_x64", True)
+
+
+def _world_options(args: argparse.Namespace) -> dict[str, Any]:
+    opts: dict[str, Any] = {}
+    if getattr(args, "determinism", None) is not None:
+        opts["determinism"] = args.determinism
+    if getattr(args, "cars", None) is not None:
+        if args.world != "highway":
+            raise ValueError(f"--cars: only the highway has cars, not {args.world}")
+        opts["num_cars"] = tuple(args.cars)
+    if getattr(args, "discrete", False):
+        if args.world == "binaryworld":
+            raise ValueError("--discrete: binary world has only its 9 binary features")
+        opts["continuous"] = False
+    return opts
+
+
+def _method_options(method: str, args: argparse.Namespace, strict: bool) -> dict[str, Any]:
+    """run_method options from the flags; ``strict``: a flag the method cannot take is an error."""
+    opts: dict[str, Any] = {}
+    if method in _PROBABILISTIC:
+        if args.steps is not None:
+            opts["steps"] = args.steps
+        if args.lr is not None:
+            opts["lr"] = args.lr
+        if args.guide is not None and (method == "dgpirl" or args.guide != "paper"):
+            opts["guide"] = args.guide
+        elif args.guide is not None and strict:
+            raise ValueError(f"--guide paper: the paper's guide is for dgpirl, not {method}")
+        if args.layers is not None and method == "dgpirl":
+            opts["layers"] = args.layers
+        elif args.layers is not None and strict:
+            raise ValueError(f"--layers: only dgpirl has latent layers, not {method}")
+    elif args.iterations is not None:
+        opts["iterations"] = args.iterations
+    if strict and method in _BASELINES:
+        for flag in ("steps", "lr", "guide", "layers"):
+            if getattr(args, flag) is not None:
+                raise ValueError(f"--{flag}: the baseline {method} takes --iterations instead")
+    if strict and method in _PROBABILISTIC and args.iterations is not None:
+        raise ValueError(f"--iterations: {method} is fitted by SVI; use --steps")
+    return opts
+
+
+def _describe_world(world: str, size: int, opts: dict[str, Any]) -> str:
+    if world == "binaryworld":
+        kind = "9 binary"
+    else:
+        kind = "discrete" if opts.get("continuous") is False else "continuous"
+    shape = f"{size}x{size} {world}" if world != "highway" else f"highway of length {size}"
+    return f"{shape} ({kind} features, determinism {opts.get('determinism', 0.7)})"
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    path.write_text(json.dumps(obj, indent=1, allow_nan=True) + "\n", encoding="utf-8")
+
+
+def _save_pictures(res, out: Path, label: str) -> list[str]:
+    """Truth vs learned reward on the training world and the first transfer world."""
+    from . import plotting
+    from .experiments.report import display_scaled
+
+    files = []
+    w = res.world
+    fig = plotting.plot_rewards(
+        w, {"truth": w.reward, label: display_scaled(res.model.reward, w.reward)}
+    )
+    fig.savefig(out / "rewards.png", dpi=120)
+    files.append("rewards.png")
+    if res.transfer:
+        t = res.transfer[0]
+        r = display_scaled(res.transfer_rewards[0], t.reward)
+        fig = plotting.plot_rewards(t, {"truth (transfer)": t.reward, label: r})
+        fig.savefig(out / "transfer.png", dpi=120)
+        files.append("transfer.png")
+    if res.model.fit is not None:
+        ax = plotting.plot_loss_trace(res.model.fit)
+        ax.figure.savefig(out / "loss.png", dpi=120)
+        files.append("loss.png")
+    return files
+
+
+# -- demo ------------------------------------------------------------------------------
+def _demo(args: argparse.Namespace) -> int:
+    _setup(args)
+    import numpy as np
+
+    from . import plotting
+    from .experiments import evaluate_setting
+    from .experiments.report import DISPLAY_NAMES, display_scaled
+    from .mdp import expected_value_difference
 
     t0 = time.perf_counter()
-    n = args.size
-    succ, probs = grid_transitions(n, determinism=0.7)
-    mdp = mdp_lib.TabularMDP(succ, probs, discount=0.9)
-    rng = np.random.default_rng(args.seed)
-    features = rng.normal(size=(n * n, 4))
-    w_true = np.array([2.0, -1.0, 0.0, 0.5])
-    r_true = features @ w_true
-    policy = mdp_lib.soft_value_iteration(mdp, r_true).policy
-    demos = mdp_lib.sample_demonstrations(
-        jax.random.PRNGKey(args.seed), mdp, policy, num=args.demos, length=8
+    if args.small:
+        size, demos, length, transfer, steps = 5, 3, 4, 1, 5
+    else:
+        size, demos, length, transfer, steps = args.size, args.demos, 8, args.transfer, args.steps
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    wopts = {"determinism": 0.7}
+    print(f"DGP-IRL vs MaxEnt IRL on a {_describe_world('objectworld', size, wopts)},")
+    print(
+        f"{demos} demonstrations of length {length}, seed {args.seed}, "
+        f"{transfer} transfer world(s)",
+        flush=True,
     )
-    X = jnp.asarray(features, jnp.float32)
-
-    def loss(w):
-        return -maxent_log_likelihood(mdp, X @ w, demos) + 0.5 * jnp.sum(w**2)
-
-    opt = optax.adam(0.1)
-    w = jnp.zeros(4, jnp.float32)
-    state = opt.init(w)
-    step = jax.jit(lambda w, s: _adam_step(opt, loss, w, s))
-    for _ in range(args.steps):
-        w, state = step(w, state)
-    evd = float(mdp_lib.expected_value_difference(mdp, r_true, np.asarray(X @ w, np.float64)))
-    evd0 = float(mdp_lib.expected_value_difference(mdp, r_true, np.zeros(n * n)))
-    print(f"MaxEnt IRL on a {n}x{n} grid, {args.demos} demonstrations of length 8")
-    print(f"  true weights    {np.round(w_true, 3)}")
-    print(f"  learned weights {np.round(np.asarray(w), 3)}")
-    print(f"  EVD learned {evd:.3f}   (zero reward: {evd0:.3f})")
-    print(f"  {time.perf_counter() - t0:.1f} s")
+    results = {}
+    for method in ("dgpirl", "maxent"):
+        opts = {} if steps is None else {"steps": steps}
+        shown = f"{steps} steps" if steps is not None else "recommended settings"
+        print(f"fitting {DISPLAY_NAMES[method]} ({shown}) ...", flush=True)
+        res = evaluate_setting(
+            "objectworld",
+            size,
+            method,
+            demos,
+            args.seed,
+            transfer,
+            length,
+            world_options=wopts,
+            progress=not args.quiet,
+            **opts,
+        )
+        print(f"  {DISPLAY_NAMES[method]}: {res.row['seconds']:.1f} s", flush=True)
+        results[method] = res
+    world, tests = results["dgpirl"].world, results["dgpirl"].transfer
+    zero = np.zeros(world.num_states)
+    zero_t = [float(expected_value_difference(t.mdp, t.reward, zero)) for t in tests]
+    head = f"{'method':<12}{'training EVD':>14}{f'transfer EVD ({transfer})':>20}{'fit s':>8}"
+    print()
+    print(head)
+    print("-" * len(head))
+    for method, res in results.items():
+        row = res.row
+        tr = "–" if row["evd_transfer_mean"] is None else f"{row['evd_transfer_mean']:.2f}"
+        print(f"{DISPLAY_NAMES[method]:<12}{row['evd_train']:>14.2f}{tr:>20}{row['seconds']:>8.1f}")
+    ztr = f"{np.mean(zero_t):.2f}" if zero_t else "–"
+    print(f"{'zero reward':<12}{results['dgpirl'].row['evd_zero']:>14.2f}{ztr:>20}{'':>8}")
+    print("(expected value difference: lower is better; 0 is the expert's policy)")
+    rewards = {"truth": world.reward}
+    rewards.update(
+        {DISPLAY_NAMES[m]: display_scaled(r.model.reward, world.reward) for m, r in results.items()}
+    )
+    plotting.plot_rewards(world, rewards).savefig(out / "rewards.png", dpi=120)
+    files = [out / "rewards.png"]
+    if tests:
+        t = tests[0]
+        pred = {"truth (transfer)": t.reward}
+        pred.update(
+            {
+                DISPLAY_NAMES[m]: display_scaled(r.transfer_rewards[0], t.reward)
+                for m, r in results.items()
+            }
+        )
+        plotting.plot_rewards(t, pred).savefig(out / "transfer.png", dpi=120)
+        files.append(out / "transfer.png")
+    _write_json(out / "demo.json", [r.row for r in results.values()])
+    files.append(out / "demo.json")
+    print(
+        "wrote " + ", ".join(str(f) for f in files) + " (learned rewards drawn rescaled "
+        "to the truth's range: IRL fixes a reward only up to shift and scale)"
+    )
+    print(f"total {time.perf_counter() - t0:.1f} s")
     return 0
 
 
-def _adam_step(opt, loss, w, state):
-    import jax
-    import optax
+# -- fit -------------------------------------------------------------------------------
+def _fit(args: argparse.Namespace) -> int:
+    opts = _method_options(args.method, args, strict=True)
+    wopts = _world_options(args)
+    _setup(args)
+    import numpy as np
 
-    g = jax.grad(loss)(w)
-    updates, state = opt.update(g, state, w)
-    return optax.apply_updates(w, updates), state
+    from .experiments import evaluate_setting
+    from .experiments.report import DISPLAY_NAMES
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.method in _PROBABILISTIC:
+        opts["progress"] = not args.quiet
+    res = evaluate_setting(
+        args.world,
+        args.size,
+        args.method,
+        args.demos,
+        args.seed,
+        args.transfer,
+        args.length,
+        world_options=wopts,
+        **opts,
+    )
+    row = dict(res.row)
+    files = ["result.json", "reward.npy"]
+    np.save(out / "reward.npy", np.asarray(res.model.reward))
+    if res.model.fit is not None:
+        res.model.fit.save(out / "fit.npz")
+        files.append("fit.npz")
+    files += _save_pictures(res, out, DISPLAY_NAMES.get(args.method, args.method))
+    row["files"] = files
+    _write_json(out / "result.json", row)
+    tr = ", ".join(f"{v:.3g}" for v in row["evd_transfer"]) or "none"
+    print(
+        f"{args.method} on {_describe_world(row['world'], row['size'], wopts)}, "
+        f"{args.demos} demonstrations, seed {args.seed}"
+    )
+    print(f"  training EVD {row['evd_train']:.3g}; transfer EVD {tr}; {row['seconds']:.1f} s")
+    if row.get("speeding_prob") is not None:
+        print(
+            f"  probability of speeding {row['speeding_prob']:.3f} "
+            f"(expert {row['speeding_prob_expert']:.3f})"
+        )
+    print(f"wrote {', '.join(str(out / f) for f in files)}")
+    return 0
+
+
+# -- sweep -----------------------------------------------------------------------------
+def _sweep(args: argparse.Namespace) -> int:
+    wopts = _world_options(args)
+    method_options = {m: _method_options(m, args, strict=False) for m in args.methods}
+    _setup(args)
+    from .experiments import aggregate, sweep
+
+    print(
+        f"sweep: {', '.join(args.methods)} on {_describe_world(args.world, args.size or 32, wopts)}; "
+        f"demos {args.demos}, {args.seeds} seeds, {args.transfer} transfer worlds -> {args.out}",
+        flush=True,
+    )
+    rows = sweep(
+        args.out,
+        args.world,
+        args.methods,
+        args.demos,
+        args.seeds,
+        size=args.size,
+        transfer=args.transfer,
+        length=args.length,
+        world_options=wopts,
+        method_options=method_options,
+        progress=lambda line: print(line, flush=True),
+        on_error="skip" if args.keep_going else "raise",
+    )
+    failed = sum("error" in r for r in rows)
+    print(f"{len(rows)} rows in {args.out}" + (f" ({failed} failed)" if failed else ""))
+    for s in aggregate(rows):
+        tr = (
+            ""
+            if s["evd_transfer_mean"] is None
+            else (f", transfer {s['evd_transfer_mean']:.2f} ± {s['evd_transfer_std']:.2f}")
+        )
+        print(
+            f"  {s['method']:<8} N={s['demos']:<4} EVD {s['evd_train_mean']:.2f} ± "
+            f"{s['evd_train_std']:.2f}{tr}  ({s['runs']} seeds)"
+        )
+    return 1 if failed else 0
+
+
+# -- report / latent -------------------------------------------------------------------
+def _report(args: argparse.Namespace) -> int:
+    from .experiments import report
+
+    if not Path(args.results).exists():
+        raise ValueError(f"results: no file {args.results}")
+    written = report(args.results, args.out, seed=args.seed, demos=args.demos)
+    print("wrote " + ", ".join(str(p) for p in written.values()))
+    return 0
+
+
+def _latent(args: argparse.Namespace) -> int:
+    _setup(args)
+    from .experiments import latent_figure
+
+    out = Path(args.out) if args.out else Path(args.fit) / "latent.png"
+    fig = latent_figure(args.fit)
+    fig.savefig(out, dpi=120)
+    print(f"wrote {out}")
+    return 0
+
+
+# -- parser ----------------------------------------------------------------------------
+def _add_world(p: argparse.ArgumentParser, demos_list: bool) -> None:
+    p.add_argument("--world", choices=_WORLDS, default="objectworld", help="benchmark world")
+    p.add_argument(
+        "--size",
+        type=_positive,
+        default=None,
+        help="grid side, or the highway's road length (default 32)",
+    )
+    if demos_list:
+        p.add_argument(
+            "--demos",
+            type=_int_list,
+            default=[4, 8, 16, 32, 64, 128],
+            help="comma-separated demonstration counts (default 4,8,16,32,64,128)",
+        )
+    else:
+        p.add_argument("--demos", type=_positive, default=64, help="number of demonstrations")
+    p.add_argument("--length", type=_positive, default=8, help="steps per demonstration (8)")
+    p.add_argument("--transfer", type=_count, default=4, help="fresh transfer worlds (4)")
+    p.add_argument(
+        "--determinism",
+        type=float,
+        default=None,
+        help="probability of the intended move (world default 0.7)",
+    )
+    p.add_argument(
+        "--cars",
+        type=_cars,
+        default=None,
+        help="highway: civilian,police cars to place (default 17,3)",
+    )
+    p.add_argument(
+        "--discrete",
+        action="store_true",
+        help="discrete indicator features instead of continuous distances",
+    )
+
+
+def _add_fitting(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=_positive, default=None, help="SVI steps (method default)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (method default)")
+    p.add_argument(
+        "--layers",
+        type=_layers,
+        default=None,
+        help="DGP-IRL latent widths, e.g. 6,4 for a three-layer stack (default: the recommended setting)",
+    )
+    p.add_argument(
+        "--guide",
+        choices=_GUIDES,
+        default=None,
+        help="variational family of maxent, gpirl, dgpirl ('paper': dgpirl only; "
+        "default: paper for dgpirl, autodelta otherwise)",
+    )
+    p.add_argument(
+        "--iterations",
+        type=_positive,
+        default=None,
+        help="iterations of the baselines mmp, mwal, learch",
+    )
+    p.add_argument("--x64", action="store_true", help="compute in float64 (JAX x64 mode)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -66,19 +431,103 @@ def _parser() -> argparse.ArgumentParser:
         prog="dgpirl-ppl",
         description="Deep Gaussian Process IRL (Jin et al., UAI 2017) as a NumPyro extension.",
     )
-    sub = p.add_subparsers(dest="command", required=True)
-    d = sub.add_parser("demo", help="run the main job on a built-in default world")
-    d.add_argument("--size", type=int, default=16, help="grid side (default 16)")
-    d.add_argument("--demos", type=int, default=32, help="number of demonstrations")
-    d.add_argument("--steps", type=int, default=200, help="optimiser steps")
-    d.add_argument("--seed", type=int, default=0)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    d = sub.add_parser(
+        "demo",
+        help="DGP-IRL vs MaxEnt on a built-in object world",
+        description="Fit DGP-IRL and MaxEnt IRL on an object world, print their "
+        "training and transfer EVD and draw truth vs learned rewards.",
+    )
+    d.add_argument("--size", type=_positive, default=16, help="grid side (default 16)")
+    d.add_argument("--demos", type=_positive, default=32, help="demonstrations (default 32)")
+    d.add_argument("--transfer", type=_count, default=2, help="transfer worlds (default 2)")
+    d.add_argument("--steps", type=_positive, default=None, help="SVI steps (method default)")
+    d.add_argument("--seed", type=int, default=0, help="world, demonstration and fit seed")
+    d.add_argument("--out", default="dgpirl-demo", help="output folder (default ./dgpirl-demo)")
+    d.add_argument("--small", action="store_true", help="a tiny, fast run (for tests)")
+    d.add_argument("--quiet", action="store_true", help="no progress bars")
+    d.add_argument("--x64", action="store_true", help="compute in float64 (JAX x64 mode)")
     d.set_defaults(func=_demo)
+
+    f = sub.add_parser(
+        "fit",
+        help="one run: fit, EVD, transfer EVD, pictures",
+        description="Fit one method on one world; write result.json, reward.npy, "
+        "fit.npz (probabilistic methods) and PNGs to --out.",
+    )
+    _add_world(f, demos_list=False)
+    f.add_argument("--method", choices=_PROBABILISTIC + _BASELINES, default="dgpirl")
+    _add_fitting(f)
+    f.add_argument("--seed", type=_count, default=0, help="world, demonstration and fit seed")
+    f.add_argument("--out", required=True, help="output folder")
+    f.add_argument("--quiet", action="store_true", help="no progress bar")
+    f.set_defaults(func=_fit)
+
+    s = sub.add_parser(
+        "sweep",
+        help="the evaluation protocol over methods, demos and seeds",
+        description="Run every method x demonstration count x seed; stream one "
+        "JSON row per run to --out; a rerun skips the rows already there.",
+    )
+    _add_world(s, demos_list=True)
+    s.add_argument(
+        "--methods",
+        type=_methods,
+        default=list(_PROBABILISTIC + _BASELINES),
+        help="comma-separated, from maxent,gpirl,dgpirl,mmp,mwal,learch (default all)",
+    )
+    _add_fitting(s)
+    s.add_argument("--seeds", type=_positive, default=8, help="restarts: seeds 0..N-1 (8)")
+    s.add_argument("--out", default="results.jsonl", help="results file (JSONL)")
+    s.add_argument(
+        "--keep-going",
+        action="store_true",
+        help="record a failed run and go on (a rerun retries it)",
+    )
+    s.set_defaults(func=_sweep)
+
+    r = sub.add_parser(
+        "report",
+        help="figures and tables from a results file",
+        description="EVD-vs-demonstrations plots with ±1 std bands, reward maps, "
+        "the highway speeding box plot, results.md and summary.csv.",
+    )
+    r.add_argument("results", help="a JSONL results file from sweep")
+    r.add_argument("--out", default="report", help="output folder (default ./report)")
+    r.add_argument("--seed", type=int, default=None, help="seed of the reward maps (smallest)")
+    r.add_argument(
+        "--demos",
+        type=_positive,
+        default=None,
+        help="demonstration count of the reward maps (largest)",
+    )
+    r.set_defaults(func=_report)
+
+    la = sub.add_parser(
+        "latent",
+        help="the paper's Figure 5 from a dgpirl fit folder",
+        description="States in two input dimensions and two latent dimensions "
+        "(PCA of D), coloured by the true reward.",
+    )
+    la.add_argument("--fit", required=True, help="a folder written by 'dgpirl-ppl fit'")
+    la.add_argument("--out", default=None, help="the PNG (default FIT/latent.png)")
+    la.add_argument("--x64", action="store_true", help="compute in float64 (JAX x64 mode)")
+    la.set_defaults(func=_latent)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    return int(args.func(args))
+    """Run the command line; return the exit status."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ValueError as err:
+        parser.exit(2, f"dgpirl-ppl {args.command}: error: {err}\n")
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

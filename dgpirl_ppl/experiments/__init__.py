@@ -1,7 +1,50 @@
-"""The evaluation protocol: fit any method, score it, sweep settings, report."""
+"""The evaluation protocol, sweeps and the paper's figures.
+
+* :func:`run_method`: fit any method (MaxEnt, GPIRL, DGP-IRL, MMP, MWAL,
+  LEARCH or a user's NumPyro model and guide) with its recommended settings.
+* :func:`run_setting`, :func:`sweep`, :func:`aggregate`, :func:`load_results`:
+  the protocol (training and transfer EVD, speeding probability, seconds),
+  streamed to a JSONL file row by row and resumable, and its mean ± std tables.
+* :func:`report`: the EVD curves, reward maps, speeding box plot and markdown
+  table of a results file; :func:`latent_figure`: the paper's Figure 5.
+"""
 
 from __future__ import annotations
 
+from .latent import latent_figure, latent_points
 from .methods import GUIDES, METHODS, RewardModel, run_method
+from .protocol import (
+    DEFAULT_SIZES,
+    TRANSFER_SEED,
+    WORLDS,
+    SettingResult,
+    evaluate_setting,
+    load_results,
+    make_world,
+    row_key,
+    run_setting,
+    sweep,
+)
+from .report import aggregate, markdown_table, report
 
-__all__ = ["GUIDES", "METHODS", "RewardModel", "run_method"]
+__all__ = [
+    "DEFAULT_SIZES",
+    "GUIDES",
+    "METHODS",
+    "RewardModel",
+    "SettingResult",
+    "TRANSFER_SEED",
+    "WORLDS",
+    "aggregate",
+    "evaluate_setting",
+    "latent_figure",
+    "latent_points",
+    "load_results",
+    "make_world",
+    "markdown_table",
+    "report",
+    "row_key",
+    "run_method",
+    "run_setting",
+    "sweep",
+]

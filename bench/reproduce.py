@@ -1,0 +1,119 @@
+"""Reproduce the paper's experiments at an affordable size: sweeps, then the report.
+
+Object world and binary world 16x16, highway of length 32 (3 lanes, 4
+speeds); MaxEnt, GPIRL, DGP-IRL and the baselines MMP, MWAL, LEARCH at their
+recommended settings; 4, 16 and 64 demonstrations of length 8; 3 restarts,
+each with 2 fresh transfer worlds; determinism 0.7, continuous features,
+greedy-planner EVD (the protocol of ``dgpirl_ppl.experiments``). Results
+stream to ``OUT/results.jsonl`` (rerun to resume after an interruption); the
+figures and tables go to ``OUT/report/`` and the markdown table is printed.
+
+    python bench/reproduce.py [--out reproduce] [--worlds objectworld,binaryworld,highway]
+        [--methods maxent,gpirl,dgpirl,mmp,mwal,learch] [--demos 4,16,64] [--seeds 3]
+        [--transfer 2] [--grid-size 16] [--highway-length 32] [--float32]
+    python bench/reproduce.py --toy --out /tmp/reproduce-toy     # a minute: proves the plumbing
+
+Wall time, measured on 2 busy CPU cores (load ~5) in float64: the toy run took
+3.6 minutes (jit compilation dominates it). Single settings at the default
+size with 64 demonstrations took, per fit: object world 16x16 MaxEnt 8 s,
+GPIRL 65 s, DGP-IRL 58 s, MMP 2 s, MWAL and LEARCH < 1 s (137 s for the six
+with evaluation); highway 32 MaxEnt 9 s, GPIRL 94 s, DGP-IRL 117 s, the
+baselines < 6 s (235 s). Fewer demonstrations are cheaper (fewer inducing
+states), so one seed of all three worlds is about 15-20 minutes and the
+default 3 seeds about 50-60 minutes. ``--worlds`` and ``--seeds`` split the
+run; finished rows are never redone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import header  # noqa: E402
+
+WORLDS = ("objectworld", "binaryworld", "highway")
+
+
+def _list(text: str) -> list[str]:
+    return [v.strip() for v in text.split(",") if v.strip()]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="reproduce", help="output folder (default ./reproduce)")
+    p.add_argument("--worlds", type=_list, default=list(WORLDS))
+    p.add_argument(
+        "--methods", type=_list, default=["maxent", "gpirl", "dgpirl", "mmp", "mwal", "learch"]
+    )
+    p.add_argument("--demos", type=lambda t: [int(v) for v in _list(t)], default=[4, 16, 64])
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--transfer", type=int, default=2)
+    p.add_argument("--grid-size", type=int, default=16, help="object/binary world side (16)")
+    p.add_argument("--highway-length", type=int, default=32, help="highway road length (32)")
+    p.add_argument("--float32", action="store_true", help="keep JAX's float32 default")
+    p.add_argument("--toy", action="store_true", help="tiny sizes and few steps (a smoke test)")
+    args = p.parse_args(argv)
+    bad = sorted(set(args.worlds) - set(WORLDS))
+    if bad:
+        p.error(f"--worlds: unknown {bad}; choose from {','.join(WORLDS)}")
+    if not args.float32:
+        jax.config.update("jax_enable_x64", True)
+
+    from dgpirl_ppl.experiments import markdown_table, report, sweep
+
+    sizes = {
+        "objectworld": args.grid_size,
+        "binaryworld": args.grid_size,
+        "highway": args.highway_length,
+    }
+    world_options = {w: {} for w in WORLDS}
+    method_options: dict[str, dict] = {}
+    length = 8
+    if args.toy:
+        sizes = {"objectworld": 6, "binaryworld": 6, "highway": 8}
+        world_options["highway"] = {"num_cars": (4, 3)}
+        args.demos, args.seeds, args.transfer, length = [2, 4], 1, 1, 4
+        method_options = {m: {"steps": 10} for m in ("maxent", "gpirl", "dgpirl")}
+        method_options.update({m: {"iterations": 5} for m in ("mmp", "mwal", "learch")})
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = out / "results.jsonl"
+    print(header("float32" if args.float32 else "float64"))
+    print(
+        f"# worlds {sizes}, methods {args.methods}, demos {args.demos}, {args.seeds} seeds, "
+        f"{args.transfer} transfer worlds, length {length} -> {results}",
+        flush=True,
+    )
+    t_all = time.perf_counter()
+    for world in args.worlds:
+        t0 = time.perf_counter()
+        sweep(
+            results,
+            world,
+            args.methods,
+            args.demos,
+            args.seeds,
+            size=sizes[world],
+            transfer=args.transfer,
+            length=length,
+            world_options=world_options[world],
+            method_options=method_options,
+            progress=lambda s: print("#  ", s, flush=True),
+        )
+        print(f"# {world}: {time.perf_counter() - t0:.0f} s", flush=True)
+    written = report(results, out / "report")
+    print(f"# report: {', '.join(sorted(written))} in {out / 'report'}")
+    print(f"# total {time.perf_counter() - t_all:.0f} s")
+    print()
+    print(markdown_table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,120 @@
+"""The ``dgpirl-ppl`` command line at toy size: each subcommand writes its files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from dgpirl_ppl.cli import main
+
+RESULTS = Path(__file__).resolve().parent / "data" / "results_small.jsonl"
+TOY = ["--size", "5", "--length", "4", "--transfer", "1"]
+COMMANDS = ["demo", "fit", "sweep", "report", "latent"]
+
+
+@pytest.mark.parametrize("command", [None, *COMMANDS])
+def test_help(command, capsys):
+    argv = ["--help"] if command is None else [command, "--help"]
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: dgpirl-ppl")
+    if command is None:
+        assert all(c in out for c in COMMANDS)
+
+
+def test_demo_small(tmp_path, capsys):
+    assert main(["demo", "--small", "--quiet", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    for text in ("DGP-IRL", "MaxEnt", "zero reward", "training EVD", "transfer EVD"):
+        assert text in out
+    for name in ("rewards.png", "transfer.png", "demo.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    rows = json.loads((tmp_path / "demo.json").read_text())
+    assert [r["method"] for r in rows] == ["dgpirl", "maxent"]
+
+
+@pytest.fixture(scope="module")
+def dgpirl_fit(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fit")
+    # The shapes of test_demo_small and tests/experiments (5x5, 3 demonstrations of
+    # 4 steps, m1 = 2): compiled code is reused across the suite.
+    argv = ["fit", "--world", "objectworld", *TOY, "--demos", "3", "--method", "dgpirl",
+            "--layers", "2", "--steps", "5", "--quiet", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    return out
+
+
+def test_fit_writes_result_and_pictures(dgpirl_fit):
+    result = json.loads((dgpirl_fit / "result.json").read_text())
+    assert result["method"] == "dgpirl" and result["world"] == "objectworld"
+    assert isinstance(result["evd_train"], float) and result["seconds"] > 0
+    assert isinstance(result["evd_transfer"], list) and len(result["evd_transfer"]) == 1
+    assert result["options"]["layers"] == [2] and result["settings"]["guide"] == "PaperGuide"
+    for name in ("fit.npz", "reward.npy", "rewards.png", "transfer.png", "loss.png"):
+        assert (dgpirl_fit / name).stat().st_size > 0, name
+        assert name in result["files"]
+
+
+def test_latent_from_fit(dgpirl_fit, tmp_path):
+    assert main(["latent", "--fit", str(dgpirl_fit), "--out", str(tmp_path / "f5.png")]) == 0
+    assert (tmp_path / "f5.png").stat().st_size > 0
+
+
+@pytest.mark.filterwarnings("ignore:highway. placed only")
+def test_fit_baseline_and_latent_refusal(tmp_path, capsys):
+    argv = ["fit", "--world", "highway", "--size", "8", "--cars", "4,3", "--length", "4",
+            "--transfer", "1",
+            "--demos", "3", "--method", "mwal", "--iterations", "3", "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert 0 <= result["speeding_prob"] <= 1 and not (tmp_path / "fit.npz").exists()
+    assert "speeding" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exc:
+        main(["latent", "--fit", str(tmp_path)])
+    assert exc.value.code == 2
+    assert "fit.npz" in capsys.readouterr().err
+
+
+def test_sweep_streams_and_resumes(tmp_path, capsys):
+    out = tmp_path / "rows.jsonl"
+    argv = ["sweep", "--world", "objectworld", *TOY, "--methods", "mwal,learch",
+            "--demos", "2,3", "--seeds", "2", "--iterations", "3", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    assert len(out.read_text().splitlines()) == 8
+    assert main(argv) == 0
+    assert capsys.readouterr().out.count("done already") == 8
+    assert len(out.read_text().splitlines()) == 8
+
+
+@pytest.mark.filterwarnings("ignore:highway. placed only")
+def test_report_from_checked_in_results(tmp_path, capsys):
+    assert main(["report", str(RESULTS), "--out", str(tmp_path)]) == 0
+    for name in ("evd_objectworld5.png", "speeding_highway8.png", "results.md", "summary.csv"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert "results.md" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["fit", "--out", "x", "--layers", "6,x"], "--layers"),
+        (["fit", "--out", "x", "--demos", "0"], "--demos"),
+        (["fit", "--out", "x", "--method", "maxent", "--layers", "4"], "--layers"),
+        (["fit", "--out", "x", "--method", "mmp", "--steps", "4"], "--steps"),
+        (["fit", "--out", "x", "--world", "binaryworld", "--discrete"], "--discrete"),
+        (["sweep", "--methods", "maxent,foo"], "--methods"),
+        (["sweep", "--cars", "4"], "--cars"),
+        (["sweep", "--cars", "4,3"], "--cars"),
+        (["report", "no-such-file.jsonl"], "results"),
+    ],
+)
+def test_bad_values_are_named(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
