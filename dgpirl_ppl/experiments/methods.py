@@ -110,7 +110,9 @@ def run_method(
         t0 = time.perf_counter()
         lin = baselines.BASELINES[method](features, mdp, demos, seed=seed, **options)
         seconds = time.perf_counter() - t0
-        return RewardModel(method, np.asarray(lin.reward, np.float64), seconds, baseline=lin, options=options)
+        return RewardModel(
+            method, np.asarray(lin.reward, np.float64), seconds, baseline=lin, options=options
+        )
     if isinstance(method, str):
         if method not in METHODS:
             names = sorted(METHODS) + sorted(baselines.BASELINES)
@@ -154,4 +156,3 @@ def run_method(
     seconds = time.perf_counter() - t0
     options = dict(model_kwargs, steps=steps, lr=lr, restarts=restarts, guide=type(guide).__name__)
     return RewardModel(name, reward, seconds, fit=result, options=options)
-
