@@ -41,7 +41,17 @@ from numpyro.distributions import kl_divergence
 from numpyro.handlers import condition, seed, substitute, trace
 from numpyro.infer.elbo import ELBO
 
-__all__ = ["PaperBound", "bound_terms"]
+__all__ = ["PaperBound", "bound_terms", "point_value"]
+
+
+def point_value(site) -> jax.Array:
+    """A guide site's point value: its mean (q(V)), its marked mean (q(B)) or its value (deltas)."""
+    meta = site["infer"].get("paper_bound", {})
+    if meta.get("kl"):
+        return site["fn"].mean
+    if "mean" in meta:
+        return meta["mean"]
+    return site["value"]
 
 
 def _site_log_prob(site) -> jax.Array:
@@ -67,14 +77,8 @@ def bound_terms(
     for name, site in guide_tr.items():
         if site["type"] != "sample" or site["is_observed"]:
             continue
-        m = site["infer"].get("paper_bound", {})
-        meta[name] = m
-        if m.get("kl"):
-            values[name] = site["fn"].mean
-        elif "mean" in m:
-            values[name] = m["mean"]
-        else:
-            values[name] = site["value"]
+        meta[name] = site["infer"].get("paper_bound", {})
+        values[name] = point_value(site)
     model_tr = trace(
         seed(substitute(condition(model, data=values), data=param_map), key_m)
     ).get_trace(*args, **kwargs)

@@ -34,6 +34,7 @@ from numpyro.handlers import seed, substitute, trace
 
 from .. import gp
 from ..models import deepgp as dgp
+from .bound import point_value
 
 __all__ = ["PaperGuide", "COVARIANCES"]
 
@@ -168,15 +169,4 @@ class PaperGuide:
         if not args:
             raise TypeError("PaperGuide.median needs the model's arguments (features, mdp, ...)")
         tr = trace(seed(substitute(self, data=params), 0)).get_trace(*args, **kwargs)
-        out = {}
-        for name, site in tr.items():
-            if site["type"] != "sample":
-                continue
-            meta = site["infer"].get("paper_bound", {})
-            if meta.get("kl"):
-                out[name] = site["fn"].mean
-            elif "mean" in meta:
-                out[name] = meta["mean"]
-            else:
-                out[name] = site["value"]
-        return out
+        return {name: point_value(site) for name, site in tr.items() if site["type"] == "sample"}
