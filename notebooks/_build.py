@@ -1443,11 +1443,28 @@ def execute(nb: nbformat.NotebookNode, kernel_dir: str, workdir: Path) -> None:
     client.execute()
 
 
+def with_stored_outputs(nb, stored):
+    """``nb``'s cells with the stored notebook's code cells (and outputs), which must match."""
+    code_new = [c.source for c in nb.cells if c.cell_type == "code"]
+    code_old = [c.source for c in stored.cells if c.cell_type == "code"]
+    if code_new != code_old or len(nb.cells) != len(stored.cells):
+        raise SystemExit("the code cells changed: execute the notebook instead of --markdown-only")
+    for i, cell in enumerate(nb.cells):
+        if cell.cell_type == "code":
+            nb.cells[i] = stored.cells[i]
+    return nb
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("only", nargs="*", help="build the notebooks whose names start with these")
     p.add_argument("--no-execute", action="store_true", help="write the cells without outputs")
     p.add_argument("--small", action="store_true", help="execute with DGPIRL_SMALL=1")
+    p.add_argument(
+        "--markdown-only",
+        action="store_true",
+        help="replace the markdown cells of the stored notebooks, keeping code and outputs",
+    )
     args = p.parse_args(argv)
     names = [n for n in NOTEBOOKS if not args.only or any(n.startswith(o) for o in args.only)]
     if not names:
@@ -1461,9 +1478,11 @@ def main(argv=None) -> None:
         for name in names:
             nb = notebook(NOTEBOOKS[name])
             t0 = time.perf_counter()
-            if not args.no_execute:
-                execute(nb, kernel_dir, HERE)
             path = HERE / name
+            if args.markdown_only:
+                nb = with_stored_outputs(nb, nbformat.read(path, as_version=4))
+            elif not args.no_execute:
+                execute(nb, kernel_dir, HERE)
             nbformat.write(nb, path)
             print(
                 f"{name}: {time.perf_counter() - t0:.0f} s, {path.stat().st_size / 1024:.0f} KB",

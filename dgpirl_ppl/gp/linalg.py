@@ -279,7 +279,10 @@ def kl_gaussians_sum(means: Any, cov_chols_q: Any, L_p: Any) -> jax.Array:
         trace = m * jnp.sum(a * a)
         logdet_q = m * logdet_from_cholesky(cov)
     elif cov.ndim == 3 and cov.shape[0] == m:
-        a = jax.vmap(solve_lower, in_axes=(None, 0))(L_p, cov)
+        # One solve against the factors side by side, (N, M*N): a batched
+        # triangular solve would be M LAPACK calls (and can deadlock XLA:CPU's
+        # thread pool with jaxlib 0.10; see DESIGN-NOTES.md).
+        a = solve_lower(L_p, jnp.moveaxis(cov, 0, 1).reshape(n, m * n))
         trace = jnp.sum(a * a)
         logdet_q = jnp.sum(logdet_from_cholesky(cov))
     else:

@@ -41,6 +41,8 @@ from numpyro.distributions import kl_divergence
 from numpyro.handlers import condition, seed, substitute, trace
 from numpyro.infer.elbo import ELBO
 
+from dgpirl_ppl import gp
+
 __all__ = ["PaperBound", "bound_terms", "point_value"]
 
 
@@ -111,15 +113,24 @@ def _kl(q, p) -> jax.Array:
     """Summed KL(q || p); Gaussians in closed form with triangular solves.
 
     (NumPyro's registered MVN-MVN KL forms batched inverses and is ~1000x
-    slower here.)
+    slower here.) When the prior's factor is shared by the batch (as p(V)'s
+    is), the whole batch takes one triangular solve and no batched LAPACK call
+    is made (see DESIGN-NOTES.md on jaxlib 0.10).
     """
     qb, pb = _base(q), _base(p)
     if isinstance(qb, dist.MultivariateNormal) and isinstance(pb, dist.MultivariateNormal):
         shape = jnp.broadcast_shapes(qb.loc.shape, pb.loc.shape)
         K = shape[-1]
+        diff = jnp.broadcast_to(qb.loc - pb.loc, shape)
+        Lp = _shared_factor(pb.scale_tril)
+        if Lp is not None:
+            means = diff.reshape(-1, K).T  # (K, M) columns
+            Lq = _shared_factor(qb.scale_tril)
+            if Lq is None:
+                Lq = jnp.broadcast_to(qb.scale_tril, shape + (K,)).reshape(-1, K, K)
+            return gp.kl_gaussians_sum(means, Lq, Lp)
         Lq = jnp.broadcast_to(qb.scale_tril, shape + (K,))
         Lp = jnp.broadcast_to(pb.scale_tril, shape + (K,))
-        diff = jnp.broadcast_to(qb.loc - pb.loc, shape)
         M = jax.scipy.linalg.solve_triangular(Lp, Lq, lower=True)
         z = jax.scipy.linalg.solve_triangular(Lp, diff[..., None], lower=True)[..., 0]
         logdet_p = jnp.sum(jnp.log(jnp.diagonal(Lp, axis1=-2, axis2=-1)), -1)
@@ -127,6 +138,13 @@ def _kl(q, p) -> jax.Array:
         kl = 0.5 * (jnp.sum(M**2, (-2, -1)) + jnp.sum(z**2, -1) - K) + logdet_p - logdet_q
         return jnp.sum(kl)
     return jnp.sum(kl_divergence(q, p))
+
+
+def _shared_factor(L: jax.Array) -> jax.Array | None:
+    """``L`` as one (K, K) factor when its batch dimensions are all 1, else None."""
+    if all(d == 1 for d in L.shape[:-2]):
+        return L.reshape(L.shape[-2:])
+    return None
 
 
 def _base(fn):

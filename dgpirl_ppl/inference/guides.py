@@ -92,9 +92,11 @@ class PaperGuide:
                 return jnp.asarray(cfg.init.latents[l][cfg.init.inducing].T, cfg.X.dtype)
 
             v_loc = numpyro.param(f"{self.prefix}_{name_v}_loc", v_init)
-            chol = self._covariance(name_v, mom, hyper.lam, m, K)  # (m, K, K)
-            AL = jnp.einsum("sk,mkj->msj", mom.A, chol)
-            var_b = mom.sigma_b[:, None] + jnp.sum(AL**2, -1).T  # (S, m): Var_q[B]
+            chol = self._covariance(name_v, mom, hyper.lam, m, K)  # (K, K) or (m, K, K)
+            AL = jnp.einsum("sk,...kj->...sj", mom.A, chol)
+            var_b = jnp.broadcast_to(  # (S, m): Var_q[B]
+                mom.sigma_b[:, None] + jnp.atleast_2d(jnp.sum(AL**2, -1)).T, (n, m)
+            )
             d_mean = mom.A @ v_loc.T  # (S, m): D~ = A v~
             V = numpyro.sample(
                 name_v,
@@ -123,10 +125,13 @@ class PaperGuide:
         return out
 
     def _covariance(self, name_v, mom, lam, m, K):
-        """(m, K, K) lower Cholesky factors of G_m."""
+        """Lower Cholesky factors of G_m: (K, K) shared by the m columns, or (m, K, K).
+
+        The shared optimal factor is not broadcast: a (m, K, K) stack would turn
+        each solve against it into a batched LAPACK call (DESIGN-NOTES.md).
+        """
         if self.covariance == "optimal":
-            chol = gp.optimal_inducing_covariance(mom.L_WW, mom.A, lam).chol
-            return jnp.broadcast_to(chol, (m, K, K))
+            return gp.optimal_inducing_covariance(mom.L_WW, mom.A, lam).chol
         dtype = mom.L_WW.dtype
         if self.covariance == "full":
             init = jnp.broadcast_to(self.init_scale * jnp.eye(K, dtype=dtype), (m, K, K))

@@ -240,9 +240,9 @@ def inducing_prior(L_WW: jax.Array, width: int) -> dist.Distribution:
     """p(V): ``width`` independent N(0, K_WW) rows, event shape (width, K)."""
     K = L_WW.shape[0]
     loc = jnp.zeros((width, K), L_WW.dtype)
-    return dist.MultivariateNormal(loc, scale_tril=jnp.broadcast_to(L_WW, (width, K, K))).to_event(
-        1
-    )
+    # The factor stays (K, K): broadcasting it to (width, K, K) would make every
+    # log density a batched LAPACK call (see DESIGN-NOTES.md on jaxlib 0.10).
+    return dist.MultivariateNormal(loc, scale_tril=L_WW).to_event(1)
 
 
 def fitc_scale(sigma_b: jax.Array, variance: jax.Array) -> jax.Array:

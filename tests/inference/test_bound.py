@@ -227,3 +227,35 @@ def _reward(params, guide, w, demos):
         },
     )
     return dp.inference.predict_reward(fit, w.features, w.mdp)
+
+
+_LAPACK = ("triangular_solve", "cholesky", "lu", "qr", "eigh", "svd")
+
+
+def _batched_lapack_calls(jaxpr) -> list:
+    """(primitive, operand shapes) of every LAPACK call in ``jaxpr`` with a batch dimension."""
+    found = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name in _LAPACK and any(v.aval.ndim > 2 for v in eqn.invars):
+            found.append((eqn.primitive.name, [v.aval.shape for v in eqn.invars]))
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, (list, tuple)) else [param]:
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    found += _batched_lapack_calls(inner)
+    return found
+
+
+@pytest.mark.parametrize("covariance", ["optimal", "diagonal", "full"])
+def test_training_step_makes_no_batched_lapack_call(setting, covariance):
+    """A (m, K, K) stack of factors would make batched LAPACK calls, which deadlock
+    XLA:CPU's thread pool with jaxlib 0.10 (DESIGN-NOTES.md); one wide solve is exact."""
+    w, demos = setting
+    guide = PaperGuide(dp.models.dgpirl, covariance=covariance)
+    svi = SVI(dp.models.dgpirl, guide, optax.adam(1e-2), loss=PaperBound())
+    kw = {"layers": (3, 2)}
+    state = svi.init(jax.random.PRNGKey(0), w.features, w.mdp, demos, **kw)
+    closed = jax.make_jaxpr(lambda s: svi.update(s, w.features, w.mdp, demos, **kw))(state)
+    assert _batched_lapack_calls(closed.jaxpr) == []
+    # the walk does see LAPACK calls (so an empty list is not vacuous)
+    assert "triangular_solve" in str(closed.jaxpr)
