@@ -19,13 +19,12 @@ from .protocol import (
     WORLDS,
     SettingResult,
     evaluate_setting,
-    load_results,
     make_world,
-    row_key,
     run_setting,
     sweep,
 )
 from .report import aggregate, markdown_table, report
+from .results import load_results, row_key
 
 __all__ = [
     "DEFAULT_SIZES",

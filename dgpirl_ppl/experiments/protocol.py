@@ -21,10 +21,8 @@ import dataclasses
 import datetime
 import functools
 import inspect
-import json
 import os
 import time
-import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -36,15 +34,14 @@ from ..mdp import expected_value_difference, value_iteration
 from ..worlds import World, binaryworld, highway, objectworld, speeding_probability
 from ..worlds import transfer_worlds as _transfer_worlds
 from .methods import RewardModel, run_method
+from .results import append_row, jsonable, load_results, recorded_options, row_key
 
 __all__ = [
     "DEFAULT_SIZES",
     "TRANSFER_SEED",
     "WORLDS",
     "SettingResult",
-    "load_results",
     "make_world",
-    "row_key",
     "run_setting",
     "evaluate_setting",
     "sweep",
@@ -65,9 +62,6 @@ DEFAULT_SIZES = {"objectworld": 32, "binaryworld": 32, "highway": 32}
 #: Offset of the transfer worlds' seeds: restart ``seed`` tests on worlds
 #: ``TRANSFER_SEED + 100 * seed + 1 ..``, disjoint from every training world.
 TRANSFER_SEED = 10_000
-
-# Options that change how a fit reports, not what it computes: not part of a row's key.
-_UNRECORDED = ("progress",)
 
 
 def make_world(world: str, size: int | None = None, seed: int = 0, **world_options: Any) -> World:
@@ -91,54 +85,6 @@ def make_world(world: str, size: int | None = None, seed: int = 0, **world_optio
         raise ValueError(f"world_options: {world} takes {sorted(known)}; got {unknown}")
     size = DEFAULT_SIZES[world] if size is None else size
     return WORLDS[world](size, seed, **world_options)
-
-
-# -- JSON helpers ------------------------------------------------------------------
-def _jsonable(value: Any) -> Any:
-    """A JSON-able copy: tuples to lists, numpy to Python, objects to their names."""
-    if isinstance(value, bool | int | float | str | type(None)):
-        return value
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray | jax.Array):
-        return np.asarray(value).tolist()
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, type) or callable(value) and hasattr(value, "__name__"):
-        return value.__name__
-    return type(value).__name__
-
-
-def _recorded(options: Mapping[str, Any]) -> dict[str, Any]:
-    return _jsonable({k: v for k, v in options.items() if k not in _UNRECORDED})
-
-
-def _canonical(value: Any) -> str:
-    return json.dumps(_jsonable(value), sort_keys=True, separators=(",", ":"))
-
-
-def row_key(row: Mapping[str, Any]) -> tuple:
-    """The identity of a row: (world, size, method, demos, seed, options key).
-
-    The options key is the canonical JSON of the method options, world
-    options, demonstration length and number of transfer worlds.
-    """
-    extra = dict(
-        options=row.get("options", {}),
-        world_options=row.get("world_options", {}),
-        length=row.get("length"),
-        transfer=row.get("transfer"),
-    )
-    return (
-        row["world"],
-        int(row["size"]),
-        row["method"],
-        int(row["demos"]),
-        int(row["seed"]),
-        _canonical(extra),
-    )
 
 
 # -- one setting -------------------------------------------------------------------
@@ -203,7 +149,7 @@ def _evaluate(
         spec,
         method=label,
         algorithm=algorithm,
-        options=_recorded(options),
+        options=recorded_options(options),
         evd_train=evd,
         evd_transfer=evd_t,
         evd_transfer_mean=float(np.mean(evd_t)) if evd_t else None,
@@ -213,7 +159,7 @@ def _evaluate(
         speeding_prob_transfer=speed_t,
         seconds=float(rm.seconds),
         seconds_total=time.perf_counter() - t0,
-        settings=_jsonable(rm.options),
+        settings=jsonable(rm.options),
         reward=learned.tolist(),
         x64=bool(jax.config.jax_enable_x64),
         finished=datetime.datetime.now().isoformat(timespec="seconds"),
@@ -236,7 +182,7 @@ def _spec(world, size, num_demos, seed, transfer, length, world_options) -> dict
     return dict(
         world=world,
         size=size,
-        world_options=_jsonable(dict(world_options)),
+        world_options=jsonable(dict(world_options)),
         demos=int(num_demos),
         length=int(length),
         seed=int(seed),
@@ -322,39 +268,6 @@ def run_setting(
         label=label,
         **options,
     ).row
-
-
-# -- results files -------------------------------------------------------------------
-def load_results(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """Read a JSONL results file; a line cut short by a crash is skipped with a warning."""
-    path = Path(path)
-    if not path.exists():
-        raise ValueError(f"path: no results file at {path}")
-    rows = []
-    with open(path, encoding="utf-8") as f:
-        for i, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                warnings.warn(f"{path}:{i}: skipping an unreadable line", stacklevel=2)
-                continue
-            if isinstance(row, dict):
-                rows.append(row)
-    return rows
-
-
-def _append(path: Path, row: Mapping[str, Any]) -> None:
-    """Append one row durably (flush + fsync), repairing a cut-off last line first."""
-    with open(path, "a+b") as f:
-        if f.tell() > 0:
-            f.seek(-1, os.SEEK_END)
-            if f.read(1) != b"\n":
-                f.write(b"\n")
-        f.write(json.dumps(row, allow_nan=True).encode("utf-8") + b"\n")
-        f.flush()
-        os.fsync(f.fileno())
 
 
 def _method_specs(methods, method_options) -> list[tuple[str, Any, dict]]:
@@ -447,7 +360,7 @@ def sweep(
             sample = None
             for label, method, opts in specs:
                 count += 1
-                key = row_key(dict(spec, method=label, options=_recorded(opts)))
+                key = row_key(dict(spec, method=label, options=recorded_options(opts)))
                 head = f"[{count}/{total}] {world}{spec['size']} {label} N={n} seed={seed}"
                 if key in done:
                     say(f"{head}: done already")
@@ -474,12 +387,12 @@ def sweep(
                 except Exception as err:
                     if on_error == "raise":
                         raise
-                    row = dict(spec, method=label, options=_recorded(opts), error=repr(err))
-                    _append(path, row)
+                    row = dict(spec, method=label, options=recorded_options(opts), error=repr(err))
+                    append_row(path, row)
                     out.append(row)
                     say(f"{head}: FAILED {err!r}")
                     continue
-                _append(path, row)
+                append_row(path, row)
                 done[key] = row
                 out.append(row)
                 say(f"{head}: {_summary(row)}")

@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 
 from .. import plotting
-from .protocol import load_results, make_world
+from .protocol import make_world
+from .results import load_results
 
 __all__ = ["DISPLAY_NAMES", "aggregate", "display_scaled", "markdown_table", "report"]
 
