@@ -7,12 +7,14 @@ practical up to a few hundred states: each NUTS leapfrog step solves the soft
 Bellman equation and its tangent system once.
 
 Chains: ``chain_method="auto"`` picks ``"parallel"`` (one chain per device,
-``pmap``) when ``jax.local_device_count() >= num_chains`` and ``"vectorized"``
-(``vmap`` over chains on one device) otherwise; ``"sequential"`` runs the
-chains one after another. The likelihood's ``while_loop`` solver vectorises
-(every chain iterates until the slowest has converged). On CPU, compiling the
-vectorised sampler takes about twice as long as the sequential one; for short
-chains on one CPU ``"sequential"`` is the quicker choice.
+``pmap``) when ``jax.local_device_count() >= num_chains``; otherwise
+``"sequential"`` (one chain after another) on CPU and ``"vectorized"``
+(``vmap`` over chains on one device) on an accelerator. The likelihood's
+``while_loop`` solver vectorises (every chain iterates until the slowest has
+converged), but on CPU vectorising buys little: compiling the vectorised
+sampler takes about twice as long, and it turns every Cholesky factorisation
+and triangular solve into a batched LAPACK call, which jaxlib 0.10 can
+deadlock on (DESIGN-NOTES.md). Ask for ``"vectorized"`` explicitly to get it.
 """
 
 from __future__ import annotations
@@ -114,12 +116,15 @@ def _count(name: str, value: Any, minimum: int) -> int:
 
 
 def resolve_chain_method(chain_method: str, num_chains: int) -> str:
-    """``"auto"`` -> ``"parallel"`` with a device per chain, else ``"vectorized"``."""
+    """``"auto"`` -> ``"parallel"`` with a device per chain, else ``"sequential"`` on
+    CPU and ``"vectorized"`` on an accelerator (see the module docstring)."""
     if chain_method not in CHAIN_METHODS:
         raise ValueError(f"chain_method must be one of {CHAIN_METHODS}; got {chain_method!r}")
     if chain_method != "auto":
         return chain_method
-    return "parallel" if jax.local_device_count() >= num_chains else "vectorized"
+    if jax.local_device_count() >= num_chains:
+        return "parallel"
+    return "sequential" if jax.default_backend() == "cpu" else "vectorized"
 
 
 def run_nuts(

@@ -163,7 +163,10 @@ def sample_posterior(
         # A fresh AutoGuide (e.g. after FitResult.load): set it up on the training call.
         train = handlers.block(handlers.seed(handlers.substitute(guide, fit_result.params), 0))
         train(*fit_result.model_args, **(fit_result.model_kwargs or {}))
-    sites = model_sites(model, args, kwargs)
+    params = {k: jax.numpy.asarray(v) for k, v in fit_result.params.items()}
+    # With the fitted params: frozen data-driven values (e.g. the inducing inputs,
+    # chosen from the training demonstrations) keep their training shapes.
+    sites = model_sites(handlers.substitute(model, data=params), args, kwargs)
     _check_transfer(guide, sites)
     if return_sites is None:
         return_sites = [
@@ -171,7 +174,6 @@ def sample_posterior(
             for n, s in sites.items()
             if s["type"] == "deterministic" or not (s["observed"] or n == "demos")
         ]
-    params = {k: jax.numpy.asarray(v) for k, v in fit_result.params.items()}
     key_guide, key_model = jax.random.split(jax.random.PRNGKey(int(seed)))
     if isinstance(guide, AutoContinuous):
         # These guides do not look at the arguments, and AutoLaplaceApproximation

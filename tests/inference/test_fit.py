@@ -309,3 +309,22 @@ def test_with_the_paper_guide():
     )
     assert all(np.all(np.isfinite(v)) for v in res.params.values())
     assert sample_posterior(res, X, mdp, num_samples=2)["reward"].shape == (2, 9)
+
+
+def test_sample_posterior_keeps_the_fitted_inducing_set_without_demos():
+    """The inducing states come from the training demonstrations (frozen params):
+    drawing without demos on the training world reuses them, not a fresh choice."""
+    world = dp.worlds.objectworld(size=5, seed=22, placement_prob=0.1)
+    demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=8, length=8)
+    model = dp.models.dgpirl
+    res = fit(model, AutoNormal(model), world.features, world.mdp, demos, steps=3,
+              progress=False, layers=(2,), num_inducing=12)  # fmt: skip
+    K = res.params["W"].shape[0]
+    assert K > 12  # every demonstrated state is an inducing state
+    draws = sample_posterior(res, world.features, world.mdp, num_samples=3)
+    assert draws["V"].shape == (3, 2, K) and draws["reward"].shape == (3, world.num_states)
+    assert np.all(np.isfinite(draws["reward"]))
+    # AutoNormal's per-state B and D cannot move to a world with other states.
+    other = dp.worlds.objectworld(size=6, seed=1)
+    with pytest.raises(ValueError, match="site 'B' has shape"):
+        sample_posterior(res, other.features, other.mdp, num_samples=2)

@@ -139,7 +139,8 @@ def test_laplace_is_close_to_the_exact_posterior():
 def test_chain_method_auto():
     devices = jax.local_device_count()
     assert resolve_chain_method("auto", 1) == "parallel"
-    assert resolve_chain_method("auto", devices + 1) == "vectorized"
+    expected = "sequential" if jax.default_backend() == "cpu" else "vectorized"
+    assert resolve_chain_method("auto", devices + 1) == expected
     assert resolve_chain_method("sequential", 4) == "sequential"
 
 
