@@ -16,7 +16,12 @@ that weights of either sign are reachable. Each round ``t = 1..T``:
 
 Syed & Schapire output the uniform mixture of the T policies. The toolkit
 instead returns the single round whose feature expectations lie closest (in
-Euclidean norm) to the expert's, and its reward ``F w_t``; so do we.
+Euclidean norm) to the expert's, and its reward ``F w_t``; so do we, among
+the rounds whose reward is not constant (except with ``visitation="toolkit"``):
+a constant reward's greedy plan is only the planner's tie-breaking (stay put),
+which on 8-step demonstrations can lie closest to the expert while carrying no
+information (16x16 object world, 64 demonstrations, seed 0: EVD 34.1, the zero
+reward's, against 10.7 for the closest non-constant round).
 
 Departure from the toolkit (``visitation``): the toolkit compares ``mu_E``,
 the expert's discounted counts over the demonstrated horizon (8 steps in the
@@ -97,7 +102,8 @@ def mwal(
 
     Returns:
         :class:`~dgpirl_ppl.baselines.common.LinearRewardModel` whose reward is
-        ``F w_t`` of the round closest to the expert's feature expectations,
+        ``F w_t`` of the round closest to the expert's feature expectations
+        (among the rounds with a non-constant reward, unless ``"toolkit"``),
         expressed over the raw features (``weights``, ``bias``); ``info``
         holds ``round`` (that round, 0-based), ``feature_gap`` (T,) the
         distances ``||mu_t - mu_E||``, ``weights_path`` (T, F+1) the folded
@@ -130,7 +136,15 @@ def mwal(
             g = ((1.0 - gamma) * np.concatenate([diff, -diff]) + 2.0) / 4.0
             log_w += np.log(beta) * g  # W_k <- W_k * beta^G_k, in logs
 
-    best = int(np.argmin(feature_gap))
+    gaps = np.asarray(feature_gap)
+    if visitation != "toolkit":
+        # A constant reward (round 0's folded weights are exactly 0) has no plan of
+        # its own: its greedy "response" is the planner's tie-breaking rule (stay),
+        # which can sit closest to short demonstrations while learning nothing.
+        varies = np.array([np.ptp(fb @ w_t) > 1e-12 for w_t in weights_path])
+        if varies.any():
+            gaps = np.where(varies, gaps, np.inf)
+    best = int(np.argmin(gaps))
     w = weights_path[best]
     # r = ((x - low) / scale) @ w[:-1] + w[-1], written over the raw features.
     weights = w[:-1] / scale

@@ -195,6 +195,20 @@ def test_mwal_toolkit_picks_the_zero_reward_round_on_short_demonstrations():
     assert matched.info["feature_gap"].shape == (50,)
 
 
+def test_mwal_skips_constant_reward_rounds():
+    """Round 0 (a zero reward: the plan is only "stay") can lie closest to 8-step
+    demonstrations even with matched horizons; it is never the answer."""
+    world = dp.worlds.objectworld(size=16, seed=0)
+    demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=64, length=8)
+    model = mwal(world.features, world.mdp, demos)
+    gaps = model.info["feature_gap"]
+    assert int(np.argmin(gaps)) == 0  # the zero round is closest here ...
+    assert model.info["round"] == 1 + int(np.argmin(gaps[1:]))  # ... and skipped
+    assert np.ptp(model.reward) > 0
+    zero = dp.expected_value_difference(world.mdp, world.reward, np.zeros(world.num_states))
+    assert dp.expected_value_difference(world.mdp, world.reward, model.reward) < 0.5 * zero
+
+
 def test_mwal_scales_features_into_unit_interval(small):
     mdp, features, _, demos = small
     x = np.hstack([features, np.linspace(-3.0, 7.0, mdp.num_states)[:, None]])
