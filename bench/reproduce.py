@@ -39,6 +39,45 @@ from _common import header  # noqa: E402
 
 WORLDS = ("objectworld", "binaryworld", "highway")
 
+#: The paper's results (its figures, as DESIGN.md reads them): training EVD and
+#: transfer EVD (None where the paper gives none), by (world, method, demos).
+PAPER = {
+    ("objectworld", "dgpirl"): {4: (5.6, 14.3), 16: (2.2, 10.9), 64: (0.8, 9.9)},
+    ("objectworld", "gpirl"): {4: (9.6, 17.6), 16: (3.7, 11.3), 64: (1.0, 9.3)},
+    ("objectworld", "maxent"): {4: (12.9, 19.6), 16: (14.2, 20.6), 64: (13.9, 19.8)},
+    ("binaryworld", "dgpirl"): {4: (6.9, 16.9), 16: (1.8, 10.2), 64: (0.4, 8.9)},
+    ("binaryworld", "gpirl"): {4: (9.5, 23.2), 16: (3.2, 19.5), 64: (0.5, 16.0)},
+    ("highway", "dgpirl"): {4: (50.8, None), 16: (14.5, None), 64: (3.4, None)},
+}
+_LABELS = {"dgpirl": "DGP-IRL", "gpirl": "GPIRL", "maxent": "MaxEnt"}
+_SHORT = {"objectworld": "OW", "binaryworld": "BW", "highway": "HW"}
+
+
+def paper_table(summary) -> str:
+    """Markdown: ours (mean ± std over seeds) beside the paper's, training (transfer)."""
+    ours = {(r["world"], r["method"], r["demos"]): r for r in summary}
+    lines = [
+        "| setting | demos | ours: training EVD | paper | ours: transfer EVD | paper |",
+        "|---|---|---|---|---|---|",
+    ]
+    for (world, method), by_demos in PAPER.items():
+        for n, (train, transfer) in by_demos.items():
+            r = ours.get((world, method, n))
+            if r is None:
+                continue
+            ours_t = f"{r['evd_train_mean']:.2f} ± {r['evd_train_std']:.2f}"
+            ours_x = (
+                "–"
+                if r["evd_transfer_mean"] is None
+                else f"{r['evd_transfer_mean']:.2f} ± {r['evd_transfer_std']:.2f}"
+            )
+            paper_x = "–" if transfer is None else f"{transfer}"
+            lines.append(
+                f"| {_SHORT[world]} {_LABELS[method]} | {n} | {ours_t} | {train} | {ours_x} "
+                f"| {paper_x} |"
+            )
+    return "\n".join(lines)
+
 
 def _list(text: str) -> list[str]:
     return [v.strip() for v in text.split(",") if v.strip()]
@@ -65,7 +104,7 @@ def main(argv=None) -> int:
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
 
-    from dgpirl_ppl.experiments import markdown_table, report, sweep
+    from dgpirl_ppl.experiments import aggregate, load_results, markdown_table, report, sweep
 
     sizes = {
         "objectworld": args.grid_size,
@@ -112,6 +151,10 @@ def main(argv=None) -> int:
     print(f"# total {time.perf_counter() - t_all:.0f} s")
     print()
     print(markdown_table(results))
+    print()
+    print("## Beside the paper")
+    print()
+    print(paper_table(aggregate(load_results(results))))
     return 0
 
 

@@ -178,6 +178,12 @@ QUICKSTART = [
         | `reward` | (S,) | deterministic, r = K_DZ K_ZZ⁻¹ f |
         | `demos` | (N, T, 2) | MaxEnt-IRL likelihood, one trajectory per event |
 
+        We fit the library's recommended setting (what `run_method("dgpirl")` uses):
+        `layers=(2,)` and `input_connected=True`, which hands the reward GP the
+        features next to the latent layer, [D, X], so Z lives in those m₁ + 4
+        dimensions. The reward can then use a raw distance where the two latent
+        dimensions blur it.
+
         `PaperGuide` is the paper's variational family (eq. 7): q(f) = δ(f̃),
         q(v^m) = N(ṽ^m, G), q(B) = p(B | V, X), q(D) = δ(A Ṽ), with
         G = (K_WW⁻¹ + λ AᵀA)⁻¹ in closed form. Under it `PaperBound` is the exact,
@@ -210,7 +216,8 @@ QUICKSTART = [
             optimizer=optax.adam(0.05),
             loss=PaperBound(),
             progress=False,
-            layers=(4,),
+            layers=(2,),
+            input_connected=True,
         )
         print(result)
         dp.plotting.plot_loss_trace(result, label="−bound").figure
@@ -300,7 +307,8 @@ QUICKSTART = [
         * `"maxent"`: MaxEnt IRL, a linear reward r = Xw (MAP, Gaussian prior on w);
         * `"gpirl"`: GPIRL, a GP reward over the features, r = K_Xu K_uu⁻¹ u (MAP over the
           inducing rewards u and the kernel hyperparameters);
-        * `"dgpirl"`: the fit above (same settings: 500 steps of Adam at 0.05, `layers=(4,)`).
+        * `"dgpirl"`: the fit above (the same settings: 500 steps of Adam at 0.05,
+          `layers=(2,)`, input-connected).
 
         Seconds include JAX compilation, which dominates on worlds this small.
         """
@@ -339,8 +347,13 @@ QUICKSTART = [
         distances; it cannot carve out the "near colour 1 *and* near colour 2" region, so
         its EVD stays high. The GP models represent it; DGP-IRL learns a latent
         representation D in which the reward is simple (notebook 05 shows this on binary
-        world). With one world and one seed the ranking of the two GP models is noisy: the
-        protocol with restarts and several demonstration counts is `dgpirl-ppl sweep`.
+        world), and it fits the training world far better than GPIRL here. Transfer is
+        where one run says little: the EVD printed above moves by an order of magnitude
+        from one fresh world to the next, so a mean over three worlds does not rank the
+        two GP models. The protocol with restarts, several demonstration counts and
+        fresh worlds per restart is `dgpirl-ppl sweep`; `REPRODUCTION.md` has its
+        numbers (on 16×16 object world with 16 demonstrations, DGP-IRL's transfer EVD
+        averages about 8, GPIRL's about 13, MaxEnt's about 14).
 
         Next: `02_model_variants` (deeper stacks, input-connected layers, other kernels, a
         model of your own), `03_inference_schemes` (the same model under other guides,
@@ -360,9 +373,11 @@ VARIANTS = [
         # Model variants: deeper, input-connected, another kernel, your own model
 
         A reward model is a NumPyro program, so a variant is either an argument of
-        `dp.models.dgpirl` or a short function of your own. This notebook fits a
-        two-layer DGP-IRL, a deeper stack, an input-connected stack and a stack with
-        learned kernel hyperparameters, then writes a GP reward model with a Matérn
+        `dp.models.dgpirl` or a short function of your own. This notebook fits the
+        recommended setting (one latent layer of width 2, input-connected; what
+        `run_method("dgpirl")` uses), a wider layer, a deeper stack, an
+        input-connected wide layer and a layer with learned kernel hyperparameters,
+        then writes a GP reward model with a Matérn
         kernel from scratch out of the library's likelihood and GP pieces, and compares
         them by their objectives, the log-likelihood of held-out demonstrations, and
         training and transfer EVD.
@@ -439,6 +454,7 @@ VARIANTS = [
     code(
         """
         VARIANTS = {
+            "recommended: (2,), input-connected": dict(layers=(2,), input_connected=True),
             "layers=(4,)": dict(layers=(4,)),
             "layers=(6, 4)": dict(layers=(6, 4)),
             "input-connected": dict(layers=(4,), input_connected=True),
@@ -632,14 +648,18 @@ VARIANTS = [
     md(
         """
         What to look for: on object world the reward is a function of two distances, so
-        one latent layer already has what it needs; extra depth mostly adds parameters
-        (watch the held-out log-likelihood and the transfer EVD, not the objective). The
-        input-connected stack can fall back on the raw distances, which helps where the
-        latent layer blurs them. Learning the kernel hyperparameters moves the
-        lengthscales away from the authors' 10/range² heuristic when the demonstrations
-        support it. On one world and one seed these differences are within the spread of
-        restarts; `dgpirl-ppl sweep` runs the protocol. `dgpirl` offers only the ARD SE
-        family; another kernel family means writing the model, as above.
+        one latent layer already has what it needs, and extra width or depth mostly adds
+        parameters. Read the held-out log-likelihood and the EVDs, not the objective. In
+        the stored run the recommended setting explains the held-out demonstrations best
+        (−0.98 per step; the wider, deeper and input-connected-wide variants −1.01 to
+        −1.06); the deeper stack has the lowest training EVD (1.4 against 1.8-2.1),
+        within what one seed can tell apart; learning the kernel hyperparameters fits
+        the demonstrations worse (−1.20) at twice the cost. This transfer world is hard
+        for every variant (EVD 23-36; it is the first of the quickstart's transfer
+        worlds, where a constant reward averages 42 and DGP-IRL ranges from 2 to 27),
+        and `dgpirl-ppl sweep` runs the protocol over restarts and worlds. `dgpirl`
+        offers only the ARD SE family; another kernel family means writing the model,
+        as above.
         """
     ),
 ]
