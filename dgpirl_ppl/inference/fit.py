@@ -130,6 +130,14 @@ def _select(pred, a, b):
     return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
 
 
+def _same_values(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
+    """Whether two parameter dicts hold the same arrays."""
+    return a.keys() == b.keys() and all(
+        np.shape(a[k]) == np.shape(b[k]) and np.array_equal(np.asarray(a[k]), np.asarray(b[k]))
+        for k in a
+    )
+
+
 def _positive_int(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ValueError(f"{name} must be a positive integer; got {value!r}")
@@ -196,7 +204,9 @@ def fit(
             (AutoGuides fix their initial values on first use; restarts after
             the first re-initialise a shallow copy of the guide.)
         restarts: independent runs; the one with the lowest score (see
-            :class:`FitResult`) is kept.
+            :class:`FitResult`) is kept. Restarts differ only through the
+            key: a guide that initialises from the data alone (PaperGuide)
+            repeats one run under a deterministic loss, and ``fit`` warns.
         progress: show a tqdm progress bar with the loss.
         tol: stop a restart early once the relative change of the
             window-averaged loss falls below ``tol`` (checked after each chunk).
@@ -266,7 +276,20 @@ def fit(
             chunk_fn = _make_chunk_fn(
                 opt, loss, model, guide, model_args, model_kwargs, constrain_fn
             )
-        cur = opt.init(svi.optim.get_params(state0.optim_state))
+        start = svi.optim.get_params(state0.optim_state)
+        if r == 0:
+            first_start = start
+        elif r == 1 and _same_values(start, first_start):
+            warnings.warn(
+                "restart 2 starts from the same values as restart 1: "
+                f"{getattr(guide, '__name__', type(guide).__name__)} initialises without "
+                "the random key, so with a deterministic loss (e.g. PaperBound) every "
+                "restart repeats one run; vary init_params or a model option (e.g. seed) "
+                "between calls instead",
+                UserWarning,
+                stacklevel=2,
+            )
+        cur = opt.init(start)
         carry = {
             "cur": cur,
             "good": cur,

@@ -328,3 +328,15 @@ def test_sample_posterior_keeps_the_fitted_inducing_set_without_demos():
     other = dp.worlds.objectworld(size=6, seed=1)
     with pytest.raises(ValueError, match="site 'B' has shape"):
         sample_posterior(res, other.features, other.mdp, num_samples=2)
+
+
+def test_restarts_from_one_start_warn():
+    """PaperGuide starts from the data alone: under PaperBound restarts repeat one run."""
+    from dgpirl_ppl.inference import PaperBound, PaperGuide
+
+    X, mdp, demos = irl_problem()
+    model = dp.models.dgpirl
+    with pytest.warns(UserWarning, match="restart 2 starts from the same values"):
+        res = fit(model, PaperGuide(model), X, mdp, demos, steps=3, restarts=2,
+                  loss=PaperBound(), progress=False)  # fmt: skip
+    assert res.final_losses[0] == res.final_losses[1]
