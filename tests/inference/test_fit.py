@@ -178,6 +178,7 @@ def test_bad_learning_rate_is_rejected_cleanly():
     assert np.isnan(res.losses).any()  # rejected steps show as gaps
 
 
+@pytest.mark.filterwarnings("ignore:restart 2 starts from the same values")
 def test_no_finite_point_raises():
     with pytest.raises(FloatingPointError, match="no restart reached a point with a finite loss"):
         fit(nan_model, point_guide, steps=5, restarts=2, progress=False)
