@@ -1449,14 +1449,20 @@ def kernel_manager(kernel_dir: str):
     return KernelManager(kernel_name="python3", kernel_spec_manager=specs)
 
 
-def execute(nb: nbformat.NotebookNode, kernel_dir: str, workdir: Path) -> None:
+def execute(
+    nb: nbformat.NotebookNode, kernel_dir: str, workdir: Path, timeout: int = CELL_TIMEOUT
+) -> None:
+    """Run ``nb`` in place with this interpreter's kernel; ``CellExecutionError`` on an error.
+
+    The test suite calls this too (``tests/test_notebooks.py``), with a shorter timeout.
+    """
     from nbclient import NotebookClient
 
     client = NotebookClient(
         nb,
         km=kernel_manager(kernel_dir),
         kernel_name="python3",
-        timeout=CELL_TIMEOUT,
+        timeout=timeout,
         record_timing=False,
         resources={"metadata": {"path": str(workdir)}},
     )

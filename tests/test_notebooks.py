@@ -5,7 +5,8 @@ not touched) with ``DGPIRL_SMALL=1`` in the kernel's environment, which every
 notebook reads to pick tiny worlds and few steps. Any cell that raises fails
 the test, with the cell's traceback in the message.
 
-The kernel is the interpreter running the tests: a kernelspec named
+Execution is ``notebooks/_build.py``'s own ``execute``, with a shorter cell
+timeout. The kernel is the interpreter running the tests: a kernelspec named
 ``python3`` is written for ``sys.executable`` (``ipykernel.kernelspec.
 write_kernel_spec``) into a temporary folder, and the kernel manager looks
 only there. A ``python3`` kernelspec installed for the user or the system,
@@ -16,18 +17,21 @@ from __future__ import annotations
 
 import ast
 import importlib
+import importlib.util
 import re
 from pathlib import Path
 
 import pytest
 
 nbformat = pytest.importorskip("nbformat")
-nbclient = pytest.importorskip("nbclient")
-kernelspec = pytest.importorskip("ipykernel.kernelspec")
-from jupyter_client.kernelspec import KernelSpecManager  # noqa: E402
-from jupyter_client.manager import KernelManager  # noqa: E402
+pytest.importorskip("nbclient")
+pytest.importorskip("ipykernel.kernelspec")
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
+# The builder's executor (kernel = this interpreter), loaded from its file.
+_spec = importlib.util.spec_from_file_location("_build", NOTEBOOK_DIR / "_build.py")
+_build = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_build)
 NOTEBOOKS = [
     "01_quickstart.ipynb",
     "02_model_variants.ipynb",
@@ -45,14 +49,8 @@ SUBMODULES = ("worlds", "gp", "models", "inference", "baselines", "experiments",
 
 @pytest.fixture(scope="module")
 def kernel_dir(tmp_path_factory) -> str:
-    root = tmp_path_factory.mktemp("kernels")
-    kernelspec.write_kernel_spec(root / "python3")
-    return str(root)
-
-
-def _kernel_manager(kernel_dir: str) -> KernelManager:
-    specs = KernelSpecManager(kernel_dirs=[kernel_dir], ensure_native_kernel=False)
-    return KernelManager(kernel_name="python3", kernel_spec_manager=specs)
+    # notebooks/_build.py writes the kernelspec for this interpreter on first use
+    return str(tmp_path_factory.mktemp("kernels"))
 
 
 def _read(name: str):
@@ -76,15 +74,8 @@ def test_notebook_runs_small(name, kernel_dir, tmp_path, monkeypatch):
     monkeypatch.setenv("MPLBACKEND", "Agg")
     monkeypatch.setenv("PYDEVD_DISABLE_FILE_VALIDATION", "1")
     nb = _read(name)
-    client = nbclient.NotebookClient(
-        nb,
-        km=_kernel_manager(kernel_dir),
-        kernel_name="python3",
-        timeout=CELL_TIMEOUT,
-        record_timing=False,
-        resources={"metadata": {"path": str(tmp_path)}},
-    )
-    client.execute()  # raises CellExecutionError (with the traceback) on an error cell
+    # raises CellExecutionError (with the traceback) on an error cell
+    _build.execute(nb, kernel_dir, tmp_path, timeout=CELL_TIMEOUT)
     errors = [o for c in nb.cells for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
 
