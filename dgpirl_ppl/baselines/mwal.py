@@ -123,15 +123,17 @@ def mwal(
 
     beta = 1.0 / (1.0 + np.sqrt(2.0 * np.log(2 * k) / iterations))
     log_w = np.zeros(2 * k)  # log W, W = 1 initially
-    weights_path, feature_gap = [], []
+    weights_path, feature_gap, varies = [], [], []
     for t in range(iterations):
         p = np.exp(log_w - log_w.max())
         p /= p.sum()
         w = p[:k] - p[k:]
-        _, _, d = match.plan(np.broadcast_to((fb @ w)[:, None], (S, A)))
+        r_t = fb @ w
+        _, _, d = match.plan(np.broadcast_to(r_t[:, None], (S, A)))
         diff = fb.T @ d - mu_e
         weights_path.append(w)
         feature_gap.append(float(np.linalg.norm(diff)))
+        varies.append(bool(np.ptp(r_t) > 1e-12))
         if t < iterations - 1:
             g = ((1.0 - gamma) * np.concatenate([diff, -diff]) + 2.0) / 4.0
             log_w += np.log(beta) * g  # W_k <- W_k * beta^G_k, in logs
@@ -141,8 +143,7 @@ def mwal(
         # A constant reward (round 0's folded weights are exactly 0) has no plan of
         # its own: its greedy "response" is the planner's tie-breaking rule (stay),
         # which can sit closest to short demonstrations while learning nothing.
-        varies = np.array([np.ptp(fb @ w_t) > 1e-12 for w_t in weights_path])
-        if varies.any():
+        if any(varies):
             gaps = np.where(varies, gaps, np.inf)
     best = int(np.argmin(gaps))
     w = weights_path[best]
