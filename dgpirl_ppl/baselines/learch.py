@@ -23,10 +23,12 @@ world and on transfer, is the toolkit's ``-exp(z - max z + log 10)``: costs
 normalised so that the largest is 10 in each world (``link = "neg_exp"``; the
 greedy plan does not depend on that scale).
 
-Departure from the toolkit (``visitation``): the toolkit's ``mu_E`` covers
-the demonstrated horizon only (mass ``sum_t gamma^t``) while ``mu_S`` has mass
-``1/(1-gamma)``; by default (``"normalized"``) ``mu_E`` is rescaled to the
-learner's mass; ``visitation="toolkit"`` runs the published comparison.
+Visitation (``visitation``): the toolkit's ``mu_E`` covers the demonstrated
+horizon only (mass ``sum_t gamma^t``) while ``mu_S`` has mass ``1/(1-gamma)``.
+The default is that published comparison (``"toolkit"``), which reproduces
+the original's EVD to the digit on all 9 of its runs in
+``bench/vs_original.py``; ``"normalized"`` rescales ``mu_E`` to the learner's
+mass, and was worse than the original on 6 of those 9 runs.
 
 Not implemented: the toolkit's nonlinear variants, which every 10th iteration
 add a decision tree (``'dtree'``) or a logistic regression (``'logistic'``) of
@@ -64,7 +66,7 @@ def learch(
     rate: float = 0.1,
     decay: float = 10.0,
     l1: float = 0.1,
-    visitation: str = "normalized",
+    visitation: str = "toolkit",
     start: Any = None,
 ) -> LinearRewardModel:
     """LEARCH with a log-linear cost, the toolkit's ``learchrun`` (linear).
@@ -79,8 +81,8 @@ def learch(
         decay: the step-size offset ``m``, ``alpha_t = rate / (t + m)``
             (toolkit: 10).
         l1: the weight of the ``sign(w)`` term of the gradient (toolkit: 0.1).
-        visitation: ``"normalized"`` (default: ``mu_E`` rescaled to the
-            learner's mass ``1/(1-gamma)``), ``"toolkit"`` (as published) or
+        visitation: ``"toolkit"`` (default, as published), ``"normalized"``
+            (``mu_E`` rescaled to the learner's mass ``1/(1-gamma)``) or
             ``"matched"``; see :data:`~dgpirl_ppl.baselines.common.VISITATIONS`.
         start: the learner's start distribution for ``"toolkit"`` and
             ``"normalized"``: ``None``/``"uniform"`` (the toolkit),

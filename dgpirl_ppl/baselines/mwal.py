@@ -17,21 +17,24 @@ that weights of either sign are reachable. Each round ``t = 1..T``:
 Syed & Schapire output the uniform mixture of the T policies. The toolkit
 instead returns the single round whose feature expectations lie closest (in
 Euclidean norm) to the expert's, and its reward ``F w_t``; so do we, among
-the rounds whose reward is not constant (except with ``visitation="toolkit"``):
-a constant reward's greedy plan is only the planner's tie-breaking (stay put),
-which on 8-step demonstrations can lie closest to the expert while carrying no
-information (16x16 object world, 64 demonstrations, seed 0: EVD 34.1, the zero
-reward's, against 10.7 for the closest non-constant round).
+the rounds whose reward is not constant (``constant_rounds="skip"``, the
+default; ``"keep"`` is the published rule): a constant reward's greedy plan is
+only the planner's tie-breaking (stay put), which on 8-step demonstrations can
+lie closest to the expert while carrying no information (16x16 object world,
+64 demonstrations, seed 0, matched visitation: EVD 34.1, the zero reward's,
+against 10.7 for the closest non-constant round).
 
-Departure from the toolkit (``visitation``): the toolkit compares ``mu_E``,
-the expert's discounted counts over the demonstrated horizon (8 steps in the
-benchmarks), with the learner's infinite-horizon occupancy from the uniform
-start. A greedy plan then drives the learner into the reward's best region,
-far from where short demonstrations ever get, and the round closest to the
-expert is the first one, whose folded weights are exactly 0 (a zero reward;
-the tests show it). By default (``"matched"``) the learner's visitation is
-taken over the demonstrations' own horizons from their own start states, the
-statistic ``mu_E`` is; ``visitation="toolkit"`` runs the game as published.
+Visitation (``visitation``): the toolkit compares ``mu_E``, the expert's
+discounted counts over the demonstrated horizon (8 steps in the benchmarks),
+with the learner's infinite-horizon occupancy from the uniform start. The
+default is that published comparison (``"toolkit"``): on the original code's
+own runs (``bench/vs_original.py``: object world 32x32, binary world 16x16
+and 32x32, 4/16/64 demonstrations) it is no worse than the original on all 9,
+where ``"matched"`` (the learner's visitation over the demonstrations' own
+horizons from their start states, the statistic ``mu_E`` is) was worse on 4
+of 9, although it does better on the 16x16 reproduction sweep
+(DESIGN-NOTES.md). ``visitation="toolkit", constant_rounds="keep"`` runs the
+game exactly as published.
 
 Features: the method assumes features in [0, 1] (so that ``G`` lies in
 [0, 1]). The toolkit feeds it its binary features unchanged; we leave columns
@@ -80,7 +83,8 @@ def mwal(
     *,
     seed: int = 0,
     iterations: int = 50,
-    visitation: str = "matched",
+    visitation: str = "toolkit",
+    constant_rounds: str = "skip",
     start: Any = None,
 ) -> LinearRewardModel:
     """Multiplicative weights apprenticeship learning, the toolkit's variant.
@@ -92,10 +96,13 @@ def mwal(
         demos: the expert's demonstrations.
         seed: recorded only; the method is deterministic.
         iterations: T, the rounds of the game (toolkit: 50); also sets beta.
-        visitation: ``"matched"`` (default: the learner's visitation over the
-            demonstrations' horizons from their start states),
-            ``"normalized"`` or ``"toolkit"`` (as published); see
+        visitation: ``"toolkit"`` (default, as published), ``"matched"``
+            (the learner's visitation over the demonstrations' horizons from
+            their start states) or ``"normalized"``; see
             :data:`~dgpirl_ppl.baselines.common.VISITATIONS` and the module notes.
+        constant_rounds: ``"skip"`` (default: a round whose reward is
+            constant is never returned, unless every round's is) or
+            ``"keep"`` (the toolkit's rule).
         start: the learner's start distribution for ``"toolkit"`` and
             ``"normalized"``: ``None``/``"uniform"`` (the toolkit),
             ``"empirical"`` or an (S,) array.
@@ -103,7 +110,7 @@ def mwal(
     Returns:
         :class:`~dgpirl_ppl.baselines.common.LinearRewardModel` whose reward is
         ``F w_t`` of the round closest to the expert's feature expectations
-        (among the rounds with a non-constant reward, unless ``"toolkit"``),
+        (among the rounds with a non-constant reward, unless ``"keep"``),
         expressed over the raw features (``weights``, ``bias``); ``info``
         holds ``round`` (that round, 0-based), ``feature_gap`` (T,) the
         distances ``||mu_t - mu_E||``, ``weights_path`` (T, F+1) the folded
@@ -112,6 +119,8 @@ def mwal(
     """
     x = check_inputs(features, mdp, demos, seed)
     iterations = check_positive_int("iterations", iterations)
+    if constant_rounds not in ("skip", "keep"):
+        raise ValueError(f"constant_rounds must be 'skip' or 'keep'; got {constant_rounds!r}")
     S, A = mdp.num_states, mdp.num_actions
     match = VisitationMatch(mdp, demos, visitation, start)
     gamma = mdp.discount
@@ -139,7 +148,7 @@ def mwal(
             log_w += np.log(beta) * g  # W_k <- W_k * beta^G_k, in logs
 
     gaps = np.asarray(feature_gap)
-    if visitation != "toolkit":
+    if constant_rounds == "skip":
         # A constant reward (round 0's folded weights are exactly 0) has no plan of
         # its own: its greedy "response" is the planner's tie-breaking rule (stay),
         # which can sit closest to short demonstrations while learning nothing.
@@ -158,6 +167,7 @@ def mwal(
         low=low,
         scale=scale,
         visitation=visitation,
+        constant_rounds=constant_rounds,
         seed=int(seed),
     )
     return LinearRewardModel(

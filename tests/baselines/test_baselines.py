@@ -58,19 +58,31 @@ def small():
 # learning: EVD against a zero reward
 
 
-@pytest.mark.parametrize("name", sorted(BASELINES))
+#: (method, options, largest EVD as a fraction of the zero reward's). Measured
+#: on these worlds: every baseline at 0.2%-19% of it (worst: LEARCH, binary,
+#: det 1.0) except MWAL at its default, the published visitation comparison,
+#: at 44%-79% (float32 or float64; the published method is weak on 8-step
+#: demonstrations); with matched horizons MWAL reaches the others' level.
+LEARNERS = [
+    ("mmp", {}, 0.25),
+    ("learch", {}, 0.25),
+    ("learch", {"visitation": "normalized"}, 0.25),
+    ("mwal", {}, 0.9),
+    ("mwal", {"visitation": "matched"}, 0.25),
+]
+
+
+@pytest.mark.parametrize(("name", "options", "fraction"), LEARNERS)
 @pytest.mark.parametrize("kind", ["blocks", "binary"])
 @pytest.mark.parametrize("determinism", [0.7, 1.0])
-def test_lower_evd_than_zero_reward(name, kind, determinism):
+def test_lower_evd_than_zero_reward(name, options, fraction, kind, determinism):
     mdp, features, reward = tiny_world(kind, determinism, seed=0)
     demos = soft_demos(mdp, reward, num=32, length=8)
-    model = BASELINES[name](features, mdp, demos)
+    model = BASELINES[name](features, mdp, demos, **options)
     evd = float(dp.expected_value_difference(mdp, reward, model.reward))
     evd_zero = float(dp.expected_value_difference(mdp, reward, np.zeros_like(reward)))
-    # Zero reward: EVD 46-86 here. The baselines reach 0.2%-19% of it (worst:
-    # LEARCH, binary, det 1.0); require at most a quarter.
-    assert evd_zero > 20.0
-    assert evd <= 0.25 * evd_zero, (name, evd, evd_zero)
+    assert evd_zero > 20.0  # 46-86 here
+    assert evd <= fraction * evd_zero, (name, evd, evd_zero)
 
 
 # ---------------------------------------------------------------------------
@@ -187,10 +199,11 @@ def test_mwal_toolkit_picks_the_zero_reward_round_on_short_demonstrations():
     """As published, MWAL's closest round is the first (folded weights 0): why we match horizons."""
     mdp, features, reward = tiny_world("blocks", 0.7, seed=0)
     demos = soft_demos(mdp, reward, num=32, length=8)
-    toolkit = mwal(features, mdp, demos, visitation="toolkit")
+    toolkit = mwal(features, mdp, demos, visitation="toolkit", constant_rounds="keep")
     assert toolkit.info["round"] == 0
     assert_allclose(toolkit.reward, 0.0, atol=1e-15)
-    matched = mwal(features, mdp, demos)
+    assert mwal(features, mdp, demos).info["round"] > 0  # the default skips it
+    matched = mwal(features, mdp, demos, visitation="matched")
     assert matched.info["round"] > 0
     assert matched.info["feature_gap"].shape == (50,)
 
@@ -200,7 +213,7 @@ def test_mwal_skips_constant_reward_rounds():
     demonstrations even with matched horizons; it is never the answer."""
     world = dp.worlds.objectworld(size=16, seed=0)
     demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=64, length=8)
-    model = mwal(world.features, world.mdp, demos)
+    model = mwal(world.features, world.mdp, demos, visitation="matched")
     gaps = model.info["feature_gap"]
     assert int(np.argmin(gaps)) == 0  # the zero round is closest here ...
     assert model.info["round"] == 1 + int(np.argmin(gaps[1:]))  # ... and skipped
