@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import jax
@@ -10,7 +11,8 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from dgpirl_ppl import occupancy, soft_value_iteration
-from dgpirl_ppl.worlds import highway, speeding_probability
+from dgpirl_ppl.mdp import expected_value_difference
+from dgpirl_ppl.worlds import highway, speeding_probability, transfer_worlds
 
 DATA = Path(__file__).resolve().parent.parent / "data"
 REFERENCES = ["hw32_s0_cont_outlaw", "hw32_s1_disc_outlaw", "hw32_s2_cont_lawful"]
@@ -295,3 +297,108 @@ def test_demonstration_shapes():
 def test_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         highway(**{"length": 6, "num_cars": (2, 1), **kwargs})
+
+
+# -- transfer: a fresh road's reward is the same function of its features ------------------
+#: The protocol's restart 0: training road seed 0, fresh roads 10001, 10002, ...
+TRANSFER_BASE = 10_000
+
+
+def _roads(count=3, **kwargs):
+    fn = functools.partial(highway, determinism=0.7, **kwargs)
+    return fn(seed=0), transfer_worlds(fn, TRANSFER_BASE, count)
+
+
+def test_transfer_roads_change_only_the_seed():
+    # As the toolkit's runtransferseries (mdpp.seed = seed + 1000 r + t): same
+    # parameters, a new placement, features built from the new road's own cars.
+    train, fresh = _roads()
+    for t in fresh:
+        assert {k: v for k, v in t.params.items() if k != "seed"} == {
+            k: v for k, v in train.params.items() if k != "seed"
+        }
+        assert not np.array_equal(t.layout["map1"], train.layout["map1"])
+        rebuilt = highway(determinism=0.7, placement=(t.layout["map1"], t.layout["map2"]))
+        assert_array_equal(rebuilt.features, t.features)
+        assert_array_equal(rebuilt.reward, t.reward)
+
+
+def _truth_of_continuous_features(f, reward):
+    """The reward tree written on the continuous columns only (C = 4 kinds)."""
+    speed = f[:, 0]
+    police_front, police_back = 2 + 4 * 6 + 1, 2 + 4 * 7 + 1  # "any lane" blocks, class 2
+    if reward == "outlaw":
+        cond = np.minimum(f[:, police_front], f[:, police_back]) < 3
+    else:
+        cond = f[:, 1] == 3  # lane 1..3: the right-most
+    careful = np.select([speed >= 3, speed == 2], [-10.0, 0.0], -2.0)
+    free = np.select([speed >= 4, speed == 3, speed == 2], [6.0, 2.0, 0.0], -2.0)
+    return 5.0 * np.where(cond, careful, free)
+
+
+@pytest.mark.parametrize("reward", ["outlaw", "lawful"])
+def test_fresh_roads_reward_is_one_function_of_the_features(reward):
+    train, fresh = _roads(reward=reward)
+    roads = [train, *fresh]
+    for w in roads:
+        assert_array_equal(w.reward, _truth_of_continuous_features(w.features, reward))
+    # Pooled over the roads, equal feature rows (either set) carry equal rewards.
+    for which in ("features", "alt_features"):
+        X = np.concatenate([getattr(w, which) for w in roads])
+        r = np.concatenate([w.reward for w in roads])
+        _, group = np.unique(X, axis=0, return_inverse=True)
+        group = group.ravel()
+        lo = np.full(group.max() + 1, np.inf)
+        hi = np.full(group.max() + 1, -np.inf)
+        np.minimum.at(lo, group, r)
+        np.maximum.at(hi, group, r)
+        assert_array_equal(lo, hi)
+
+
+def _tree(X, y, depth):
+    """A greedy least-squares regression tree (splits x_j <= t), as nested tuples."""
+    if depth == 0 or np.ptp(y) == 0:
+        return float(y.mean())
+    best = (np.sum((y - y.mean()) ** 2) - 1e-9, None, None)
+    for j in range(X.shape[1]):
+        order = np.argsort(X[:, j], kind="stable")
+        xs, ys = X[order, j], y[order]
+        cut = np.flatnonzero(np.diff(xs) > 0) + 1
+        if cut.size == 0:
+            continue
+        c1, c2 = np.cumsum(ys), np.cumsum(ys**2)
+        left = c2[cut - 1] - c1[cut - 1] ** 2 / cut
+        right = (c2[-1] - c2[cut - 1]) - (c1[-1] - c1[cut - 1]) ** 2 / (len(ys) - cut)
+        k = int(np.argmin(left + right))
+        if left[k] + right[k] < best[0]:
+            best = (left[k] + right[k], j, 0.5 * (xs[cut[k] - 1] + xs[cut[k]]))
+    _, j, t = best
+    if j is None:
+        return float(y.mean())
+    m = X[:, j] <= t
+    return (j, t, _tree(X[m], y[m], depth - 1), _tree(X[~m], y[~m], depth - 1))
+
+
+def _apply(node, X):
+    if not isinstance(node, tuple):
+        return np.full(len(X), node)
+    j, t, lo, hi = node
+    m = X[:, j] <= t
+    out = np.empty(len(X))
+    out[m], out[~m] = _apply(lo, X[m]), _apply(hi, X[~m])
+    return out
+
+
+def test_true_reward_learned_from_training_features_transfers():
+    # The world's side of the transfer test: a regression of the *true* reward
+    # on the training road's continuous features (no demonstrations) scores
+    # EVD 0 on fresh roads, where a constant reward scores 57-73. So the
+    # features determine the reward across roads; a method whose transfer EVD
+    # is near the constant reward's has not learned that function.
+    train, fresh = _roads(count=2)
+    tree = _tree(train.features, train.reward, depth=6)
+    assert_array_equal(_apply(tree, train.features), train.reward)
+    for t in fresh:
+        evd = float(expected_value_difference(t.mdp, t.reward, _apply(tree, t.features)))
+        zero = float(expected_value_difference(t.mdp, t.reward, np.zeros(t.num_states)))
+        assert abs(evd) < 1e-8 and zero > 50.0
