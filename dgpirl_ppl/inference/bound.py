@@ -10,7 +10,13 @@ For the DGP-IRL model and :class:`~dgpirl_ppl.inference.PaperGuide` (paper eq. 9
     L_G = \\log N(\\tilde f | 0, K_{ZZ}), \\quad
     L_{KL} = \\sum_m KL(N(\\tilde v^m, G_m) \\| N(0, K_{WW})),
 
-    L_B = -\\frac{\\lambda}{2} \\sum_m tr(\\Sigma_B + A G_m A^T).
+    L_B = -\\frac{\\lambda}{2} \\sum_m tr(\\Sigma_B + \\epsilon I + A G_m A^T).
+
+(:math:`\\epsilon` = ``gp.jitter(variance)`` is the jitter the model adds to
+B's conditional variance, ``fitc_scale``: the paper's L_B has none. It lowers
+the bound by :math:`\\lambda n m_1 \\epsilon / 2` -- 0.0024 for a 6x6
+objectworld with the default lambda -- and keeps it the exact expectation of
+the Monte-Carlo ELBO.)
 
 It is computed through the model and the guide, site by site, rather than
 re-implemented beside them: the guide is run once to read its point values
@@ -24,6 +30,9 @@ and moments, the model is run conditioned on those values, and then
   if the model marks it as a Gaussian ``noisy_copy_of`` a site with q-variance
   ``var`` (D = B + noise), the expectation over that site adds
   ``-sum(var) / (2 sigma^2)`` (L_B; the constant is the log density at the mean).
+  ``var`` must be the whole variance of that site under q,
+  ``E_q[Var(B | V)] + Var_q[E(B | V)]`` = ``Sigma_B + eps + diag(A G A^T)``:
+  the first term is q(B | V)'s own variance, jitter included.
 
 Every term is exact, so the loss is deterministic and equals the Monte-Carlo
 ELBO (``Trace_ELBO``) in expectation. Deeper stacks add one KL, one L_B and one
@@ -102,7 +111,7 @@ def bound_terms(
             lp = _site_log_prob(site)
             copy_of = site["infer"].get("paper_bound", {}).get("noisy_copy_of")
             if copy_of is not None:
-                var = meta[copy_of]["var"]
+                var = meta[copy_of]["var"]  # Var_q[B], jitter included
                 noise_var = jnp.broadcast_to(_base(site["fn"]).scale ** 2, var.shape)
                 lp = lp - 0.5 * jnp.sum(var / noise_var)
             terms[name] = lp

@@ -8,13 +8,21 @@ and the early-stopping test run on the host between chunks.
 
 A step whose loss or gradients are not finite, or whose update would make a
 parameter non-finite, is rejected (counted in :attr:`FitResult.rejected`,
-recorded as NaN in the loss trace). When the loss is not finite at the current
-point -- the previous update jumped somewhere bad -- the optimiser goes back to
-the last point where it was (NumPyro's ``stable_update`` would stay put at the
-bad point and reject every later step). The returned parameters are always ones
-at which the loss and its gradients were evaluated and found finite, so a fit
-never returns NaN parameters; if no such point was ever found,
-:func:`fit` raises ``FloatingPointError``.
+recorded as NaN in the loss trace), and it is never replayed exactly: under a
+deterministic loss (``PaperBound``, ``Trace_ELBO`` with an ``AutoDelta``, any
+loss under L-BFGS) the same step would be rejected again for ever. ``fit``
+keeps a step scale that multiplies every update: it starts at 1, halves at
+each rejection (down to 2**-64) and doubles back, to at most 1, at each
+accepted step. When the loss is not finite at the current point -- the
+previous update jumped somewhere bad -- the point backtracks halfway towards
+the last good one (NumPyro's ``stable_update`` would stay at the bad point and
+reject every later step). When the update from a good point would make the
+parameters non-finite, it is retried at half the scale; a line-search method
+(L-BFGS) also restarts its curvature memory there, since a quasi-Newton
+direction that is not finite comes from a memory gone bad. The returned
+parameters are always ones at which the loss and its gradients were evaluated
+and found finite, so a fit never returns NaN parameters; if no such point was
+ever found, :func:`fit` raises ``FloatingPointError``.
 
 L-BFGS (``optax.lbfgs()``) is supported for deterministic losses -- the
 library's ``PaperBound``, or ``Trace_ELBO`` with an ``AutoDelta``/
@@ -22,7 +30,9 @@ library's ``PaperBound``, or ``Trace_ELBO`` with an ``AutoDelta``/
 and ``value_fn``, which are passed to every optax ``update``; the value and
 gradient it stores are reused (``optax.value_and_grad_from_state``), and the
 loss is evaluated with one fixed random key per restart, so even a Monte-Carlo
-ELBO becomes a fixed (common-random-numbers) objective under L-BFGS.
+ELBO becomes a fixed (common-random-numbers) objective under L-BFGS. (When a
+rejection has scaled a step, the stored value and gradient, which belong to the
+point the line search chose, are evaluated afresh at the point taken.)
 """
 
 from __future__ import annotations
@@ -31,7 +41,7 @@ import copy
 import math
 import time
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import jax
@@ -51,9 +61,22 @@ __all__ = ["FitResult", "fit"]
 #: Tolerance of the convergence test reported when ``fit`` is given ``tol=None``.
 REPORT_TOL = 1e-4
 _SKIP, _STEP, _EVAL = 0, 1, 2
+#: The smallest step scale (2**-64): halving stops there.
+_MIN_SCALE = 2.0**-64
 
 
 # -- optimiser adapters ----------------------------------------------------------
+# Each adapter has ``init(params)``, ``params(state)``, ``step(f, state, scale)``
+# (value, grads or None, the state after an update scaled by ``scale``),
+# ``moved(state, params)`` (the state carried to other parameters, for
+# backtracking) and ``after_bad_update(state)`` (the state to retry from after
+# an update that made the parameters non-finite).
+def _scaled(updates, scale):
+    # scale is a power of two, so ``u * 1`` is exactly ``u`` and an unscaled
+    # step is bit-identical to the optimiser's own.
+    return jax.tree.map(lambda u: u * scale.astype(u.dtype), updates)
+
+
 class _Optax:
     """optax transformation; state ``(params, opt_state)`` over unconstrained params."""
 
@@ -76,7 +99,17 @@ class _Optax:
     def params(state):
         return state[0]
 
-    def step(self, f, state):
+    def _forget_value(self, opt_state, pred=True):
+        """A line search's stored value and grad belong to the point it chose; when
+        the parameters end elsewhere, mark them stale (``inf``) so that
+        ``value_and_grad_from_state`` evaluates them afresh."""
+        if not self.linesearch:
+            return opt_state
+        value = optax.tree.get(opt_state, "value")
+        stale = jnp.where(pred, jnp.full_like(value, jnp.inf), value)
+        return optax.tree.set(opt_state, value=stale)
+
+    def step(self, f, state, scale):
         params, opt_state = state
         if self.linesearch:
             value, grads = optax.value_and_grad_from_state(f)(params, state=opt_state)
@@ -85,11 +118,28 @@ class _Optax:
         updates, opt_state = self.tx.update(
             grads, opt_state, params, value=value, grad=grads, value_fn=f
         )
-        return value, grads, (optax.apply_updates(params, updates), opt_state)
+        new = optax.apply_updates(params, _scaled(updates, scale))
+        return value, grads, (new, self._forget_value(opt_state, scale != 1))
+
+    def moved(self, state, params):
+        return params, self._forget_value(state[1])
+
+    def after_bad_update(self, state):
+        # A line-search method's bad update comes from its curvature memory
+        # (the line search itself only shortens the step): restart it, as
+        # L-BFGS implementations do after a failed step. Other methods retry
+        # the same update at a smaller scale.
+        if self.linesearch:
+            return state[0], self.tx.init(state[0])
+        return state
 
 
 class _NumPyro:
-    """A NumPyro optimiser (``numpyro.optim.Adam`` ..., ``Minimize``)."""
+    """A NumPyro optimiser (``numpyro.optim.Adam`` ..., ``Minimize``).
+
+    Its parameters live inside its state, so a scaled or backtracked step
+    re-initialises the state at the new parameters (keeping the step count).
+    """
 
     linesearch = False
 
@@ -102,9 +152,19 @@ class _NumPyro:
     def params(self, state):
         return self.optim.get_params(state)
 
-    def step(self, f, state):
+    def moved(self, state, params):
+        return state[0], self.optim.init(params)[1]
+
+    def step(self, f, state, scale):
         (value, _), new = self.optim.eval_and_update(lambda p: (f(p), None), state)
+        old_p, new_p = self.params(state), self.params(new)
+        shrunk = jax.tree.map(lambda a, b: a + scale.astype(a.dtype) * (b - a), old_p, new_p)
+        new = lax.cond(scale == 1, lambda: new, lambda: self.moved(new, shrunk))
         return value, None, new
+
+    @staticmethod
+    def after_bad_update(state):
+        return state
 
 
 def _adapter(optimizer):
@@ -126,6 +186,13 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
 
 
+def _strong(tree):
+    """``tree`` without weak types: every restart's carry then has one signature, so
+    the chunk function compiled for the first is reused (a weak-typed carry would
+    also come out of the first chunk strong, forcing a second compilation)."""
+    return jax.tree.map(lambda x: jnp.asarray(x, jnp.result_type(x)), tree)
+
+
 def _select(pred, a, b):
     return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
 
@@ -135,6 +202,74 @@ def _same_values(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
     return a.keys() == b.keys() and all(
         np.shape(a[k]) == np.shape(b[k]) and np.array_equal(np.asarray(a[k]), np.asarray(b[k]))
         for k in a
+    )
+
+
+def _as_init(value: Any, where: str) -> dict[str, jax.Array]:
+    if isinstance(value, FitResult):
+        value = value.params
+    if not isinstance(value, Mapping):
+        raise TypeError(
+            f"{where} must be a dict of parameter values or a FitResult; got {type(value).__name__}"
+        )
+    return {k: jnp.asarray(v) for k, v in value.items()}
+
+
+def _restart_inits(init_params: Any, restarts: int) -> list[dict[str, jax.Array] | None]:
+    """``init_params`` as one start (or None) per restart."""
+    if init_params is None:
+        return [None] * restarts
+    if isinstance(init_params, list | tuple):
+        if len(init_params) != restarts:
+            raise ValueError(
+                f"init_params has {len(init_params)} entries but restarts={restarts}: "
+                "give one dict (or FitResult) per restart, or a single one for all"
+            )
+        return [_as_init(v, f"init_params[{i}]") for i, v in enumerate(init_params)]
+    if not isinstance(init_params, Mapping | FitResult):
+        raise TypeError(
+            "init_params must be a dict of parameter values, a FitResult, or a list/tuple of "
+            f"them (one per restart); got {type(init_params).__name__}"
+        )
+    one = _as_init(init_params, "init_params")
+    return [one] * restarts
+
+
+def _check_same_structure(start: Mapping, first: Mapping, r: int) -> None:
+    """Restarts share one compiled step function: their parameters must agree in form."""
+    if start.keys() != first.keys():
+        raise ValueError(
+            f"restart {r + 1} has parameters {sorted(start)} but restart 1 has {sorted(first)}; "
+            "every restart's init_params must give the same parameters"
+        )
+    for k in first:
+        a, b = start[k], first[k]
+        if jnp.shape(a) != jnp.shape(b) or jnp.result_type(a) != jnp.result_type(b):
+            raise ValueError(
+                f"restart {r + 1}'s parameter {k!r} has shape {jnp.shape(a)} and dtype "
+                f"{jnp.result_type(a)}, restart 1's has {jnp.shape(b)} and {jnp.result_type(b)}; "
+                "the restarts share one compiled step function, so every restart's "
+                "init_params must have the same shapes and dtypes"
+            )
+
+
+def _same_start_message(r: int, same: int, guide: Any, inits: list) -> str:
+    head = f"restart {r + 1} starts from the same values as restart {same + 1}: "
+    if inits[r] is not None and inits[r] is inits[same]:
+        return head + (
+            "one init_params dict starts every restart there, so with a deterministic "
+            "loss every restart repeats one run; pass a list of starts, one per restart"
+        )
+    if inits[r] is not None:
+        return head + (
+            f"init_params[{same}] and init_params[{r}] give the same values, so with a "
+            "deterministic loss they repeat one run"
+        )
+    return head + (
+        f"{getattr(guide, '__name__', type(guide).__name__)} initialises without "
+        "the random key, so with a deterministic loss (e.g. PaperBound) every "
+        "restart repeats one run; give init_params one start per restart, or vary "
+        "a model option (e.g. seed) between calls instead"
     )
 
 
@@ -181,7 +316,10 @@ def fit(
     tol: float | None = None,
     window: int = 20,
     chunk_size: int | None = None,
-    init_params: Mapping[str, Any] | FitResult | None = None,
+    init_params: Mapping[str, Any]
+    | FitResult
+    | Sequence[Mapping[str, Any] | FitResult]
+    | None = None,
     **model_kwargs: Any,
 ) -> FitResult:
     """Fit ``guide`` to ``model`` by SVI, with restarts, early stopping and safe steps.
@@ -204,9 +342,11 @@ def fit(
             (AutoGuides fix their initial values on first use; restarts after
             the first re-initialise a shallow copy of the guide.)
         restarts: independent runs; the one with the lowest score (see
-            :class:`FitResult`) is kept. Restarts differ only through the
-            key: a guide that initialises from the data alone (PaperGuide)
-            repeats one run under a deterministic loss, and ``fit`` warns.
+            :class:`FitResult`) is kept. Restarts differ through the key,
+            and through ``init_params`` when it gives one start per restart:
+            a guide that initialises from the data alone (PaperGuide) repeats
+            one run under a deterministic loss unless given such starts, and
+            ``fit`` warns when two restarts start from the same values.
         progress: show a tqdm progress bar with the loss.
         tol: stop a restart early once the relative change of the
             window-averaged loss falls below ``tol`` (checked after each chunk).
@@ -216,7 +356,11 @@ def fit(
             the stopping test update between chunks); default
             ``clip(ceil(steps / 10), 1, 100)``.
         init_params: ``{name: constrained value}`` or a :class:`FitResult`
-            (resume a saved fit) to start every restart from. Optimiser state
+            (resume a saved fit) to start every restart from, or a list/tuple
+            of ``restarts`` of them, one per restart, to start each restart
+            somewhere else. The compiled step function is shared by all
+            restarts, so every restart's parameters must have the same names,
+            shapes and dtypes (``ValueError`` otherwise). Optimiser state
             (e.g. Adam's moments) is not saved and restarts afresh.
         **model_kwargs: keyword arguments of model and guide.
 
@@ -248,17 +392,13 @@ def fit(
         raise TypeError(
             f"loss must have a loss(rng_key, params, model, guide, ...) method; got {loss!r}"
         )
-    if isinstance(init_params, FitResult):
-        init_params = init_params.params
-    if init_params is not None:
-        if not isinstance(init_params, Mapping):
-            raise TypeError("init_params must be a dict of parameter values or a FitResult")
-        init_params = {k: jnp.asarray(v) for k, v in init_params.items()}
+    inits = _restart_inits(init_params, restarts)
     opt = _adapter(optimizer)
 
     t0 = time.perf_counter()
     svi = SVI(model, guide, numpyro.optim.SGD(1.0), loss)
     chunk_fn = constrain_fn = None
+    warned_same = False
     traces, finals, rejected, steps_run, conv, results = [], [], [], [], [], []
     for r in range(restarts):
         init_key, run_key = jax.random.split(jax.random.PRNGKey(int(seed) + r))
@@ -268,7 +408,7 @@ def fit(
             fresh = copy.copy(guide)
             fresh.prototype_trace = None
             svi = SVI(model, fresh, numpyro.optim.SGD(1.0), loss)
-        state0 = svi.init(init_key, *model_args, init_params=init_params, **model_kwargs)
+        state0 = svi.init(init_key, *model_args, init_params=inits[r], **model_kwargs)
         if state0.mutable_state is not None:
             raise NotImplementedError("fit does not support models or guides with mutable sites")
         if chunk_fn is None:
@@ -276,25 +416,23 @@ def fit(
             chunk_fn = _make_chunk_fn(
                 opt, loss, model, guide, model_args, model_kwargs, constrain_fn
             )
-        start = svi.optim.get_params(state0.optim_state)
+        start = _strong(svi.optim.get_params(state0.optim_state))
         if r == 0:
-            first_start = start
-        elif r == 1 and _same_values(start, first_start):
-            warnings.warn(
-                "restart 2 starts from the same values as restart 1: "
-                f"{getattr(guide, '__name__', type(guide).__name__)} initialises without "
-                "the random key, so with a deterministic loss (e.g. PaperBound) every "
-                "restart repeats one run; vary init_params or a model option (e.g. seed) "
-                "between calls instead",
-                UserWarning,
-                stacklevel=2,
-            )
-        cur = opt.init(start)
+            starts = [start]
+        else:
+            _check_same_structure(start, starts[0], r)
+            same = next((j for j, s in enumerate(starts) if _same_values(start, s)), None)
+            if same is not None and not warned_same:
+                warned_same = True
+                warnings.warn(_same_start_message(r, same, guide, inits), UserWarning, stacklevel=2)
+            starts.append(start)
+        cur = _strong(opt.init(start))
         carry = {
             "cur": cur,
             "good": cur,
             "good_loss": jnp.asarray(jnp.inf, jnp.result_type(float)),
             "has_good": jnp.array(False),
+            "scale": jnp.ones((), jnp.result_type(float)),
             "rejected": jnp.array(0, jnp.int32),
         }
         trace = np.full(steps, np.nan)
@@ -358,7 +496,7 @@ def fit(
         "window": window,
         "chunk_size": chunk,
         "linesearch": bool(opt.linesearch),
-        "init_params": init_params is not None,
+        "init_params": inits[0] is not None,
     }
     return FitResult(
         params=params,
@@ -385,10 +523,13 @@ def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
 
     ``mode`` per step: 0 skip (padding of the last chunk), 1 optimisation
     step, 2 evaluate the current point only. A step evaluates the loss and
-    gradients at the current point ``cur``; if they are finite, ``cur``
-    becomes the ``good`` point and the update is applied (kept only if the new
-    parameters are finite). If they are not, ``cur`` returns to the last good
-    point and the step is counted as rejected.
+    gradients at the current point ``cur``. If they are finite, ``cur``
+    becomes the ``good`` point and the update, times the step scale, is
+    applied -- kept only if the new parameters are finite; otherwise the
+    scale halves and the step is retried from ``cur`` (line-search methods
+    with their memory reset). If they are not finite, ``cur`` backtracks
+    halfway towards ``good`` and the scale halves. Each accepted step doubles
+    the scale back towards 1, so no rejected step is ever replayed exactly.
     """
 
     def loss_at(key, uparams):
@@ -396,20 +537,34 @@ def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
 
     def run(base_key, carry, idx, mode):
         key = base_key if opt.linesearch else jax.random.fold_in(base_key, idx)
-        cur = carry["cur"]
-        value, grads, new = opt.step(lambda p: loss_at(key, p), cur)
+        cur, good, scale = carry["cur"], carry["good"], carry["scale"]
+        value, grads, new = opt.step(lambda p: loss_at(key, p), cur, scale)
         value = value.astype(carry["good_loss"].dtype)
         ok = jnp.isfinite(value) & (_all_finite(grads) if grads is not None else True)
-        new_ok = _all_finite(opt.params(new)) & (mode == _STEP)
+        step = mode == _STEP
+        new_ok = _all_finite(opt.params(new)) & step
+        accepted = ok & new_ok
+        # Rejected at a bad point: halfway back towards the last good one
+        # (the same point when there is none yet).
+        cur_p, good_p = opt.params(cur), opt.params(good)
+        half = jax.tree.map(lambda g, c: g + 0.5 * (c - g), good_p, cur_p)
+        back = opt.moved(cur, _select(carry["has_good"], half, cur_p))
         out = {
-            "good": _select(ok, cur, carry["good"]),
+            "good": _select(ok, cur, good),
             "good_loss": jnp.where(ok, value, carry["good_loss"]),
             "has_good": carry["has_good"] | ok,
-            "cur": _select(ok, _select(new_ok, new, cur), carry["good"]),
-            "rejected": carry["rejected"] + ((mode == _STEP) & ~(ok & new_ok)).astype(jnp.int32),
+            "cur": _select(
+                ok, _select(new_ok, new, _select(step, opt.after_bad_update(cur), cur)), back
+            ),
+            "scale": jnp.where(
+                accepted,
+                jnp.minimum(2 * scale, 1),
+                jnp.where(step, jnp.maximum(scale / 2, _MIN_SCALE), scale),
+            ),
+            "rejected": carry["rejected"] + (step & ~accepted).astype(jnp.int32),
         }
         nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
-        return out, jnp.where(ok & (new_ok | (mode != _STEP)), value, nan)
+        return out, jnp.where(ok & (new_ok | ~step), value, nan)
 
     def body(base_key, carry, x):
         idx, mode = x

@@ -33,7 +33,11 @@ def _chol(K, var):
 
 
 def _reference_bound(p, X, mdp, demos, input_connected=False):
-    """L = L_M + L_G - L_KL + L_B - (n m1/2) log(2 pi / lam), from the paper's equations."""
+    """L = L_M + L_G - L_KL + L_B - (n m1/2) log(2 pi / lam), from the paper's equations.
+
+    With the model's jitter: B | V has variance Sigma_B + eps I (eps = JITTER * var),
+    so L_B = -(lam/2) sum_m tr(Sigma_B + eps I + A G_m A^T).
+    """
     n = X.shape[0]
     g = lambda k: np.asarray(p[k], np.float64)  # noqa: E731
     W, lam = g("W"), float(g("lambda_default"))
@@ -56,7 +60,8 @@ def _reference_bound(p, X, mdp, demos, input_connected=False):
                + np.linalg.slogdet(K_WW)[1] - np.linalg.slogdet(G)[1])
         for m in range(m1)
     )  # fmt: skip
-    L_B = -0.5 * lam * sum(np.sum(sigma_b) + np.trace(A @ G @ A.T) for _ in range(m1))
+    eps = JITTER * var  # the jitter on B's conditional variance (fitc_scale)
+    L_B = -0.5 * lam * sum(np.sum(sigma_b + eps) + np.trace(A @ G @ A.T) for _ in range(m1))
     const = -0.5 * n * m1 * np.log(2 * np.pi / lam)
     H = np.concatenate([D, X], 1) if input_connected else D
     Z, f = g("Z"), g("paper_f_loc")
@@ -120,12 +125,29 @@ def test_bound_matches_independent_transcription(setting, seed, kw):
     assert float(again) == float(loss)
 
 
+#: A setting where the jitter dominates Var_q[B]: the inducing states are all the
+#: states and the kernel is noise-free (Sigma_B ~ 0), and lambda is ~3e8 (so
+#: A G A^T ~ 1/lambda is far below eps ~ 2e-6). The jitter's share of the bound,
+#: (lambda/2) n m eps ~ 2.4e4, is then ~60 standard errors of a 400-draw mean.
+JITTERY = {"inducing": np.arange(36), "noise": False, "lambda_factor": 5e8}
+
+
+def _jitter_term(params, n, m):
+    """(lambda/2) n m eps: what E_q[log p(D | B)] loses to the jitter on B | V."""
+    lam, var = float(params["lambda_default"]), float(params["kernel_variance_default"])
+    return 0.5 * lam * n * m * JITTER * var
+
+
+@pytest.mark.parametrize("jittery", [False, True], ids=["default", "jitter-dominated"])
 @pytest.mark.parametrize("elbo", [Trace_ELBO, TraceMeanField_ELBO])
-def test_monte_carlo_elbo_agrees(setting, elbo):
-    """SVI's stochastic ELBO with the same guide estimates the same bound (4 standard errors)."""
+def test_monte_carlo_elbo_agrees(setting, elbo, jittery):
+    """SVI's stochastic ELBO with the same guide estimates the same bound (4 standard errors).
+
+    In the jitter-dominated setting a bound that left out the jitter on B | V
+    (the guide's Var_q[B] without it) would be ~60 standard errors off."""
     w, demos = setting
     guide = PaperGuide(dp.models.dgpirl)
-    kw = {"layers": (2,)}
+    kw = {"layers": (2,), **(JITTERY if jittery else {})}
     params = _random_params(guide, w, demos, 0, **kw)
     exact = -float(
         PaperBound().loss(
@@ -143,6 +165,32 @@ def test_monte_carlo_elbo_agrees(setting, elbo):
     se = draws.std(ddof=1) / np.sqrt(len(draws))
     assert se > 0
     assert abs(draws.mean() - exact) < 4 * se, (draws.mean(), exact, se)
+    if jittery:  # the test can see the jitter term
+        assert _jitter_term(params, w.num_states, 2) > 20 * se
+
+
+def test_guide_variance_of_b_is_that_of_its_draws(setting):
+    """The Var_q[B] the guide reports to PaperBound is the variance of its B draws,
+    jitter included: q(B | V) has the model's B | V scale, sqrt(Sigma_B + eps)."""
+    w, demos = setting
+    guide = PaperGuide(dp.models.dgpirl)
+    kw = {"layers": (2,), **JITTERY}
+    params = _random_params(guide, w, demos, 0, **kw)
+    args = (w.features, w.mdp, demos)
+    gtr = trace(seed(substitute(guide, data=params), 0)).get_trace(*args, **kw)
+    mtr = trace(seed(substitute(dp.models.dgpirl, data=params), 0)).get_trace(*args, **kw)
+    q_scale, p_scale = (np.asarray(tr["B"]["fn"].base_dist.scale) for tr in (gtr, mtr))
+    assert_allclose(q_scale, p_scale, rtol=1e-12)
+    eps = JITTER * float(params["kernel_variance_default"])
+    assert np.all(q_scale**2 >= eps * (1 - 1e-12))  # Sigma_B ~ 0 here: the jitter is most of it
+    var_b = np.asarray(gtr["B"]["infer"]["paper_bound"]["var"])
+    B = np.asarray(guide.sample_posterior(jax.random.PRNGKey(3), params, *args,
+                                          sample_shape=(4000,), **kw)["B"])  # fmt: skip
+    # 4000 draws: each sample variance is within ~2.2% (one s.d.) of the truth;
+    # without the jitter var_b would be a factor 1.9 to 3 too small here.
+    ratio = B.var(0, ddof=1) / var_b
+    assert np.all(np.abs(ratio - 1) < 0.12), (ratio.min(), ratio.max())
+    assert abs(ratio.mean() - 1) < 0.01
 
 
 def test_optimal_covariance_is_the_maximum(setting):

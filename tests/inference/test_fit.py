@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -12,7 +13,7 @@ import numpyro.distributions as dist
 import optax
 import pytest
 from numpy.testing import assert_allclose
-from numpyro.infer import init_to_sample
+from numpyro.infer import Trace_ELBO, init_to_sample, init_to_value
 from numpyro.infer.autoguide import AutoDelta, AutoMultivariateNormal, AutoNormal
 
 import dgpirl_ppl as dp
@@ -60,6 +61,45 @@ def nan_model():
 
 def point_guide():
     numpyro.sample("x", dist.Delta(numpyro.param("loc", 0.0)))
+
+
+WALL = 3.0
+#: The MAP of wall_model: the bowl (x - 1)^2 plus the N(0, 100^2) prior.
+WALL_OPTIMUM = 2.0 / (2.0 + 1e-4)
+
+
+def wall_model():
+    """A bowl at 1 whose log density is NaN from x = 3 on (a deterministic loss
+    under AutoDelta)."""
+    x = numpyro.sample("x", dist.Normal(0.0, 100.0))
+    numpyro.factor("bowl", jnp.where(x < WALL, -((x - 1.0) ** 2), jnp.nan))
+
+
+def poisoned_second_update() -> optax.GradientTransformationExtraArgs:
+    """Makes the second update of a fresh optimiser state NaN: a stand-in for an
+    L-BFGS curvature memory that has gone bad (a NaN direction from finite grads)."""
+
+    def init(params):
+        return jnp.zeros((), jnp.int32)
+
+    def update(updates, count, params=None, **extra):
+        bad = count == 1
+        updates = jax.tree.map(lambda u: jnp.where(bad, jnp.nan, u), updates)
+        return updates, count + 1
+
+    return optax.GradientTransformationExtraArgs(init, update)
+
+
+class CountingELBO(Trace_ELBO):
+    """Trace_ELBO that counts how often it is traced (once per compilation in fit)."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls = 0
+
+    def loss(self, *args, **kwargs):
+        self.calls += 1
+        return super().loss(*args, **kwargs)
 
 
 @functools.cache
@@ -176,6 +216,90 @@ def test_bad_learning_rate_is_rejected_cleanly():
     assert all(np.all(np.isfinite(v)) for v in res.params.values())
     assert np.isfinite(res.loss)
     assert np.isnan(res.losses).any()  # rejected steps show as gaps
+
+
+@pytest.mark.parametrize("optimizer", ["optax", "numpyro"])
+def test_a_rejected_step_is_not_replayed(optimizer):
+    """Under a deterministic loss the step into the NaN region must not be repeated.
+
+    SGD(0.8) from x = -4 jumps to x = 4, past the wall at 3. Before the step
+    scale, fit went back to -4 with the same optimiser state and jumped to 4
+    again for ever (20 of 40 steps rejected, x stuck at -4). Now the step is
+    backtracked halfway (to 0), the scale halves and recovers, and the fit
+    converges to the optimum."""
+    opt = optax.sgd(0.8) if optimizer == "optax" else numpyro.optim.SGD(0.8)
+    guide = AutoDelta(wall_model, init_loc_fn=init_to_value(values={"x": -4.0}))
+    with pytest.warns(RuntimeWarning, match="rejected 1 of 40 steps"):
+        res = fit(wall_model, guide, steps=40, optimizer=opt, progress=False)
+    trace = res.losses[0]
+    assert res.rejected.tolist() == [1]
+    assert np.isfinite(trace[0]) and np.isnan(trace[1])  # the jump to 4 was rejected
+    assert np.all(np.isfinite(trace[2:]))  # ... and never repeated
+    # Progress after the rejection: the loss keeps falling, to the optimum.
+    assert trace[2] < trace[0] and np.all(np.diff(trace[2:]) <= 1e-12)
+    assert_allclose(res.params["x_auto_loc"], WALL_OPTIMUM, atol=1e-6)
+
+
+def test_lbfgs_recovers_from_a_non_finite_update():
+    """A line-search method's non-finite update restarts its memory.
+
+    The poisoned second update stands in for a corrupted curvature memory.
+    Before, fit kept the state that produced it and replayed the NaN update
+    for ever after the first step; now every rejection restarts L-BFGS at the
+    current point, whose first (steepest-descent, line-searched) step is fine."""
+    guide = AutoDelta(wall_model, init_loc_fn=init_to_value(values={"x": -4.0}))
+    tx = optax.chain(optax.lbfgs(), poisoned_second_update())
+    with pytest.warns(RuntimeWarning, match="rejected"):
+        res = fit(wall_model, guide, steps=40, optimizer=tx, progress=False)
+    assert res.info["linesearch"]
+    trace = res.losses[0]
+    finite = trace[np.isfinite(trace)]
+    assert 0 < res.rejected[0] < 30 and finite.size > 10
+    # Not every later step is rejected, and the accepted ones keep descending.
+    assert np.all(np.diff(finite) <= 1e-12) and finite[-1] < finite[0] - 20
+    assert abs(res.params["x_auto_loc"] - WALL_OPTIMUM) < 1e-3 < abs(-4.0 - WALL_OPTIMUM)
+
+
+def test_init_params_per_restart():
+    """A list of starts, one per restart, through one compiled step function."""
+    guide = AutoDelta(bimodal_model)
+    starts = [{"x_auto_loc": -2.5}, {"x_auto_loc": np.float64(2.5)}, {"x_auto_loc": -1.0}]
+    loss = CountingELBO()
+    res = fit(bimodal_model, guide, steps=200, restarts=3, init_params=starts, loss=loss,
+              progress=False)  # fmt: skip
+    assert loss.calls == 1  # traced once: the three restarts share one compilation
+    # Each restart started where it was told (the first losses differ) and
+    # went to its nearest mode; the +2 mode is the better one.
+    assert len(set(res.losses[:, 0].tolist())) == 3
+    assert res.best_restart == 1 and res.info["init_params"]
+    assert_allclose(res.params["x_auto_loc"], 2.0, atol=0.05)
+    # A FitResult in the list resumes it; restart 1 of this fit is that run's restart 1.
+    again = fit(bimodal_model, AutoDelta(bimodal_model), steps=5, restarts=2,
+                init_params=(res, {"x_auto_loc": -2.5}), progress=False)  # fmt: skip
+    assert_allclose(again.losses[0, 0], res.loss, rtol=1e-10)
+    assert_allclose(again.losses[1, 0], res.losses[0, 0], rtol=1e-10)
+
+
+def test_init_params_per_restart_errors_and_warning():
+    def run(init_params, restarts):
+        g = AutoDelta(bimodal_model)
+        kw = dict(steps=3, progress=False)
+        return fit(bimodal_model, g, restarts=restarts, init_params=init_params, **kw)
+
+    with pytest.raises(ValueError, match=r"init_params has 2 entries but restarts=3"):
+        run([{}, {}], 3)
+    with pytest.raises(ValueError, match=r"restart 2's parameter 'x_auto_loc' has shape \(2,\)"):
+        run([{"x_auto_loc": 1.0}, {"x_auto_loc": np.ones(2)}], 2)
+    with pytest.raises(TypeError, match=r"init_params\[1\] must be a dict"):
+        run([{}, 3], 2)
+    # Restarts that really start at the same point still warn; distinct ones do not.
+    with pytest.warns(UserWarning, match="restart 3 starts from the same values as restart 1"):
+        run([{"x_auto_loc": 1.0}, {"x_auto_loc": 2.0}, {"x_auto_loc": 1.0}], 3)
+    with pytest.warns(UserWarning, match="one init_params dict starts every restart"):
+        run({"x_auto_loc": 1.0}, 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        run([{"x_auto_loc": 1.0}, {"x_auto_loc": 2.0}], 2)
 
 
 @pytest.mark.filterwarnings("ignore:restart 2 starts from the same values")
