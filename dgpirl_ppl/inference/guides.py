@@ -94,8 +94,12 @@ class PaperGuide:
             v_loc = numpyro.param(f"{self.prefix}_{name_v}_loc", v_init)
             chol = self._covariance(name_v, mom, hyper.lam, m, K)  # (K, K) or (m, K, K)
             AL = jnp.einsum("sk,...kj->...sj", mom.A, chol)
-            var_b = jnp.broadcast_to(  # (S, m): Var_q[B]
-                mom.sigma_b[:, None] + jnp.atleast_2d(jnp.sum(AL**2, -1)).T, (n, m)
+            # Var_q[B] (S, m): B's own variance given V (FITC diagonal plus the
+            # jitter the model adds, i.e. its scale squared) plus diag(A G A^T).
+            var_b = jnp.broadcast_to(
+                dgp.fitc_scale(mom.sigma_b, hyper.kernel.variance) ** 2
+                + jnp.atleast_2d(jnp.sum(AL**2, -1)).T,
+                (n, m),
             )
             d_mean = mom.A @ v_loc.T  # (S, m): D~ = A v~
             V = numpyro.sample(
@@ -144,6 +148,57 @@ class PaperGuide:
             constraint=constraints.positive,
         )
         return jax.vmap(jnp.diag)(scale)
+
+    # -- restarts ---------------------------------------------------------
+    def starts(
+        self,
+        rng_key: jax.Array,
+        *args: Any,
+        num: int,
+        jitter: float = 0.5,
+        **kwargs: Any,
+    ) -> list[dict]:
+        """``num`` different starting points for ``fit(..., init_params=...)`` restarts.
+
+        Start 0 is the data-driven initialisation of ``kwargs`` (what a single
+        fit starts from). Start ``r >= 1`` re-initialises with the model's
+        ``seed`` option shifted by ``r`` -- another random top-up of the
+        inducing states beyond the demonstrated ones (so other W and Z) and
+        other random padding columns of the latent initialisation -- and adds
+        Gaussian noise of ``jitter`` times each row's standard deviation to
+        every inducing mean ``v~^m`` (the PCA coordinates of the inducing
+        states), which moves the initial ``D~ = A v~``. The shapes agree
+        across starts, so one compiled program serves every restart.
+
+        Args:
+            rng_key: key of the jitter.
+            *args: the model's arguments (features, mdp, demos).
+            num: the number of starts.
+            jitter: relative scale of the noise on ``v~`` (0: none).
+            **kwargs: the model's options (``seed`` is the base seed).
+
+        Returns:
+            list of ``num`` dicts ``{param name: constrained value}``.
+        """
+        if isinstance(num, bool) or not isinstance(num, int) or num < 1:
+            raise ValueError(f"num must be a positive integer; got {num!r}")
+        if not (jitter >= 0 and jnp.isfinite(jitter)):
+            raise ValueError(f"jitter must be a finite number >= 0; got {jitter!r}")
+        base = int(kwargs.pop("seed", 0))
+        out = []
+        for r, key in enumerate(jax.random.split(rng_key, num)):
+            tr = trace(seed(self, key)).get_trace(*args, seed=base + r, **kwargs)
+            params = {k: v["value"] for k, v in tr.items() if v["type"] == "param"}
+            if r > 0 and jitter > 0:
+                cfg = dgp.configure(*args, seed=base + r, **kwargs)
+                keys = jax.random.split(key, len(cfg.layers))
+                for l, k in enumerate(keys):
+                    name = f"{self.prefix}_{dgp.layer_sites(l)[0]}_loc"
+                    v = params[name]
+                    sd = jnp.std(v, axis=-1, keepdims=True)
+                    params[name] = v + jitter * sd * jax.random.normal(k, v.shape, v.dtype)
+            out.append(params)
+        return out
 
     # -- autoguide-like helpers -------------------------------------------
     def sample_posterior(
