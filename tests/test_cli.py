@@ -118,3 +118,20 @@ def test_bad_values_are_named(argv, message, capsys, tmp_path, monkeypatch):
         main(argv)
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_float64_is_the_default_and_float32_is_a_flag():
+    import argparse
+
+    import jax
+    import jax.numpy as jnp
+
+    from dgpirl_ppl import cli
+
+    try:
+        cli._setup(argparse.Namespace(float32=True))
+        assert jnp.zeros(1).dtype == jnp.float32
+        cli._setup(argparse.Namespace())
+        assert jnp.zeros(1).dtype == jnp.float64
+    finally:
+        jax.config.update("jax_enable_x64", True)

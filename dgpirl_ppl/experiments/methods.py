@@ -96,9 +96,12 @@ def run_method(
         demos: :class:`~dgpirl_ppl.mdp.Demonstrations` or an (N, T, 2) array.
         seed: the fit's seed.
         **options: override the recommended settings. For the probabilistic
-            methods: ``steps``, ``lr``, ``restarts``, ``tol``, ``progress``,
+            methods: ``steps``, ``lr``, ``restarts``, ``tol``, ``window``, ``progress``,
             ``optimizer`` (an optax transformation), ``guide`` (a name from
-            :data:`GUIDES`, a guide class, or a guide instance), ``loss``;
+            :data:`GUIDES`, a guide class, or a guide instance), ``loss``,
+            ``init_params``; with PaperGuide and ``restarts > 1`` each restart
+            starts from :meth:`~dgpirl_ppl.inference.PaperGuide.starts`
+            (``restart_jitter``, default 0.5, scales its noise on v~);
             every other option goes to the model (e.g. ``layers=(6, 4)``).
             For the baselines, options go to the baseline function.
 
@@ -142,14 +145,23 @@ def run_method(
     lr = float(settings.pop("lr"))
     optimizer = settings.pop("optimizer", None) or optax.adam(lr)
     restarts = int(settings.pop("restarts", 1))
+    jitter = float(settings.pop("restart_jitter", 0.5))
     tol = settings.pop("tol", None)
+    window = int(settings.pop("window", 20))
     progress = bool(settings.pop("progress", False))
+    init_params = settings.pop("init_params", None)
     model_kwargs = settings
     t0 = time.perf_counter()
+    if init_params is None and restarts > 1 and isinstance(guide, PaperGuide):
+        # PaperGuide initialises from the data alone: give every restart its own start.
+        init_params = guide.starts(
+            jax.random.PRNGKey(seed), features, mdp, demos, num=restarts, jitter=jitter,
+            **model_kwargs,
+        )  # fmt: skip
     result = fit(
         model, guide, features, mdp, demos,
         steps=steps, optimizer=optimizer, loss=loss, seed=seed, restarts=restarts,
-        progress=progress, tol=tol, **model_kwargs,
+        progress=progress, tol=tol, window=window, init_params=init_params, **model_kwargs,
     )  # fmt: skip
     reward = np.asarray(predict_reward(result, features, mdp), np.float64)
     jax.block_until_ready(reward)
