@@ -132,6 +132,10 @@ def _method_options(method: str, args: argparse.Namespace, strict: bool) -> dict
                 raise ValueError(f"--{flag}: the baseline {method} takes --iterations instead")
     if strict and method in _PROBABILISTIC and args.iterations is not None:
         raise ValueError(f"--iterations: {method} is fitted by SVI; use --steps")
+    if method == "gpirl" and not strict:
+        # GPIRL runs the toolkit's L-BFGS scheme: a sweep's SVI flags are not for it.
+        opts.pop("lr", None)
+        opts.pop("guide", None)
     return opts
 
 

@@ -14,7 +14,7 @@ from numpyro.infer import Trace_ELBO
 from numpyro.infer.autoguide import AutoDelta, AutoNormal
 
 from .. import baselines, models
-from ..inference import PaperBound, PaperGuide, fit, predict_reward
+from ..inference import PaperBound, PaperGuide, fit, fit_gpirl, predict_reward
 from ..mdp import Demonstrations
 
 __all__ = ["RewardModel", "run_method", "METHODS", "GUIDES"]
@@ -55,6 +55,8 @@ class RewardModel:
 
 
 #: Recommended settings of the probabilistic methods: model, guide, loss, optimiser.
+#: GPIRL is fitted as the toolkit fits it (:func:`~dgpirl_ppl.inference.fit_gpirl`);
+#: its data-driven variant (``hyperparameters="data"``) by SVI with these settings.
 METHODS: dict[str, dict[str, Any]] = {
     "maxent": dict(model=models.maxent, guide="autodelta", steps=300, lr=0.05),
     "gpirl": dict(model=models.gpirl, guide="autodelta", steps=500, lr=0.05),
@@ -69,6 +71,28 @@ GUIDES: dict[str, Callable] = {
     "autodelta": AutoDelta,
     "autonormal": AutoNormal,
 }
+
+
+#: SVI settings and what the toolkit's GPIRL scheme calls them.
+_GPIRL_SCHEME = {"steps": "max_iter", "restarts": "initial_rewards", "tol": "tol"}
+_SVI_ONLY = ("lr", "guide", "loss", "optimizer", "window", "init_params", "restart_jitter")
+
+
+def _toolkit_gpirl_options(options: dict[str, Any]) -> dict[str, Any]:
+    """run_method's options for :func:`~dgpirl_ppl.inference.fit_gpirl`."""
+    unused = sorted(set(options) & set(_SVI_ONLY))
+    if unused:
+        raise ValueError(
+            f"gpirl: {unused} are SVI settings, not used by the toolkit's scheme; pass "
+            "hyperparameters='data' for the SVI-fitted variant"
+        )
+    out = {k: v for k, v in options.items() if k != "progress"}
+    for ours, theirs in _GPIRL_SCHEME.items():
+        if ours in out:
+            value = out.pop(ours)
+            if value is not None:
+                out[theirs] = value
+    return out
 
 
 def _to_demos(demos: Any) -> Demonstrations:
@@ -103,12 +127,24 @@ def run_method(
             starts from :meth:`~dgpirl_ppl.inference.PaperGuide.starts`
             (``restart_jitter``, default 0.5, scales its noise on v~);
             every other option goes to the model (e.g. ``layers=(6, 4)``).
+            ``"gpirl"`` runs :func:`~dgpirl_ppl.inference.fit_gpirl` (the
+            toolkit's scheme; its options and the model's go there, with
+            ``steps`` as L-BFGS's ``max_iter``, ``restarts`` as its
+            ``initial_rewards`` and ``tol`` its final tolerance) unless
+            ``hyperparameters="data"`` asks for the data-driven variant, which
+            is fitted by SVI with the settings above.
             For the baselines, options go to the baseline function.
 
     Returns:
         :class:`RewardModel`.
     """
     demos = _to_demos(demos)
+    if method == "gpirl" and options.get("hyperparameters", "toolkit") == "toolkit":
+        t0 = time.perf_counter()
+        result = fit_gpirl(features, mdp, demos, seed=seed, **_toolkit_gpirl_options(options))
+        reward = np.asarray(predict_reward(result, features, mdp), np.float64)
+        options = dict(options, scheme="gpirlrun")
+        return RewardModel("gpirl", reward, time.perf_counter() - t0, fit=result, options=options)
     if isinstance(method, str) and method in baselines.BASELINES:
         t0 = time.perf_counter()
         lin = baselines.BASELINES[method](features, mdp, demos, seed=seed, **options)

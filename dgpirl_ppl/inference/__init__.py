@@ -3,6 +3,8 @@
 * :class:`PaperGuide` and :class:`PaperBound`: the paper's variational family
   and its exact lower bound, as a NumPyro guide and SVI loss.
 * :func:`fit`: SVI with restarts, early stopping and rejected non-finite steps.
+* :func:`fit_gpirl`: GPIRL as the original toolkit fits it (random restarts,
+  its L-BFGS).
 * :func:`run_nuts`, :func:`laplace`: NUTS and the Laplace approximation on the
   same model programs.
 * :func:`predict_reward`, :func:`sample_posterior`: the fitted reward (point
@@ -15,6 +17,7 @@ from __future__ import annotations
 from .arviz_io import to_inference_data
 from .bound import PaperBound, bound_terms
 from .fit import FitResult, fit
+from .gpirl_scheme import fit_gpirl
 from .guides import PaperGuide
 from .mcmc import LaplaceResult, MCMCResult, laplace, run_nuts
 from .posterior import sample_posterior
@@ -28,6 +31,7 @@ __all__ = [
     "PaperGuide",
     "bound_terms",
     "fit",
+    "fit_gpirl",
     "laplace",
     "point_values",
     "predict_reward",

@@ -4,21 +4,68 @@ Inducing rewards ``u ~ N(0, K_uu)`` at inducing states X_u, reward
 ``r = K_Xu K_uu^-1 u`` (the deterministic training conditional), MaxEnt-IRL
 likelihood. With ``AutoDelta`` this is the GPIRL method (MAP over u and, when
 learned, the kernel hyperparameters).
+
+Two parameterisations of the kernel hyperparameters:
+
+* ``hyperparameters="toolkit"`` (default): exactly the objective of Levine's
+  IRL toolkit (``GPIRL/gpirlopt.m`` at the defaults of
+  ``gpirldefaultparams.m``). The latent sites live in the toolkit's
+  optimisation space (u, log Lambda, log beta) with a flat base measure, so
+  the MAP objective of ``AutoDelta`` -- and :func:`~dgpirl_ppl.inference.
+  gpirl_scheme.fit_gpirl`, the toolkit's restart scheme -- is ``gpirlopt``.
+* ``hyperparameters="data"``: the data-driven variant (kernel defaults from
+  the feature ranges, log-normal priors, jitter).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax.numpy as jnp
 import numpyro
 import numpyro.distributions as dist
+from numpyro.distributions import constraints
 
 from .. import gp
 from ._common import check_demos, check_features, concrete, frozen_param, observe_demonstrations
 from .setup import check_num_inducing, choose_inducing
 
-__all__ = ["gpirl"]
+__all__ = ["gpirl", "Flat", "HYPERPARAMETERS", "TOOLKIT_DEFAULTS"]
+
+#: The values of ``gpirl(hyperparameters=...)``.
+HYPERPARAMETERS = ("toolkit", "data")
+
+#: The toolkit's kernel defaults (``gpirldefaultparams.m``): ``ard_init``
+#: (every inverse squared lengthscale Lambda_d), ``rbf_init`` (beta) and
+#: ``noise_init`` (the fixed uniform input noise s).
+TOOLKIT_DEFAULTS = {"ard_init": 1.0, "rbf_init": 5.0, "noise_var": 1e-2}
+
+
+class Flat(dist.ImproperUniform):
+    """The improper flat density on the reals (``log_prob`` is 0), with a reference point.
+
+    A flat measure has no draws; :meth:`sample` returns ``reference`` (the
+    toolkit's initial value), so that simulating the model (``Predictive``
+    from the prior) runs at that point and ``AutoDelta``'s default
+    ``init_to_median`` starts there.
+
+    Args:
+        reference: array of the site's shape.
+        event_dim: how many trailing dimensions of ``reference`` are the event.
+    """
+
+    pytree_data_fields = ("reference",)
+
+    def __init__(self, reference: Any, event_dim: int = 0, *, validate_args: bool | None = None):
+        reference = jnp.asarray(reference)
+        shape = reference.shape
+        cut = len(shape) - int(event_dim)
+        self.reference = reference
+        super().__init__(constraints.real, shape[:cut], shape[cut:], validate_args=validate_args)
+
+    def sample(self, key, sample_shape=()):
+        return jnp.broadcast_to(self.reference, tuple(sample_shape) + self.shape())
 
 
 def gpirl(
@@ -26,6 +73,7 @@ def gpirl(
     mdp: Any,
     demos: Any = None,
     *,
+    hyperparameters: str = "toolkit",
     num_inducing: int | None = None,
     inducing: Any = None,
     learn_kernel: bool = True,
@@ -34,33 +82,92 @@ def gpirl(
     seed: int = 0,
     num_demos: int | None = None,
     length: int | None = None,
+    ard_init: float = TOOLKIT_DEFAULTS["ard_init"],
+    rbf_init: float = TOOLKIT_DEFAULTS["rbf_init"],
+    noise_var: float = TOOLKIT_DEFAULTS["noise_var"],
+    planner_tol: float | None = None,
 ) -> None:
     """GPIRL reward model.
 
-    Sites: ``"u"`` (K,) inducing rewards; when ``learn_kernel``, the kernel's
-    ``"kernel_variance"`` () and ``"kernel_inv_lengthscales"`` (F,) with
-    log-normal priors centred on the data-driven defaults (scale 1 in log
-    space) -- plus, with ``sparsity_prior``, GPIRL's log-sparsity term
-    ``-sum_d log(1 + Lambda_d)`` on the inverse lengthscales; ``"reward"`` (S,)
-    and ``"demos"``. Parameters: ``"Xu"`` (K, F), the inducing inputs (fixed,
-    a subset of the training features), and the defaults.
+    **Toolkit mode** (``hyperparameters="toolkit"``, the default) is
+    ``gpirlopt.m``. With ``Lambda = exp(kernel_log_inv_lengthscales)`` (F,),
+    ``beta = exp(kernel_log_variance)``, the fixed noise ``s = noise_var``
+    (the toolkit's ``noise_var``, 1e-2, not learned) and
+    ``c = exp(-s sum_d Lambda_d / 2)``::
+
+        K_uu = beta exp(-1/2 |sqrt(Lambda)(x - x')|^2), off-diagonal times c  (K, K)
+        K_Xu = c beta exp(-1/2 |sqrt(Lambda)(x - x_u)|^2)                    (S, K)
+        r    = K_Xu K_uu^-1 u                                                 (S,)
+        log p = log N(u; 0, K_uu) - 1/2 |K_uu^-1|_F^2 - sum_d log(1 + Lambda_d)
+                - s^2 / 2 + sum_{s,a} mu_sa(s, a) log pi_r(a|s)
+
+    with ``pi_r`` the soft (MaxEnt) policy of r and ``mu_sa`` the demonstrated
+    state-action counts; no jitter is added to K_uu (the uniform noise keeps
+    it positive definite: ``K_uu = c K_0 + (1 - c) beta I``). Sites:
+
+    * ``"kernel_log_inv_lengthscales"`` (F,) and ``"kernel_log_variance"`` ()
+      when ``learn_kernel``: flat (improper, :class:`Flat`) over the reals,
+      reference point ``log(ard_init)``, ``log(rbf_init)``; their ``exp`` is
+      recorded as deterministic ``"kernel_inv_lengthscales"`` and
+      ``"kernel_variance"``. Otherwise the kernel stays at the defaults.
+    * factors ``"kernel_sparsity"`` (``-sum log(1 + Lambda)``, the toolkit's
+      ``logsparsity`` prior, with ``sparsity_prior``), ``"kernel_noise_prior"``
+      (the ``g0`` prior ``-s^2/2`` on the fixed noise; a constant) and
+      ``"kernel_conditioning"`` (``-1/2 |K_uu^-1|_F^2``, ``gpirlkernel.m``'s
+      penalty on partial correlation between inducing points);
+    * ``"u"`` (K,) ``~ N(0, K_uu)`` -- its log density is the toolkit's
+      ``-1/2 u^T K_uu^-1 u - sum log diag chol(K_uu) - K/2 log 2 pi``;
+    * ``"reward"`` (S,) deterministic, and ``"demos"`` (MaxEnt likelihood).
+
+    The negative log joint at (u, log Lambda, log beta) is ``gpirlopt``'s value;
+    the toolkit's optimisation vector is ``concat(u, log Lambda, [log beta])``.
+    ``Flat`` priors make the posterior improper in general: use it for MAP,
+    e.g. by the toolkit's scheme,
+    :func:`dgpirl_ppl.inference.gpirl_scheme.fit_gpirl`, or ``AutoDelta``
+    with :func:`~dgpirl_ppl.inference.fit` (``AutoDelta``'s default
+    ``init_to_median`` starts the hyperparameters at the defaults).
+
+    **Data mode** (``hyperparameters="data"``): sites ``"u"`` (K,) and, when
+    ``learn_kernel``, ``"kernel_variance"`` () and ``"kernel_inv_lengthscales"``
+    (F,) with log-normal priors centred on the data-driven defaults of
+    :func:`dgpirl_ppl.gp.default_hyperparameters` (scale 1 in log space), plus
+    with ``sparsity_prior`` the factor ``"kernel_sparsity"``; K_uu is jittered.
+    ``ard_init``, ``rbf_init`` and ``noise_var`` are not used.
+
+    Parameters (both modes): ``"Xu"`` (K, F), the inducing inputs (fixed, a
+    subset of the training features, reused on transfer); data mode also
+    stores its defaults (``"kernel_*_default"``).
 
     Args:
         features: (S, F) state features.
         mdp: the MDP.
         demos: demonstrations, or ``None`` to simulate.
+        hyperparameters: ``"toolkit"`` or ``"data"``, see above.
         num_inducing: K, the number of inducing states: the demonstrated
             states topped up at random (the toolkit's "examplesplus"; all
             demonstrated states are kept, so K may exceed it). Default
             ``min(64, S)``.
         inducing: (K,) explicit inducing state indices instead.
-        learn_kernel: treat the kernel hyperparameters as latent (with priors);
-            otherwise they stay at the data-driven defaults.
+        learn_kernel: treat the kernel hyperparameters as latent; otherwise
+            they stay at their defaults.
         sparsity_prior: add GPIRL's log-sparsity prior on the inverse lengthscales.
-        noise: use the toolkit's uniform-noise kernel variant.
+        noise: use the toolkit's uniform-noise kernel variant (toolkit mode:
+            ``noise=False`` sets s = 0, which leaves K_uu unregularised).
         seed: seed of the random inducing-state top-up.
         num_demos, length: trajectory count and length when simulating.
+        ard_init, rbf_init, noise_var: toolkit mode's defaults for Lambda_d,
+            beta and s (the toolkit's ``ard_init``, ``rbf_init``, ``noise_init``).
+        planner_tol: tolerance of the soft value iteration in the likelihood
+            (default: the planner's, 1e-8 in float64); the toolkit stops at 1e-4.
     """
+    if hyperparameters not in HYPERPARAMETERS:
+        raise ValueError(
+            f"hyperparameters must be one of {HYPERPARAMETERS}; got {hyperparameters!r}"
+        )
+    if hyperparameters == "toolkit":
+        ard_init = _check_positive("ard_init", ard_init)
+        rbf_init = _check_positive("rbf_init", rbf_init)
+        noise_var = _check_positive("noise_var", noise_var, allow_zero=True)
     X = check_features(features, mdp)
     X_np = concrete(features)
     demos = check_demos(demos, mdp)
@@ -75,12 +182,59 @@ def gpirl(
         idx = choose_inducing(init_np(), demos, num_inducing, inducing, seed)
         return jnp.asarray(init_np()[idx], X.dtype)
 
+    Xu = frozen_param("Xu", init_inputs)
+    solver = {} if planner_tol is None else {"tol": float(planner_tol)}
+    if hyperparameters == "toolkit":
+        r = _toolkit_reward(
+            X, Xu, learn_kernel, sparsity_prior, noise, ard_init, rbf_init, noise_var
+        )
+    else:
+        r = _data_reward(X, Xu, init_np, learn_kernel, sparsity_prior, noise)
+    numpyro.deterministic("reward", r)
+    observe_demonstrations(mdp, r, demos, num_demos, length, **solver)
+
+
+def _check_positive(name: str, value: Any, allow_zero: bool = False) -> float:
+    value = float(value)
+    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        kind = "non-negative" if allow_zero else "positive"
+        raise ValueError(f"{name} must be a {kind} finite number; got {value}")
+    return value
+
+
+def _toolkit_reward(X, Xu, learn_kernel, sparsity_prior, noise, ard_init, rbf_init, noise_var):
+    """The toolkit-mode sites and factors; returns the (S,) DTC reward."""
+    dtype = X.dtype
+    s = noise_var if noise else 0.0
+    log_ils0 = jnp.full((X.shape[1],), math.log(ard_init), dtype)
+    log_var0 = jnp.asarray(math.log(rbf_init), dtype)
+    if learn_kernel:
+        log_ils = numpyro.sample("kernel_log_inv_lengthscales", Flat(log_ils0, event_dim=1))
+        log_var = numpyro.sample("kernel_log_variance", Flat(log_var0))
+        ils = numpyro.deterministic("kernel_inv_lengthscales", jnp.exp(log_ils))
+        variance = numpyro.deterministic("kernel_variance", jnp.exp(log_var))
+    else:
+        ils, variance = jnp.exp(log_ils0), jnp.exp(log_var0)
+    if sparsity_prior:
+        numpyro.factor("kernel_sparsity", -jnp.sum(jnp.log1p(ils)))
+    numpyro.factor("kernel_noise_prior", jnp.asarray(-0.5 * s * s, dtype))
+    K_uu = gp.ard_se_gram(Xu, variance, ils, noise_var=s)
+    L_uu = gp.cholesky(K_uu)
+    K_inv = gp.cho_solve(L_uu, jnp.eye(Xu.shape[0], dtype=dtype))
+    numpyro.factor("kernel_conditioning", -0.5 * jnp.sum(K_inv * K_inv))
+    u = numpyro.sample("u", dist.MultivariateNormal(jnp.zeros(Xu.shape[0], dtype), scale_tril=L_uu))
+    K_Xu = gp.ard_se(X, Xu, variance, ils, noise_var=s)
+    return gp.dtc_mean(K_Xu, L_uu, u)
+
+
+def _data_reward(X, Xu, init_np, learn_kernel, sparsity_prior, noise):
+    """The data-driven variant's sites; returns the (S,) DTC reward."""
+
     def default(field):
         return lambda _key: getattr(
             gp.default_hyperparameters(jnp.asarray(init_np(), X.dtype)), field
         )
 
-    Xu = frozen_param("Xu", init_inputs)
     var0 = frozen_param("kernel_variance_default", default("variance"))
     ils0 = frozen_param("kernel_inv_lengthscales_default", default("inv_lengthscales"))
     noise_var = frozen_param("kernel_noise_default", default("noise_var")) if noise else 0.0
@@ -100,6 +254,4 @@ def gpirl(
         "u", dist.MultivariateNormal(jnp.zeros(Xu.shape[0], X.dtype), scale_tril=L_uu)
     )
     K_Xu = gp.ard_se(X, Xu, variance, ils, noise_var=noise_var)
-    r = gp.dtc_mean(K_Xu, L_uu, u)
-    numpyro.deterministic("reward", r)
-    observe_demonstrations(mdp, r, demos, num_demos, length)
+    return gp.dtc_mean(K_Xu, L_uu, u)
