@@ -83,8 +83,12 @@ def main(argv=None) -> int:
                     key = (name, world, N, seed)
                     if key not in done:
                         t0 = time.perf_counter()
-                        rm = run_method("dgpirl", train.features, train.mdp, demos, seed=0, **cands[name])
-                        evd = float(dp.expected_value_difference(train.mdp, train.reward, rm.reward))
+                        rm = run_method(
+                            "dgpirl", train.features, train.mdp, demos, seed=0, **cands[name]
+                        )
+                        evd = float(
+                            dp.expected_value_difference(train.mdp, train.reward, rm.reward)
+                        )
                         r_t = rm.predict(test.features, test.mdp)
                         evd_t = float(dp.expected_value_difference(test.mdp, test.reward, r_t))
                         row = dict(
