@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -95,6 +96,18 @@ def _toolkit_gpirl_options(options: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _warn_float32() -> None:
+    if not jax.config.jax_enable_x64:
+        warnings.warn(
+            "run_method: fitting in float32, where the GP fits are less reliable (on 10 "
+            "object worlds DGP-IRL's mean training EVD was worse than in float64; README, "
+            "'Precision'); call jax.config.update('jax_enable_x64', True) first to fit in "
+            "float64",
+            UserWarning,
+            stacklevel=3,
+        )
+
+
 def _to_demos(demos: Any) -> Demonstrations:
     if isinstance(demos, Demonstrations):
         return demos
@@ -139,6 +152,8 @@ def run_method(
         :class:`RewardModel`.
     """
     demos = _to_demos(demos)
+    if not (isinstance(method, str) and method in baselines.BASELINES):
+        _warn_float32()
     if method == "gpirl" and options.get("hyperparameters", "toolkit") == "toolkit":
         t0 = time.perf_counter()
         result = fit_gpirl(features, mdp, demos, seed=seed, **_toolkit_gpirl_options(options))
