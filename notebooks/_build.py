@@ -305,8 +305,9 @@ QUICKSTART = [
         returns the reward, a `predict` for new worlds and the wall time:
 
         * `"maxent"`: MaxEnt IRL, a linear reward r = Xw (MAP, Gaussian prior on w);
-        * `"gpirl"`: GPIRL, a GP reward over the features, r = K_Xu K_uu⁻¹ u (MAP over the
-          inducing rewards u and the kernel hyperparameters);
+        * `"gpirl"`: GPIRL, a GP reward over the features, r = K_Xu K_uu⁻¹ u, fitted as the
+          original toolkit fits it (MAP over the inducing rewards u and the kernel
+          hyperparameters by L-BFGS from 5 random starts);
         * `"dgpirl"`: the fit above (the same settings: 500 steps of Adam at 0.05,
           `layers=(2,)`, input-connected).
 
