@@ -1,9 +1,8 @@
 """The ``dgpirl-ppl`` command line: demo, fit, sweep, report, latent.
 
 Every subcommand has ``--help``. Computation runs in float64 (JAX's 64-bit
-mode, switched on for this process only) unless ``--float32`` is given: on 10
-object worlds 16x16 with 16 demonstrations, DGP-IRL fits in float32 averaged
-a training EVD of 4.37 against 2.78 in float64.
+mode, switched on for this process only) unless ``--float32`` is given
+(README, "Precision").
 """
 
 from __future__ import annotations

@@ -99,10 +99,9 @@ def _toolkit_gpirl_options(options: dict[str, Any]) -> dict[str, Any]:
 def _warn_float32() -> None:
     if not jax.config.jax_enable_x64:
         warnings.warn(
-            "run_method: fitting in float32, where the GP fits are less reliable (on 10 "
-            "object worlds DGP-IRL's mean training EVD was worse than in float64; README, "
-            "'Precision'); call jax.config.update('jax_enable_x64', True) first to fit in "
-            "float64",
+            "run_method: fitting in float32; the library's GP algebra is tested in float64, "
+            "which we recommend (README, 'Precision'): call "
+            "jax.config.update('jax_enable_x64', True) first",
             UserWarning,
             stacklevel=3,
         )
