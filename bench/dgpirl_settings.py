@@ -44,6 +44,7 @@ def candidates():
         "adam500_r4": dict(steps=500, lr=0.05, restarts=4),
         "adam500_w4": dict(steps=500, lr=0.05, layers=(4,)),
         "adam500_w6_noic": dict(steps=500, lr=0.05, layers=(6,), input_connected=False),
+        "adam500_w4_noic": dict(steps=500, lr=0.05, layers=(4,), input_connected=False),
         "adam1000": dict(steps=1000, lr=0.05),
         "lbfgs300": dict(steps=300, optimizer=optax.lbfgs(), window=1),
         "lbfgs300_r4": dict(steps=300, optimizer=optax.lbfgs(), window=1, restarts=4),

@@ -348,13 +348,13 @@ QUICKSTART = [
         distances; it cannot carve out the "near colour 1 *and* near colour 2" region, so
         its EVD stays high. The GP models represent it; DGP-IRL learns a latent
         representation D in which the reward is simple (notebook 05 shows this on binary
-        world), and it fits the training world far better than GPIRL here. Transfer is
-        where one run says little: the EVD printed above moves by an order of magnitude
-        from one fresh world to the next, so a mean over three worlds does not rank the
-        two GP models. The protocol with restarts, several demonstration counts and
-        fresh worlds per restart is `dgpirl-ppl sweep`; `REPRODUCTION.md` has its
-        numbers (on 16×16 object world with 16 demonstrations, DGP-IRL's transfer EVD
-        averages about 8, GPIRL's about 13, MaxEnt's about 14).
+        world). Here both GP models fit the training world well, DGP-IRL slightly better
+        than GPIRL (1.82 against 2.11 training EVD). Transfer is where one run says
+        little: the EVD printed above moves by an order of magnitude from one fresh world
+        to the next, so a mean over three worlds does not rank the two GP models. The
+        protocol with restarts, several demonstration counts and fresh worlds per restart
+        is `dgpirl-ppl sweep`; `REPRODUCTION.md` has its numbers, and every method beside
+        the original MATLAB code on the original's own 32×32 runs.
 
         Next: `02_model_variants` (deeper stacks, input-connected layers, other kernels, a
         model of your own), `03_inference_schemes` (the same model under other guides,
