@@ -5,10 +5,11 @@ steps, restarts from different starts). Each is fitted on *tuning* worlds
 that no other benchmark uses (object world and binary world 16x16, placement
 seeds 100..; 4 and 16 demonstrations of length 8 drawn with the world's
 seed), and scored by the greedy EVD on the training world and on one fresh
-transfer world per seed. The rule (DESIGN-NOTES.md): the candidate with the
-lowest mean of (training EVD + transfer EVD) / 2 over all tuning fits wins,
-unless a cheaper candidate is within 5% of it; it is then checked on data it
-was not tuned on, the original code's runs (``bench/vs_original.py``).
+transfer world per seed. The rule (DESIGN-NOTES.md): a candidate replaces
+the current recommendation (``adam500``) only when its mean of (training EVD
++ transfer EVD) / 2 over all tuning fits is lower by more than 5%, and among
+such candidates the cheapest wins; the result is then checked on data it was
+not tuned on, the original code's runs (``bench/vs_original.py``).
 
     python bench/dgpirl_settings.py [--seeds 4] [--demos 4,16] [--candidates a,b,...]
         [--out dgpirl_settings.jsonl]
@@ -45,6 +46,12 @@ def candidates():
         "adam500_w4": dict(steps=500, lr=0.05, layers=(4,)),
         "adam500_w6_noic": dict(steps=500, lr=0.05, layers=(6,), input_connected=False),
         "adam500_w4_noic": dict(steps=500, lr=0.05, layers=(4,), input_connected=False),
+        "adam150": dict(steps=150, lr=0.05),
+        "adam500_lr01": dict(steps=500, lr=0.01),
+        "adam500_lam10": dict(steps=500, lr=0.05, lambda_factor=10.0),
+        "adam500_lam250": dict(steps=500, lr=0.05, lambda_factor=250.0),
+        "adam500_K128": dict(steps=500, lr=0.05, num_inducing=128),
+        "adam500_learnlam": dict(steps=500, lr=0.05, learn_lambda=True),
         "adam1000": dict(steps=1000, lr=0.05),
         "lbfgs300": dict(steps=300, optimizer=optax.lbfgs(), window=1),
         "lbfgs300_r4": dict(steps=300, optimizer=optax.lbfgs(), window=1, restarts=4),
