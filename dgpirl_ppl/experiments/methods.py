@@ -77,6 +77,11 @@ GUIDES: dict[str, Callable] = {
 #: SVI settings and what the toolkit's GPIRL scheme calls them.
 _GPIRL_SCHEME = {"steps": "max_iter", "restarts": "initial_rewards", "tol": "tol"}
 _SVI_ONLY = ("lr", "guide", "loss", "optimizer", "window", "init_params", "restart_jitter")
+#: Random starts of the recommended GPIRL: twice the toolkit's 5. On the original
+#: code's runs (``bench/vs_original.py``) 10 starts reached the original's EVD on
+#: object world 32x32 with 64 demonstrations (1.40 / 2.35) where 5 stopped in a
+#: worse optimum (1.70 / 3.90), and changed no other run.
+GPIRL_STARTS = 10
 
 
 def _toolkit_gpirl_options(options: dict[str, Any]) -> dict[str, Any]:
@@ -88,6 +93,7 @@ def _toolkit_gpirl_options(options: dict[str, Any]) -> dict[str, Any]:
             "hyperparameters='data' for the SVI-fitted variant"
         )
     out = {k: v for k, v in options.items() if k != "progress"}
+    out.setdefault("initial_rewards", GPIRL_STARTS)
     for ours, theirs in _GPIRL_SCHEME.items():
         if ours in out:
             value = out.pop(ours)
@@ -142,7 +148,8 @@ def run_method(
             ``"gpirl"`` runs :func:`~dgpirl_ppl.inference.fit_gpirl` (the
             toolkit's scheme; its options and the model's go there, with
             ``steps`` as L-BFGS's ``max_iter``, ``restarts`` as its
-            ``initial_rewards`` and ``tol`` its final tolerance) unless
+            ``initial_rewards``, default :data:`GPIRL_STARTS` = 10, twice
+            the toolkit's, and ``tol`` its final tolerance) unless
             ``hyperparameters="data"`` asks for the data-driven variant, which
             is fitted by SVI with the settings above.
             For the baselines, options go to the baseline function.
