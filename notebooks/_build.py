@@ -307,7 +307,8 @@ QUICKSTART = [
         * `"maxent"`: MaxEnt IRL, a linear reward r = Xw (MAP, Gaussian prior on w);
         * `"gpirl"`: GPIRL, a GP reward over the features, r = K_Xu K_uu⁻¹ u, fitted as the
           original toolkit fits it (MAP over the inducing rewards u and the kernel
-          hyperparameters by L-BFGS from 5 random starts);
+          hyperparameters by the toolkit's L-BFGS, here from 10 random starts, twice
+          the toolkit's 5);
         * `"dgpirl"`: the fit above (the same settings: 500 steps of Adam at 0.05,
           `layers=(2,)`, input-connected).
 
