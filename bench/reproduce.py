@@ -39,7 +39,7 @@ from _common import header  # noqa: E402
 
 WORLDS = ("objectworld", "binaryworld", "highway")
 
-#: The paper's results (its figures, as DESIGN.md reads them): training EVD and
+#: The paper's results (its figures, as docs/design.md reads them): training EVD and
 #: transfer EVD (None where the paper gives none), by (world, method, demos).
 PAPER = {
     ("objectworld", "dgpirl"): {4: (5.6, 14.3), 16: (2.2, 10.9), 64: (0.8, 9.9)},

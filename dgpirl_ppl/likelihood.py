@@ -10,7 +10,7 @@ reward, so the log-likelihood of demonstrations M is
     \\log p(M | r) = \\sum_{h, t} Q(s_{h,t}, a_{h,t}) - V(s_{h,t}).
 
 Its gradient in a per-state reward is ``counts - (I - gamma P_pi^T)^-1 init``
-(DESIGN.md); JAX obtains it through the implicit fixed-point gradient of
+(docs/design.md); JAX obtains it through the implicit fixed-point gradient of
 :func:`~dgpirl_ppl.mdp.soft_value_iteration`.
 """
 

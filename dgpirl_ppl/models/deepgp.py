@@ -24,7 +24,7 @@ lengthscales 10/range^2, variance = the largest input variance, toolkit noise),
 and lambda = 50 / var(D_init). ``learn_kernel=True`` / ``learn_lambda=True``
 make them latent with log-normal priors centred on those values (scale 1 in
 log space) -- a prior is what keeps ``log N(f|0, K_ZZ)`` from collapsing the
-kernel (DESIGN.md, pitfall 2).
+kernel (docs/design.md, pitfall 2).
 
 The same structure functions serve :class:`~dgpirl_ppl.inference.PaperGuide`,
 which mirrors this program with the paper's variational family.

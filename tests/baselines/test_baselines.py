@@ -321,7 +321,7 @@ def test_method_specific_validation(small):
 
 
 def test_baselines_import_only_the_mdp_layer():
-    """DESIGN.md: ``baselines`` uses ``mdp`` only (plus numpy/jax/the standard library)."""
+    """docs/design.md: ``baselines`` uses ``mdp`` only (plus numpy/jax/the standard library)."""
     package = Path(importlib.import_module("dgpirl_ppl.baselines").__file__).parent
     allowed = ("numpy", "jax", "dgpirl_ppl.mdp", "__future__", "dataclasses", "typing")
     for path in package.glob("*.py"):
