@@ -190,10 +190,11 @@ class PaperGuide:
             tr = trace(seed(self, key)).get_trace(*args, seed=base + r, **kwargs)
             params = {k: v["value"] for k, v in tr.items() if v["type"] == "param"}
             if r > 0 and jitter > 0:
-                cfg = dgp.configure(*args, seed=base + r, **kwargs)
-                keys = jax.random.split(key, len(cfg.layers))
-                for l, k in enumerate(keys):
-                    name = f"{self.prefix}_{dgp.layer_sites(l)[0]}_loc"
+                # The inducing means of every latent layer, read off the trace.
+                names = []
+                while (name := f"{self.prefix}_{dgp.layer_sites(len(names))[0]}_loc") in params:
+                    names.append(name)
+                for name, k in zip(names, jax.random.split(key, len(names)), strict=True):
                     v = params[name]
                     sd = jnp.std(v, axis=-1, keepdims=True)
                     params[name] = v + jitter * sd * jax.random.normal(k, v.shape, v.dtype)
