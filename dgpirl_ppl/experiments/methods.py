@@ -17,6 +17,7 @@ from numpyro.infer.autoguide import AutoDelta, AutoNormal
 from .. import baselines, models
 from ..inference import PaperBound, PaperGuide, fit, fit_gpirl, predict_reward
 from ..mdp import Demonstrations
+from ..models._common import check_features
 
 __all__ = ["RewardModel", "run_method", "METHODS", "GUIDES"]
 
@@ -43,15 +44,15 @@ class RewardModel:
     options: dict = dataclasses.field(default_factory=dict)
 
     def predict(self, features: Any, mdp: Any = None) -> np.ndarray:
-        """(S*,) reward on new states (a transfer world's features and MDP).
+        """(S*,) reward on new states, from their (S*, F) features alone.
 
-        The probabilistic models need the new world's ``mdp`` (their programs
-        take one); the linear baselines do not.
+        ``mdp`` (the new world's) is optional: when given, the features' row
+        count is checked against it.
         """
         if self.baseline is not None:
+            if mdp is not None:
+                check_features(features, mdp)
             return np.asarray(self.baseline.predict(features), np.float64)
-        if mdp is None:
-            raise TypeError(f"{self.method}: predict needs the new world's mdp")
         return np.asarray(predict_reward(self.fit, features, mdp), np.float64)
 
 

@@ -82,6 +82,28 @@ class MCMCResult:
         """Draws per chain."""
         return int(next(iter(self.samples.values())).shape[1])
 
+    def get_samples(self, group_by_chain: bool = False) -> dict[str, np.ndarray]:
+        """``{site: array}`` as :meth:`numpyro.infer.MCMC.get_samples` gives it.
+
+        Args:
+            group_by_chain: keep the chain axis, ``(chains, draws, ...)``;
+                by default the chains are concatenated, ``(chains * draws, ...)``.
+        """
+        if group_by_chain:
+            return dict(self.samples)
+        return {k: v.reshape((-1,) + v.shape[2:]) for k, v in self.samples.items()}
+
+    def __getitem__(self, site: str) -> np.ndarray:
+        """``result["reward"]``: the chains-concatenated draws of one site."""
+        if site not in self.samples:
+            raise KeyError(f"no site {site!r}; the sites are {sorted(self.samples)}")
+        v = self.samples[site]
+        return v.reshape((-1,) + v.shape[2:])
+
+    def print_summary(self, prob: float = 0.9, exclude_deterministic: bool = True) -> None:
+        """NumPyro's table: mean, std, median, ``prob`` interval, n_eff and r_hat per site."""
+        self.mcmc.print_summary(prob=prob, exclude_deterministic=exclude_deterministic)
+
 
 @dataclasses.dataclass(eq=False)
 class LaplaceResult:

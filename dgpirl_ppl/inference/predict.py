@@ -8,6 +8,7 @@ import jax
 from numpyro.handlers import block, condition, seed, substitute, trace
 from numpyro.primitives import Messenger
 
+from ..models._common import check_features
 from .guides import PaperGuide
 
 __all__ = ["predict_reward", "point_values"]
@@ -58,7 +59,7 @@ def _global_sites(guide, params, args, kwargs) -> set[str]:
 def predict_reward(
     fit_or_params: Any,
     features: Any,
-    mdp: Any,
+    mdp: Any = None,
     *,
     model: Any = None,
     guide: Any = None,
@@ -78,7 +79,12 @@ def predict_reward(
             the training ``model_kwargs``) or a params dict (then pass
             ``model`` and ``guide``).
         features: (S*, F) features of the states to predict.
-        mdp: their MDP (S* states).
+        mdp: their MDP (S* states), optional. A reward is a function of the
+            features alone: the library's models run without one (no
+            demonstrations are simulated); when given, the features' row
+            count is checked against it. A user's model is passed it (and
+            may need it) unless it is marked ``model.predicts_without_mdp =
+            True``, as the library's models are.
         model, guide: override the fit's.
         **model_kwargs: override the training keyword arguments.
 
@@ -93,8 +99,16 @@ def predict_reward(
     kwargs = dict(getattr(fit_or_params, "model_kwargs", None) or {})
     kwargs.update(model_kwargs)
     kwargs.pop("demos", None)
+    if mdp is not None:
+        check_features(features, mdp)
+        if getattr(model, "predicts_without_mdp", False):
+            mdp = None  # nothing to simulate: the reward is all we want
     values = point_values(guide, params, features, mdp, None, **kwargs)
     run = _LocalMeans(condition(substitute(model, data=params), data=values))
     with block():
         tr = trace(seed(run, 0)).get_trace(features, mdp, None, **kwargs)
+    if "reward" not in tr:
+        raise ValueError(
+            "predict_reward: the model records no reward site (numpyro.deterministic('reward', r))"
+        )
     return tr["reward"]["value"]

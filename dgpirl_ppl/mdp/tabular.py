@@ -107,6 +107,29 @@ class TabularMDP:
         successors = np.where(pad, states, order)
         return cls(successors, probs, discount)
 
+    @classmethod
+    def from_gymnasium(cls, env: Any, discount: float = 0.9) -> TabularMDP:
+        """Build from a gymnasium environment that exposes its model (``env.unwrapped.P``).
+
+        ``P[s][a]`` lists ``(probability, next_state, reward, terminated)``
+        (FrozenLake, CliffWalking, Taxi, ...); terminal states become
+        absorbing. The environment's reward is
+        :func:`~dgpirl_ppl.mdp.gymnasium_reward` ((S, A), to score a learned
+        reward against). gymnasium itself is not imported.
+
+        Args:
+            env: the environment (wrapped or not).
+            discount: the discount factor, in [0, 1).
+
+        Returns:
+            The :class:`TabularMDP`, (S, A, K) with K the most distinct
+            successors of any state-action pair.
+        """
+        from .gymnasium import gymnasium_model
+
+        successors, probs = gymnasium_model(env)
+        return cls(successors, probs, discount)
+
     # -- views -------------------------------------------------------------
     @property
     def num_states(self) -> int:

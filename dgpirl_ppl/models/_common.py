@@ -32,16 +32,16 @@ def concrete(x: Any) -> np.ndarray | None:
 
 
 def check_features(features: Any, mdp: Any) -> jax.Array:
-    """Validate (S, F) features against the MDP; return a float array."""
-    if not isinstance(mdp, TabularMDP):
-        raise TypeError(f"mdp must be a TabularMDP; got {type(mdp).__name__}")
+    """Validate (S, F) features against the MDP (``None``: any row count); return a float array."""
+    if mdp is not None and not isinstance(mdp, TabularMDP):
+        raise TypeError(f"mdp must be a TabularMDP or None; got {type(mdp).__name__}")
     X_np = concrete(features)
     if X_np is not None and not np.all(np.isfinite(X_np)):
         raise ValueError("features contains non-finite values")
     X = jnp.asarray(features)
     if X.ndim != 2:
         raise ValueError(f"features must have shape (S, F); got {X.shape}")
-    if X.shape[0] != mdp.num_states:
+    if mdp is not None and X.shape[0] != mdp.num_states:
         raise ValueError(f"features has {X.shape[0]} rows but the MDP has {mdp.num_states} states")
     if X.shape[1] < 1:
         raise ValueError("features must have at least one column")
@@ -50,15 +50,19 @@ def check_features(features: Any, mdp: Any) -> jax.Array:
     return X
 
 
-def check_demos(demos: Any, mdp: TabularMDP) -> Demonstrations | None:
-    """``None`` (simulate) or validated :class:`Demonstrations` for ``mdp``."""
+def check_demos(demos: Any, mdp: TabularMDP | None) -> Demonstrations | None:
+    """``None`` (simulate, or no site without an MDP) or validated :class:`Demonstrations`."""
     if demos is None:
         return None
+    if mdp is None:
+        raise ValueError(
+            "demos: observing demonstrations needs their mdp (mdp=None only computes the reward)"
+        )
     return as_demonstrations(demos, mdp, "demos")
 
 
 def observe_demonstrations(
-    mdp: TabularMDP,
+    mdp: TabularMDP | None,
     reward: jax.Array,
     demos: Demonstrations | None,
     num_demos: int | None = None,
@@ -69,8 +73,15 @@ def observe_demonstrations(
 
     Observed when ``demos`` is given (the plate ``"demonstrations"`` makes
     per-demonstration log-likelihoods available); simulated otherwise, with
-    ``num_demos`` trajectories of ``length`` steps.
+    ``num_demos`` trajectories of ``length`` steps. Without an MDP
+    (``mdp=None``, demos ``None``) there is no site: the program is the
+    reward's prior alone, which is all that predicting a reward on new
+    states needs.
     """
+    if mdp is None:
+        if demos is not None:
+            raise ValueError("demos: observing demonstrations needs their mdp")
+        return
     if demos is not None:
         pairs = demos.as_array()
         num, steps = int(pairs.shape[0]), int(pairs.shape[1])

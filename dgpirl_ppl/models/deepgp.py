@@ -268,7 +268,9 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
 
     Args:
         features: (S, F) state features X.
-        mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`.
+        mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`, or ``None`` for the
+            reward alone (no demonstrations site; how a reward is predicted
+            on new states).
         demos: demonstrations to condition on, or ``None`` to simulate them.
         layers: latent widths ``(m1,)`` (default ``(2,)``) or ``(m1, m2, ...)``.
         num_inducing: K, inducing states per layer: the demonstrated states
@@ -318,3 +320,5 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
 
 # PaperGuide discovers the structure through this attribute.
 dgpirl.paper_structure = "dgpirl"
+# With mdp=None the program is the reward alone (predict_reward uses this).
+dgpirl.predicts_without_mdp = True

@@ -140,7 +140,8 @@ def gpirl(
 
     Args:
         features: (S, F) state features.
-        mdp: the MDP.
+        mdp: the MDP, or ``None`` for the reward alone (no demonstrations
+            site; how a reward is predicted on new states).
         demos: demonstrations, or ``None`` to simulate.
         hyperparameters: ``"toolkit"`` or ``"data"``, see above.
         num_inducing: K, the number of inducing states: the demonstrated
@@ -255,3 +256,7 @@ def _data_reward(X, Xu, init_np, learn_kernel, sparsity_prior, noise):
     )
     K_Xu = gp.ard_se(X, Xu, variance, ils, noise_var=noise_var)
     return gp.dtc_mean(K_Xu, L_uu, u)
+
+
+# With mdp=None the program is the reward alone (predict_reward uses this).
+gpirl.predicts_without_mdp = True

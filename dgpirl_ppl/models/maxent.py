@@ -35,7 +35,9 @@ def maxent(
 
     Args:
         features: (S, F) state features X.
-        mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`.
+        mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`, or ``None`` for the
+            reward alone (no demonstrations site; how a reward is predicted
+            on new states).
         demos: demonstrations to condition on, or ``None`` to simulate.
         prior: ``"normal"`` or ``"laplace"`` (sparsity) prior on ``w``.
         prior_scale: s, the prior's scale.
@@ -56,3 +58,7 @@ def maxent(
         r = r + numpyro.sample("b", base(zero, prior_scale))
     numpyro.deterministic("reward", r)
     observe_demonstrations(mdp, r, demos, num_demos, length)
+
+
+# With mdp=None the program is the reward alone (predict_reward uses this).
+maxent.predicts_without_mdp = True

@@ -42,3 +42,18 @@ def test_float32_fits_warn(tiny):
             run_method("maxent", features, world.mdp, demos, steps=2)
     finally:
         jax.config.update("jax_enable_x64", True)
+
+
+@pytest.mark.parametrize("method", ["maxent", "gpirl", "dgpirl", "mmp", "mwal", "learch"])
+def test_predict_from_features_alone(tiny, method):
+    """RewardModel.predict(features) for every method; an mdp only checks the rows."""
+    world, demos = tiny
+    options = {"steps": 3} if method in ("maxent", "gpirl", "dgpirl") else {"iterations": 2}
+    rm = run_method(method, world.features, world.mdp, demos, **options)
+    new = dp.worlds.objectworld(size=6, seed=3)
+    r = rm.predict(new.features)
+    assert r.shape == (new.num_states,) and r.dtype == np.float64 and np.all(np.isfinite(r))
+    np.testing.assert_array_equal(r, rm.predict(new.features, new.mdp))
+    np.testing.assert_allclose(rm.predict(world.features), rm.reward, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="rows but the MDP has"):
+        rm.predict(new.features, world.mdp)

@@ -120,6 +120,24 @@ def test_nuts_matches_the_exact_posterior():
     assert np.all(np.abs(mean - TRUE_W) < 3 * sd)
 
 
+def test_mcmc_result_reads_like_numpyro(capsys):
+    res = nuts_result()
+    flat, grouped = res.get_samples(), res.get_samples(group_by_chain=True)
+    ref_flat = res.mcmc.get_samples()
+    ref_grouped = res.mcmc.get_samples(group_by_chain=True)
+    assert set(flat) == set(grouped) == set(ref_flat) >= {"w", "reward"}
+    for k in flat:
+        np.testing.assert_array_equal(flat[k], np.asarray(ref_flat[k]))
+        np.testing.assert_array_equal(grouped[k], np.asarray(ref_grouped[k]))
+    assert flat["w"].shape == (1000, 2) and grouped["reward"].shape == (2, 500, 16)
+    np.testing.assert_array_equal(res["w"], flat["w"])
+    with pytest.raises(KeyError, match="no site 'v'; the sites are"):
+        res["v"]
+    res.print_summary(prob=0.8)
+    out = capsys.readouterr().out
+    assert "w[0]" in out and "r_hat" in out and "10.0%" in out and "reward" not in out
+
+
 def test_laplace_is_close_to_the_exact_posterior():
     mean, sd = exact_posterior()
     res = laplace_result()

@@ -5,6 +5,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpyro
+import numpyro.distributions as dist
 import optax
 import pytest
 from numpy.testing import assert_allclose
@@ -128,3 +130,55 @@ def test_degenerate_world_stays_finite():
         layers=(3, 2),
     )
     assert np.all(np.isfinite(np.asarray(res.losses)))
+
+
+def test_predict_reward_without_mdp(setting):
+    """A reward on new states is a function of their features alone."""
+    w, demos = setting
+    new = dp.worlds.objectworld(size=7, seed=11)
+    for model in (dp.models.maxent, dp.models.gpirl, dp.models.dgpirl):
+        guide = PaperGuide(model) if model is dp.models.dgpirl else AutoDelta(model)
+        loss = PaperBound() if isinstance(guide, PaperGuide) else Trace_ELBO()
+        res = _run(model, guide, loss, w, demos, steps=5)
+        fit = _Fit(res.params, model, guide)
+        r_with = predict_reward(fit, new.features, new.mdp)
+        r_without = predict_reward(fit, new.features)
+        assert r_without.shape == (49,)
+        assert_allclose(r_without, r_with, rtol=0, atol=0)
+        # Without an MDP the program is the reward's prior: no demonstrations site.
+        tr = trace(seed(substitute(model, data=res.params), 0)).get_trace(new.features, None)
+        assert "reward" in tr and "demos" not in tr
+        # With one, the features must have its row count.
+        with pytest.raises(ValueError, match="49 rows but the MDP has 36 states"):
+            predict_reward(fit, new.features, w.mdp)
+
+
+def test_demos_need_an_mdp(setting):
+    w, demos = setting
+    for model in (dp.models.maxent, dp.models.gpirl, dp.models.dgpirl):
+        with pytest.raises(ValueError, match="demos: observing demonstrations needs their mdp"):
+            trace(seed(model, 0)).get_trace(w.features, None, demos)
+
+
+def test_predict_reward_passes_the_mdp_to_a_users_model(setting):
+    w, demos = setting
+    seen = []
+
+    def user_model(features, mdp, demos=None):
+        seen.append(mdp)
+        w_ = numpyro.sample("w", dist.Normal(0.0, 1.0).expand([features.shape[1]]).to_event(1))
+        r = numpyro.deterministic("reward", jnp.asarray(features) @ w_)
+        with numpyro.plate("demonstrations", 2 if demos is None else len(demos)):
+            numpyro.sample("demos", dp.MaxEntIRL(mdp, r, length=5), obs=demos)
+
+    guide = AutoDelta(user_model)
+    res = _run(user_model, guide, Trace_ELBO(), w, demos.as_array(), steps=2)
+    fit = _Fit(res.params, user_model, guide)
+    seen.clear()
+    r = predict_reward(fit, w.features, w.mdp)
+    assert seen and all(m is w.mdp for m in seen) and r.shape == (36,)
+    user_model.predicts_without_mdp = True
+    seen.clear()
+    with pytest.raises(TypeError, match="mdp must be a TabularMDP; got NoneType"):
+        predict_reward(fit, w.features, w.mdp)  # marked, but it does need one
+    assert seen == [None]

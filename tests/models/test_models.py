@@ -103,7 +103,9 @@ def test_bad_input(world, model):
     far = other.sample_demonstrations(jax.random.PRNGKey(0), num=20, length=8)
     with pytest.raises(ValueError, match="demos visit state .* outside the MDP's 36 states"):
         model(w.features, w.mdp, far)
-    with pytest.raises(TypeError, match="mdp must be a TabularMDP"):
+    with pytest.raises(TypeError, match="mdp must be a TabularMDP or None"):
+        model(w.features, "grid", demos)
+    with pytest.raises(ValueError, match="demos: observing demonstrations needs their mdp"):
         model(w.features, None, demos)
 
 
