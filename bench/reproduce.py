@@ -13,14 +13,12 @@ figures and tables go to ``OUT/report/`` and the markdown table is printed.
         [--transfer 2] [--grid-size 16] [--highway-length 32] [--float32]
     python bench/reproduce.py --toy --out /tmp/reproduce-toy     # a minute: proves the plumbing
 
-Wall time, measured on 2 busy CPU cores (load ~5) in float64: the toy run took
-3.6 minutes (jit compilation dominates it). Single settings at the default
-size with 64 demonstrations took, per fit: object world 16x16 MaxEnt 8 s,
-GPIRL 65 s, DGP-IRL 58 s, MMP 2 s, MWAL and LEARCH < 1 s (137 s for the six
-with evaluation); highway 32 MaxEnt 9 s, GPIRL 94 s, DGP-IRL 117 s, the
-baselines < 6 s (235 s). Fewer demonstrations are cheaper (fewer inducing
-states), so one seed of all three worlds is about 15-20 minutes and the
-default 3 seeds about 50-60 minutes. ``--worlds`` and ``--seeds`` split the
+Wall time, measured on 2 CPU cores in float64 (2026-12-16, REPRODUCTION.md):
+the default run (162 settings) took 1099 s, object world 32x32 (``--worlds
+objectworld --grid-size 32``, 54 settings) 636 s. Per fit on the 16x16 worlds
+DGP-IRL took 7-24 s and GPIRL 1-18 s, on highway 16-56 s and 4-54 s, on
+object world 32x32 13-79 s and 3-53 s; the other methods under 13 s. More
+demonstrations cost more (more inducing states). ``--worlds`` and ``--seeds`` split the
 run; finished rows are never redone.
 """
 
