@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -76,6 +77,28 @@ def _count(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {text!r}") from None
     if value < 0:
         raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number; got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number; got {text!r}")
+    return value
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a probability in [0, 1]; got {text!r}"
+        ) from None
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1]; got {text!r}")
     return value
 
 
@@ -394,7 +417,7 @@ def _add_world(p: argparse.ArgumentParser, demos_list: bool) -> None:
     p.add_argument("--transfer", type=_count, default=4, help="fresh transfer worlds (4)")
     p.add_argument(
         "--determinism",
-        type=float,
+        type=_probability,
         default=None,
         help="probability of the intended move (world default 0.7)",
     )
@@ -413,7 +436,9 @@ def _add_world(p: argparse.ArgumentParser, demos_list: bool) -> None:
 
 def _add_fitting(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=_positive, default=None, help="SVI steps (method default)")
-    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (method default)")
+    p.add_argument(
+        "--lr", type=_positive_float, default=None, help="Adam learning rate (method default)"
+    )
     p.add_argument(
         "--layers",
         type=_layers,

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 import time
 import warnings
 from collections.abc import Callable
@@ -199,10 +201,17 @@ def run_method(
     loss = settings.pop("loss", None)
     if loss is None:
         loss = PaperBound() if isinstance(guide, PaperGuide) else Trace_ELBO()
-    steps = int(settings.pop("steps"))
-    lr = float(settings.pop("lr"))
+    steps = settings.pop("steps")
+    lr = settings.pop("lr")
+    if isinstance(lr, bool) or not isinstance(lr, numbers.Real) or not 0 < lr < math.inf:
+        raise ValueError(f"lr must be a positive number; got {lr!r}")
+    lr = float(lr)
     optimizer = settings.pop("optimizer", None) or optax.adam(lr)
-    restarts = int(settings.pop("restarts", 1))
+    restarts = settings.pop("restarts", 1)
+    for name, value in (("steps", steps), ("restarts", restarts)):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+            raise ValueError(f"{name} must be a positive integer; got {value!r}")
+    steps, restarts = int(steps), int(restarts)
     jitter = float(settings.pop("restart_jitter", 0.5))
     tol = settings.pop("tol", None)
     window = int(settings.pop("window", 20))

@@ -58,7 +58,13 @@ def check_demos(demos: Any, mdp: TabularMDP | None) -> Demonstrations | None:
         raise ValueError(
             "demos: observing demonstrations needs their mdp (mdp=None only computes the reward)"
         )
-    return as_demonstrations(demos, mdp, "demos")
+    demos = as_demonstrations(demos, mdp, "demos")
+    if not isinstance(demos.lengths, jax.core.Tracer) and int(np.asarray(demos.lengths).sum()) == 0:
+        raise ValueError(
+            f"demos hold no valid steps ({demos.num} demonstrations of length {demos.length}); "
+            "pass demos=None to simulate them"
+        )
+    return demos
 
 
 def observe_demonstrations(

@@ -1,0 +1,124 @@
+"""Every refused input of docs/inputs.md: refused before any compilation, naming the argument.
+
+Each row of the table in docs/inputs.md is one case here, fed to
+``run_method`` for every method (or to the function the table names, or to
+the command line).
+"""
+
+from __future__ import annotations
+
+import re
+
+import jax
+import numpy as np
+import pytest
+
+import dgpirl_ppl as dp
+from dgpirl_ppl.cli import main
+from dgpirl_ppl.experiments import run_method
+
+METHODS = ["maxent", "gpirl", "dgpirl", "mmp", "mwal", "learch"]
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    w = dp.worlds.objectworld(size=5, seed=0)
+    demos = w.sample_demonstrations(jax.random.PRNGKey(0), num=3, length=4)
+    return w, np.asarray(w.features), demos
+
+
+def _with(X, index, value):
+    X = np.array(X, np.float64)
+    X.flat[index] = value
+    return X
+
+
+# (case, builder of (features, mdp, demos) from (world, X, demos), error, message)
+CASES = [
+    ("NaN feature", lambda w, X, d: (_with(X, 3, np.nan), w.mdp, d), ValueError,
+     "features contains non-finite values"),
+    ("infinite feature", lambda w, X, d: (_with(X, 3, np.inf), w.mdp, d), ValueError,
+     "features contains non-finite values"),
+    ("feature rows differ from the states", lambda w, X, d: (X[:-1], w.mdp, d), ValueError,
+     "features .*(24 rows|S = mdp.num_states = 25)"),
+    ("features not 2-d", lambda w, X, d: (X[:, 0], w.mdp, d), ValueError,
+     r"features must have shape \(S, F\)"),
+    ("demonstrated state outside the MDP", lambda w, X, d: (X, w.mdp, np.array([[[30, 0], [1, 1]]])),
+     ValueError, "demos visit state 30, outside the MDP's 25 states"),
+    ("demonstrated action outside the MDP", lambda w, X, d: (X, w.mdp, np.array([[[3, 7], [1, 1]]])),
+     ValueError, "demos take action 7, outside the MDP's 5 actions"),
+    ("no demonstrations", lambda w, X, d: (X, w.mdp, np.zeros((0, 4, 2), np.int64)), ValueError,
+     "demos hold no valid steps"),
+    ("demonstrations of length 0", lambda w, X, d: (X, w.mdp, np.zeros((2, 0, 2), np.int64)),
+     ValueError, "demos hold no valid steps"),
+    ("demonstrations not (N, T, 2)", lambda w, X, d: (X, w.mdp, np.array([[1, 0], [1, 1]])),
+     ValueError, r"trajectories must have shape \(N, T, 2\)"),
+    ("non-integer demonstrations", lambda w, X, d: (X, w.mdp, np.array([[[1.5, 0], [1, 1]]])),
+     TypeError, "states must be an integer array"),
+    ("not an MDP", lambda w, X, d: (X, "grid", d), TypeError, "mdp must be a TabularMDP"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_run_method_refuses(tiny, case, method):
+    _, build, error, message = case
+    w, X, demos = tiny
+    options = {"steps": 2} if method in ("maxent", "gpirl", "dgpirl") else {"iterations": 2}
+    with pytest.raises(error, match=message):
+        run_method(method, *build(w, X, demos), **options)
+
+
+@pytest.mark.parametrize(
+    "method, options, message",
+    [
+        ("dgpirl", {"lr": -0.1}, "lr must be a positive number"),
+        ("maxent", {"lr": float("nan")}, "lr must be a positive number"),
+        ("dgpirl", {"steps": 0}, "steps must be a positive integer"),
+        ("maxent", {"steps": 2.5}, "steps must be a positive integer"),
+        ("dgpirl", {"restarts": 0}, "restarts must be a positive integer"),
+        ("nope", {}, "method must be one of"),
+    ],
+)
+def test_run_method_refuses_bad_settings(tiny, method, options, message):
+    w, X, demos = tiny
+    with pytest.raises(ValueError, match=message):
+        run_method(method, X, w.mdp, demos, **options)
+
+
+@pytest.mark.parametrize(
+    "reward, message",
+    [
+        (np.where(np.arange(25) == 2, np.nan, 1.0), "reward contains non-finite values"),
+        (np.where(np.arange(25) == 2, np.inf, 1.0), "reward contains non-finite values"),
+        (np.ones(24), r"reward must have shape \(S,\) = \(25,\) or \(S, A\) = \(25, 5\)"),
+    ],
+)
+def test_planners_and_scores_refuse_bad_rewards(tiny, reward, message):
+    w = tiny[0]
+    for fn in (dp.soft_value_iteration, dp.value_iteration):
+        with pytest.raises(ValueError, match=message):
+            fn(w.mdp, reward)
+    with pytest.raises(ValueError, match="learned_" + message):
+        dp.expected_value_difference(w.mdp, w.reward, reward)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["demo", "--demos", "-3"], "argument --demos: expected a positive integer; got '-3'"),
+        (["demo", "--demos", "2.5"], "argument --demos: expected a positive integer; got '2.5'"),
+        (["demo", "--size", "0"], "argument --size: expected a positive integer; got '0'"),
+        (["demo", "--transfer", "-1"], "argument --transfer: expected an integer >= 0"),
+        (["demo", "--steps", "0"], "argument --steps: expected a positive integer"),
+        (["fit", "--out", "x", "--lr", "-1"], "argument --lr: expected a positive number"),
+        (["fit", "--out", "x", "--determinism", "1.5"], r"argument --determinism: expected a probability in \[0, 1\]"),
+        (["fit", "--out", "x", "--seed", "-2"], "argument --seed: expected an integer >= 0"),
+        (["sweep", "--seeds", "0"], "argument --seeds: expected a positive integer"),
+    ],
+)  # fmt: skip
+def test_command_line_refuses(capsys, argv, message):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert re.search(message, capsys.readouterr().err)
