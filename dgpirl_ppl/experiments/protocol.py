@@ -145,6 +145,11 @@ def _evaluate(
         speed_expert = _greedy_speeding(world, world.reward)
         speed_t = [_greedy_speeding(t, r) for t, r in zip(transfer, predicted, strict=True)]
     algorithm = method if isinstance(method, str) else getattr(method, "__name__", "model")
+    rejected = getattr(rm.fit, "rejected", None)
+    scores = [evd, *evd_t]
+    nonfinite = int(
+        np.sum(~np.isfinite(learned)) + sum(int(np.sum(~np.isfinite(r))) for r in predicted)
+    )
     row = dict(
         spec,
         method=label,
@@ -159,6 +164,10 @@ def _evaluate(
         speeding_prob_transfer=speed_t,
         seconds=float(rm.seconds),
         seconds_total=time.perf_counter() - t0,
+        # The NaN audit: rejected (non-finite) optimisation steps, and
+        # non-finite reward entries or EVDs (both 0 for a healthy fit).
+        rejected_steps=int(np.sum(rejected)) if rejected is not None else 0,
+        nonfinite=nonfinite + int(np.sum(~np.isfinite(scores))),
         settings=jsonable(rm.options),
         reward=learned.tolist(),
         x64=bool(jax.config.jax_enable_x64),

@@ -223,8 +223,30 @@ def markdown_table(results: str | os.PathLike | Iterable[Mapping[str, Any]]) -> 
                     else ""
                 )
                 parts.append(f"| {n} | " + " | ".join(line) + " |")
-        parts.append("")
+        parts += ["", audit_line(grp), ""]
     return "\n".join(parts)
+
+
+def audit_line(rows: Sequence[Mapping[str, Any]]) -> str:
+    """One sentence: how many runs had rejected steps or non-finite rewards/EVDs.
+
+    Rows written before the audit fields existed count as unknown.
+    """
+    known = [r for r in rows if "rejected_steps" in r]
+    rejected = [r for r in known if r["rejected_steps"]]
+    nonfinite = [r for r in known if r["nonfinite"]]
+    text = (
+        f"NaN audit: {len(rejected)} of {len(known)} runs had rejected (non-finite) steps, "
+        f"{len(nonfinite)} a non-finite reward or EVD"
+    )
+    if len(known) < len(rows):
+        text += f" ({len(rows) - len(known)} rows predate the audit)"
+    worst = sorted(rejected, key=lambda r: -r["rejected_steps"])[:3]
+    if worst:
+        text += "; most rejected: " + ", ".join(
+            f"{r['method']} N={r['demos']} seed={r['seed']} ({r['rejected_steps']})" for r in worst
+        )
+    return text + "."
 
 
 def _evd_figure(world: str, size: int, summary: Sequence[Mapping[str, Any]], methods):

@@ -29,7 +29,7 @@ ROW_KEYS = {
     "world", "size", "method", "algorithm", "options", "world_options", "demos", "length",
     "seed", "transfer", "evd_train", "evd_transfer", "evd_transfer_mean", "evd_zero",
     "speeding_prob", "speeding_prob_expert", "speeding_prob_transfer", "seconds",
-    "seconds_total", "settings", "reward", "x64", "finished",
+    "seconds_total", "settings", "reward", "x64", "finished", "rejected_steps", "nonfinite",
 }  # fmt: skip
 
 
@@ -49,6 +49,7 @@ def test_every_method_end_to_end(tmp_path):
         assert len(row["evd_transfer"]) == 1 and math.isfinite(row["evd_transfer"][0])
         assert len(row["reward"]) == 25 and np.all(np.isfinite(row["reward"]))
         assert row["seconds"] > 0 and row["speeding_prob"] is None
+        assert row["rejected_steps"] == 0 and row["nonfinite"] == 0  # the NaN audit
         json.dumps(row)  # JSON-able as it stands
     assert rows[-1]["algorithm"] == "maxent" and rows[-1]["settings"]["guide"] == "AutoDelta"
     assert rows[2]["settings"]["guide"] == "PaperGuide"

@@ -18,7 +18,7 @@ import pytest
 
 from dgpirl_ppl import plotting
 from dgpirl_ppl.experiments import aggregate, load_results, markdown_table, report
-from dgpirl_ppl.experiments.report import display_scaled
+from dgpirl_ppl.experiments.report import audit_line, display_scaled
 
 RESULTS = Path(__file__).resolve().parents[1] / "data" / "results_small.jsonl"
 METHODS = ["maxent", "gpirl", "dgpirl", "mmp", "mwal", "learch"]
@@ -94,3 +94,19 @@ def test_plot_helpers_reject_bad_input():
         plotting.plot_latent(np.zeros((3, 2)), np.zeros((4, 2)), np.zeros(3))
     ax = plotting.plot_evd_curves({"a": ([4, 16, 64], [3.0, 2.0, 1.0], [0.5, 0.4, 0.1])})
     assert [t.get_text() for t in ax.get_xticklabels()] == ["4", "16", "64"]
+
+
+def test_audit_line_counts_runs_with_rejected_steps_or_nonfinite_values():
+    base = dict(world="objectworld", size=5, demos=4)
+    rows = [
+        dict(base, method="dgpirl", seed=0, rejected_steps=0, nonfinite=0),
+        dict(base, method="dgpirl", seed=1, rejected_steps=3, nonfinite=0),
+        dict(base, method="gpirl", seed=0, rejected_steps=7, nonfinite=2),
+        dict(base, method="maxent", seed=0),  # written before the audit existed
+    ]
+    assert audit_line(rows) == (
+        "NaN audit: 2 of 3 runs had rejected (non-finite) steps, 1 a non-finite reward or EVD "
+        "(1 rows predate the audit); most rejected: gpirl N=4 seed=0 (7), dgpirl N=4 seed=1 (3)."
+    )
+    assert audit_line(rows[:1]).startswith("NaN audit: 0 of 1 runs")
+    assert "NaN audit: 0 of 0 runs" in markdown_table(load_results(RESULTS))
