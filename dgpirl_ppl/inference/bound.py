@@ -34,6 +34,10 @@ and moments, the model is run conditioned on those values, and then
   ``E_q[Var(B | V)] + Var_q[E(B | V)]`` = ``Sigma_B + eps + diag(A G A^T)``:
   the first term is q(B | V)'s own variance, jitter included.
 
+A guide site that the model lacks is an error naming it (as NumPyro's
+ELBOs check the model against the guide), and so is a q(B) whose shape is
+not the model's B.
+
 Every term is exact, so the loss is deterministic and equals the Monte-Carlo
 ELBO (``Trace_ELBO``) in expectation. Deeper stacks add one KL, one L_B and one
 constant per layer.
@@ -93,6 +97,12 @@ def bound_terms(
     model_tr = trace(
         seed(substitute(condition(model, data=values), data=param_map), key_m)
     ).get_trace(*args, **kwargs)
+    extra = sorted(set(values) - {n for n, s in model_tr.items() if s["type"] == "sample"})
+    if extra:
+        raise ValueError(
+            f"PaperBound: the guide's site {extra[0]!r} is not a sample site of the model "
+            f"(guide sites the model lacks: {extra})"
+        )
     terms = {}
     for name, site in model_tr.items():
         if site["type"] != "sample":
@@ -106,6 +116,11 @@ def bound_terms(
         if m.get("kl"):
             terms[name] = -_kl(guide_tr[name]["fn"], site["fn"])
         elif "var" in m:
+            if jnp.shape(m["mean"]) != jnp.shape(site["value"]):
+                raise ValueError(
+                    f"PaperBound: the guide's q({name}) has shape {jnp.shape(m['mean'])} but the "
+                    f"model's site {name!r} has shape {jnp.shape(site['value'])}"
+                )
             terms[name] = jnp.zeros(())  # q(B) = p(B | V, X): the terms cancel
         else:
             lp = _site_log_prob(site)

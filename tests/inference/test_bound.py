@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import jax
 import numpy as np
+import numpyro
+import numpyro.distributions as dist
 import optax
 import pytest
 from numpy.testing import assert_allclose
@@ -261,6 +263,23 @@ def test_bound_terms_name_the_paper_terms(setting):
         dp.maxent_log_likelihood(w.mdp, _reward(params, guide, w, demos), demos),
         rtol=1e-9,
     )
+
+
+def test_a_guide_site_the_model_lacks_is_refused(setting):
+    w, demos = setting
+    paper = PaperGuide(dp.models.dgpirl)
+    params = _random_params(paper, w, demos, 0, layers=(2,))
+
+    def extra_guide(*args, **kwargs):
+        out = paper(*args, **kwargs)
+        numpyro.sample("not_in_model", dist.Normal(0.0, 1.0))
+        return out
+
+    with pytest.raises(ValueError, match="the guide's site 'not_in_model' is not a sample site"):
+        PaperBound().loss(
+            jax.random.PRNGKey(0), params, dp.models.dgpirl, extra_guide,
+            w.features, w.mdp, demos, layers=(2,),
+        )  # fmt: skip
 
 
 def _reward(params, guide, w, demos):
