@@ -121,11 +121,14 @@ def test_bad_rewards():
 
 
 def test_module_imports_numpy_and_matplotlib_only():
-    source = Path(plotting.__file__).read_text()
+    # Every module of the package; its own modules (relative imports) are allowed.
+    sources = sorted(Path(plotting.__file__).parent.glob("*.py"))
+    assert len(sources) > 1
     roots = set()
-    for node in ast.walk(ast.parse(source)):
-        if isinstance(node, ast.Import):
-            roots |= {alias.name.split(".")[0] for alias in node.names}
-        elif isinstance(node, ast.ImportFrom):
-            roots.add((node.module or "").split(".")[0])
+    for path in sources:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                roots |= {alias.name.split(".")[0] for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                roots.add((node.module or "").split(".")[0])
     assert roots <= {"__future__", "collections", "typing", "numpy", "matplotlib"}

@@ -1,8 +1,9 @@
 """Results files: one JSON line per finished setting, and the identity of a row.
 
-A row is written durably (flushed and fsynced, a cut-off last line repaired
-first), so a crash loses nothing already finished; :func:`row_key` says which
-rows a rerun may skip.
+A row is written durably (one write, flushed and fsynced; a last line cut
+off by a crash is dropped first), so a crash loses nothing already finished
+and leaves at most a torn last line, which :func:`load_results` skips;
+:func:`row_key` says which rows a rerun may skip.
 """
 
 from __future__ import annotations
@@ -72,33 +73,109 @@ def row_key(row: Mapping[str, Any]) -> tuple:
 
 
 # -- results files -------------------------------------------------------------------
+def _parse_row(line: bytes) -> dict[str, Any] | None:
+    """The row on one line of a results file, or ``None`` if it is not a JSON object."""
+    try:
+        row = json.loads(line.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return row if isinstance(row, dict) else None
+
+
 def load_results(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """Read a JSONL results file; a line cut short by a crash is skipped with a warning."""
+    """Read a JSONL results file (one JSON object per line).
+
+    A last line that is not a complete row -- what a sweep killed mid-write
+    leaves -- is skipped with a ``UserWarning`` naming the file and line; an
+    unreadable line before the last is corruption and raises ``ValueError``.
+    Blank lines are ignored.
+
+    Args:
+        path: the results file.
+
+    Returns:
+        The rows, a list of dicts, in file order.
+    """
     path = Path(path)
     if not path.exists():
         raise ValueError(f"path: no results file at {path}")
+    lines = [(i, line) for i, line in enumerate(path.read_bytes().split(b"\n"), 1) if line.strip()]
     rows = []
-    with open(path, encoding="utf-8") as f:
-        for i, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                warnings.warn(f"{path}:{i}: skipping an unreadable line", stacklevel=2)
-                continue
-            if isinstance(row, dict):
-                rows.append(row)
+    for k, (i, line) in enumerate(lines):
+        row = _parse_row(line)
+        if row is not None:
+            rows.append(row)
+        elif k == len(lines) - 1:
+            warnings.warn(
+                f"{path}:{i}: skipping an unreadable line (the last line, cut off by an "
+                "interrupted write; the next append_row drops it)",
+                stacklevel=2,
+            )
+        else:
+            raise ValueError(
+                f"path: {path}:{i} is not a JSON row, and rows follow it: the results file "
+                "is corrupt (remove or repair that line)"
+            )
     return rows
 
 
-def append_row(path: Path, row: Mapping[str, Any]) -> None:
-    """Append one row durably (flush + fsync), repairing a cut-off last line first."""
+def _last_line_start(f: Any, size: int, chunk: int = 1 << 16) -> int:
+    """The offset just past the last newline in the open binary file ``f`` (0 if none)."""
+    end = size
+    while end > 0:
+        start = max(0, end - chunk)
+        f.seek(start)
+        pos = f.read(end - start).rfind(b"\n")
+        if pos >= 0:
+            return start + pos + 1
+        end = start
+    return 0
+
+
+def _line_number(f: Any, offset: int, chunk: int = 1 << 20) -> int:
+    """The 1-based number of the line that starts at ``offset`` in the open binary file ``f``."""
+    f.seek(0)
+    count, left = 1, offset
+    while left > 0:
+        block = f.read(min(chunk, left))
+        count += block.count(b"\n")
+        left -= len(block)
+    return count
+
+
+def append_row(path: str | os.PathLike, row: Mapping[str, Any]) -> None:
+    """Append one row durably: one complete line, one write, then flush and fsync.
+
+    If the file does not end with a newline, its last line was cut off by a
+    crash: a fragment that is not a complete row is truncated away first
+    (with a ``UserWarning`` naming the file and line), a complete row only
+    gets its newline back. Either way the new row starts on a fresh line and
+    every line stays parseable.
+
+    Args:
+        path: the JSONL results file (created if missing).
+        row: a JSON-able mapping (NaN and infinities allowed).
+    """
+    path = Path(path)
+    data = json.dumps(row, allow_nan=True).encode("utf-8") + b"\n"  # fails before any write
     with open(path, "a+b") as f:
-        if f.tell() > 0:
-            f.seek(-1, os.SEEK_END)
+        size = f.seek(0, os.SEEK_END)
+        if size > 0:
+            f.seek(size - 1)
             if f.read(1) != b"\n":
-                f.write(b"\n")
-        f.write(json.dumps(row, allow_nan=True).encode("utf-8") + b"\n")
+                start = _last_line_start(f, size)
+                f.seek(start)
+                fragment = f.read(size - start)
+                if _parse_row(fragment) is not None:
+                    data = b"\n" + data  # a whole row that lost only its newline
+                else:
+                    if fragment.strip():
+                        warnings.warn(
+                            f"{path}:{_line_number(f, start)}: dropping a cut-off last line "
+                            f"({size - start} bytes) before appending",
+                            stacklevel=2,
+                        )
+                    f.truncate(start)
+        f.write(data)  # append mode: the line goes to the end, in one write
         f.flush()
         os.fsync(f.fileno())

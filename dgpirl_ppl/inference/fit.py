@@ -33,6 +33,9 @@ loss is evaluated with one fixed random key per restart, so even a Monte-Carlo
 ELBO becomes a fixed (common-random-numbers) objective under L-BFGS. (When a
 rejection has scaled a step, the stored value and gradient, which belong to the
 point the line search chose, are evaluated afresh at the point taken.)
+
+The optimiser adapters live in :mod:`.optimizers`, the compiled chunk of steps
+in :mod:`._steps`.
 """
 
 from __future__ import annotations
@@ -48,153 +51,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro
-import optax
-from jax import lax
 from numpyro.infer import SVI, Trace_ELBO
-from numpyro.optim import _NumPyroOptim
 from tqdm.auto import tqdm
 
+from ._steps import _EVAL, _SKIP, _STEP, _make_chunk_fn
+from .optimizers import _adapter, _describe
 from .result import FitResult
 
 __all__ = ["FitResult", "fit"]
 
 #: Tolerance of the convergence test reported when ``fit`` is given ``tol=None``.
 REPORT_TOL = 1e-4
-_SKIP, _STEP, _EVAL = 0, 1, 2
-#: The smallest step scale (2**-64): halving stops there.
-_MIN_SCALE = 2.0**-64
-
-
-# -- optimiser adapters ----------------------------------------------------------
-# Each adapter has ``init(params)``, ``params(state)``, ``step(f, state, scale)``
-# (value, grads or None, the state after an update scaled by ``scale``),
-# ``moved(state, params)`` (the state carried to other parameters, for
-# backtracking) and ``after_bad_update(state)`` (the state to retry from after
-# an update that made the parameters non-finite).
-def _scaled(updates, scale):
-    # scale is a power of two, so ``u * 1`` is exactly ``u`` and an unscaled
-    # step is bit-identical to the optimiser's own.
-    return jax.tree.map(lambda u: u * scale.astype(u.dtype), updates)
-
-
-class _Optax:
-    """optax transformation; state ``(params, opt_state)`` over unconstrained params."""
-
-    def __init__(self, tx: optax.GradientTransformation):
-        self.tx = optax.with_extra_args_support(tx)
-        self.linesearch = False
-
-    def init(self, params):
-        opt_state = self.tx.init(params)
-        try:  # L-BFGS and other line searches store the value and grad they found
-            self.linesearch = (
-                optax.tree.get(opt_state, "value") is not None
-                and optax.tree.get(opt_state, "grad") is not None
-            )
-        except KeyError:
-            self.linesearch = False
-        return params, opt_state
-
-    @staticmethod
-    def params(state):
-        return state[0]
-
-    def _forget_value(self, opt_state, pred=True):
-        """A line search's stored value and grad belong to the point it chose; when
-        the parameters end elsewhere, mark them stale (``inf``) so that
-        ``value_and_grad_from_state`` evaluates them afresh."""
-        if not self.linesearch:
-            return opt_state
-        value = optax.tree.get(opt_state, "value")
-        stale = jnp.where(pred, jnp.full_like(value, jnp.inf), value)
-        return optax.tree.set(opt_state, value=stale)
-
-    def step(self, f, state, scale):
-        params, opt_state = state
-        if self.linesearch:
-            value, grads = optax.value_and_grad_from_state(f)(params, state=opt_state)
-        else:
-            value, grads = jax.value_and_grad(f)(params)
-        updates, opt_state = self.tx.update(
-            grads, opt_state, params, value=value, grad=grads, value_fn=f
-        )
-        new = optax.apply_updates(params, _scaled(updates, scale))
-        return value, grads, (new, self._forget_value(opt_state, scale != 1))
-
-    def moved(self, state, params):
-        return params, self._forget_value(state[1])
-
-    def after_bad_update(self, state):
-        # A line-search method's bad update comes from its curvature memory
-        # (the line search itself only shortens the step): restart it, as
-        # L-BFGS implementations do after a failed step. Other methods retry
-        # the same update at a smaller scale.
-        if self.linesearch:
-            return state[0], self.tx.init(state[0])
-        return state
-
-
-class _NumPyro:
-    """A NumPyro optimiser (``numpyro.optim.Adam`` ..., ``Minimize``).
-
-    Its parameters live inside its state, so a scaled or backtracked step
-    re-initialises the state at the new parameters (keeping the step count).
-    """
-
-    linesearch = False
-
-    def __init__(self, optim: _NumPyroOptim):
-        self.optim = optim
-
-    def init(self, params):
-        return self.optim.init(params)
-
-    def params(self, state):
-        return self.optim.get_params(state)
-
-    def moved(self, state, params):
-        return state[0], self.optim.init(params)[1]
-
-    def step(self, f, state, scale):
-        (value, _), new = self.optim.eval_and_update(lambda p: (f(p), None), state)
-        old_p, new_p = self.params(state), self.params(new)
-        shrunk = jax.tree.map(lambda a, b: a + scale.astype(a.dtype) * (b - a), old_p, new_p)
-        new = lax.cond(scale == 1, lambda: new, lambda: self.moved(new, shrunk))
-        return value, None, new
-
-    @staticmethod
-    def after_bad_update(state):
-        return state
-
-
-def _adapter(optimizer):
-    if optimizer is None:
-        return _Optax(optax.adam(1e-2))
-    if isinstance(optimizer, optax.GradientTransformation):
-        return _Optax(optimizer)
-    if isinstance(optimizer, _NumPyroOptim):
-        return _NumPyro(optimizer)
-    raise TypeError(
-        "optimizer must be an optax GradientTransformation or a numpyro.optim optimiser; "
-        f"got {type(optimizer).__name__}"
-    )
 
 
 # -- helpers ---------------------------------------------------------------------
-def _all_finite(tree) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
-
-
 def _strong(tree):
     """``tree`` without weak types: every restart's carry then has one signature, so
     the chunk function compiled for the first is reused (a weak-typed carry would
     also come out of the first chunk strong, forcing a second compilation)."""
     return jax.tree.map(lambda x: jnp.asarray(x, jnp.result_type(x)), tree)
-
-
-def _select(pred, a, b):
-    return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
 
 
 def _same_values(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
@@ -294,12 +169,6 @@ def _score(trace: np.ndarray, final: float, window: int) -> float:
     tail = trace[-(window - 1) :] if window > 1 else trace[:0]
     values = np.concatenate([tail[np.isfinite(tail)], [final]])
     return float(np.mean(values)) if np.isfinite(final) else math.inf
-
-
-def _describe(obj: Any) -> str:
-    if isinstance(obj, optax.GradientTransformation):
-        return "optax transformation"
-    return type(obj).__name__
 
 
 # -- fit -------------------------------------------------------------------------
@@ -516,68 +385,3 @@ def fit(
         model_args=tuple(model_args),
         model_kwargs=dict(model_kwargs),
     )
-
-
-def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
-    """A jitted ``(carry, key, (idx, mode)) -> (carry, losses)`` scan over one chunk.
-
-    ``mode`` per step: 0 skip (padding of the last chunk), 1 optimisation
-    step, 2 evaluate the current point only. A step evaluates the loss and
-    gradients at the current point ``cur``. If they are finite, ``cur``
-    becomes the ``good`` point and the update, times the step scale, is
-    applied -- kept only if the new parameters are finite; otherwise the
-    scale halves and the step is retried from ``cur`` (line-search methods
-    with their memory reset). If they are not finite, ``cur`` backtracks
-    halfway towards ``good`` and the scale halves. Each accepted step doubles
-    the scale back towards 1, so no rejected step is ever replayed exactly.
-    """
-
-    def loss_at(key, uparams):
-        return loss.loss(key, constrain_fn(uparams), model, guide, *args, **kwargs)
-
-    def run(base_key, carry, idx, mode):
-        key = base_key if opt.linesearch else jax.random.fold_in(base_key, idx)
-        cur, good, scale = carry["cur"], carry["good"], carry["scale"]
-        value, grads, new = opt.step(lambda p: loss_at(key, p), cur, scale)
-        value = value.astype(carry["good_loss"].dtype)
-        ok = jnp.isfinite(value) & (_all_finite(grads) if grads is not None else True)
-        step = mode == _STEP
-        new_ok = _all_finite(opt.params(new)) & step
-        accepted = ok & new_ok
-        # Rejected at a bad point: halfway back towards the last good one
-        # (the same point when there is none yet).
-        cur_p, good_p = opt.params(cur), opt.params(good)
-        half = jax.tree.map(lambda g, c: g + 0.5 * (c - g), good_p, cur_p)
-        back = opt.moved(cur, _select(carry["has_good"], half, cur_p))
-        out = {
-            "good": _select(ok, cur, good),
-            "good_loss": jnp.where(ok, value, carry["good_loss"]),
-            "has_good": carry["has_good"] | ok,
-            "cur": _select(
-                ok, _select(new_ok, new, _select(step, opt.after_bad_update(cur), cur)), back
-            ),
-            "scale": jnp.where(
-                accepted,
-                jnp.minimum(2 * scale, 1),
-                jnp.where(step, jnp.maximum(scale / 2, _MIN_SCALE), scale),
-            ),
-            "rejected": carry["rejected"] + (step & ~accepted).astype(jnp.int32),
-        }
-        nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
-        return out, jnp.where(ok & (new_ok | ~step), value, nan)
-
-    def body(base_key, carry, x):
-        idx, mode = x
-        nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
-        return lax.cond(
-            mode > _SKIP,
-            lambda c: run(base_key, c, idx, mode),
-            lambda c: (c, nan),
-            carry,
-        )
-
-    @jax.jit
-    def chunk_fn(carry, base_key, xs):
-        return lax.scan(lambda c, x: body(base_key, c, x), carry, xs)
-
-    return chunk_fn

@@ -1,10 +1,19 @@
-"""The result of a fit, and its exact save/load round trip (``.npz`` + JSON header)."""
+"""The result of a fit, and its exact save/load round trip (``.npz`` + JSON header).
+
+A save is atomic (a temporary file in the same folder, then ``os.replace``)
+and carries a SHA-256 checksum of its contents, which :meth:`FitResult.load`
+checks: a truncated or altered file is refused, never half-read.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import os
+import zipfile
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -15,7 +24,10 @@ from ..mdp import Demonstrations, TabularMDP
 
 __all__ = ["FitResult"]
 
-_FORMAT = "dgpirl_ppl.FitResult/1"
+# /2 added the checksum entry (required); /1 files, without one, still load.
+_FORMAT = "dgpirl_ppl.FitResult/2"
+_FORMATS = ("dgpirl_ppl.FitResult/1", _FORMAT)
+_CHECKSUM = "__sha256__"
 
 
 @dataclasses.dataclass(eq=False)
@@ -95,7 +107,11 @@ class FitResult:
     def save(self, path: Any) -> None:
         """Write the result to ``path`` as one ``.npz`` file (arrays + a JSON header).
 
-        Arrays are stored bit for bit; ``model`` and ``guide`` are not stored.
+        Arrays are stored bit for bit, with a SHA-256 checksum over them and
+        the header; ``model`` and ``guide`` are not stored. The write is atomic:
+        the file goes to a temporary name in the same folder and is renamed
+        onto ``path`` once complete, so a crash leaves the old file (or none),
+        never a half-written one. ``path`` is used as given (no ``.npz`` added).
         """
         arrays: dict[str, np.ndarray] = {}
         for i, v in enumerate(self.params.values()):
@@ -123,8 +139,8 @@ class FitResult:
             "model_kwargs": kwargs_spec,
         }
         arrays["__meta__"] = np.array(json.dumps(meta))
-        with open(path, "wb") as f:
-            np.savez(f, **arrays)
+        arrays[_CHECKSUM] = np.array(_checksum(arrays))
+        _write_atomically(Path(path), arrays)
 
     @classmethod
     def load(
@@ -138,17 +154,17 @@ class FitResult:
     ) -> FitResult:
         """Read a result written by :meth:`save`.
 
+        A file that is truncated, altered (its checksum does not match) or not
+        a saved FitResult raises ``ValueError`` naming it. Files written before
+        checksums were added (format ``FitResult/1``) load unchecked.
+
         Args:
             path: the file.
             model, guide: reattached (needed to sample the posterior).
             model_args, model_kwargs: override the saved arguments (needed when
                 they could not be saved, ``info["args_saved"] == False``).
         """
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["__meta__"]))
-            if meta.get("format") != _FORMAT:
-                raise ValueError(f"path: {path} is not a saved FitResult")
-            arrays = {k: data[k] for k in data.files}
+        meta, arrays = _read(path)
         params = {n: arrays[f"params/{i}"] for i, n in enumerate(meta["param_names"])}
         if model_args is None:
             spec = meta["model_args"]
@@ -174,6 +190,107 @@ class FitResult:
             model_args=model_args,
             model_kwargs=model_kwargs,
         )
+
+
+# -- the file: checksum, atomic write, checked read ----------------------------------
+def _checksum(arrays: Mapping[str, np.ndarray]) -> str:
+    """SHA-256 (hex) over every entry but the checksum, in name order.
+
+    Each entry contributes its name, dtype, shape and raw bytes (the JSON
+    header is the ``__meta__`` entry), so the digest is the same for the arrays
+    written and the arrays read back.
+    """
+    h = hashlib.sha256()
+    for name in sorted(k for k in arrays if k != _CHECKSUM):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}\0{a.dtype.str}\0{a.shape}\0{a.nbytes}\0".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _write_atomically(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    """``np.savez`` to a temporary file beside ``path``, fsync, then ``os.replace`` it."""
+    folder = path.parent
+    for _ in range(100):
+        tmp = folder / f".{path.name}.{os.urandom(4).hex()}.tmp"
+        try:
+            # O_EXCL: never reuse a name; mode 0o666 minus the umask, as a plain open.
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            break
+        except FileExistsError:
+            continue
+    else:  # pragma: no cover - 100 collisions of a 32-bit random name
+        raise OSError(f"path: could not create a temporary file in {folder}")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    try:  # make the rename itself durable (POSIX; not possible on every system)
+        dir_fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(dir_fd)
+    except OSError:
+        pass
+    finally:
+        os.close(dir_fd)
+
+
+_ARRAYS = ("losses", "final_losses", "scores", "restart_converged", "steps_run", "rejected")
+_HEADER = (
+    "param_names",
+    "best_restart",
+    "seconds",
+    "converged",
+    "seed",
+    "info",
+    "model_args",
+    "model_kwargs",
+)
+# What a truncated or damaged .npz raises inside numpy and zipfile (RuntimeError:
+# a flipped flag bit reads as "encrypted" or "unsupported compression").
+_DAMAGED = (EOFError, ValueError, zipfile.BadZipFile, OSError, RuntimeError)
+
+
+def _read(path: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The header and arrays of a saved FitResult; ``ValueError`` if damaged or altered."""
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (FileNotFoundError, PermissionError, IsADirectoryError):
+        raise  # no file to judge
+    except _DAMAGED as err:
+        raise ValueError(f"path: {path} is truncated or damaged ({err})") from err
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise ValueError(f"path: {path} is not a saved FitResult (a single .npy array)")
+    try:
+        with data:
+            arrays = {k: data[k] for k in data.files}
+    except _DAMAGED as err:
+        raise ValueError(f"path: {path} is truncated or damaged ({err})") from err
+    try:
+        meta = json.loads(str(arrays["__meta__"]))
+    except (KeyError, ValueError) as err:
+        raise ValueError(f"path: {path} is not a saved FitResult (no readable header)") from err
+    if not isinstance(meta, dict) or meta.get("format") not in _FORMATS:
+        raise ValueError(f"path: {path} is not a saved FitResult")
+    stored = arrays.pop(_CHECKSUM, None)
+    if stored is None and meta["format"] != _FORMATS[0]:
+        raise ValueError(f"path: {path} has lost its checksum: it was altered or damaged")
+    if stored is not None and str(stored) != _checksum(arrays):
+        raise ValueError(f"path: {path} fails its checksum: it was altered or damaged")
+    missing = [k for k in _HEADER if k not in meta]
+    missing += [k for k in _ARRAYS if k not in arrays]
+    names = meta.get("param_names", [])
+    missing += [f"params/{i}" for i in range(len(names)) if f"params/{i}" not in arrays]
+    if missing:
+        raise ValueError(f"path: {path} is not a complete saved FitResult (no {missing})")
+    return meta, arrays
 
 
 # -- saving model arguments ------------------------------------------------------

@@ -246,7 +246,8 @@ def soft_value_iteration(
         reward: (S,) or (S, A) array; the result's dtype follows it.
         tol: absolute tolerance on ``max|V_{k+1} - V_k|`` (default 1e-8 in
             float64, 1e-5 in float32; floored at 8 ulps of max|V|). The error
-            in V is then at most ``tol * discount / (1 - discount)``.
+            in the returned V is then at most ``tol / (1 - discount)`` (the
+            Bellman operator is a max-norm contraction of modulus ``discount``).
         max_iter: iteration cap (default: enough for plain iteration to reach
             1e-14 relative accuracy).
         init: (S,) starting values (a warm start; gradients do not flow through it).

@@ -89,8 +89,8 @@ def test_sweep_resumes_without_redoing_rows(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         sweep(path, **grid, **kwargs)
     assert len(load_results(path)) == 3
-    # 2. a crash mid-write leaves half a line: it is skipped, and the next row
-    #    starts on a fresh line
+    # 2. a crash mid-write leaves half a line: it is skipped, and the first new
+    #    row's append drops it
     text = path.read_text()
     path.write_text(text + text.splitlines()[0][:40])
     counter = _Counter()
@@ -98,20 +98,17 @@ def test_sweep_resumes_without_redoing_rows(tmp_path, monkeypatch):
     with pytest.warns(UserWarning, match="unreadable line"):
         rows = sweep(path, **grid, **kwargs)
     assert counter.calls == 5 and len(rows) == 8
-    with pytest.warns(UserWarning, match="unreadable line"):
-        stored = load_results(path)
+    stored = load_results(path)
     keys = [row_key(r) for r in stored]
     assert len(stored) == 8 and len(set(keys)) == 8
     assert {row_key(r) for r in rows} == set(keys)
     # 3. a finished sweep reruns nothing; new options are new rows
     counter = _Counter()
     monkeypatch.setattr(protocol, "run_method", counter)
-    with pytest.warns(UserWarning):
-        sweep(path, **grid, **kwargs)
+    sweep(path, **grid, **kwargs)
     assert counter.calls == 0
-    with pytest.warns(UserWarning):
-        sweep(path, "objectworld", ["mwal"], [2], [0], method_options={"mwal": {"iterations": 4}},
-              progress=False, **TOY)  # fmt: skip
+    sweep(path, "objectworld", ["mwal"], [2], [0], method_options={"mwal": {"iterations": 4}},
+          progress=False, **TOY)  # fmt: skip
     assert counter.calls == 1
 
 

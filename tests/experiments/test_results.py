@@ -33,16 +33,17 @@ def test_row_key_ignores_option_order_and_progress():
     assert row_key(a) != row_key(dict(b, seed=1))
 
 
-def test_append_repairs_a_cut_off_line_and_load_skips_it(tmp_path):
+def test_append_drops_a_cut_off_line(tmp_path):
     path = tmp_path / "rows.jsonl"
     append_row(path, dict(ROW, seed=0))
     with open(path, "a") as f:
         f.write('{"world": "objec')  # a crash mid-write
-    append_row(path, dict(ROW, seed=1))
-    assert path.read_text().count("\n") == 3  # the new row starts on its own line
     with pytest.warns(UserWarning, match=r"rows.jsonl:2: skipping an unreadable line"):
-        rows = load_results(path)
-    assert [r["seed"] for r in rows] == [0, 1]
+        assert [r["seed"] for r in load_results(path)] == [0]
+    with pytest.warns(UserWarning, match=r"rows.jsonl:2: dropping a cut-off last line"):
+        append_row(path, dict(ROW, seed=1))
+    assert path.read_text().count("\n") == 2  # the fragment is gone, the new row whole
+    assert [r["seed"] for r in load_results(path)] == [0, 1]
 
 
 def test_load_results_names_a_missing_file(tmp_path):

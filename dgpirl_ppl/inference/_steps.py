@@ -1,0 +1,94 @@
+"""The compiled chunk of safe SVI steps that :func:`~dgpirl_ppl.inference.fit.fit` runs.
+
+:func:`_make_chunk_fn` builds one ``jit``-compiled ``lax.scan`` over a chunk of
+steps, shared by every chunk and every restart of a call. Its carry is a dict
+of the current point ``cur`` and the last ``good`` one (optimiser states, see
+:mod:`.optimizers`), ``good_loss``, ``has_good``, the step ``scale`` and the
+``rejected`` count; each step's mode is :data:`_SKIP`, :data:`_STEP` or
+:data:`_EVAL`.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+#: Step modes: padding of the last chunk, an optimisation step, an evaluation only.
+_SKIP, _STEP, _EVAL = 0, 1, 2
+#: The smallest step scale (2**-64): halving stops there.
+_MIN_SCALE = 2.0**-64
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
+
+
+def _select(pred, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+
+def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
+    """A jitted ``(carry, key, (idx, mode)) -> (carry, losses)`` scan over one chunk.
+
+    ``mode`` per step: 0 skip (padding of the last chunk), 1 optimisation
+    step, 2 evaluate the current point only. A step evaluates the loss and
+    gradients at the current point ``cur``. If they are finite, ``cur``
+    becomes the ``good`` point and the update, times the step scale, is
+    applied -- kept only if the new parameters are finite; otherwise the
+    scale halves and the step is retried from ``cur`` (line-search methods
+    with their memory reset). If they are not finite, ``cur`` backtracks
+    halfway towards ``good`` and the scale halves. Each accepted step doubles
+    the scale back towards 1, so no rejected step is ever replayed exactly.
+    """
+
+    def loss_at(key, uparams):
+        return loss.loss(key, constrain_fn(uparams), model, guide, *args, **kwargs)
+
+    def run(base_key, carry, idx, mode):
+        key = base_key if opt.linesearch else jax.random.fold_in(base_key, idx)
+        cur, good, scale = carry["cur"], carry["good"], carry["scale"]
+        value, grads, new = opt.step(lambda p: loss_at(key, p), cur, scale)
+        value = value.astype(carry["good_loss"].dtype)
+        ok = jnp.isfinite(value) & (_all_finite(grads) if grads is not None else True)
+        step = mode == _STEP
+        new_ok = _all_finite(opt.params(new)) & step
+        accepted = ok & new_ok
+        # Rejected at a bad point: halfway back towards the last good one
+        # (the same point when there is none yet).
+        cur_p, good_p = opt.params(cur), opt.params(good)
+        half = jax.tree.map(lambda g, c: g + 0.5 * (c - g), good_p, cur_p)
+        back = opt.moved(cur, _select(carry["has_good"], half, cur_p))
+        out = {
+            "good": _select(ok, cur, good),
+            "good_loss": jnp.where(ok, value, carry["good_loss"]),
+            "has_good": carry["has_good"] | ok,
+            "cur": _select(
+                ok, _select(new_ok, new, _select(step, opt.after_bad_update(cur), cur)), back
+            ),
+            "scale": jnp.where(
+                accepted,
+                jnp.minimum(2 * scale, 1),
+                jnp.where(step, jnp.maximum(scale / 2, _MIN_SCALE), scale),
+            ),
+            "rejected": carry["rejected"] + (step & ~accepted).astype(jnp.int32),
+        }
+        nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
+        return out, jnp.where(ok & (new_ok | ~step), value, nan)
+
+    def body(base_key, carry, x):
+        idx, mode = x
+        nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
+        return lax.cond(
+            mode > _SKIP,
+            lambda c: run(base_key, c, idx, mode),
+            lambda c: (c, nan),
+            carry,
+        )
+
+    @jax.jit
+    def chunk_fn(carry, base_key, xs):
+        return lax.scan(lambda c, x: body(base_key, c, x), carry, xs)
+
+    return chunk_fn
