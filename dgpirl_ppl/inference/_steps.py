@@ -4,8 +4,9 @@
 steps, shared by every chunk and every restart of a call. Its carry is a dict
 of the current point ``cur`` and the last ``good`` one (optimiser states, see
 :mod:`.optimizers`), ``good_loss``, ``has_good``, the step ``scale`` and the
-``rejected`` count; each step's mode is :data:`_SKIP`, :data:`_STEP` or
-:data:`_EVAL`.
+``rejected`` count, and the ``frozen`` parameters (stored constants, passed
+through untouched and outside the optimiser state); each step's mode is
+:data:`_SKIP`, :data:`_STEP` or :data:`_EVAL`.
 """
 
 from __future__ import annotations
@@ -43,13 +44,13 @@ def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
     the scale back towards 1, so no rejected step is ever replayed exactly.
     """
 
-    def loss_at(key, uparams):
-        return loss.loss(key, constrain_fn(uparams), model, guide, *args, **kwargs)
+    def loss_at(key, uparams, frozen):
+        return loss.loss(key, constrain_fn({**uparams, **frozen}), model, guide, *args, **kwargs)
 
     def run(base_key, carry, idx, mode):
         key = base_key if opt.linesearch else jax.random.fold_in(base_key, idx)
         cur, good, scale = carry["cur"], carry["good"], carry["scale"]
-        value, grads, new = opt.step(lambda p: loss_at(key, p), cur, scale)
+        value, grads, new = opt.step(lambda p: loss_at(key, p, carry["frozen"]), cur, scale)
         value = value.astype(carry["good_loss"].dtype)
         ok = jnp.isfinite(value) & (_all_finite(grads) if grads is not None else True)
         step = mode == _STEP
@@ -61,6 +62,7 @@ def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
         half = jax.tree.map(lambda g, c: g + 0.5 * (c - g), good_p, cur_p)
         back = opt.moved(cur, _select(carry["has_good"], half, cur_p))
         out = {
+            "frozen": carry["frozen"],
             "good": _select(ok, cur, good),
             "good_loss": jnp.where(ok, value, carry["good_loss"]),
             "has_good": carry["has_good"] | ok,

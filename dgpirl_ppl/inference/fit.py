@@ -52,6 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro
 from numpyro.infer import SVI, Trace_ELBO
+from numpyro.primitives import Messenger
 from tqdm.auto import tqdm
 
 from ._steps import _EVAL, _SKIP, _STEP, _make_chunk_fn
@@ -88,6 +89,18 @@ def _as_init(value: Any, where: str) -> dict[str, jax.Array]:
             f"{where} must be a dict of parameter values or a FitResult; got {type(value).__name__}"
         )
     return {k: jnp.asarray(v) for k, v in value.items()}
+
+
+class _FrozenNames(Messenger):
+    """Records the names of the parameters declared ``frozen=True`` (stored, never trained)."""
+
+    def __init__(self):
+        super().__init__()
+        self.names: set[str] = set()
+
+    def process_message(self, msg):
+        if msg["type"] == "param" and msg["kwargs"].get("frozen"):
+            self.names.add(msg["name"])
 
 
 def _restart_inits(init_params: Any, restarts: int) -> list[dict[str, jax.Array] | None]:
@@ -277,7 +290,9 @@ def fit(
             fresh = copy.copy(guide)
             fresh.prototype_trace = None
             svi = SVI(model, fresh, numpyro.optim.SGD(1.0), loss)
-        state0 = svi.init(init_key, *model_args, init_params=inits[r], **model_kwargs)
+        frozen_names = _FrozenNames()
+        with frozen_names:
+            state0 = svi.init(init_key, *model_args, init_params=inits[r], **model_kwargs)
         if state0.mutable_state is not None:
             raise NotImplementedError("fit does not support models or guides with mutable sites")
         if chunk_fn is None:
@@ -295,8 +310,12 @@ def fit(
                 warned_same = True
                 warnings.warn(_same_start_message(r, same, guide, inits), UserWarning, stacklevel=2)
             starts.append(start)
-        cur = _strong(opt.init(start))
+        # Constants that are stored but never trained (frozen_param) stay out of
+        # the optimiser: no weight decay or momentum can move them.
+        frozen = {k: v for k, v in start.items() if k in frozen_names.names}
+        cur = _strong(opt.init({k: v for k, v in start.items() if k not in frozen}))
         carry = {
+            "frozen": frozen,
             "cur": cur,
             "good": cur,
             "good_loss": jnp.asarray(jnp.inf, jnp.result_type(float)),
@@ -331,7 +350,8 @@ def fit(
         rejected.append(int(carry["rejected"]))
         steps_run.append(done)
         conv.append(change is not None and change < (REPORT_TOL if tol is None else tol))
-        results.append(constrain_fn(opt.params(carry["good"])) if bool(carry["has_good"]) else None)
+        good = {**opt.params(carry["good"]), **carry["frozen"]}
+        results.append(constrain_fn(good) if bool(carry["has_good"]) else None)
 
     finals_np = np.asarray(finals)
     scores = np.array(

@@ -109,8 +109,11 @@ def frozen_param(name: str, init: Any, **kwargs: Any) -> jax.Array:
     applied to a new world's features reuses the training values instead of
     recomputing them from the new features. ``init`` may be a callable taking
     a PRNG key (evaluated only when the parameter is first created).
+    The site is marked ``frozen=True``, which
+    :func:`~dgpirl_ppl.inference.fit` reads to keep it out of the optimiser
+    state (so that no weight decay or momentum moves it).
     """
-    return jax.lax.stop_gradient(numpyro.param(name, init, **kwargs))
+    return jax.lax.stop_gradient(numpyro.param(name, init, frozen=True, **kwargs))
 
 
 def as_numpy(x: Any) -> np.ndarray:

@@ -465,3 +465,24 @@ def test_restarts_from_one_start_warn():
         res = fit(model, PaperGuide(model), X, mdp, demos, steps=3, restarts=2,
                   loss=PaperBound(), progress=False)  # fmt: skip
     assert res.final_losses[0] == res.final_losses[1]
+
+
+def test_weight_decay_leaves_frozen_constants_unchanged():
+    """Stored-but-untrained constants (W, kernel defaults, lambda) are outside the optimiser."""
+    from numpyro.infer import SVI
+
+    from dgpirl_ppl.inference import PaperBound, PaperGuide
+
+    X, mdp, demos = irl_problem()
+    model, guide = dp.models.dgpirl, PaperGuide(dp.models.dgpirl)
+    svi = SVI(model, guide, optax.sgd(0.0), PaperBound())
+    init = svi.get_params(svi.init(jax.random.PRNGKey(0), X, mdp, demos))
+    frozen = [k for k in init if k == "W" or k.endswith("_default")]
+    assert "W" in frozen and "lambda_default" in frozen and len(frozen) >= 7
+    res = fit(model, guide, X, mdp, demos, steps=20, loss=PaperBound(), seed=0,
+              optimizer=optax.adamw(0.05, weight_decay=0.5), progress=False)  # fmt: skip
+    for k in frozen:
+        np.testing.assert_array_equal(res.params[k], init[k], err_msg=k)
+    # The trained parameters did move (weight decay included).
+    assert not np.allclose(res.params["Z"], init["Z"])
+    assert not np.allclose(res.params["paper_f_loc"], init["paper_f_loc"])

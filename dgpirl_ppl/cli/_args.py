@@ -1,0 +1,161 @@
+"""The command line's argument types and shared argument groups (world, fitting, precision)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+WORLDS = ("objectworld", "binaryworld", "highway")
+PROBABILISTIC = ("maxent", "gpirl", "dgpirl")
+BASELINES = ("mmp", "mwal", "learch")
+GUIDES = ("paper", "autonormal", "autodelta")
+
+
+# -- argument types ------------------------------------------------------------------
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers; got {text!r}"
+        ) from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive integers; got {text!r}")
+    return values
+
+
+def _layers(text: str) -> tuple[int, ...]:
+    return tuple(_int_list(text))
+
+
+def _methods(text: str) -> list[str]:
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [n for n in names if n not in PROBABILISTIC + BASELINES]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown method(s) {bad}; choose from {', '.join(PROBABILISTIC + BASELINES)}"
+        )
+    return names
+
+
+def _cars(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 2 or min(values) < 0:
+        raise argparse.ArgumentTypeError(f"expected two counts CIVILIAN,POLICE; got {text!r}")
+    return values
+
+
+def _integer(low: int):
+    """An argparse type: an integer >= ``low`` (1: "a positive integer")."""
+    what = "a positive integer" if low == 1 else f"an integer >= {low}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}; got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"expected {what}; got {text!r}")
+        return value
+
+    return parse
+
+
+_positive = _integer(1)
+_count = _integer(0)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number; got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number; got {text!r}")
+    return value
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a probability in [0, 1]; got {text!r}"
+        ) from None
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1]; got {text!r}")
+    return value
+
+
+def _add_precision(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--float32", action="store_true", help="compute in float32 (default: float64)")
+    # float64 is the default now; --x64 stays accepted for old scripts.
+    p.add_argument("--x64", action="store_true", help=argparse.SUPPRESS)
+
+
+def _add_world(p: argparse.ArgumentParser, demos_list: bool) -> None:
+    p.add_argument("--world", choices=WORLDS, default="objectworld", help="benchmark world")
+    p.add_argument(
+        "--size",
+        type=_positive,
+        default=None,
+        help="grid side, or the highway's road length (default 32)",
+    )
+    if demos_list:
+        p.add_argument(
+            "--demos",
+            type=_int_list,
+            default=[4, 8, 16, 32, 64, 128],
+            help="comma-separated demonstration counts (default 4,8,16,32,64,128)",
+        )
+    else:
+        p.add_argument("--demos", type=_positive, default=64, help="number of demonstrations")
+    p.add_argument("--length", type=_positive, default=8, help="steps per demonstration (8)")
+    p.add_argument("--transfer", type=_count, default=4, help="fresh transfer worlds (4)")
+    p.add_argument(
+        "--determinism",
+        type=_probability,
+        default=None,
+        help="probability of the intended move (world default 0.7)",
+    )
+    p.add_argument(
+        "--cars",
+        type=_cars,
+        default=None,
+        help="highway: civilian,police cars to place (default 17,3)",
+    )
+    p.add_argument(
+        "--discrete",
+        action="store_true",
+        help="discrete indicator features instead of continuous distances",
+    )
+
+
+def _add_fitting(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=_positive, default=None, help="SVI steps (method default)")
+    p.add_argument(
+        "--lr", type=_positive_float, default=None, help="Adam learning rate (method default)"
+    )
+    p.add_argument(
+        "--layers",
+        type=_layers,
+        default=None,
+        help="DGP-IRL latent widths, e.g. 6,4 for a three-layer stack (default: the recommended setting)",
+    )
+    p.add_argument(
+        "--guide",
+        choices=GUIDES,
+        default=None,
+        help="variational family of maxent, gpirl, dgpirl ('paper': dgpirl only; "
+        "default: paper for dgpirl, autodelta otherwise)",
+    )
+    p.add_argument(
+        "--iterations",
+        type=_positive,
+        default=None,
+        help="iterations of the baselines mmp, mwal, learch",
+    )
+    _add_precision(p)
