@@ -18,6 +18,7 @@ from numpyro.infer.autoguide import AutoDelta, AutoNormal
 
 from .. import baselines, models
 from ..inference import PaperBound, PaperGuide, fit, fit_gpirl, predict_reward
+from ..inference.fit import _positive_int
 from ..mdp import Demonstrations
 from ..models._common import check_features
 
@@ -208,10 +209,7 @@ def run_method(
     lr = float(lr)
     optimizer = settings.pop("optimizer", None) or optax.adam(lr)
     restarts = settings.pop("restarts", 1)
-    for name, value in (("steps", steps), ("restarts", restarts)):
-        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-            raise ValueError(f"{name} must be a positive integer; got {value!r}")
-    steps, restarts = int(steps), int(restarts)
+    steps, restarts = _positive_int("steps", steps), _positive_int("restarts", restarts)
     jitter = float(settings.pop("restart_jitter", 0.5))
     tol = settings.pop("tol", None)
     window = int(settings.pop("window", 20))
