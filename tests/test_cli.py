@@ -26,6 +26,7 @@ def test_help(command, capsys):
         assert all(c in out for c in COMMANDS)
 
 
+@pytest.mark.heavy
 def test_demo_small(tmp_path, capsys):
     assert main(["demo", "--small", "--quiet", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out

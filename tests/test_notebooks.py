@@ -5,7 +5,9 @@ not touched) with ``DGPIRL_SMALL=1`` in the kernel's environment, which every
 notebook reads to pick tiny worlds and few steps. Any cell that raises fails
 the test, with the cell's traceback in the message.
 
-Execution is ``notebooks/_build.py``'s own ``execute``, with a shorter cell
+Each notebook's source is its jupytext percent script ``NN_name.py``; the
+``.ipynb`` beside it keeps the outputs of the script's last full run, and a
+test fails when the two are out of sync. Execution is ``notebooks/_build.py``'s own ``execute``, with a shorter cell
 timeout. The kernel is the interpreter running the tests: a kernelspec named
 ``python3`` is written for ``sys.executable`` (``ipykernel.kernelspec.
 write_kernel_spec``) into a temporary folder, and the kernel manager looks
@@ -65,6 +67,36 @@ def _code(cell) -> str:
 
 def test_every_notebook_is_listed():
     assert sorted(p.name for p in NOTEBOOK_DIR.glob("*.ipynb")) == NOTEBOOKS
+    assert [n.replace(".py", ".ipynb") for n in _build.SCRIPTS] == NOTEBOOKS
+
+
+@pytest.mark.parametrize("name", NOTEBOOKS)
+def test_notebook_is_in_sync_with_its_script(name):
+    """The script ``NN_name.py`` is the source: the stored notebook has exactly its cells."""
+    script = NOTEBOOK_DIR / name.replace(".ipynb", ".py")
+    diff = _build.differences(script, NOTEBOOK_DIR / name)
+    assert not diff, (
+        f"{name} is out of sync with {script.name} ({'; '.join(diff)}): rebuild "
+        f"it with python notebooks/_build.py {name[:2]}"
+    )
+    stored = _read(name)
+    assert stored.metadata["jupytext"]["formats"] == "ipynb,py:percent"  # paired in Jupyter
+    assert [c.id for c in stored.cells] == [f"cell-{i:02d}" for i in range(len(stored.cells))]
+
+
+def test_out_of_sync_pairs_are_detected(tmp_path):
+    """An edit of the script alone, or a cell added, is reported cell by cell."""
+    script = NOTEBOOK_DIR / "01_quickstart.py"
+    text = script.read_text()
+    stored = NOTEBOOK_DIR / "01_quickstart.ipynb"
+    edited = tmp_path / "01_quickstart.py"
+    edited.write_text(text.replace("# # Quickstart", "# # Quick start", 1))
+    assert _build.differences(edited, stored) == [
+        "cell 0: the script's markdown cell differs from the notebook's markdown cell"
+    ]
+    edited.write_text(text + "\n# %%\nprint('one more cell')\n")
+    n = len(_read("01_quickstart.ipynb").cells)
+    assert _build.differences(edited, stored) == [f"the script has {n + 1} cells, the notebook {n}"]
 
 
 @pytest.mark.parametrize("name", NOTEBOOKS)

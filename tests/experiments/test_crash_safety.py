@@ -49,6 +49,7 @@ def _complete_lines(path):
     return path.read_bytes().count(b"\n") if path.exists() else 0
 
 
+@pytest.mark.heavy
 def test_sweep_killed_with_sigkill_resumes_without_redoing_rows(tmp_path):
     env = _env(tmp_path / "jax-cache")
     # The reference: an uninterrupted sweep (it also fills the compilation cache).

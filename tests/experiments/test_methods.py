@@ -17,6 +17,7 @@ def tiny():
     return world, demos
 
 
+@pytest.mark.heavy
 def test_gpirl_runs_the_toolkit_scheme_with_svi_names_mapped(tiny):
     world, demos = tiny
     rm = run_method("gpirl", world.features, world.mdp, demos, steps=3, restarts=2)

@@ -63,6 +63,7 @@ def _check(idata, chains: int, draws: int, stats: set[str]):
     return summary
 
 
+@pytest.mark.heavy
 def test_from_nuts():
     idata = to_inference_data(nuts_result())
     stats = {"diverging", "energy", "n_steps", "tree_depth", "acceptance_rate", "step_size", "lp"}

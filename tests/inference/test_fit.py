@@ -436,6 +436,7 @@ def test_with_the_paper_guide():
     assert sample_posterior(res, X, mdp, num_samples=2)["reward"].shape == (2, 9)
 
 
+@pytest.mark.heavy
 def test_sample_posterior_keeps_the_fitted_inducing_set_without_demos():
     """The inducing states come from the training demonstrations (frozen params):
     drawing without demos on the training world reuses them, not a fresh choice."""

@@ -49,6 +49,7 @@ def test_autoguides_drop_in(setting, model, auto):
     assert r.shape == (36,) and np.all(np.isfinite(r))
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("guide_fn", [lambda m: PaperGuide(m), lambda m: AutoNormal(m)])
 def test_deeper_stack_trains(setting, guide_fn):
     w, demos = setting

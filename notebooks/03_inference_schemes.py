@@ -1,0 +1,237 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3 (ipykernel)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # One model, four inference schemes
+#
+# The DGP-IRL program is written once; the inference scheme is a separate choice.
+# On a small object world we fit the same two-layer model with
+#
+# 1. the paper's guide `PaperGuide` and its exact bound `PaperBound` (SVI, Adam);
+# 2. NumPyro's mean-field `AutoNormal` with the Monte-Carlo `Trace_ELBO`;
+# 3. a Laplace approximation (`laplace`: MAP by L-BFGS, then the inverse Hessian);
+# 4. NUTS (`run_nuts`), the asymptotically exact reference,
+#
+# and put the posterior mean and standard deviation of the reward side by side,
+# with the wall time of each.
+#
+# We switch JAX to float64 first. That is a choice for your own session: the GP algebra (Cholesky factors of kernel matrices with a jitter of 1e-6 of the kernel variance) is reliable in float64, and the library never flips this global switch behind your back. `DGPIRL_SMALL=1` in the environment runs everything on tiny worlds with few steps (the test suite does this); the stored outputs come from the full run.
+
+# %%
+import os
+import time
+import warnings
+
+warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm, no ipywidgets
+
+SMALL = os.environ.get("DGPIRL_SMALL") == "1"  # a quick run on tiny worlds (the tests)
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import matplotlib as mpl
+import matplotlib.pyplot as plt
+import numpy as np
+import optax
+import pandas as pd
+from numpyro.infer import Trace_ELBO
+from numpyro.infer.autoguide import AutoNormal
+
+import dgpirl_ppl as dp
+from dgpirl_ppl.inference import (
+    PaperBound,
+    PaperGuide,
+    fit,
+    laplace,
+    run_nuts,
+    sample_posterior,
+)
+
+# %matplotlib inline
+# %config InlineBackend.figure_format = "png"
+mpl.rcParams["figure.dpi"] = 72
+
+SIZE, SEED = (5, 22) if SMALL else (6, 6)  # a small world with all three reward levels
+NUM_DEMOS = 8 if SMALL else 16
+SVI_STEPS = 100 if SMALL else 2000  # Adam steps
+LBFGS_STEPS = 100 if SMALL else 1000  # Laplace's MAP fit (stops early at convergence)
+NUTS_WARMUP, NUTS_SAMPLES, NUTS_CHAINS = (30, 30, 1) if SMALL else (400, 400, 2)
+NUM_DRAWS = 100 if SMALL else 800  # posterior draws from the approximations
+print("quick run (DGPIRL_SMALL=1)" if SMALL else "full run")
+
+# %% [markdown]
+# NUTS needs a model small enough to sample: a 6×6 world (5×5 in the quick run),
+# one latent layer of width 2, and a fixed inducing set of every second state, so
+# that every scheme sees exactly the same program (with the default inducing
+# choice, K depends on which states were demonstrated). The latent dimension is
+# m₁K (V) + 2 S m₁ (B, D) + K (f): a few hundred.
+
+# %%
+world = dp.worlds.objectworld(size=SIZE, seed=SEED, placement_prob=0.1)
+demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=NUM_DEMOS, length=8)
+X, mdp = world.features, world.mdp
+model = dp.models.dgpirl
+OPTIONS = dict(layers=(2,), inducing=np.arange(0, world.num_states, 2))
+K, m1 = len(OPTIONS["inducing"]), 2
+print(world, demos, sep="\n")
+print(f"latent dimension: {m1 * K + 2 * world.num_states * m1 + K}")
+dp.plotting.plot_reward(world, title="true reward").figure
+
+# %% [markdown]
+# ## 1. The paper's guide and bound
+#
+# q(f) = δ(f̃), q(v^m) = N(ṽ^m, G) with the closed-form G, q(B) = p(B | V, X),
+# q(D) = δ(A Ṽ). `PaperBound` evaluates the bound exactly (no sampling), so plain
+# Adam converges smoothly. The reward r = K_{D̃Z} K_ZZ⁻¹ f̃ depends only on the two
+# point masses: **draws from this guide all give the same reward**. Its
+# uncertainty lives in q(V), which enters the bound through the KL and trace terms
+# but never reaches r. The standard deviation below is therefore zero: the paper's
+# family is a point estimator of the reward.
+
+# %%
+results = {}
+t0 = time.perf_counter()
+paper = fit(
+    model, PaperGuide(model), X, mdp, demos,
+    steps=SVI_STEPS, optimizer=optax.adam(0.05), loss=PaperBound(), progress=False,
+    **OPTIONS,
+)  # fmt: skip
+draws = sample_posterior(paper, X, mdp, num_samples=NUM_DRAWS, seed=1)["reward"]
+results["PaperGuide + PaperBound"] = (np.asarray(draws), time.perf_counter() - t0)
+print(paper)
+
+# %% [markdown]
+# ## 2. AutoNormal with Trace_ELBO
+#
+# A mean-field Gaussian over every latent in the unconstrained space, V, B, D and f
+# alike, fitted to the Monte-Carlo ELBO (one draw per step, so the loss is noisy and
+# the learning rate lower). Because q(B) and q(D) are now free per-state Gaussians,
+# uncertainty about D does reach the reward; mean-field families are known to
+# underestimate posterior variance where latents are correlated, as B and D are.
+
+# %%
+t0 = time.perf_counter()
+autonormal = fit(
+    model, AutoNormal(model), X, mdp, demos,
+    steps=SVI_STEPS, optimizer=optax.adam(0.02), loss=Trace_ELBO(), progress=False,
+    **OPTIONS,
+)  # fmt: skip
+draws = sample_posterior(autonormal, X, mdp, num_samples=NUM_DRAWS, seed=1)["reward"]
+results["AutoNormal + Trace_ELBO"] = (np.asarray(draws), time.perf_counter() - t0)
+print(autonormal)
+dp.plotting.plot_loss_trace(autonormal, label="−ELBO").figure
+
+# %% [markdown]
+# ## 3. Laplace
+#
+# `laplace` finds the MAP point of all latents (`AutoLaplaceApproximation`, whose
+# loss is deterministic, so L-BFGS), takes the inverse Hessian of the negative log
+# joint there as the covariance, and pushes Gaussian draws through the model for the
+# reward. It is local: it sees the curvature at the mode and nothing of the
+# posterior's shape away from it.
+
+# %%
+t0 = time.perf_counter()
+lap = laplace(
+    model, X, mdp, demos, steps=LBFGS_STEPS, num_samples=NUM_DRAWS, progress=False, **OPTIONS
+)
+results["Laplace"] = (lap.samples["reward"], time.perf_counter() - t0)
+print(lap.fit)
+
+# %% [markdown]
+# ## 4. NUTS
+#
+# `run_nuts` runs NumPyro's NUTS on the unchanged program. Each leapfrog step solves
+# the soft Bellman equation and its tangent system once (implicit differentiation),
+# which is what limits NUTS to small worlds. For `dgpirl` the default
+# `reparam="auto"` non-centres B and D (`LocScaleReparam`): D | B has precision
+# λ = 50 / var(D_init), a narrow funnel in the centred form, and a unit Gaussian
+# after the change of variables.
+
+# %%
+t0 = time.perf_counter()
+nuts = run_nuts(
+    model, X, mdp, demos,
+    num_warmup=NUTS_WARMUP, num_samples=NUTS_SAMPLES, num_chains=NUTS_CHAINS,
+    progress=False, **OPTIONS,
+)  # fmt: skip
+results["NUTS"] = (nuts.samples["reward"].reshape(-1, world.num_states), time.perf_counter() - t0)
+steps = nuts.extra_fields["num_steps"]
+print(
+    f"{nuts.num_chains} chain(s) x {nuts.num_samples} draws, {nuts.chain_method}; "
+    f"{steps.mean():.0f} leapfrog steps per draw, "
+    f"{int(nuts.extra_fields['diverging'].sum())} divergences"
+)
+
+# %% [markdown]
+# ## Side by side
+#
+# The table gives each scheme's wall time (compilation included: on a world this
+# small it is most of the time for the SVI schemes), the EVD of its posterior-mean
+# reward, and how far its mean and standard deviation are from NUTS's, averaged
+# over states.
+
+# %%
+ref_mean, ref_std = results["NUTS"][0].mean(0), results["NUTS"][0].std(0)
+rows = []
+for name, (draws, seconds) in results.items():
+    mean, std = draws.mean(0), draws.std(0)
+    rows.append(
+        {
+            "scheme": name,
+            "seconds": seconds,
+            "EVD of mean": float(dp.expected_value_difference(mdp, world.reward, mean)),
+            "mean |Δ mean| vs NUTS": np.abs(mean - ref_mean).mean(),
+            "mean std": std.mean(),
+        }
+    )
+pd.DataFrame(rows).set_index("scheme").round(3)
+
+# %% [markdown]
+# Posterior means on one colour scale (top) and posterior standard deviations on
+# another (bottom). The means should agree where the demonstrations are
+# informative; the standard deviations show what each family can express: zero for
+# the paper's point-mass reward, typically too small for mean-field, the mode's
+# curvature for Laplace, and for NUTS the reference, largest in states the
+# demonstrations rarely visit.
+
+# %%
+means = {name: draws.mean(0) for name, (draws, _) in results.items()}
+stds = {name: draws.std(0) for name, (draws, _) in results.items()}
+display(dp.plotting.plot_rewards(world, means))
+dp.plotting.plot_rewards(world, stds, cmap="magma", vmin=0.0)
+
+# %%
+fig, axes = plt.subplots(1, 2, figsize=(8, 3.6), layout="constrained")
+for name in results:
+    if name != "NUTS":
+        axes[0].plot(ref_mean, means[name], "o", ms=4, label=name)
+        axes[1].plot(ref_std, stds[name], "o", ms=4, label=name)
+for ax, what in zip(axes, ["mean", "std"], strict=True):
+    lo, hi = ax.get_xlim()
+    ax.plot([lo, hi], [lo, hi], "--", color="0.5", lw=1)
+    ax.set_xlabel(f"NUTS posterior {what}")
+    ax.set_ylabel(f"approximate posterior {what}")
+axes[0].legend(fontsize="small", frameon=False)
+plt.show()
+
+# %% [markdown]
+# Reading the comparison: points on the diagonal agree with NUTS. The paper's
+# guide is built for speed and transfer (its q(D) is recomputed on any new world's
+# features) and gives a point reward; if you need calibrated reward uncertainty on a
+# small world, sample with NUTS, and check an approximation against it before
+# trusting its standard deviations (notebook 04 runs the diagnostics and a
+# calibration check; `bench/calibration.py` repeats that check over worlds).

@@ -1,0 +1,190 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3 (ipykernel)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # The latent space: the paper's Figure 5 on binary world
+#
+# Why a deep GP? In binary world the reward depends on the *number* of blue cells
+# around a state, a function the input features encode only in a tangled way. This
+# notebook fits DGP-IRL with a two-dimensional latent layer and draws the states
+# twice: in (two dimensions of) the input space, and in the learned latent space D̃,
+# coloured by the true reward. In the inputs the reward classes are mixed; in the
+# latent space they separate.
+#
+# We switch JAX to float64 first. That is a choice for your own session: the GP algebra (Cholesky factors of kernel matrices with a jitter of 1e-6 of the kernel variance) is reliable in float64, and the library never flips this global switch behind your back. `DGPIRL_SMALL=1` in the environment runs everything on tiny worlds with few steps (the test suite does this); the stored outputs come from the full run.
+
+# %%
+import os
+import time
+import warnings
+
+warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm, no ipywidgets
+
+SMALL = os.environ.get("DGPIRL_SMALL") == "1"  # a quick run on tiny worlds (the tests)
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import matplotlib as mpl
+import matplotlib.pyplot as plt
+import numpy as np
+import optax
+import pandas as pd
+
+import dgpirl_ppl as dp
+from dgpirl_ppl.inference import PaperBound, PaperGuide, fit, point_values, predict_reward
+
+# %matplotlib inline
+# %config InlineBackend.figure_format = "png"
+mpl.rcParams["figure.dpi"] = 72
+
+SIZE = 8 if SMALL else 16
+NUM_DEMOS = 32 if SMALL else 64
+STEPS = 60 if SMALL else 800
+print("quick run (DGPIRL_SMALL=1)" if SMALL else "full run")
+
+# %% [markdown]
+# ## Binary world
+#
+# An n×n grid (object world's dynamics: five actions, intended move with
+# probability 0.7, discount 0.9) in which each cell is blue or red with probability
+# ½. A state's features are the colours of the nine cells of its 3×3 neighbourhood
+# (1 = blue; 0 outside the grid). The reward (×5) is +1 where exactly four of the
+# nine are blue, −1 where exactly five are, 0 otherwise.
+
+# %%
+world = dp.worlds.binaryworld(size=SIZE, seed=0)
+X, mdp = world.features, world.mdp
+blue = X.sum(axis=1).astype(int)
+print(world)
+print(pd.crosstab(pd.Series(blue, name="blue cells"), pd.Series(world.reward, name="reward")).T)
+dp.plotting.plot_reward(world, title="true reward").figure
+
+# %% [markdown]
+# The reward is a function of one number, the blue count c = Σ_j x_j, but not a
+# monotone one: +5 at c = 4, −5 at c = 5, 0 on both sides. Two states whose
+# neighbourhoods differ in a single cell sit at the smallest possible distance in
+# feature space yet have counts one apart, which is often the difference between
+# +5 and −5; and two states with the same count can differ in up to eight cells.
+# A GP with a stationary kernel on X (GPIRL) correlates states by that Hamming
+# distance, so it has to learn the reward of each neighbourhood pattern more or less
+# separately.
+#
+# ## Fitting DGP-IRL with a 2-D latent layer
+#
+# `layers=(2,)`: one latent layer of width m₁ = 2, so D̃ can be drawn directly (for
+# a wider layer, project D̃ onto its first two principal components, as
+# `dgpirl-ppl`'s Figure-5 command does).
+
+# %%
+demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=NUM_DEMOS, length=8)
+result = fit(
+    dp.models.dgpirl,
+    PaperGuide(dp.models.dgpirl),
+    X,
+    mdp,
+    demos,
+    steps=STEPS,
+    optimizer=optax.adam(0.05),
+    loss=PaperBound(),
+    progress=False,
+    layers=(2,),
+)
+reward = predict_reward(result, X, mdp)
+print(result)
+print(f"training EVD {float(dp.expected_value_difference(mdp, world.reward, reward)):.2f}")
+
+# %% [markdown]
+# `point_values` returns the guide's point estimate of every latent site on the
+# world it is given, here the training world: ṽ, f̃ and D̃ = A ṽ (the paper's
+# q(D)), an (S, 2) array. For the input space we take the first two principal
+# components of the nine binary features, with a little jitter, since the binary
+# features put many states on the same point.
+
+# %%
+values = point_values(result.guide, result.params, X, mdp, None, **result.model_kwargs)
+D = np.asarray(values["D"])
+
+centred = X - X.mean(axis=0)
+_, sv, vt = np.linalg.svd(centred, full_matrices=False)
+pcs = centred @ vt[:2].T
+share = sv[:2] ** 2 / np.sum(sv**2)
+jittered = pcs + 0.06 * np.random.default_rng(0).uniform(-1, 1, pcs.shape)
+
+dp.plotting.plot_latent(
+    jittered,
+    D,
+    world.reward,
+    input_labels=[f"X: PC {i + 1} ({100 * s:.0f}%)" for i, s in enumerate(share)],
+    latent_labels=["D̃₁", "D̃₂"],
+)
+
+# %% [markdown]
+# On the left the three reward levels are interleaved everywhere: no smooth
+# function of these coordinates (nor of the nine features themselves) separates
+# them. On the right the latent layer has placed the +5 states (count 4) and the
+# −5 states (count 5) apart from each other and from the 0 states, so the reward GP
+# on top needs only a simple, smooth function of D̃.
+#
+# Coloured by the blue count instead, the latent coordinates turn out to be
+# (close to) a function of the count, the quantity the reward is defined by and
+# which no single input feature carries:
+
+# %%
+fig, axes = plt.subplots(1, 2, figsize=(8.6, 3.6), layout="constrained")
+sc = axes[0].scatter(D[:, 0], D[:, 1], c=blue, cmap="viridis", s=14)
+fig.colorbar(sc, ax=axes[0], label="blue cells")
+axes[0].set_xlabel("D̃₁")
+axes[0].set_ylabel("D̃₂")
+counts = np.unique(blue)
+axes[1].boxplot([D[blue == c, 0] for c in counts], positions=counts, widths=0.6)
+axes[1].set_xlabel("blue cells")
+axes[1].set_ylabel("D̃₁")
+plt.show()
+
+
+# %% [markdown]
+# A number for "separates": leave-one-out 5-nearest-neighbour accuracy of the
+# reward class, by Euclidean distance in each representation. Predicting the
+# majority class (0) everywhere scores the share of zero-reward states.
+
+
+# %%
+def knn_accuracy(Z, labels, k=5):
+    d = np.sum((Z[:, None, :] - Z[None, :, :]) ** 2, axis=-1)
+    np.fill_diagonal(d, np.inf)
+    nearest = np.argsort(d, axis=1, kind="stable")[:, :k]
+    votes = [np.unique(labels[i], return_counts=True) for i in nearest]
+    predicted = np.array([values[np.argmax(c)] for values, c in votes])
+    return float(np.mean(predicted == labels))
+
+
+accuracy = {
+    "majority class": float(np.mean(world.reward == 0)),
+    "X (9 binary features)": knn_accuracy(X, world.reward),
+    "X, first 2 PCs": knn_accuracy(pcs, world.reward),
+    "D̃ (2 latent dims)": knn_accuracy(D, world.reward),
+}
+pd.Series(accuracy, name="5-NN accuracy").round(3)
+
+# %% [markdown]
+# Why the latent layer can do this and the inputs cannot: D̃ = K_XW K_WW⁻¹ ṽ is
+# itself a GP of X, trained through the IRL likelihood, so it is free to bend the
+# input space: it maps the many neighbourhood patterns with the same effect on the
+# expert's behaviour to nearby latent points. The reward GP then works in a space
+# where "similar" means "similarly rewarded", which is also what lets a fitted
+# model transfer to new binary worlds, whose neighbourhood patterns it has
+# partly never seen.
