@@ -96,15 +96,22 @@ def execute(
     """
     from nbclient import NotebookClient
 
+    km = kernel_manager(kernel_dir)
     client = NotebookClient(
         nb,
-        km=kernel_manager(kernel_dir),
+        km=km,
         kernel_name="python3",
         timeout=timeout,
         record_timing=False,
         resources={"metadata": {"path": str(workdir)}},
     )
-    client.execute()
+    try:
+        client.execute()
+    finally:
+        # a client given its kernel manager does not own the kernel: stop it here,
+        # or every executed notebook leaves a kernel (and its JAX runtime) behind
+        if km.has_kernel:
+            km.shutdown_kernel(now=True)
 
 
 def main(argv=None) -> None:

@@ -7,7 +7,8 @@
 * :mod:`~dgpirl_ppl.gp.linalg`: jitter, Cholesky solves, log-determinants,
   Gaussian log densities and KL divergences.
 * :mod:`~dgpirl_ppl.gp.sparse`: ``A = K_XW K_WW^-1``, the FITC diagonal, the
-  DTC mean and the closed-form optimal covariance of q(V).
+  moments of a latent layer for any kernel, the DTC mean and the closed-form
+  optimal covariance of q(V).
 * :mod:`~dgpirl_ppl.gp.inducing`: choosing the inducing states.
 
 Everything except inducing selection is pure ``jax.numpy``: jittable,
@@ -36,15 +37,20 @@ from dgpirl_ppl.gp.linalg import (
     gaussian_logpdf,
     jitter,
     kl_gaussians,
+    kl_gaussians_columns,
     kl_gaussians_sum,
     logdet_from_cholesky,
     solve_lower,
 )
 from dgpirl_ppl.gp.sparse import (
+    LayerMoments,
     OptimalCovariance,
     conditional_mean_matrix,
+    dtc_factors,
     dtc_mean,
     fitc_diagonal,
+    fitc_scale,
+    layer_moments,
     optimal_inducing_covariance,
 )
 
@@ -53,6 +59,7 @@ __all__ = [
     "INDUCING_METHODS",
     "JITTER_SCALE",
     "KernelDefaults",
+    "LayerMoments",
     "OptimalCovariance",
     "add_jitter",
     "ard_se",
@@ -63,12 +70,16 @@ __all__ = [
     "cholesky",
     "conditional_mean_matrix",
     "default_hyperparameters",
+    "dtc_factors",
     "dtc_mean",
     "fitc_diagonal",
+    "fitc_scale",
     "gaussian_logpdf",
     "jitter",
     "kl_gaussians",
+    "kl_gaussians_columns",
     "kl_gaussians_sum",
+    "layer_moments",
     "logdet_from_cholesky",
     "noise_factor",
     "optimal_inducing_covariance",

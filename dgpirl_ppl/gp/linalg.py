@@ -30,6 +30,7 @@ __all__ = [
     "gaussian_logpdf",
     "jitter",
     "kl_gaussians",
+    "kl_gaussians_columns",
     "kl_gaussians_sum",
     "logdet_from_cholesky",
     "solve_lower",
@@ -251,11 +252,8 @@ def kl_gaussians(mean: Any, cov_chol_q: Any, L_p: Any) -> jax.Array:
 
 
 @jax.jit
-def kl_gaussians_sum(means: Any, cov_chols_q: Any, L_p: Any) -> jax.Array:
-    """``sum_m KL(N(means[:, m], S_m) || N(0, K_p))`` over M independent columns.
-
-    The paper's ``L_KL = sum_m KL(q(v_m) || p(v_m))`` with every column
-    sharing the prior ``N(0, K_WW)``.
+def kl_gaussians_columns(means: Any, cov_chols_q: Any, L_p: Any) -> jax.Array:
+    """``KL(N(means[:, m], S_m) || N(0, K_p))`` of each of M independent columns.
 
     Args:
         means: (N, M) column means.
@@ -264,7 +262,7 @@ def kl_gaussians_sum(means: Any, cov_chols_q: Any, L_p: Any) -> jax.Array:
         L_p: (N, N) lower Cholesky factor of the shared prior covariance.
 
     Returns:
-        scalar.
+        (M,) array.
     """
     means = jnp.asarray(means)
     cov = jnp.asarray(cov_chols_q)
@@ -272,22 +270,34 @@ def kl_gaussians_sum(means: Any, cov_chols_q: Any, L_p: Any) -> jax.Array:
         raise ValueError(f"means must be a (N, M) matrix of columns, got shape {means.shape}")
     n, m = means.shape
     b = solve_lower(L_p, means)
-    maha = jnp.sum(b * b)
+    maha = jnp.sum(b * b, 0)
     logdet_p = logdet_from_cholesky(L_p)
     if cov.ndim == 2:
         a = solve_lower(L_p, cov)
-        trace = m * jnp.sum(a * a)
-        logdet_q = m * logdet_from_cholesky(cov)
+        trace = jnp.full((m,), jnp.sum(a * a))
+        logdet_q = logdet_from_cholesky(cov)
     elif cov.ndim == 3 and cov.shape[0] == m:
         # One solve against the factors side by side, (N, M*N): a batched
         # triangular solve would be M LAPACK calls (and can deadlock XLA:CPU's
         # thread pool with jaxlib 0.10; see DESIGN-NOTES.md).
-        a = solve_lower(L_p, jnp.moveaxis(cov, 0, 1).reshape(n, m * n))
-        trace = jnp.sum(a * a)
-        logdet_q = jnp.sum(logdet_from_cholesky(cov))
+        a = solve_lower(L_p, jnp.moveaxis(cov, 0, 1).reshape(n, m * n)).reshape(n, m, n)
+        trace = jnp.sum(a * a, (0, 2))
+        logdet_q = logdet_from_cholesky(cov)
     else:
         raise ValueError(
             f"cov_chols_q must be ({n}, {n}) shared or ({m}, {n}, {n}) per column, "
             f"got shape {cov.shape}"
         )
-    return 0.5 * (trace + maha - n * m + m * logdet_p - logdet_q)
+    return 0.5 * (trace + maha - n + logdet_p - logdet_q)
+
+
+def kl_gaussians_sum(means: Any, cov_chols_q: Any, L_p: Any) -> jax.Array:
+    """``sum_m KL(N(means[:, m], S_m) || N(0, K_p))`` over M independent columns.
+
+    The paper's ``L_KL = sum_m KL(q(v_m) || p(v_m))`` with every column
+    sharing the prior ``N(0, K_WW)``; arguments as :func:`kl_gaussians_columns`.
+
+    Returns:
+        scalar.
+    """
+    return jnp.sum(kl_gaussians_columns(means, cov_chols_q, L_p))

@@ -14,13 +14,17 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from dgpirl_ppl.gp.linalg import cho_solve, cholesky, solve_lower
+from dgpirl_ppl.gp.linalg import add_jitter, cho_solve, cholesky, jitter, solve_lower
 
 __all__ = [
+    "LayerMoments",
     "OptimalCovariance",
     "conditional_mean_matrix",
+    "dtc_factors",
     "dtc_mean",
     "fitc_diagonal",
+    "fitc_scale",
+    "layer_moments",
     "optimal_inducing_covariance",
 ]
 
@@ -156,3 +160,45 @@ def optimal_inducing_covariance(L_WW: Any, A: Any, lam: Any) -> OptimalCovarianc
     chol = U.T * signs[None, :]
     cov = S_T.T @ S_T
     return OptimalCovariance(0.5 * (cov + cov.T), chol)
+
+
+class LayerMoments(NamedTuple):
+    """What a sparse GP layer ``B | V ~ N(A V, diag(sigma_b))`` needs of its kernel.
+
+    Attributes:
+        L_WW: (K, K) lower Cholesky factor of the jittered ``K_WW``.
+        A: (N, K) ``K_XW K_WW^-1``.
+        sigma_b: (N,) the FITC diagonal ``diag(K_XX - K_XW K_WW^-1 K_WX)``.
+    """
+
+    L_WW: jax.Array
+    A: jax.Array
+    sigma_b: jax.Array
+
+
+def layer_moments(x: Any, W: Any, kernel: Any) -> LayerMoments:
+    """``L_WW``, ``A`` and the FITC diagonal of inputs ``x`` (N, d) and inducing inputs ``W`` (K, d).
+
+    ``kernel`` is any covariance with ``kernel(x1, x2)`` (cross-covariance),
+    ``kernel.gram(x)``, ``kernel.diag(x)`` and a scalar ``kernel.variance``
+    (which scales the jitter), e.g. :class:`~dgpirl_ppl.gp.ARDSquaredExponential`.
+    """
+    L_WW = cholesky(add_jitter(kernel.gram(W), kernel.variance))
+    K_xW = kernel(x, W)
+    A = conditional_mean_matrix(K_xW, L_WW)
+    return LayerMoments(L_WW, A, fitc_diagonal(kernel.diag(x), K_xW, L_WW))
+
+
+def fitc_scale(sigma_b: Any, variance: Any) -> jax.Array:
+    """(N, 1) standard deviations of B given V: ``sqrt(sigma_b + jitter)``, jitter ~ ``variance``."""
+    sigma_b = jnp.asarray(sigma_b)
+    return jnp.sqrt(sigma_b + jitter(variance, sigma_b.dtype))[:, None]
+
+
+def dtc_factors(x: Any, Z: Any, kernel: Any) -> tuple[jax.Array, jax.Array]:
+    """``(L_ZZ, K_xZ)`` of a DTC GP with inducing inputs ``Z`` (K, d), for :func:`dtc_mean`.
+
+    ``kernel`` as in :func:`layer_moments`; ``L_ZZ`` (K, K) factors the
+    jittered ``K_ZZ`` and ``K_xZ`` is (N, K).
+    """
+    return cholesky(add_jitter(kernel.gram(Z), kernel.variance)), kernel(x, Z)

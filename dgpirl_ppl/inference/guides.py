@@ -16,9 +16,11 @@ transfer world. Every depth of :func:`~dgpirl_ppl.models.dgpirl` is supported
 (each latent layer gets the same family; D of one layer is the input of the
 next).
 
-The guide marks its sites for :class:`~dgpirl_ppl.inference.PaperBound`
-(``infer["paper_bound"]``): q(V) takes an analytic KL, q(B) carries the mean
-and variance of B under q, and the deltas are point values.
+Its distributions tell :class:`~dgpirl_ppl.inference.PaperBound` what to do:
+q(V) is an :class:`~dgpirl_ppl.distributions.InducingGaussian` (a registered
+closed-form KL against p(V)), q(B) a
+:class:`~dgpirl_ppl.distributions.LayerConditional` (p(B | V, X), carrying
+B's mean and variance under q), and the deltas are point values.
 """
 
 from __future__ import annotations
@@ -33,7 +35,9 @@ from numpyro.distributions import constraints
 from numpyro.handlers import seed, substitute, trace
 
 from .. import gp
+from ..distributions import InducingGaussian, LayerConditional
 from ..models import deepgp as dgp
+from ..models.structure import structure_of
 from .bound import point_value
 
 __all__ = ["PaperGuide", "COVARIANCES"]
@@ -50,8 +54,8 @@ class PaperGuide:
     :meth:`sample_posterior` and :meth:`median` give draws and point values.
 
     Args:
-        model: :func:`~dgpirl_ppl.models.dgpirl` (or a function carrying its
-            ``paper_structure`` marker).
+        model: :func:`~dgpirl_ppl.models.dgpirl`, or a program declaring the
+            same latent layers (its :class:`~dgpirl_ppl.models.Structure`).
         covariance: ``"optimal"`` (closed form, default), ``"full"`` or ``"diagonal"``.
         init_scale: initial standard deviation of the free covariances.
 
@@ -63,10 +67,11 @@ class PaperGuide:
     def __init__(
         self, model: Any = dgp.dgpirl, *, covariance: str = "optimal", init_scale: float = 0.1
     ):
-        if getattr(model, "paper_structure", None) != "dgpirl":
+        if not structure_of(model).deep_gp:
             raise TypeError(
-                "PaperGuide mirrors dgpirl_ppl.models.dgpirl; got a model without its structure "
-                f"({getattr(model, '__name__', model)!r}). Use an autoguide for other models."
+                "PaperGuide mirrors the latent layers of dgpirl_ppl.models.dgpirl; "
+                f"{getattr(model, '__name__', model)!r} declares none (its Structure). "
+                "Use an autoguide for other models."
             )
         if covariance not in COVARIANCES:
             raise ValueError(f"covariance must be one of {COVARIANCES}; got {covariance!r}")
@@ -79,13 +84,14 @@ class PaperGuide:
 
     def __call__(self, features: Any, mdp: Any, demos: Any = None, **options: Any) -> dict:
         cfg = dgp.configure(features, mdp, demos, **options)
+        sites = structure_of(self.model, **options)
         n = cfg.num_states
         h = cfg.X
         out = {}
-        for l, m in enumerate(cfg.layers):
-            name_v, name_b, name_d = dgp.layer_sites(l)
-            hyper = dgp.layer_hyperparameters(cfg, l, role="guide")
-            mom = dgp.layer_moments(h, hyper)
+        for l, (layer, m) in enumerate(zip(sites.layers, cfg.layers, strict=True)):
+            name_v, name_b, name_d = layer.inducing, layer.conditional, layer.latent
+            hyper = dgp.layer_hyperparameters(cfg, l, latent=self._point_mass)
+            mom = gp.layer_moments(h, hyper.W, hyper.kernel)
             K = mom.L_WW.shape[0]
 
             def v_init(_key, l=l):
@@ -97,29 +103,27 @@ class PaperGuide:
             # Var_q[B] (S, m): B's own variance given V (FITC diagonal plus the
             # jitter the model adds, i.e. its scale squared) plus diag(A G A^T).
             var_b = jnp.broadcast_to(
-                dgp.fitc_scale(mom.sigma_b, hyper.kernel.variance) ** 2
+                gp.fitc_scale(mom.sigma_b, hyper.kernel.variance) ** 2
                 + jnp.atleast_2d(jnp.sum(AL**2, -1)).T,
                 (n, m),
             )
             d_mean = mom.A @ v_loc.T  # (S, m): D~ = A v~
-            V = numpyro.sample(
-                name_v,
-                dist.MultivariateNormal(v_loc, scale_tril=chol).to_event(1),
-                infer={"paper_bound": {"kl": True}},
-            )
-            with numpyro.plate("states", n, dim=-1):
+            V = numpyro.sample(name_v, InducingGaussian(v_loc, chol).to_event(1))
+            with numpyro.plate(sites.state_plate, n, dim=-1):
                 numpyro.sample(
                     name_b,
-                    dist.Normal(
-                        mom.A @ V.T, dgp.fitc_scale(mom.sigma_b, hyper.kernel.variance)
+                    LayerConditional(
+                        mom.A @ V.T,
+                        gp.fitc_scale(mom.sigma_b, hyper.kernel.variance),
+                        marginal_mean=d_mean,
+                        marginal_variance=var_b,
                     ).to_event(1),
-                    infer={"paper_bound": {"mean": d_mean, "var": var_b}},
                 )
                 h = numpyro.sample(name_d, dist.Delta(d_mean, event_dim=1))
             out[name_d] = h
         # The reward GP's hyperparameters (shared parameters, or point masses
         # when learned); f is a point mass at f~.
-        Z, _ = dgp.reward_hyperparameters(cfg, role="guide")
+        Z, _ = dgp.reward_hyperparameters(cfg, latent=self._point_mass)
 
         def f_init(_key):
             return jnp.zeros(Z.shape[0], cfg.X.dtype)
@@ -127,6 +131,11 @@ class PaperGuide:
         f_loc = numpyro.param(f"{self.prefix}_f_loc", f_init)
         out["f"] = numpyro.sample("f", dist.Delta(f_loc, event_dim=1))
         return out
+
+    def _point_mass(self, name: str, default: jax.Array, event_dim: int) -> jax.Array:
+        """q of a learned hyperparameter: a point mass at ``{prefix}_{name}_loc`` (positive)."""
+        loc = numpyro.param(f"{self.prefix}_{name}_loc", default, constraint=constraints.positive)
+        return numpyro.sample(name, dist.Delta(loc, event_dim=event_dim))
 
     def _covariance(self, name_v, mom, lam, m, K):
         """Lower Cholesky factors of G_m: (K, K) shared by the m columns, or (m, K, K).
@@ -190,10 +199,9 @@ class PaperGuide:
             tr = trace(seed(self, key)).get_trace(*args, seed=base + r, **kwargs)
             params = {k: v["value"] for k, v in tr.items() if v["type"] == "param"}
             if r > 0 and jitter > 0:
-                # The inducing means of every latent layer, read off the trace.
-                names = []
-                while (name := f"{self.prefix}_{dgp.layer_sites(len(names))[0]}_loc") in params:
-                    names.append(name)
+                # The inducing means of every latent layer.
+                layers = structure_of(self.model, **kwargs).layers
+                names = [f"{self.prefix}_{layer.inducing}_loc" for layer in layers]
                 for name, k in zip(names, jax.random.split(key, len(names)), strict=True):
                     v = params[name]
                     sd = jnp.std(v, axis=-1, keepdims=True)

@@ -30,8 +30,8 @@ import numpyro
 import optax
 from numpyro.infer import MCMC, NUTS, Predictive, Trace_ELBO
 from numpyro.infer.autoguide import AutoLaplaceApproximation
-from numpyro.infer.reparam import LocScaleReparam
 
+from ..models.structure import structure_of
 from .fit import FitResult, fit
 from .posterior import model_sites
 
@@ -183,8 +183,9 @@ def run_nuts(
         max_tree_depth: NUTS's tree depth limit.
         dense_mass: adapt a dense mass matrix.
         reparam: a ``numpyro.handlers.reparam`` config, ``None``, or
-            ``"auto"``: for :func:`~dgpirl_ppl.models.dgpirl`, the latent
-            layers' B and D sites are non-centred (``LocScaleReparam(0)``),
+            ``"auto"``: the latent layers' B and D sites that the model's
+            :class:`~dgpirl_ppl.models.Structure` names (those of
+            :func:`~dgpirl_ppl.models.dgpirl`) are non-centred (``LocScaleReparam(0)``),
             which turns the narrow D | B conditional (precision lambda) into a
             unit Gaussian; on a 4x4 grid this cut NUTS's leapfrog steps per
             draw from ~540 to ~64. The samples then also hold ``B_decentered``
@@ -202,7 +203,7 @@ def run_nuts(
     if not 0.0 < float(target_accept) < 1.0:
         raise ValueError(f"target_accept must lie in (0, 1); got {target_accept!r}")
     method = resolve_chain_method(chain_method, num_chains)
-    model = _reparameterized(model, reparam)
+    model = _reparameterized(model, reparam, kwargs)
     options = {} if init_strategy is None else {"init_strategy": init_strategy}
     kernel = NUTS(
         model,
@@ -235,27 +236,16 @@ def run_nuts(
     )
 
 
-def _reparameterized(model: Callable, reparam: Any) -> Callable:
+def _reparameterized(model: Callable, reparam: Any, options: dict) -> Callable:
     if reparam is None:
         return model
     if isinstance(reparam, str):
         if reparam != "auto":
             raise ValueError(f"reparam must be a config, None or 'auto'; got {reparam!r}")
-        if getattr(model, "paper_structure", None) != "dgpirl":
+        reparam = structure_of(model, **options).noncentred()
+        if not reparam:
             return model
-        reparam = _dgp_noncentred
     return numpyro.handlers.reparam(model, config=reparam)
-
-
-def _dgp_noncentred(msg):
-    name = msg["name"]
-    if (
-        msg["type"] == "sample"
-        and name[:1] in ("B", "D")
-        and (name[1:] == "" or name[1:].isdigit())
-    ):
-        return LocScaleReparam(0)
-    return None
 
 
 def laplace(

@@ -29,6 +29,9 @@ from numpyro import handlers
 from numpyro.infer import Predictive
 from numpyro.infer.autoguide import AutoContinuous, AutoGuide
 
+from ..models._common import check_features
+from ..models.structure import structure_of
+
 __all__ = ["sample_posterior", "model_sites", "call_arguments"]
 
 
@@ -134,9 +137,12 @@ def sample_posterior(
         seed: seed of the draws.
         demos: demonstrations in that world to condition the model's
             likelihood site on (optional; guides that look at the demos use
-            them). Without demos, models that simulate are asked for the
-            cheapest simulation (``num_demos=1, length=1`` when the model
-            takes those options and they are not given) and the simulated
+            them). Without demos (and ``"demos"`` not asked for), a model
+            whose :class:`~dgpirl_ppl.models.Structure` says
+            ``predicts_without_mdp`` runs with ``mdp=None`` (the features'
+            rows are still checked against ``mdp``); any other model is
+            asked for the cheapest simulation (``num_demos=1, length=1`` when
+            it takes those options and they are not given) and the simulated
             ``"demos"`` site is not returned unless asked for.
         return_sites: sites to return; default every latent sample site and
             every deterministic site (so ``"reward"`` is always there).
@@ -154,6 +160,11 @@ def sample_posterior(
         )
     if isinstance(num_samples, bool) or int(num_samples) != num_samples or num_samples < 1:
         raise ValueError(f"num_samples must be a positive integer; got {num_samples!r}")
+    if demos is None and (return_sites is None or "demos" not in return_sites):
+        options = {**(fit_result.model_kwargs or {}), **model_kwargs}
+        if mdp is not None and structure_of(model, **options).predicts_without_mdp:
+            check_features(features, mdp)
+            mdp = None  # no demonstrations wanted: the model runs without simulating any
     args, kwargs = call_arguments(
         fit_result.model_args, fit_result.model_kwargs, features, mdp, demos, model_kwargs
     )

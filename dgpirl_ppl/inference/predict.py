@@ -9,23 +9,28 @@ from numpyro.handlers import block, condition, seed, substitute, trace
 from numpyro.primitives import Messenger
 
 from ..models._common import check_features
+from ..models.structure import structure_of
 from .guides import PaperGuide
 
 __all__ = ["predict_reward", "point_values"]
 
 
 class _LocalMeans(Messenger):
-    """Set the state-indexed latent sites (inside the ``"states"`` plate) to their means."""
+    """Set the state-indexed latent sites (inside the state plate) to their means."""
+
+    def __init__(self, fn, plate: str):
+        self.plate = plate
+        super().__init__(fn)
 
     def process_message(self, msg):
         if msg["type"] != "sample" or msg.get("is_observed"):
             return
-        if any(f.name == "states" for f in msg["cond_indep_stack"]):
+        if _in_plate(msg, self.plate):
             msg["value"] = msg["fn"].mean
 
 
-def _is_local(guide_trace_site) -> bool:
-    return any(f.name == "states" for f in guide_trace_site["cond_indep_stack"])
+def _in_plate(site, plate: str) -> bool:
+    return any(f.name == plate for f in site["cond_indep_stack"])
 
 
 def point_values(guide: Any, params: dict, *args: Any, **kwargs: Any) -> dict:
@@ -49,10 +54,11 @@ def _global_sites(guide, params, args, kwargs) -> set[str]:
         )
     with block():
         tr = trace(seed(substitute(model, data=params), 0)).get_trace(*args, **kwargs)
+    plate = structure_of(model, **kwargs).state_plate
     return {
         k
         for k, s in tr.items()
-        if s["type"] == "sample" and not s["is_observed"] and not _is_local(s)
+        if s["type"] == "sample" and not s["is_observed"] and not _in_plate(s, plate)
     }
 
 
@@ -83,8 +89,8 @@ def predict_reward(
             features alone: the library's models run without one (no
             demonstrations are simulated); when given, the features' row
             count is checked against it. A user's model is passed it (and
-            may need it) unless it is marked ``model.predicts_without_mdp =
-            True``, as the library's models are.
+            may need it) unless its :class:`~dgpirl_ppl.models.Structure`
+            says ``predicts_without_mdp=True``, as the library's models' do.
         model, guide: override the fit's.
         **model_kwargs: override the training keyword arguments.
 
@@ -99,16 +105,18 @@ def predict_reward(
     kwargs = dict(getattr(fit_or_params, "model_kwargs", None) or {})
     kwargs.update(model_kwargs)
     kwargs.pop("demos", None)
+    sites = structure_of(model, **kwargs)
     if mdp is not None:
         check_features(features, mdp)
-        if getattr(model, "predicts_without_mdp", False):
+        if sites.predicts_without_mdp:
             mdp = None  # nothing to simulate: the reward is all we want
     values = point_values(guide, params, features, mdp, None, **kwargs)
-    run = _LocalMeans(condition(substitute(model, data=params), data=values))
+    run = _LocalMeans(condition(substitute(model, data=params), data=values), sites.state_plate)
     with block():
         tr = trace(seed(run, 0)).get_trace(features, mdp, None, **kwargs)
-    if "reward" not in tr:
+    if sites.reward not in tr:
         raise ValueError(
-            "predict_reward: the model records no reward site (numpyro.deterministic('reward', r))"
+            f"predict_reward: the model records no reward site "
+            f"(numpyro.deterministic({sites.reward!r}, r))"
         )
-    return tr["reward"]["value"]
+    return tr[sites.reward]["value"]

@@ -3,7 +3,9 @@
 Every model has the signature ``model(features, mdp, demos=None, **options)``,
 records ``numpyro.deterministic("reward", r)`` with r of shape (S,), and
 observes (or, with ``demos=None``, simulates) the demonstrations at the site
-``"demos"`` in the plate ``"demonstrations"``.
+``"demos"`` in the plate ``"demonstrations"``. Each declares its sites by
+role in a :class:`Structure` (``model.structure``), which the inference code
+reads through :func:`structure_of`; a user's program can declare one too.
 """
 
 from __future__ import annotations
@@ -11,5 +13,6 @@ from __future__ import annotations
 from .deepgp import dgpirl
 from .gpirl import gpirl
 from .maxent import maxent
+from .structure import STATE_PLATE, LatentLayer, Structure, structure_of
 
-__all__ = ["dgpirl", "gpirl", "maxent"]
+__all__ = ["dgpirl", "gpirl", "maxent", "LatentLayer", "Structure", "STATE_PLATE", "structure_of"]

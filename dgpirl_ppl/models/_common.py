@@ -1,18 +1,29 @@
-"""Pieces shared by the reward models: argument checks and the demonstrations site."""
+"""Pieces shared by the reward models: argument checks, kernel hyperparameters, the demonstrations site."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro
+import numpyro.distributions as dist
 
+from .. import gp
 from ..likelihood import MaxEntIRL, as_demonstrations
 from ..mdp import Demonstrations, TabularMDP
 
-__all__ = ["concrete", "check_features", "check_demos", "observe_demonstrations", "frozen_param"]
+__all__ = [
+    "concrete",
+    "check_features",
+    "check_demos",
+    "observe_demonstrations",
+    "frozen_param",
+    "lognormal_site",
+    "se_kernel",
+]
 
 #: Defaults used when a model simulates demonstrations (``demos=None``).
 DEFAULT_NUM_DEMOS = 16
@@ -114,6 +125,55 @@ def frozen_param(name: str, init: Any, **kwargs: Any) -> jax.Array:
     state (so that no weight decay or momentum moves it).
     """
     return jax.lax.stop_gradient(numpyro.param(name, init, frozen=True, **kwargs))
+
+
+def lognormal_site(name: str, default: jax.Array, event_dim: int) -> jax.Array:
+    """A learned positive hyperparameter: log-normal prior centred on ``default``, scale 1 in log space.
+
+    A prior is what keeps ``log N(f | 0, K_ZZ)`` from collapsing the kernel
+    (docs/design.md, pitfall 2).
+    """
+    d = dist.LogNormal(jnp.log(jnp.maximum(default, 1e-12)), 1.0)
+    return numpyro.sample(name, d.to_event(event_dim) if event_dim else d)
+
+
+def se_kernel(
+    prefix: str,
+    inputs: Callable[[], np.ndarray],
+    dtype: Any,
+    *,
+    learn: bool,
+    noise: bool,
+    latent: Callable[[str, jax.Array, int], jax.Array] = lognormal_site,
+) -> gp.ARDSquaredExponential:
+    """The ARD SE kernel of one GP: the data-driven defaults of its inputs, fixed or latent.
+
+    The defaults (:func:`dgpirl_ppl.gp.default_hyperparameters` of
+    ``inputs()``, the GP's initial inputs, called only when the parameters are
+    first created) are frozen parameters ``{prefix}kernel_variance_default``,
+    ``{prefix}kernel_inv_lengthscales_default`` and, with ``noise``, the
+    toolkit's uniform noise ``{prefix}kernel_noise_default`` (else 0). With
+    ``learn``, the variance () and inverse squared lengthscales (d,) are the
+    sites ``{prefix}kernel_variance`` and ``{prefix}kernel_inv_lengthscales``
+    made by ``latent(name, default, event_dim)`` -- a log-normal prior
+    (:func:`lognormal_site`) in a model; a guide passes its own point mass.
+    """
+
+    def default(field):
+        return lambda _key: getattr(gp.default_hyperparameters(jnp.asarray(inputs(), dtype)), field)
+
+    var0 = frozen_param(f"{prefix}kernel_variance_default", default("variance"))
+    ils0 = frozen_param(f"{prefix}kernel_inv_lengthscales_default", default("inv_lengthscales"))
+    noise_var = (
+        frozen_param(f"{prefix}kernel_noise_default", default("noise_var"))
+        if noise
+        else jnp.zeros((), var0.dtype)
+    )
+    if not learn:
+        return gp.ARDSquaredExponential(var0, ils0, noise_var)
+    variance = latent(f"{prefix}kernel_variance", var0, 0)
+    ils = latent(f"{prefix}kernel_inv_lengthscales", ils0, 1)
+    return gp.ARDSquaredExponential(variance, ils, noise_var)
 
 
 def as_numpy(x: Any) -> np.ndarray:

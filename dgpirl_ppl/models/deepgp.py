@@ -26,14 +26,20 @@ make them latent with log-normal priors centred on those values (scale 1 in
 log space) -- a prior is what keeps ``log N(f|0, K_ZZ)`` from collapsing the
 kernel (docs/design.md, pitfall 2).
 
-The same structure functions serve :class:`~dgpirl_ppl.inference.PaperGuide`,
-which mirrors this program with the paper's variational family.
+The program's sites by role are declared in ``dgpirl.structure`` (a
+:class:`~dgpirl_ppl.models.Structure` of the options), which
+:class:`~dgpirl_ppl.inference.PaperGuide` reads to mirror this program with
+the paper's variational family; it shares the hyperparameter functions below
+(passing its own point mass for a learned hyperparameter) and the GP algebra of
+:mod:`dgpirl_ppl.gp` (:func:`~dgpirl_ppl.gp.layer_moments`,
+:func:`~dgpirl_ppl.gp.dtc_factors`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -43,10 +49,23 @@ import numpyro
 import numpyro.distributions as dist
 
 from .. import gp
-from ._common import check_demos, check_features, concrete, frozen_param, observe_demonstrations
+from ..distributions import InducingGaussian
+from ._common import (
+    check_demos,
+    check_features,
+    concrete,
+    frozen_param,
+    lognormal_site,
+    observe_demonstrations,
+    se_kernel,
+)
 from .setup import check_layers, check_num_inducing, choose_inducing, latent_init
+from .structure import LatentLayer, Structure
 
-__all__ = ["dgpirl", "DGPConfig", "configure", "layer_sites"]
+__all__ = ["dgpirl", "DGPConfig", "configure", "structure"]
+
+#: ``latent(name, default, event_dim)``: makes a learned hyperparameter's site.
+Latent = Callable[[str, jax.Array, int], jax.Array]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -102,22 +121,10 @@ class _Init(NamedTuple):
     reward_inputs: np.ndarray  # (S, m_L [+ F]) initial inputs of the reward GP
 
 
-class Kernel(NamedTuple):
-    variance: jax.Array
-    inv_lengthscales: jax.Array
-    noise_var: jax.Array
-
-
 class LayerHyper(NamedTuple):
     W: jax.Array  # (K, d_in) inducing inputs
-    kernel: Kernel
+    kernel: gp.ARDSquaredExponential
     lam: jax.Array  # noise precision of D given B
-
-
-class LayerMoments(NamedTuple):
-    L_WW: jax.Array  # (K, K) Cholesky factor of K_WW
-    A: jax.Array  # (S, K) K_XW K_WW^-1
-    sigma_b: jax.Array  # (S,) FITC diagonal
 
 
 def configure(
@@ -151,49 +158,22 @@ def configure(
     )  # fmt: skip
 
 
-def layer_sites(l: int) -> tuple[str, str, str]:
-    """Site names of latent layer ``l`` (0-based): ("V", "B", "D"), ("V2", "B2", "D2"), ..."""
-    tag = "" if l == 0 else str(l + 1)
-    return f"V{tag}", f"B{tag}", f"D{tag}"
+def structure(layers: Any = (2,), **_options: Any) -> Structure:
+    """The sites of :func:`dgpirl` with these ``layers``, by role (see :class:`Structure`)."""
+    depth = len(check_layers(layers))
+    return Structure(
+        layers=tuple(LatentLayer.numbered(l) for l in range(depth)),
+        reward_inducing="f",
+        predicts_without_mdp=True,
+    )
 
 
 def _prefix(l: int | None) -> str:
     return "reward_" if l is None else ("" if l == 0 else f"layer{l + 1}_")
 
 
-def _latent(name: str, default: jax.Array, event_dim: int, role: str) -> jax.Array:
-    """A learned positive hyperparameter: log-normal prior (model) or a point mass (guide)."""
-    if role == "model":
-        d = dist.LogNormal(jnp.log(jnp.maximum(default, 1e-12)), 1.0)
-        return numpyro.sample(name, d.to_event(event_dim) if event_dim else d)
-    loc = numpyro.param(f"paper_{name}_loc", default, constraint=dist.constraints.positive)
-    return numpyro.sample(name, dist.Delta(loc, event_dim=event_dim))
-
-
-def _kernel(cfg: DGPConfig, prefix: str, inputs_init, role: str) -> Kernel:
-    """Kernel hyperparameters of one GP: fixed defaults, or latent when learned."""
-
-    def default(field):
-        return lambda _key: getattr(
-            gp.default_hyperparameters(jnp.asarray(inputs_init(), cfg.X.dtype)), field
-        )
-
-    var0 = frozen_param(f"{prefix}kernel_variance_default", default("variance"))
-    ils0 = frozen_param(f"{prefix}kernel_inv_lengthscales_default", default("inv_lengthscales"))
-    noise = (
-        frozen_param(f"{prefix}kernel_noise_default", default("noise_var"))
-        if cfg.noise
-        else jnp.zeros((), var0.dtype)
-    )
-    if not cfg.learn_kernel:
-        return Kernel(var0, ils0, noise)
-    var = _latent(f"{prefix}kernel_variance", var0, 0, role)
-    ils = _latent(f"{prefix}kernel_inv_lengthscales", ils0, 1, role)
-    return Kernel(var, ils, noise)
-
-
-def layer_hyperparameters(cfg: DGPConfig, l: int, role: str = "model") -> LayerHyper:
-    """W, kernel and lambda of latent layer ``l``, as parameters or latent sites."""
+def layer_hyperparameters(cfg: DGPConfig, l: int, latent: Latent = lognormal_site) -> LayerHyper:
+    """W, kernel and lambda of latent layer ``l``; learned ones are sites made by ``latent``."""
     prefix = _prefix(l)
 
     def inputs_init():
@@ -205,35 +185,32 @@ def layer_hyperparameters(cfg: DGPConfig, l: int, role: str = "model") -> LayerH
     # The first layer's W is a subset of X (fixed, as in the paper); deeper
     # layers' inducing inputs live in the previous latent space and are learned.
     W = frozen_param("W", W_init) if l == 0 else numpyro.param(f"{prefix}W", W_init)
-    kernel = _kernel(cfg, prefix, inputs_init, role)
+    kernel = se_kernel(
+        prefix, inputs_init, cfg.X.dtype, learn=cfg.learn_kernel, noise=cfg.noise, latent=latent
+    )
 
     def lam_init(_key):
         return jnp.asarray(cfg.lambda_factor / np.var(cfg.init.latents[l]), cfg.X.dtype)
 
     lam0 = frozen_param(f"{prefix}lambda_default", lam_init)
-    lam = _latent(f"{prefix}lambda", lam0, 0, role) if cfg.learn_lambda else lam0
+    lam = latent(f"{prefix}lambda", lam0, 0) if cfg.learn_lambda else lam0
     return LayerHyper(W, kernel, lam)
 
 
-def reward_hyperparameters(cfg: DGPConfig, role: str = "model") -> tuple[jax.Array, Kernel]:
+def reward_hyperparameters(
+    cfg: DGPConfig, latent: Latent = lognormal_site
+) -> tuple[jax.Array, gp.ARDSquaredExponential]:
     """The reward GP's inducing inputs Z (learned) and kernel."""
 
     def Z_init(_key):
         return jnp.asarray(cfg.init.reward_inputs[cfg.init.inducing], cfg.X.dtype)
 
     Z = numpyro.param("Z", Z_init)
-    return Z, _kernel(cfg, "reward_", lambda: cfg.init.reward_inputs, role)
-
-
-def layer_moments(h: jax.Array, hyper: LayerHyper) -> LayerMoments:
-    """``L_WW``, ``A = K_hW K_WW^-1`` and the FITC diagonal for inputs ``h`` (S, d_in)."""
-    k = hyper.kernel
-    K_WW = gp.ard_se_gram(hyper.W, k.variance, k.inv_lengthscales, noise_var=k.noise_var)
-    L_WW = gp.cholesky(gp.add_jitter(K_WW, k.variance))
-    K_hW = gp.ard_se(h, hyper.W, k.variance, k.inv_lengthscales, noise_var=k.noise_var)
-    A = gp.conditional_mean_matrix(K_hW, L_WW)
-    sigma_b = gp.fitc_diagonal(gp.ard_se_diag(h, k.variance), K_hW, L_WW)
-    return LayerMoments(L_WW, A, sigma_b)
+    kernel = se_kernel(
+        "reward_", lambda: cfg.init.reward_inputs, cfg.X.dtype,
+        learn=cfg.learn_kernel, noise=cfg.noise, latent=latent,
+    )  # fmt: skip
+    return Z, kernel
 
 
 def inducing_prior(L_WW: jax.Array, width: int) -> dist.Distribution:
@@ -242,20 +219,7 @@ def inducing_prior(L_WW: jax.Array, width: int) -> dist.Distribution:
     loc = jnp.zeros((width, K), L_WW.dtype)
     # The factor stays (K, K): broadcasting it to (width, K, K) would make every
     # log density a batched LAPACK call (see DESIGN-NOTES.md on jaxlib 0.10).
-    return dist.MultivariateNormal(loc, scale_tril=L_WW).to_event(1)
-
-
-def fitc_scale(sigma_b: jax.Array, variance: jax.Array) -> jax.Array:
-    """(S, 1) standard deviations of B given V, floored at the jitter level."""
-    return jnp.sqrt(sigma_b + gp.jitter(variance, sigma_b.dtype))[:, None]
-
-
-def reward_from_latent(h: jax.Array, Z: jax.Array, kernel: Kernel):
-    """``r = K_hZ K_ZZ^-1 f`` (DTC) and the Cholesky factor of K_ZZ."""
-    K_ZZ = gp.ard_se_gram(Z, kernel.variance, kernel.inv_lengthscales, noise_var=kernel.noise_var)
-    L_ZZ = gp.cholesky(gp.add_jitter(K_ZZ, kernel.variance))
-    K_hZ = gp.ard_se(h, Z, kernel.variance, kernel.inv_lengthscales, noise_var=kernel.noise_var)
-    return L_ZZ, K_hZ
+    return InducingGaussian(loc, L_WW).to_event(1)
 
 
 def reward_inputs(cfg: DGPConfig, D: jax.Array) -> jax.Array:
@@ -288,28 +252,23 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
         num_demos, length: trajectory count and length when simulating.
     """
     cfg = configure(features, mdp, demos, **options)
-    n = cfg.num_states
+    sites = structure(cfg.layers)
     h = cfg.X
-    for l, m in enumerate(cfg.layers):
-        name_v, name_b, name_d = layer_sites(l)
+    for l, (layer, m) in enumerate(zip(sites.layers, cfg.layers, strict=True)):
         hyper = layer_hyperparameters(cfg, l)
-        mom = layer_moments(h, hyper)
-        V = numpyro.sample(name_v, inducing_prior(mom.L_WW, m))
-        with numpyro.plate("states", n, dim=-1):
+        mom = gp.layer_moments(h, hyper.W, hyper.kernel)
+        V = numpyro.sample(layer.inducing, inducing_prior(mom.L_WW, m))
+        with numpyro.plate(sites.state_plate, cfg.num_states, dim=-1):
             B = numpyro.sample(
-                name_b,
-                dist.Normal(mom.A @ V.T, fitc_scale(mom.sigma_b, hyper.kernel.variance)).to_event(
-                    1
-                ),
+                layer.conditional,
+                dist.Normal(
+                    mom.A @ V.T, gp.fitc_scale(mom.sigma_b, hyper.kernel.variance)
+                ).to_event(1),
             )
-            h = numpyro.sample(
-                name_d,
-                dist.Normal(B, jax.lax.rsqrt(hyper.lam)).to_event(1),
-                infer={"paper_bound": {"noisy_copy_of": name_b}},
-            )
+            h = numpyro.sample(layer.latent, dist.Normal(B, jax.lax.rsqrt(hyper.lam)).to_event(1))
     H = reward_inputs(cfg, h)
     Z, kernel = reward_hyperparameters(cfg)
-    L_ZZ, K_hZ = reward_from_latent(H, Z, kernel)
+    L_ZZ, K_hZ = gp.dtc_factors(H, Z, kernel)
     f = numpyro.sample(
         "f", dist.MultivariateNormal(jnp.zeros(Z.shape[0], H.dtype), scale_tril=L_ZZ)
     )
@@ -318,7 +277,5 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
     observe_demonstrations(mdp, r, cfg.demos, cfg.num_demos, cfg.length)
 
 
-# PaperGuide discovers the structure through this attribute.
-dgpirl.paper_structure = "dgpirl"
-# With mdp=None the program is the reward alone (predict_reward uses this).
-dgpirl.predicts_without_mdp = True
+# The sites by role, for PaperGuide, PaperBound, run_nuts and predict_reward.
+dgpirl.structure = structure

@@ -28,8 +28,16 @@ import numpyro.distributions as dist
 from numpyro.distributions import constraints
 
 from .. import gp
-from ._common import check_demos, check_features, concrete, frozen_param, observe_demonstrations
+from ._common import (
+    check_demos,
+    check_features,
+    concrete,
+    frozen_param,
+    observe_demonstrations,
+    se_kernel,
+)
 from .setup import check_num_inducing, choose_inducing
+from .structure import Structure
 
 __all__ = ["gpirl", "Flat", "HYPERPARAMETERS", "TOOLKIT_DEFAULTS"]
 
@@ -230,33 +238,15 @@ def _toolkit_reward(X, Xu, learn_kernel, sparsity_prior, noise, ard_init, rbf_in
 
 def _data_reward(X, Xu, init_np, learn_kernel, sparsity_prior, noise):
     """The data-driven variant's sites; returns the (S,) DTC reward."""
-
-    def default(field):
-        return lambda _key: getattr(
-            gp.default_hyperparameters(jnp.asarray(init_np(), X.dtype)), field
-        )
-
-    var0 = frozen_param("kernel_variance_default", default("variance"))
-    ils0 = frozen_param("kernel_inv_lengthscales_default", default("inv_lengthscales"))
-    noise_var = frozen_param("kernel_noise_default", default("noise_var")) if noise else 0.0
-    if learn_kernel:
-        variance = numpyro.sample("kernel_variance", dist.LogNormal(jnp.log(var0), 1.0))
-        ils = numpyro.sample(
-            "kernel_inv_lengthscales",
-            dist.LogNormal(jnp.log(jnp.maximum(ils0, 1e-12)), 1.0).to_event(1),
-        )
-        if sparsity_prior:
-            numpyro.factor("kernel_sparsity", -jnp.sum(jnp.log1p(ils)))
-    else:
-        variance, ils = var0, ils0
-    K_uu = gp.add_jitter(gp.ard_se_gram(Xu, variance, ils, noise_var=noise_var), variance)
-    L_uu = gp.cholesky(K_uu)
+    kernel = se_kernel("", init_np, X.dtype, learn=learn_kernel, noise=noise)
+    if learn_kernel and sparsity_prior:
+        numpyro.factor("kernel_sparsity", -jnp.sum(jnp.log1p(kernel.inv_lengthscales)))
+    L_uu, K_Xu = gp.dtc_factors(X, Xu, kernel)
     u = numpyro.sample(
         "u", dist.MultivariateNormal(jnp.zeros(Xu.shape[0], X.dtype), scale_tril=L_uu)
     )
-    K_Xu = gp.ard_se(X, Xu, variance, ils, noise_var=noise_var)
     return gp.dtc_mean(K_Xu, L_uu, u)
 
 
-# With mdp=None the program is the reward alone (predict_reward uses this).
-gpirl.predicts_without_mdp = True
+# The sites by role; with mdp=None the program is the reward alone (predict_reward uses this).
+gpirl.structure = Structure(reward_inducing="u", predicts_without_mdp=True)

@@ -9,6 +9,7 @@ import numpyro
 import numpyro.distributions as dist
 
 from ._common import check_demos, check_features, observe_demonstrations
+from .structure import Structure
 
 __all__ = ["maxent"]
 
@@ -61,4 +62,4 @@ def maxent(
 
 
 # With mdp=None the program is the reward alone (predict_reward uses this).
-maxent.predicts_without_mdp = True
+maxent.structure = Structure(predicts_without_mdp=True)

@@ -14,7 +14,7 @@ from numpyro.infer import SVI, Trace_ELBO, TraceMeanField_ELBO
 from scipy.special import logsumexp
 
 import dgpirl_ppl as dp
-from dgpirl_ppl.inference import PaperBound, PaperGuide, bound_terms
+from dgpirl_ppl.inference import PaperBound, PaperGuide
 
 from ..mdp import reference as ref
 
@@ -185,7 +185,7 @@ def test_guide_variance_of_b_is_that_of_its_draws(setting):
     assert_allclose(q_scale, p_scale, rtol=1e-12)
     eps = JITTER * float(params["kernel_variance_default"])
     assert np.all(q_scale**2 >= eps * (1 - 1e-12))  # Sigma_B ~ 0 here: the jitter is most of it
-    var_b = np.asarray(gtr["B"]["infer"]["paper_bound"]["var"])
+    var_b = np.asarray(gtr["B"]["fn"].base_dist.marginal_variance)
     B = np.asarray(guide.sample_posterior(jax.random.PRNGKey(3), params, *args,
                                           sample_shape=(4000,), **kw)["B"])  # fmt: skip
     # 4000 draws: each sample variance is within ~2.2% (one s.d.) of the truth;
@@ -246,16 +246,11 @@ def test_bound_terms_name_the_paper_terms(setting):
     w, demos = setting
     guide = PaperGuide(dp.models.dgpirl)
     params = _random_params(guide, w, demos, 0, layers=(2,))
-    terms = bound_terms(
-        jax.random.PRNGKey(0),
-        params,
-        dp.models.dgpirl,
-        guide,
-        w.features,
-        w.mdp,
-        demos,
-        layers=(2,),
-    )
+    negated = PaperBound(sum_sites=False).loss(
+        jax.random.PRNGKey(0), params, dp.models.dgpirl, guide,
+        w.features, w.mdp, demos, layers=(2,),
+    )  # fmt: skip
+    terms = {name: -value for name, value in negated.items()}
     assert set(terms) == {"V", "B", "D", "f", "demos"}
     assert float(terms["B"]) == 0.0 and float(terms["V"]) < 0  # -KL
     assert_allclose(
@@ -326,3 +321,60 @@ def test_training_step_makes_no_batched_lapack_call(setting, covariance):
     assert _batched_lapack_calls(closed.jaxpr) == []
     # the walk does see LAPACK calls (so an empty list is not vacuous)
     assert "triangular_solve" in str(closed.jaxpr)
+
+
+def _terms(model, guide, params, w, demos, **kw):
+    neg = PaperBound(sum_sites=False).loss(
+        jax.random.PRNGKey(0), params, model, guide, w.features, w.mdp, demos, **kw
+    )
+    return {name: float(-value) for name, value in neg.items()}
+
+
+def test_scale_and_mask_reach_every_term(setting):
+    """numpyro.handlers.scale multiplies every term (KLs by the guide's scale, the rest by
+    the model's); a mask on the model removes every term, the KLs and the L_B correction
+    included."""
+    w, demos = setting
+    guide = PaperGuide(dp.models.dgpirl)
+    params = _random_params(guide, w, demos, 0, layers=(2,))
+    base = _terms(dp.models.dgpirl, guide, params, w, demos, layers=(2,))
+    scaled = _terms(
+        numpyro.handlers.scale(dp.models.dgpirl, 3.0),
+        numpyro.handlers.scale(guide, 3.0),
+        params, w, demos, layers=(2,),
+    )  # fmt: skip
+    assert set(scaled) == set(base)
+    for name in base:
+        assert_allclose(scaled[name], 3.0 * base[name], rtol=1e-12, atol=1e-12, err_msg=name)
+    masked = _terms(numpyro.handlers.mask(dp.models.dgpirl, mask=False), guide, params, w, demos,
+                    layers=(2,))  # fmt: skip
+    assert set(masked) == set(base) and base["V"] < 0 and base["D"] != 0
+    assert all(value == 0.0 for value in masked.values()), masked
+
+
+def test_model_guide_mismatch_names_the_site(setting):
+    w, demos = setting
+    paper = PaperGuide(dp.models.dgpirl)
+    params = _random_params(paper, w, demos, 0, layers=(2,))
+
+    def without_f(*args, **kwargs):
+        with numpyro.handlers.block(hide=["f"]):
+            return paper(*args, **kwargs)
+
+    with pytest.raises(ValueError, match="the guide has no site 'f' of the model"):
+        _terms(dp.models.dgpirl, without_f, params, w, demos, layers=(2,))
+
+
+def test_a_guide_without_closed_form_terms_is_refused(setting):
+    """AutoNormal's q(f) is a diagonal Gaussian: no closed-form KL against N(0, K_ZZ), so
+    PaperBound cannot be exact and says so (Trace_ELBO is the loss for such guides)."""
+    from numpyro.infer.autoguide import AutoNormal
+
+    w, demos = setting
+    model = dp.models.dgpirl
+    guide = AutoNormal(model)
+    args = (w.features, w.mdp, demos)
+    svi = SVI(model, guide, optax.adam(1e-2), loss=Trace_ELBO())
+    params = svi.get_params(svi.init(jax.random.PRNGKey(0), *args, layers=(2,)))
+    with pytest.raises(ValueError, match="no closed-form KL between the guide's q"):
+        _terms(model, guide, params, w, demos, layers=(2,))

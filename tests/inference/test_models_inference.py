@@ -178,7 +178,7 @@ def test_predict_reward_passes_the_mdp_to_a_users_model(setting):
     seen.clear()
     r = predict_reward(fit, w.features, w.mdp)
     assert seen and all(m is w.mdp for m in seen) and r.shape == (36,)
-    user_model.predicts_without_mdp = True
+    user_model.structure = dp.models.Structure(predicts_without_mdp=True)
     seen.clear()
     with pytest.raises(TypeError, match="mdp must be a TabularMDP; got NoneType"):
         predict_reward(fit, w.features, w.mdp)  # marked, but it does need one

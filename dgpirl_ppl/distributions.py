@@ -1,0 +1,107 @@
+"""The Gaussian families of a deep-GP latent layer, as NumPyro distributions.
+
+* :class:`InducingGaussian`: rows ``v^m`` sharing one Cholesky factor -- the
+  prior p(V) = N(0, K_WW) of a latent layer's inducing outputs and the paper's
+  q(V) = N(ṽ, G). Their KL divergence is registered with
+  ``numpyro.distributions.kl.kl_divergence`` (a multiple-dispatch function) in
+  closed form.
+* :class:`LayerConditional`: q(B) = p(B | V, X) carrying B's mean and
+  variance with V integrated out under q(V), which the paper's bound needs.
+
+Both are pure NumPyro distributions (pytrees; jit, vmap and grad pass through).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpyro.distributions as dist
+from numpyro.distributions import constraints
+from numpyro.distributions.kl import kl_divergence
+
+from dgpirl_ppl import gp
+
+__all__ = ["InducingGaussian", "LayerConditional"]
+
+
+class InducingGaussian(dist.MultivariateNormal):
+    """Rows ``v^m ~ N(loc_m, L L^T)`` sharing one lower Cholesky factor ``L`` (K, K).
+
+    p(V) of a latent layer (``loc = 0``, ``L = L_WW``) and the paper's q(V)
+    (``loc = ṽ``, ``L`` the factor of G) are both of this type, and the KL
+    between two of them is registered in closed form: one triangular solve for
+    all the rows, no batched LAPACK call (NumPyro's MVN-MVN KL forms batched
+    inverses and is ~1000x slower here; DESIGN-NOTES.md on jaxlib 0.10). The
+    factor may also be batched, (m, K, K), one per row.
+
+    Args:
+        loc: (m, K) the rows' means.
+        scale_tril: (K, K) shared or (m, K, K) per-row lower Cholesky factors.
+    """
+
+    def __init__(self, loc: jax.Array, scale_tril: jax.Array, *, validate_args=None):
+        super().__init__(loc, scale_tril=scale_tril, validate_args=validate_args)
+
+
+@kl_divergence.register(InducingGaussian, InducingGaussian)
+def _kl_inducing(q: InducingGaussian, p: InducingGaussian) -> jax.Array:
+    """KL(q || p) of every row, shape ``batch_shape`` (m,).
+
+    With the prior's factor shared by the rows (as p(V)'s is) the rows take
+    one triangular solve (:func:`dgpirl_ppl.gp.kl_gaussians_columns`).
+    """
+    shape = jnp.broadcast_shapes(q.loc.shape, p.loc.shape)
+    K = shape[-1]
+    diff = jnp.broadcast_to(q.loc - p.loc, shape).reshape(-1, K)  # (M, K)
+    Lp = _shared_factor(p.scale_tril)
+    if Lp is not None:
+        Lq = _shared_factor(q.scale_tril)
+        if Lq is None:
+            Lq = jnp.broadcast_to(q.scale_tril, shape + (K,)).reshape(-1, K, K)
+        return gp.kl_gaussians_columns(diff.T, Lq, Lp).reshape(shape[:-1])
+    Lq = jnp.broadcast_to(q.scale_tril, shape + (K,))
+    Lp = jnp.broadcast_to(p.scale_tril, shape + (K,))
+    M = jax.scipy.linalg.solve_triangular(Lp, Lq, lower=True)
+    diff = jnp.broadcast_to(q.loc - p.loc, shape)[..., None]
+    z = jax.scipy.linalg.solve_triangular(Lp, diff, lower=True)[..., 0]
+    logdet_p = jnp.sum(jnp.log(jnp.diagonal(Lp, axis1=-2, axis2=-1)), -1)
+    logdet_q = jnp.sum(jnp.log(jnp.diagonal(Lq, axis1=-2, axis2=-1)), -1)
+    return 0.5 * (jnp.sum(M**2, (-2, -1)) + jnp.sum(z**2, -1) - K) + logdet_p - logdet_q
+
+
+def _shared_factor(L: jax.Array) -> jax.Array | None:
+    """``L`` as one (K, K) factor when its batch dimensions are all 1, else None."""
+    if all(d == 1 for d in L.shape[:-2]):
+        return L.reshape(L.shape[-2:])
+    return None
+
+
+class LayerConditional(dist.Normal):
+    """q(B) = p(B | V, X): ``N(loc, scale^2)`` elementwise, with B's moments under q(V).
+
+    Draws and densities are those of the model's conditional ``N(A V^T,
+    Sigma_B + eps)`` (so Monte-Carlo ELBOs see the same guide);
+    :attr:`marginal_mean` and :attr:`marginal_variance` are the mean and
+    variance of B with V integrated out under q(V) = N(ṽ, G):
+    ``A ṽ^T`` and ``Sigma_B + eps + diag(A G A^T)``, which
+    :class:`PaperBound` needs for the expectation of log p(D | B).
+
+    Args:
+        loc: (S, m) ``A V^T`` at the guide's V.
+        scale: (S, m) or (S, 1) the conditional standard deviations.
+        marginal_mean: (S, m) ``E_q[B]``.
+        marginal_variance: (S, m) ``Var_q[B]``.
+    """
+
+    arg_constraints = {
+        "loc": constraints.real,
+        "scale": constraints.positive,
+        "marginal_mean": constraints.real,
+        "marginal_variance": constraints.positive,
+    }
+    pytree_data_fields = ("marginal_mean", "marginal_variance")
+
+    def __init__(self, loc, scale, marginal_mean, marginal_variance, *, validate_args=None):
+        self.marginal_mean = jnp.broadcast_to(marginal_mean, jnp.shape(loc))
+        self.marginal_variance = jnp.broadcast_to(marginal_variance, jnp.shape(loc))
+        super().__init__(loc, scale, validate_args=validate_args)

@@ -1,0 +1,142 @@
+"""What inference code may know of a model's sites, declared by the model itself.
+
+A reward model is an ordinary NumPyro program; the inference code needs to
+know a few facts about it that the program alone does not say -- which sites
+form a deep-GP latent layer, the name of the plate over states, whether the
+program can run without an MDP. A model declares them once, as a
+:class:`Structure` (or a function of the model's options returning one) in its
+``structure`` attribute, and :func:`structure_of` is the only reader:
+:class:`~dgpirl_ppl.inference.PaperGuide`,
+:class:`~dgpirl_ppl.inference.PaperBound`,
+:func:`~dgpirl_ppl.inference.run_nuts`,
+:func:`~dgpirl_ppl.inference.predict_reward` and
+:func:`~dgpirl_ppl.inference.sample_posterior` ask it instead of parsing site
+names. A program that declares nothing gets ``Structure()``: no latent layers,
+the ``"states"`` plate, and an MDP needed to run it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+from typing import Any
+
+from numpyro.infer.reparam import LocScaleReparam
+from numpyro.primitives import Messenger
+
+__all__ = ["STATE_PLATE", "LatentLayer", "Structure", "structure_of"]
+
+#: The plate over states that every per-state site of the built-in models is in.
+STATE_PLATE = "states"
+
+
+@dataclasses.dataclass(frozen=True)
+class LatentLayer:
+    """The three sites of one deep-GP latent layer (the paper's eq. 5).
+
+    Attributes:
+        inducing: ``V`` (m, K): the inducing outputs, each row ``~ N(0, K_WW)``.
+        conditional: ``B`` (S, m): ``N(A V^T, Sigma_B)`` given V, in the state plate.
+        latent: ``D`` (S, m): ``N(B, lambda^-1)``, a Gaussian noisy copy of B.
+    """
+
+    inducing: str
+    conditional: str
+    latent: str
+
+    @classmethod
+    def numbered(cls, l: int) -> LatentLayer:
+        """Layer ``l`` (0-based) of the built-in stack: V, B, D, then V2, B2, D2, ..."""
+        tag = "" if l == 0 else str(l + 1)
+        return cls(f"V{tag}", f"B{tag}", f"D{tag}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Structure:
+    """A model's sites, by role.
+
+    Attributes:
+        layers: the deep-GP latent layers, first (on the features) to last; a
+            model with layers is one the paper's variational family
+            (:class:`~dgpirl_ppl.inference.PaperGuide`) mirrors.
+        reward_inducing: the reward GP's inducing outputs (``"f"``, ``"u"``),
+            or ``None`` when the reward is not a sparse GP.
+        reward: the deterministic site of the (S,) reward.
+        state_plate: the plate over states; sites inside it are per-state.
+        predicts_without_mdp: the program runs with ``mdp=None`` (the reward
+            alone, no demonstrations site).
+    """
+
+    layers: tuple[LatentLayer, ...] = ()
+    reward_inducing: str | None = None
+    reward: str = "reward"
+    state_plate: str = STATE_PLATE
+    predicts_without_mdp: bool = False
+
+    @property
+    def deep_gp(self) -> bool:
+        """Whether the model has latent layers the paper's family applies to."""
+        return bool(self.layers)
+
+    @property
+    def noisy_copies(self) -> dict[str, str]:
+        """``{latent site: the conditional site it is a noisy copy of}`` (D -> B)."""
+        return {layer.latent: layer.conditional for layer in self.layers}
+
+    def noncentred(self) -> dict[str, LocScaleReparam]:
+        """A ``numpyro.handlers.reparam`` config that non-centres B and D of every layer.
+
+        Given V, B and D are Gaussian with a scale that depends on the kernel
+        and lambda: a centred parameterisation is a funnel for NUTS.
+        """
+        return {
+            name: LocScaleReparam(0)
+            for layer in self.layers
+            for name in (layer.conditional, layer.latent)
+        }
+
+
+def _declared(model: Any) -> Structure | Callable[..., Structure] | None:
+    """``model.structure``, looking through NumPyro handlers and ``functools.partial``."""
+    seen = 0
+    while seen < 100:
+        declared = getattr(model, "structure", None)
+        if declared is not None:
+            return declared
+        if isinstance(model, Messenger) and model.fn is not None:
+            model = model.fn  # e.g. handlers.scale(dgpirl, 0.5)
+        elif isinstance(model, functools.partial):
+            model = model.func
+        else:
+            return None
+        seen += 1
+    return None
+
+
+def structure_of(model: Any, **options: Any) -> Structure:
+    """The :class:`Structure` a model declares for these options (``Structure()`` if none).
+
+    ``model.structure`` may be a :class:`Structure` or a callable taking the
+    model's keyword options (e.g. ``layers=(4, 2)``) and returning one; the
+    options it does not name are ignored. A model wrapped in NumPyro handlers
+    (``handlers.scale(model, ...)``, ``handlers.reparam``, ...) or in
+    ``functools.partial`` declares what the wrapped model declares.
+    """
+    declared = _declared(model)
+    if declared is None:
+        return Structure()
+    if isinstance(declared, Structure):
+        return declared
+    if not callable(declared):
+        raise TypeError(
+            f"{getattr(model, '__name__', model)!r}.structure must be a Structure or a "
+            f"function returning one; got {type(declared).__name__}"
+        )
+    out = declared(**options)
+    if not isinstance(out, Structure):
+        raise TypeError(
+            f"{getattr(model, '__name__', model)!r}.structure(...) returned "
+            f"{type(out).__name__}, not a Structure"
+        )
+    return out

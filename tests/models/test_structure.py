@@ -1,0 +1,102 @@
+"""Each model's declared Structure names its real sites, and inference code reads only it."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+import optax
+import pytest
+from numpyro.handlers import seed, trace
+from numpyro.infer.reparam import LocScaleReparam
+
+import dgpirl_ppl as dp
+from dgpirl_ppl.models import LatentLayer, Structure, structure_of
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = dp.worlds.objectworld(size=4, seed=0)
+    return w, w.sample_demonstrations(jax.random.PRNGKey(0), num=4, length=5)
+
+
+def _in_plate(site, plate):
+    return any(f.name == plate for f in site["cond_indep_stack"])
+
+
+@pytest.mark.parametrize(
+    "model, options",
+    [
+        (dp.models.dgpirl, {"layers": (2,)}),
+        (dp.models.dgpirl, {"layers": (3, 2)}),
+        (dp.models.gpirl, {}),
+        (dp.models.maxent, {}),
+    ],
+)
+def test_declared_sites_are_the_programs(world, model, options):
+    w, demos = world
+    s = structure_of(model, **options)
+    tr = trace(seed(model, 0)).get_trace(w.features, w.mdp, demos, **options)
+    assert tr[s.reward]["type"] == "deterministic"
+    assert tr[s.reward]["value"].shape == (w.num_states,)
+    if s.reward_inducing is not None:
+        assert tr[s.reward_inducing]["type"] == "sample"
+    for layer in s.layers:
+        assert not _in_plate(tr[layer.inducing], s.state_plate)
+        for name in (layer.conditional, layer.latent):
+            assert _in_plate(tr[name], s.state_plate) and not tr[name]["is_observed"]
+    # every per-state latent of the program is one the structure names
+    per_state = {
+        n
+        for n, site in tr.items()
+        if site["type"] == "sample" and not site["is_observed"] and _in_plate(site, s.state_plate)
+    }
+    assert per_state == set(s.noisy_copies) | set(s.noisy_copies.values())
+    assert s.predicts_without_mdp
+    trace(seed(model, 0)).get_trace(w.features, None, None, **options)  # runs without an MDP
+
+
+def test_dgpirl_structure_by_depth():
+    s = structure_of(dp.models.dgpirl, layers=(4, 3, 2), input_connected=True)
+    assert [layer.inducing for layer in s.layers] == ["V", "V2", "V3"]
+    assert s.noisy_copies == {"D": "B", "D2": "B2", "D3": "B3"}
+    assert set(s.noncentred()) == {"B", "D", "B2", "D2", "B3", "D3"}
+    assert all(isinstance(r, LocScaleReparam) for r in s.noncentred().values())
+    assert s.deep_gp and s.reward_inducing == "f"
+    assert LatentLayer.numbered(1) == LatentLayer("V2", "B2", "D2")
+
+
+def test_a_program_that_declares_nothing():
+    def plain(features, mdp, demos=None):
+        numpyro.sample("w", dist.Normal(0.0, 1.0))
+
+    assert structure_of(plain) == Structure()
+    assert not Structure().deep_gp and Structure().noncentred() == {}
+    plain.structure = "dgpirl"
+    with pytest.raises(TypeError, match="must be a Structure or a function returning one"):
+        structure_of(plain)
+    plain.structure = lambda **_: "dgpirl"
+    with pytest.raises(TypeError, match="returned str, not a Structure"):
+        structure_of(plain)
+
+
+def test_paper_guide_follows_the_declared_structure_not_the_name(world):
+    """A wrapper under another name that declares dgpirl's structure gets the paper's family;
+    a program declaring no latent layers is refused with a message that says why."""
+    w, demos = world
+
+    def my_dgp(features, mdp, demos=None, **options):
+        return dp.models.dgpirl(features, mdp, demos, **options)
+
+    with pytest.raises(TypeError, match="'my_dgp' declares none"):
+        dp.inference.PaperGuide(my_dgp)
+    my_dgp.structure = dp.models.dgpirl.structure
+    guide = dp.inference.PaperGuide(my_dgp)
+    res = dp.inference.fit(
+        my_dgp, guide, w.features, w.mdp, demos, steps=5, optimizer=optax.adam(0.05),
+        loss=dp.inference.PaperBound(), progress=False, layers=(2,),
+    )  # fmt: skip
+    assert np.all(np.isfinite(res.losses))
+    r = dp.inference.predict_reward(res, w.features)
+    assert r.shape == (w.num_states,) and np.all(np.isfinite(r))
