@@ -24,8 +24,8 @@ import numpyro
 from numpyro.distributions import Distribution, constraints
 
 from .mdp import Demonstrations, TabularMDP, soft_value_iteration
-from .mdp._checks import _check_mdp, _check_reward, _check_start
-from .mdp.demos import _rollout
+from .mdp.checks import check_mdp, check_reward, check_start
+from .mdp.demos import rollout
 
 __all__ = ["MaxEntIRL", "maxent_irl_factor", "maxent_log_likelihood", "as_demonstrations"]
 
@@ -75,8 +75,8 @@ def maxent_log_likelihood(
     Returns:
         () array of the reward's dtype.
     """
-    _check_mdp(mdp)
-    reward = _check_reward(mdp, reward)
+    check_mdp(mdp)
+    reward = check_reward(mdp, reward)
     demos = as_demonstrations(demos, mdp)
     sol = soft_value_iteration(mdp, reward, tol=tol, max_iter=max_iter)
     return jnp.sum(_trajectory_log_prob(sol.log_policy, demos.as_array()))
@@ -144,16 +144,16 @@ class MaxEntIRL(Distribution):
         max_iter: int | None = None,
         validate_args: bool | None = None,
     ):
-        _check_mdp(mdp)
+        check_mdp(mdp)
         if isinstance(length, bool) or int(length) != length or length < 1:
             raise ValueError(f"length must be a positive integer; got {length}")
-        reward = _check_reward(mdp, reward)
+        reward = check_reward(mdp, reward)
         sol = soft_value_iteration(mdp, reward, tol=tol, max_iter=max_iter)
         self.mdp = mdp
         self.length = int(length)
         self.log_policy = sol.log_policy
         self.policy = sol.policy
-        self.start = _check_start(mdp, start, reward.dtype)
+        self.start = check_start(mdp, start, reward.dtype)
         super().__init__(batch_shape=(), event_shape=(self.length, 2), validate_args=validate_args)
 
     @constraints.dependent_property(is_discrete=True, event_dim=2)
@@ -170,7 +170,7 @@ class MaxEntIRL(Distribution):
         n = 1
         for d in sample_shape:
             n *= int(d)
-        states, actions = _rollout(key, self.mdp, self.policy, self.start, max(n, 1), self.length)
+        states, actions = rollout(key, self.mdp, self.policy, self.start, max(n, 1), self.length)
         pairs = jnp.stack([states, actions], axis=-1)
         return pairs.reshape(tuple(sample_shape) + (self.length, 2))
 

@@ -18,9 +18,9 @@ from numpyro.infer.autoguide import AutoDelta, AutoNormal
 
 from .. import baselines, models
 from ..inference import PaperBound, PaperGuide, fit, fit_gpirl, predict_reward
-from ..inference.fit import _positive_int
+from ..inference.fit import positive_int
 from ..mdp import Demonstrations
-from ..models._common import check_features
+from ..models.common import check_features
 
 __all__ = ["RewardModel", "run_method", "METHODS", "GUIDES"]
 
@@ -209,7 +209,7 @@ def run_method(
     lr = float(lr)
     optimizer = settings.pop("optimizer", None) or optax.adam(lr)
     restarts = settings.pop("restarts", 1)
-    steps, restarts = _positive_int("steps", steps), _positive_int("restarts", restarts)
+    steps, restarts = positive_int("steps", steps), positive_int("restarts", restarts)
     jitter = float(settings.pop("restart_jitter", 0.5))
     tol = settings.pop("tol", None)
     window = int(settings.pop("window", 20))

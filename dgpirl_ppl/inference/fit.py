@@ -161,7 +161,7 @@ def _same_start_message(r: int, same: int, guide: Any, inits: list) -> str:
     )
 
 
-def _positive_int(name: str, value: Any) -> int:
+def positive_int(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ValueError(f"{name} must be a positive integer; got {value!r}")
     return int(value)
@@ -257,9 +257,9 @@ def fit(
         raise TypeError(f"model must be callable; got {type(model).__name__}")
     if not callable(guide):
         raise TypeError(f"guide must be callable; got {type(guide).__name__}")
-    steps = _positive_int("steps", steps)
-    restarts = _positive_int("restarts", restarts)
-    window = _positive_int("window", window)
+    steps = positive_int("steps", steps)
+    restarts = positive_int("restarts", restarts)
+    window = positive_int("window", window)
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
         raise TypeError(f"seed must be an integer; got {seed!r}")
     if tol is not None and (not np.isfinite(tol) or tol <= 0):
@@ -267,7 +267,7 @@ def fit(
     chunk = (
         int(np.clip(math.ceil(steps / 10), 1, 100))
         if chunk_size is None
-        else min(_positive_int("chunk_size", chunk_size), steps)
+        else min(positive_int("chunk_size", chunk_size), steps)
     )
     loss = Trace_ELBO() if loss is None else loss
     if not callable(getattr(loss, "loss", None)):

@@ -47,7 +47,7 @@ from numpyro.infer import init_to_value
 from numpyro.infer.autoguide import AutoDelta
 from numpyro.infer.util import log_density
 
-from ..models._common import check_demos, check_features
+from ..models.common import check_demos, check_features
 from ..models.gpirl import TOOLKIT_DEFAULTS, Flat, gpirl
 from ..models.setup import check_num_inducing, choose_inducing
 from .result import FitResult

@@ -29,7 +29,7 @@ from numpyro import handlers
 from numpyro.infer import Predictive
 from numpyro.infer.autoguide import AutoContinuous, AutoGuide
 
-from ..models._common import check_features
+from ..models.common import check_features
 from ..models.structure import structure_of
 
 __all__ = ["sample_posterior", "model_sites", "call_arguments"]

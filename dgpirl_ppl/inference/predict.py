@@ -8,7 +8,7 @@ import jax
 from numpyro.handlers import block, condition, seed, substitute, trace
 from numpyro.primitives import Messenger
 
-from ..models._common import check_features
+from ..models.common import check_features
 from ..models.structure import structure_of
 from .guides import PaperGuide
 

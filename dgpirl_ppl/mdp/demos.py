@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._checks import _check_mdp, _check_policy, _check_start, _is_tracer
+from .checks import check_mdp, check_policy, check_start, is_tracer
 from .tabular import TabularMDP
 
 __all__ = ["Demonstrations", "sample_demonstrations", "state_action_counts"]
@@ -112,7 +112,7 @@ class Demonstrations:
 
     def validate(self, mdp: TabularMDP, name: str = "demos") -> Demonstrations:
         """Check the indices against ``mdp``; raise ``ValueError`` naming ``name``."""
-        if any(_is_tracer(x) for x in (self.states, self.actions, self.lengths)):
+        if any(is_tracer(x) for x in (self.states, self.actions, self.lengths)):
             return self
         mask = np.arange(self.length)[None, :] < np.asarray(self.lengths)[:, None]
         s, a = np.asarray(self.states)[mask], np.asarray(self.actions)[mask]
@@ -145,7 +145,7 @@ def state_action_counts(demos: Demonstrations, num_states: int, num_actions: int
 
 
 @partial(jax.jit, static_argnames=("num", "length"))
-def _rollout(key, mdp, policy, start, num, length):
+def rollout(key, mdp, policy, start, num, length):
     k0, kt = jax.random.split(key)
     s0 = jax.random.categorical(k0, jnp.log(start), shape=(num,)).astype(jnp.int32)
     log_policy = jnp.log(policy)
@@ -185,18 +185,18 @@ def sample_demonstrations(
     Returns:
         :class:`Demonstrations` with (N, T) states and actions.
     """
-    _check_mdp(mdp)
+    check_mdp(mdp)
     for name, val in (("num", num), ("length", length)):
         if isinstance(val, bool) or int(val) != val or val < 1:
             raise ValueError(f"{name} must be a positive integer; got {val}")
-    policy = _check_policy(mdp, policy)
+    policy = check_policy(mdp, policy)
     if start is not None and np.ndim(start) == 0:
         s = int(start)
         if not 0 <= s < mdp.num_states:
             raise ValueError(f"start state must lie in [0, {mdp.num_states}); got {s}")
         start = jax.nn.one_hot(s, mdp.num_states, dtype=policy.dtype)
-    start = _check_start(mdp, start, policy.dtype)
-    states, actions = _rollout(key, mdp, policy, start, int(num), int(length))
+    start = check_start(mdp, start, policy.dtype)
+    states, actions = rollout(key, mdp, policy, start, int(num), int(length))
     demos = object.__new__(Demonstrations)
     demos.states, demos.actions = states.astype(jnp.int32), actions.astype(jnp.int32)
     demos.lengths = jnp.full((int(num),), int(length), jnp.int32)

@@ -7,7 +7,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._checks import _check_mdp, _check_reward, _check_start
+from .checks import check_mdp, check_reward, check_start
 from .planning import policy_value, soft_value_iteration, state_action_reward, value_iteration
 from .tabular import TabularMDP
 
@@ -36,9 +36,9 @@ def policy_return(mdp: TabularMDP, policy: Any, reward: Any, start: Any = None) 
     Equals ``sum_s D_pi(s) sum_a pi(a|s) r(s, a)`` with ``D_pi`` the discounted
     occupancy, which is how the toolkit writes it.
     """
-    reward = _check_reward(mdp, reward)
+    reward = check_reward(mdp, reward)
     v = policy_value(mdp, policy, reward)
-    return jnp.dot(_check_start(mdp, start, v.dtype), v)
+    return jnp.dot(check_start(mdp, start, v.dtype), v)
 
 
 def _plan(mdp, reward, planner):
@@ -55,11 +55,11 @@ def value_score(
     start: Any = None,
 ) -> ValueScore:
     """EVD with both values; see :func:`expected_value_difference`."""
-    _check_mdp(mdp)
+    check_mdp(mdp)
     if planner not in _PLANNERS:
         raise ValueError(f"planner must be one of {_PLANNERS}; got {planner!r}")
-    true_reward = _check_reward(mdp, true_reward, "true_reward")
-    learned_reward = _check_reward(mdp, learned_reward, "learned_reward")
+    true_reward = check_reward(mdp, true_reward, "true_reward")
+    learned_reward = check_reward(mdp, learned_reward, "learned_reward")
     r_true = state_action_reward(mdp, true_reward)
     optimal = policy_return(mdp, _plan(mdp, true_reward, planner), r_true, start)
     learned = policy_return(mdp, _plan(mdp, learned_reward, planner), r_true, start)

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ._checks import _check_mdp, _check_policy, _check_reward, _check_start, _is_tracer
+from .checks import check_mdp, check_policy, check_reward, check_start, is_tracer
 from .solvers import contraction_solve, default_tol, fixed_point
 from .tabular import TabularMDP
 
@@ -100,7 +100,7 @@ def _solver_options(tol, max_iter, dtype, discount):
 
 def _report(sol: Solution, what: str) -> None:
     """Warn when a solve did not converge, eagerly or from inside jit."""
-    if _is_tracer(sol.converged):
+    if is_tracer(sol.converged):
         jax.debug.callback(
             partial(_warn_unconverged, what), sol.converged, sol.iterations, sol.residual
         )
@@ -256,8 +256,8 @@ def soft_value_iteration(
         :class:`Solution` with ``q`` (S, A), ``v`` (S,), ``log_policy`` (S, A),
         ``policy`` (S, A) and the convergence diagnostics.
     """
-    _check_mdp(mdp)
-    reward = _check_reward(mdp, reward)
+    check_mdp(mdp)
+    reward = check_reward(mdp, reward)
     tol, max_iter = _solver_options(tol, max_iter, reward.dtype, mdp.discount)
     v0 = (
         jnp.zeros(mdp.num_states, reward.dtype) if init is None else jnp.asarray(init, reward.dtype)
@@ -298,8 +298,8 @@ def value_iteration(
         :class:`Solution` whose ``log_policy`` is 0 at the greedy action and
         ``-inf`` elsewhere.
     """
-    _check_mdp(mdp)
-    reward = _check_reward(mdp, reward)
+    check_mdp(mdp)
+    reward = check_reward(mdp, reward)
     wide = jnp.finfo(reward.dtype).bits > 32
     tol, max_iter = _solver_options(
         tol if tol is not None else (1e-10 if wide else 1e-5), max_iter, reward.dtype, mdp.discount
@@ -331,9 +331,9 @@ def policy_value(
     Returns:
         (S,) array, differentiable in ``policy`` and ``reward``.
     """
-    _check_mdp(mdp)
-    reward = _check_reward(mdp, reward)
-    policy = _check_policy(mdp, policy).astype(reward.dtype)
+    check_mdp(mdp)
+    reward = check_reward(mdp, reward)
+    policy = check_policy(mdp, policy).astype(reward.dtype)
     wide = jnp.finfo(reward.dtype).bits > 32
     tol, max_iter = _solver_options(
         tol if tol is not None else (1e-12 if wide else 1e-6), max_iter, reward.dtype, mdp.discount
@@ -367,13 +367,13 @@ def occupancy(
     Returns:
         (S,) array, differentiable in ``policy`` and ``start``.
     """
-    _check_mdp(mdp)
-    policy = _check_policy(mdp, policy)
+    check_mdp(mdp)
+    policy = check_policy(mdp, policy)
     dtype = (
         policy.dtype if start is None else jnp.result_type(policy.dtype, jnp.asarray(start).dtype)
     )
     policy = policy.astype(dtype)
-    start = _check_start(mdp, start, dtype)
+    start = check_start(mdp, start, dtype)
     wide = jnp.finfo(dtype).bits > 32
     tol, max_iter = _solver_options(
         tol if tol is not None else (1e-12 if wide else 1e-6), max_iter, dtype, mdp.discount

@@ -19,7 +19,7 @@ __all__ = ["TabularMDP", "PROB_ATOL"]
 PROB_ATOL = 1e-6
 
 
-def _is_tracer(x: Any) -> bool:
+def is_tracer(x: Any) -> bool:
     return isinstance(x, jax.core.Tracer)
 
 
@@ -54,7 +54,7 @@ class TabularMDP:
         self.discount = float(discount)
         # Grid worlds list the same successors under every action; the
         # planners then gather S*K values per backup instead of S*A*K.
-        self.shared_successors = not _is_tracer(successors) and bool(
+        self.shared_successors = not is_tracer(successors) and bool(
             np.all(np.asarray(successors) == np.asarray(successors)[:, :1, :])
         )
 
@@ -159,8 +159,8 @@ class TabularMDP:
 def _validate(successors: Any, probs: Any, discount: Any):
     """Check shapes, ranges and types; return the arrays as JAX arrays."""
     if isinstance(discount, bool) or not isinstance(discount, (int, float, np.number)):
-        if _is_tracer(discount) or (hasattr(discount, "shape") and np.ndim(discount) == 0):
-            if _is_tracer(discount):
+        if is_tracer(discount) or (hasattr(discount, "shape") and np.ndim(discount) == 0):
+            if is_tracer(discount):
                 raise TypeError("discount must be a concrete Python float, not a traced value")
             discount = float(discount)
         else:
@@ -168,7 +168,7 @@ def _validate(successors: Any, probs: Any, discount: Any):
     if not np.isfinite(discount) or not 0.0 <= float(discount) < 1.0:
         raise ValueError(f"discount must lie in [0, 1); got {discount}")
 
-    traced = _is_tracer(successors) or _is_tracer(probs)
+    traced = is_tracer(successors) or is_tracer(probs)
     succ_np = successors if traced else np.asarray(successors)
     probs_np = probs if traced else np.asarray(probs)
     if succ_np.ndim != 3:

@@ -50,7 +50,7 @@ import numpyro.distributions as dist
 
 from .. import gp
 from ..distributions import InducingGaussian
-from ._common import (
+from .common import (
     check_demos,
     check_features,
     concrete,

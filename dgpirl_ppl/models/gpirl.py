@@ -28,7 +28,7 @@ import numpyro.distributions as dist
 from numpyro.distributions import constraints
 
 from .. import gp
-from ._common import (
+from .common import (
     check_demos,
     check_features,
     concrete,

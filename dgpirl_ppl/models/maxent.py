@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpyro
 import numpyro.distributions as dist
 
-from ._common import check_demos, check_features, observe_demonstrations
+from .common import check_demos, check_features, observe_demonstrations
 from .structure import Structure
 
 __all__ = ["maxent"]

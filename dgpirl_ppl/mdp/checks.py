@@ -15,11 +15,11 @@ import numpy as np
 from .tabular import TabularMDP
 
 
-def _is_tracer(x: Any) -> bool:
+def is_tracer(x: Any) -> bool:
     return isinstance(x, jax.core.Tracer)
 
 
-def _check_mdp(mdp: Any) -> None:
+def check_mdp(mdp: Any) -> None:
     if not isinstance(mdp, TabularMDP):
         raise TypeError(f"mdp must be a TabularMDP; got {type(mdp).__name__}")
 
@@ -33,23 +33,23 @@ def _float_array(x: Any, name: str) -> jax.Array:
     return x
 
 
-def _check_reward(mdp: TabularMDP, reward: Any, name: str = "reward") -> jax.Array:
+def check_reward(mdp: TabularMDP, reward: Any, name: str = "reward") -> jax.Array:
     reward = _float_array(reward, name)
     S, A = mdp.num_states, mdp.num_actions
     if reward.shape not in ((S,), (S, A)):
         raise ValueError(
             f"{name} must have shape (S,) = ({S},) or (S, A) = ({S}, {A}); got {reward.shape}"
         )
-    if not _is_tracer(reward) and not bool(jnp.all(jnp.isfinite(reward))):
+    if not is_tracer(reward) and not bool(jnp.all(jnp.isfinite(reward))):
         raise ValueError(f"{name} contains non-finite values")
     return reward
 
 
-def _check_policy(mdp: TabularMDP, policy: Any) -> jax.Array:
+def check_policy(mdp: TabularMDP, policy: Any) -> jax.Array:
     policy = jnp.asarray(policy)
     S, A = mdp.num_states, mdp.num_actions
     if policy.shape == (S,) and jnp.issubdtype(policy.dtype, jnp.integer):
-        if not _is_tracer(policy) and (int(policy.min()) < 0 or int(policy.max()) >= A):
+        if not is_tracer(policy) and (int(policy.min()) < 0 or int(policy.max()) >= A):
             raise ValueError(f"policy actions must lie in [0, {A})")
         return jax.nn.one_hot(policy, A, dtype=mdp.probs.dtype)
     if policy.shape != (S, A):
@@ -58,7 +58,7 @@ def _check_policy(mdp: TabularMDP, policy: Any) -> jax.Array:
             f"got shape {policy.shape}"
         )
     policy = _float_array(policy, "policy")
-    if not _is_tracer(policy):
+    if not is_tracer(policy):
         p = np.asarray(policy, dtype=np.float64)
         if not np.all(np.isfinite(p)) or p.min() < 0:
             raise ValueError("policy must hold finite, non-negative probabilities")
@@ -67,14 +67,14 @@ def _check_policy(mdp: TabularMDP, policy: Any) -> jax.Array:
     return policy
 
 
-def _check_start(mdp: TabularMDP, start: Any, dtype) -> jax.Array:
+def check_start(mdp: TabularMDP, start: Any, dtype) -> jax.Array:
     S = mdp.num_states
     if start is None:
         return jnp.full((S,), 1.0 / S, dtype)
     start = _float_array(start, "start").astype(dtype)
     if start.shape != (S,):
         raise ValueError(f"start must have shape (S,) = ({S},); got {start.shape}")
-    if not _is_tracer(start):
+    if not is_tracer(start):
         p = np.asarray(start, dtype=np.float64)
         if not np.all(np.isfinite(p)) or p.min() < 0 or abs(p.sum() - 1) > 1e-5:
             raise ValueError("start must be a probability distribution over states")
