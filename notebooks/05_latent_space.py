@@ -21,11 +21,13 @@
 # notebook fits DGP-IRL with a two-dimensional latent layer and draws the states
 # twice: in (two dimensions of) the input space, and in the learned latent space D̃,
 # coloured by the true reward. In the inputs the reward classes are mixed; in the
-# latent space they separate.
+# latent space the +5 states separate from the rest. Then it asks the same question
+# of GPIRL, whose GP works on the inputs directly.
 #
 # We switch JAX to float64 first. That is a choice for your own session: the GP algebra (Cholesky factors of kernel matrices with a jitter of 1e-6 of the kernel variance) is reliable in float64, and the library never flips this global switch behind your back. `DGPIRL_SMALL=1` in the environment runs everything on tiny worlds with few steps (the test suite does this); the stored outputs come from the full run.
 
 # %%
+import functools
 import os
 import time
 import warnings
@@ -45,6 +47,7 @@ import optax
 import pandas as pd
 
 import dgpirl_ppl as dp
+from dgpirl_ppl.experiments import run_method
 from dgpirl_ppl.inference import PaperBound, PaperGuide, fit, point_values, predict_reward
 
 # %matplotlib inline
@@ -54,6 +57,7 @@ mpl.rcParams["figure.dpi"] = 72
 SIZE = 8 if SMALL else 16
 NUM_DEMOS = 32 if SMALL else 64
 STEPS = 60 if SMALL else 800
+NUM_TRANSFER = 1 if SMALL else 3  # fresh binary worlds for the transfer EVD
 print("quick run (DGPIRL_SMALL=1)" if SMALL else "full run")
 
 # %% [markdown]
@@ -135,13 +139,17 @@ dp.plotting.plot_latent(
 # %% [markdown]
 # On the left the three reward levels are interleaved everywhere: no smooth
 # function of these coordinates (nor of the nine features themselves) separates
-# them. On the right the latent layer has placed the +5 states (count 4) and the
-# −5 states (count 5) apart from each other and from the 0 states, so the reward GP
-# on top needs only a simple, smooth function of D̃.
+# them. On the right, D̃ is close to one-dimensional: nearly every state lies on
+# one line, and one state (a +5 state) lies far off it. Along the line the +5
+# states gather at the upper-left end, apart from everything else. The −5 states
+# are not set apart as cleanly: they lie towards the other end, overlapping the 0
+# states there. The latent layer has found one direction that says, above all,
+# "this is a +5 state", and the reward GP on top reads the reward off it.
 #
-# Coloured by the blue count instead, the latent coordinates turn out to be
-# (close to) a function of the count, the quantity the reward is defined by and
-# which no single input feature carries:
+# Coloured by the blue count instead, D̃ is not a function of the count: only the
+# count-4 states (the +5 ones) have a place of their own (D̃₁ ≈ −0.25 in the box
+# plot), the count-5 states sit a little above 0, and the other counts overlap
+# around 0.
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(8.6, 3.6), layout="constrained")
@@ -181,10 +189,73 @@ accuracy = {
 pd.Series(accuracy, name="5-NN accuracy").round(3)
 
 # %% [markdown]
-# Why the latent layer can do this and the inputs cannot: D̃ = K_XW K_WW⁻¹ ṽ is
-# itself a GP of X, trained through the IRL likelihood, so it is free to bend the
-# input space: it maps the many neighbourhood patterns with the same effect on the
-# expert's behaviour to nearby latent points. The reward GP then works in a space
-# where "similar" means "similarly rewarded", which is also what lets a fitted
-# model transfer to new binary worlds, whose neighbourhood patterns it has
-# partly never seen.
+# Nearest neighbours on the nine raw features do *worse* than always guessing 0.
+# That is the reward's structure, not a bug: squared Euclidean distance between
+# binary features is the Hamming distance, and a state's closest neighbours differ
+# from it in one or two cells, so their blue count is one or two away -- and for
+# every rewarded count that means another reward (the neighbours of a count-4 state,
+# +5, have counts 3 and 5: rewards 0 and −5; those of a count-5 state, −5, have
+# counts 4 and 6: +5 and 0). The share of each state's five nearest neighbours
+# that have its own reward:
+
+# %%
+reward_class = np.sign(world.reward).astype(int)
+d_hamming = (X[:, None, :] != X[None, :, :]).sum(-1)
+np.fill_diagonal(d_hamming, X.shape[1] + 1)
+nearest = np.argsort(d_hamming, axis=1, kind="stable")[:, :5]
+same = (reward_class[nearest] == reward_class[:, None]).mean(axis=1)
+pd.Series(
+    {f"reward {5 * c:+d}": same[reward_class == c].mean() for c in (-1, 0, 1)},
+    name="5 nearest neighbours with the same reward",
+).round(3)
+
+# %% [markdown]
+# ## Against GPIRL
+#
+# The "why a deep GP?" question, answered by a fit: GPIRL puts its GP on X
+# directly (the toolkit's objective and restart scheme, `run_method("gpirl")`),
+# with the same demonstrations. Both are scored by EVD on the training world and,
+# with no demonstrations there, on fresh binary worlds.
+
+# %%
+transfer = dp.worlds.transfer_worlds(
+    functools.partial(dp.worlds.binaryworld, size=SIZE), base_seed=0, count=NUM_TRANSFER
+)
+
+
+def evd(w, r):
+    return float(dp.expected_value_difference(w.mdp, w.reward, r))
+
+
+small = {"steps": 30, "restarts": 2} if SMALL else {}  # otherwise the recommended settings
+gpirl = run_method("gpirl", X, mdp, demos, seed=0, **small)
+rows = {
+    "DGP-IRL, layers=(2,)": (
+        evd(world, reward),
+        np.mean([evd(w, predict_reward(result, w.features)) for w in transfer]),
+    ),
+    "GPIRL": (
+        evd(world, gpirl.reward),
+        np.mean([evd(w, gpirl.predict(w.features)) for w in transfer]),
+    ),
+    "constant reward": (
+        evd(world, np.zeros(world.num_states)),
+        np.mean([evd(w, np.zeros(w.num_states)) for w in transfer]),
+    ),
+}
+pd.DataFrame.from_dict(rows, orient="index", columns=["training EVD", "transfer EVD"]).round(2)
+
+# %% [markdown]
+# DGP-IRL is the better of the two here, a little on the training world (EVD 1.64
+# against GPIRL's 1.79) and clearly on the fresh worlds (7.0 against 9.3, where a
+# constant reward scores about 29). Why the latent layer helps: D̃ = K_XW K_WW⁻¹ ṽ
+# is itself a GP of X, trained through the IRL likelihood, so it is free to bend
+# the input space and map neighbourhood patterns that affect the expert alike to
+# nearby latent points -- here, the count-4 patterns to one end of the line. The
+# reward GP then works in a space where "near" means "similarly rewarded", while
+# GPIRL's kernel on X correlates states by Hamming distance, which, as the
+# nearest-neighbour table shows, mostly pairs a rewarded state with states of
+# another reward. This is one fit on one world. Over the seeds of
+# `bench/reproduce.py` (REPRODUCTION.md, binary world 16×16 with 64
+# demonstrations) the two are closer: GPIRL's mean training EVD is the lower, 1.79
+# against 1.94, and DGP-IRL transfers a little better, 7.0 against 7.6.
