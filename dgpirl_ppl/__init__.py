@@ -12,7 +12,6 @@ from .likelihood import MaxEntIRL, maxent_irl_factor, maxent_log_likelihood
 from .mdp import (
     ConvergenceWarning,
     Demonstrations,
-    SoftSolution,
     Solution,
     TabularMDP,
     ValueScore,
@@ -34,7 +33,6 @@ __all__ = [
     "Demonstrations",
     "MaxEntIRL",
     "Solution",
-    "SoftSolution",
     "TabularMDP",
     "ValueScore",
     "expected_value_difference",

@@ -7,7 +7,6 @@ from .gymnasium import gymnasium_reward
 from .metrics import ValueScore, expected_value_difference, policy_return, value_score
 from .planning import (
     ConvergenceWarning,
-    SoftSolution,
     Solution,
     occupancy,
     policy_value,
@@ -27,7 +26,6 @@ __all__ = [
     "state_action_counts",
     "value_score",
     "Solution",
-    "SoftSolution",
     "TabularMDP",
     "occupancy",
     "policy_value",

@@ -37,7 +37,6 @@ from .tabular import TabularMDP
 __all__ = [
     "ConvergenceWarning",
     "Solution",
-    "SoftSolution",
     "soft_value_iteration",
     "value_iteration",
     "policy_value",
@@ -81,9 +80,6 @@ class Solution(NamedTuple):
     def action(self) -> jax.Array:
         """(S,) the most probable action per state (first index on ties)."""
         return jnp.argmax(self.log_policy, axis=-1)
-
-
-SoftSolution = Solution
 
 
 def _solver_options(tol, max_iter, dtype, discount):
