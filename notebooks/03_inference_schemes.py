@@ -22,7 +22,8 @@
 # 1. the paper's guide `PaperGuide` and its exact bound `PaperBound` (SVI, Adam);
 # 2. NumPyro's mean-field `AutoNormal` with the Monte-Carlo `Trace_ELBO`;
 # 3. a Laplace approximation (`laplace`: MAP by L-BFGS, then the inverse Hessian);
-# 4. NUTS (`run_nuts`), the asymptotically exact reference,
+# 4. NUTS (`run_nuts`), asymptotically exact and so the reference, as far as its
+#    own diagnostics (below) allow,
 #
 # and put the posterior mean and standard deviation of the reward side by side,
 # with the wall time of each.
@@ -42,6 +43,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import arviz as az
 import matplotlib as mpl
 import matplotlib.pyplot as plt
 import numpy as np
@@ -67,7 +69,7 @@ mpl.rcParams["figure.dpi"] = 72
 SIZE, SEED = (5, 22) if SMALL else (6, 6)  # a small world with all three reward levels
 NUM_DEMOS = 8 if SMALL else 16
 SVI_STEPS = 100 if SMALL else 2000  # Adam steps
-LBFGS_STEPS = 100 if SMALL else 1000  # Laplace's MAP fit (stops early at convergence)
+LBFGS_STEPS = 100 if SMALL else 1000  # the most L-BFGS steps of Laplace's MAP fit
 NUTS_WARMUP, NUTS_SAMPLES, NUTS_CHAINS = (30, 30, 1) if SMALL else (400, 400, 2)
 NUM_DRAWS = 100 if SMALL else 800  # posterior draws from the approximations
 print("quick run (DGPIRL_SMALL=1)" if SMALL else "full run")
@@ -177,6 +179,39 @@ print(
 )
 
 # %% [markdown]
+# Before NUTS can serve as the reference, its own diagnostics: R-hat compares the
+# chains (near 1 when they agree), the bulk and tail effective sample sizes say how
+# many independent draws the correlated chains are worth, and the tree size says
+# how hard each draw was to make (a tree of depth d takes up to 2^d − 1 leapfrog
+# steps). Notebook 04 goes through these in detail.
+
+# %%
+diagnostics = az.summary(
+    dp.inference.to_inference_data(nuts), var_names=["reward", "f"], kind="diagnostics"
+)
+depth = np.ceil(np.log2(steps + 1)).astype(int)
+pd.Series(
+    {
+        "R-hat, largest": diagnostics["r_hat"].max(),
+        "bulk ESS, smallest": diagnostics["ess_bulk"].min(),
+        "tail ESS, smallest": diagnostics["ess_tail"].min(),
+        "draws": nuts.num_chains * nuts.num_samples,
+        "tree depth, median": np.median(depth),
+        "tree depth, largest": depth.max(),
+    },
+    name="NUTS over the reward and f",
+).round(3)
+
+# %% [markdown]
+# By the usual thresholds (R-hat at most 1.01, bulk ESS at least 100 per chain)
+# these chains have not converged: the largest R-hat is 1.06, the smallest bulk ESS
+# 47 of 800 draws, and every draw took a tree of depth 8 (255 leapfrog steps). So
+# NUTS is a rough reference here, not an exact one. Possible causes, not examined
+# here: a likelihood that cannot see a constant added to the reward (a direction
+# only the prior constrains) and near-symmetries of the latent layer. Notebook 04
+# shows the full diagnostics of such a run.
+
+# %% [markdown]
 # ## Side by side
 #
 # The table gives each scheme's wall time (compilation included: on a world this
@@ -201,12 +236,22 @@ for name, (draws, seconds) in results.items():
 pd.DataFrame(rows).set_index("scheme").round(3)
 
 # %% [markdown]
+# Read out: Laplace and NUTS give the best posterior-mean rewards (EVD 0.39 and
+# 0.37), the two SVI schemes clearly worse ones (1.31 for the paper's guide, 1.40
+# for AutoNormal), and Laplace does it in 15 s against NUTS's 251 s. Laplace's MAP
+# fit ran to its 1000-step limit without meeting its stopping tolerance
+# (`converged=False` above), so its mode, and the curvature it takes there, are
+# approximate too. The standard deviations differ by family: 0 for the paper's
+# guide, 0.49 on average for AutoNormal, 1.67 for Laplace, 1.25 for NUTS.
+
+# %% [markdown]
 # Posterior means on one colour scale (top) and posterior standard deviations on
-# another (bottom). The means should agree where the demonstrations are
-# informative; the standard deviations show what each family can express: zero for
-# the paper's point-mass reward, typically too small for mean-field, the mode's
-# curvature for Laplace, and for NUTS the reference, largest in states the
-# demonstrations rarely visit.
+# another (bottom). In the standard deviations: zero everywhere for the paper's
+# point-mass reward, about 40% of NUTS's for mean-field AutoNormal, about a third
+# more than NUTS's for Laplace. NUTS's own map is nearly flat (1.1 to 1.45 across
+# states), which is what a shift of the whole reward would give: the MaxEnt
+# likelihood does not change when a constant is added to r, so that direction is
+# left to the prior.
 
 # %%
 means = {name: draws.mean(0) for name, (draws, _) in results.items()}
@@ -229,9 +274,15 @@ axes[0].legend(fontsize="small", frameon=False)
 plt.show()
 
 # %% [markdown]
-# Reading the comparison: points on the diagonal agree with NUTS. The paper's
-# guide is built for speed and transfer (its q(D) is recomputed on any new world's
-# features) and gives a point reward; if you need calibrated reward uncertainty on a
-# small world, sample with NUTS, and check an approximation against it before
-# trusting its standard deviations (notebook 04 runs the diagnostics and a
-# calibration check; `bench/calibration.py` repeats that check over worlds).
+# Reading the comparison: points on the diagonal agree with NUTS. Laplace's and the
+# paper's guide's means lie close to each other along a steeper line than the
+# diagonal (more extreme rewards than NUTS's mean); AutoNormal's fall below it for
+# the most rewarding states, a shrunken reward. On
+# the right, no approximation follows NUTS state by state: each family's standard
+# deviation is close to a constant of its own. The paper's guide is built for speed
+# and transfer (its q(D) is recomputed on any new world's features) and gives a
+# point reward; for reward uncertainty on a small world, sample with NUTS for long
+# enough that its diagnostics pass (2 × 400 draws are not enough here), and check
+# an approximation against it before trusting its standard deviations (notebook 04
+# runs the diagnostics and a calibration check; `bench/calibration.py` repeats that
+# check over worlds).
