@@ -126,6 +126,18 @@ print(f"tree depth: mean {depth.mean():.1f}, max {depth.max()}")
 print(f"step size per chain: {stats['step_size'].mean('draw').values.round(4).tolist()}")
 
 # %% [markdown]
+# By the thresholds above, **these chains have not converged**. The latents have
+# R-hat up to 1.063 (f) and 1.045 (B, D), above 1.01, and bulk ESS of about 44 to
+# 47 out of 1,000 draws, far below 100 per chain. The reward is a function of those
+# latents and looks better (R-hat 1.012, bulk ESS 203), so it varies little along
+# the directions in which the chains are still wandering. There are no divergences,
+# but every draw took a tree of depth 8 (255 leapfrog steps, under the cap of 10)
+# with a step size of about 0.02: small steps and long, correlated trajectories.
+# So the summaries below come with large Monte-Carlo errors. Longer chains, or a
+# parameterisation in which the posterior is easier to traverse, are what this
+# model needs before NUTS can serve as an exact reference.
+
+# %% [markdown]
 # Trace plots (left: the per-chain marginal densities, right: the draws in order)
 # should look like stationary noise with overlapping densities; rank plots
 # (histograms of each chain's ranks among all draws) should be flat and alike
@@ -236,13 +248,17 @@ plt.show()
 # States far above the diagonal are visited more by the expert than the fitted
 # reward explains (the posterior undervalues them); far below, the reverse. With a
 # handful of trajectories the predictive intervals are wide, so this check detects
-# gross misfit only.
+# gross misfit only. Here every state's observed count is inside its 90% interval,
+# but the intervals span most of the range: the most visited state (15 visits) has
+# a predictive mean of about 8.5.
 #
 # ## Where the reward is uncertain
 #
-# The posterior standard deviation of the reward is largest where the
-# demonstrations say least: states never or rarely visited, and states whose
-# features resemble no inducing state.
+# The posterior standard deviation of the reward should be largest where the
+# demonstrations say least. Here it falls from about 1.3 to 1.4 in states visited
+# once or never to about 1.15 in the most visited ones, a narrow range. Most of
+# the spread is common to all states, which is what a shift of the whole reward
+# would give, since the MaxEnt likelihood cannot see a constant added to r.
 
 # %%
 std = reward_draws.std(0)
@@ -290,5 +306,8 @@ dp.plotting.plot_calibration(levels, coverage, labels=["NUTS"]).figure
 
 # %% [markdown]
 # Points below the diagonal are over-confident intervals, above it too wide ones.
-# Exact inference is calibrated by construction, so a clear departure here points
-# to unconverged chains (see the diagnostics above), not to the model.
+# In this repetition every level covers more than its share (0.72 at 50%, all
+# states at 70% and 90%), so the intervals are too wide. Exact inference is
+# calibrated by construction, so a clear departure points to unconverged chains
+# (see the diagnostics above), not to the model. With one repetition on correlated
+# states this is a hint, not a measurement: `bench/calibration.py` repeats it.
