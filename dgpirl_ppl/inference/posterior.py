@@ -168,6 +168,8 @@ def sample_posterior(
     args, kwargs = call_arguments(
         fit_result.model_args, fit_result.model_kwargs, features, mdp, demos, model_kwargs
     )
+    for name in structure_of(model, **kwargs).init_options - set(model_kwargs):
+        kwargs.pop(name, None)  # the fitted params hold what these chose
     if demos is None:
         kwargs = _simulation_defaults(model, kwargs)
     if getattr(guide, "prototype_trace", False) is None and fit_result.model_args is not None:

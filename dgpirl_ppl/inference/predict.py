@@ -106,6 +106,8 @@ def predict_reward(
     kwargs.update(model_kwargs)
     kwargs.pop("demos", None)
     sites = structure_of(model, **kwargs)
+    for name in sites.init_options - set(model_kwargs):  # the fitted params hold their choice
+        kwargs.pop(name, None)
     if mdp is not None:
         check_features(features, mdp)
         if sites.predicts_without_mdp:

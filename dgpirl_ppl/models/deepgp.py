@@ -64,6 +64,9 @@ from .structure import LatentLayer, Structure
 
 __all__ = ["dgpirl", "DGPConfig", "configure", "structure"]
 
+#: Options that only choose the (then frozen) inducing states.
+INIT_OPTIONS = frozenset({"inducing", "num_inducing"})
+
 #: ``latent(name, default, event_dim)``: makes a learned hyperparameter's site.
 Latent = Callable[[str, jax.Array, int], jax.Array]
 
@@ -165,6 +168,7 @@ def structure(layers: Any = (2,), **_options: Any) -> Structure:
         layers=tuple(LatentLayer.numbered(l) for l in range(depth)),
         reward_inducing="f",
         predicts_without_mdp=True,
+        init_options=INIT_OPTIONS,
     )
 
 

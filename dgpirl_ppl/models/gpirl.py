@@ -249,4 +249,8 @@ def _data_reward(X, Xu, init_np, learn_kernel, sparsity_prior, noise):
 
 
 # The sites by role; with mdp=None the program is the reward alone (predict_reward uses this).
-gpirl.structure = Structure(reward_inducing="u", predicts_without_mdp=True)
+gpirl.structure = Structure(
+    reward_inducing="u",
+    predicts_without_mdp=True,
+    init_options=frozenset({"inducing", "num_inducing"}),
+)

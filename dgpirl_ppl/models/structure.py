@@ -66,6 +66,10 @@ class Structure:
         state_plate: the plate over states; sites inside it are per-state.
         predicts_without_mdp: the program runs with ``mdp=None`` (the reward
             alone, no demonstrations site).
+        init_options: the model's options that only choose initial values of
+            parameters that are frozen once fitted (the inducing states);
+            applying a fitted model to new features drops them, since they
+            may not fit the new world (``inducing`` indices beyond its states).
     """
 
     layers: tuple[LatentLayer, ...] = ()
@@ -73,6 +77,7 @@ class Structure:
     reward: str = "reward"
     state_plate: str = STATE_PLATE
     predicts_without_mdp: bool = False
+    init_options: frozenset[str] = frozenset()
 
     @property
     def deep_gp(self) -> bool:

@@ -183,3 +183,20 @@ def test_predict_reward_passes_the_mdp_to_a_users_model(setting):
     with pytest.raises(TypeError, match="mdp must be a TabularMDP; got NoneType"):
         predict_reward(fit, w.features, w.mdp)  # marked, but it does need one
     assert seen == [None]
+
+
+@pytest.mark.parametrize("model", [dp.models.dgpirl, dp.models.gpirl])
+def test_an_explicit_inducing_set_transfers_to_a_smaller_world(setting, model):
+    """inducing= only chooses the (frozen) inducing inputs: a fit with indices up to 34 on
+    36 states predicts on 16 states, where those indices do not exist."""
+    w, demos = setting
+    inducing = np.arange(0, w.num_states, 2)
+    guide = PaperGuide(model) if model is dp.models.dgpirl else AutoDelta(model)
+    kw = {"inducing": inducing} | ({"layers": (2,)} if model is dp.models.dgpirl else {})
+    loss = PaperBound() if model is dp.models.dgpirl else Trace_ELBO()
+    res = _run(model, guide, loss, w, demos, steps=3, **kw)
+    fit = _Fit(res.params, model, guide, **kw)
+    small = dp.worlds.objectworld(size=4, seed=3)
+    r = predict_reward(fit, small.features, small.mdp)
+    assert r.shape == (16,) and np.all(np.isfinite(r))
+    assert_allclose(predict_reward(fit, w.features, w.mdp), predict_reward(fit, w.features))
