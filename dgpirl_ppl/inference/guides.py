@@ -32,13 +32,13 @@ import jax.numpy as jnp
 import numpyro
 import numpyro.distributions as dist
 from numpyro.distributions import constraints
-from numpyro.handlers import seed, substitute, trace
+from numpyro.handlers import block, condition, seed, substitute, trace
 
 from .. import gp
 from ..distributions import InducingGaussian, LayerConditional
 from ..models import deepgp as dgp
 from ..models.structure import structure_of
-from .bound import point_value
+from .bound import _base, point_value
 
 __all__ = ["PaperGuide", "COVARIANCES"]
 
@@ -55,7 +55,12 @@ class PaperGuide:
 
     Args:
         model: :func:`~dgpirl_ppl.models.dgpirl`, or a program declaring the
-            same latent layers (its :class:`~dgpirl_ppl.models.Structure`).
+            same latent layers (its :class:`~dgpirl_ppl.models.Structure`)
+            and building them as dgpirl does, e.g. a wrapper around it. The
+            guide computes each layer's A, Sigma_B and lambda itself; on its
+            first eager call it runs the model at ṽ and checks that the
+            model's B | V and D | B are those, and raises ``TypeError``
+            otherwise (a layer with another kernel needs an autoguide).
         covariance: ``"optimal"`` (closed form, default), ``"full"`` or ``"diagonal"``.
         init_scale: initial standard deviation of the free covariances.
 
@@ -81,13 +86,16 @@ class PaperGuide:
         self.covariance = covariance
         self.init_scale = float(init_scale)
         self.prefix = "paper"
+        self._checked = False  # _check_mirrors has run
+        self._points: dict = {}
 
     def __call__(self, features: Any, mdp: Any, demos: Any = None, **options: Any) -> dict:
         cfg = dgp.configure(features, mdp, demos, **options)
         sites = structure_of(self.model, **options)
+        self._points = {}  # the learned hyperparameters' point values, for _check_mirrors
         n = cfg.num_states
         h = cfg.X
-        out = {}
+        out, mirrored = {}, []
         for l, (layer, m) in enumerate(zip(sites.layers, cfg.layers, strict=True)):
             name_v, name_b, name_d = layer.inducing, layer.conditional, layer.latent
             hyper = dgp.layer_hyperparameters(cfg, l, latent=self._point_mass)
@@ -121,6 +129,7 @@ class PaperGuide:
                 )
                 h = numpyro.sample(name_d, dist.Delta(d_mean, event_dim=1))
             out[name_d] = h
+            mirrored.append((layer, v_loc, d_mean, hyper.lam))
         # The reward GP's hyperparameters (shared parameters, or point masses
         # when learned); f is a point mass at f~.
         Z, _ = dgp.reward_hyperparameters(cfg, latent=self._point_mass)
@@ -130,12 +139,54 @@ class PaperGuide:
 
         f_loc = numpyro.param(f"{self.prefix}_f_loc", f_init)
         out["f"] = numpyro.sample("f", dist.Delta(f_loc, event_dim=1))
+        if not self._checked and not isinstance(f_loc, jax.core.Tracer):
+            self._check_mirrors(mirrored, (features, mdp, demos), options)
         return out
+
+    def _check_mirrors(self, layers, args, options) -> None:
+        """Once, eagerly: the model's B | V and D | B are the ones this guide computes.
+
+        PaperGuide computes each layer's A, Sigma_B and lambda itself, as
+        :func:`~dgpirl_ppl.models.dgpirl` does; a program that declares the
+        same layers but builds them otherwise (another kernel, other inputs)
+        would get a q(B) that is not its p(B | V, X). The model is run hidden,
+        at V = ṽ and D = A ṽ, and its conditional means and noise compared.
+        """
+        values = dict(self._points)
+        for layer, v_loc, d_mean, _ in layers:
+            values[layer.inducing], values[layer.latent] = v_loc, d_mean
+        # parameters pass (the model shares them, and sees the same values); nothing else
+        name = getattr(self.model, "__name__", self.model)
+        advice = "Use an autoguide (e.g. AutoNormal) for this program."
+        try:
+            with block(hide_fn=lambda msg: msg["type"] != "param"):
+                tr = trace(seed(condition(self.model, data=values), 0)).get_trace(*args, **options)
+        except (TypeError, ValueError) as err:  # e.g. another number of inducing points
+            raise TypeError(
+                f"PaperGuide mirrors dgpirl's latent layers, but {name!r} does not run at "
+                f"this guide's values of them ({type(err).__name__}: {err}). {advice}"
+            ) from err
+        for layer, _, d_mean, lam in layers:
+            b_mean = _base(tr[layer.conditional]["fn"]).loc
+            noise = _base(tr[layer.latent]["fn"]).scale
+            same = jnp.allclose(b_mean, d_mean, rtol=1e-6, atol=1e-9) and jnp.allclose(
+                noise, jax.lax.rsqrt(lam), rtol=1e-6
+            )
+            if not bool(same):
+                raise TypeError(
+                    f"PaperGuide mirrors dgpirl's latent layers, but the layer of {name!r} "
+                    f"with sites {layer.inducing}/{layer.conditional}/{layer.latent} has "
+                    "another B | V or D | B (another kernel, inputs or lambda?); its q(B) "
+                    f"would not be p(B | V, X). {advice}"
+                )
+        self._checked = True
 
     def _point_mass(self, name: str, default: jax.Array, event_dim: int) -> jax.Array:
         """q of a learned hyperparameter: a point mass at ``{prefix}_{name}_loc`` (positive)."""
         loc = numpyro.param(f"{self.prefix}_{name}_loc", default, constraint=constraints.positive)
-        return numpyro.sample(name, dist.Delta(loc, event_dim=event_dim))
+        value = numpyro.sample(name, dist.Delta(loc, event_dim=event_dim))
+        self._points[name] = value
+        return value
 
     def _covariance(self, name_v, mom, lam, m, K):
         """Lower Cholesky factors of G_m: (K, K) shared by the m columns, or (m, K, K).

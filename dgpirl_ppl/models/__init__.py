@@ -6,13 +6,26 @@ observes (or, with ``demos=None``, simulates) the demonstrations at the site
 ``"demos"`` in the plate ``"demonstrations"``. Each declares its sites by
 role in a :class:`Structure` (``model.structure``), which the inference code
 reads through :func:`structure_of`; a user's program can declare one too.
+``dgpirl`` is built from the blocks :func:`latent_layer` and :func:`reward_gp`
+(``models/blocks.py``), which a variant can reuse.
 """
 
 from __future__ import annotations
 
+from .blocks import latent_layer, reward_gp
 from .deepgp import dgpirl
 from .gpirl import gpirl
 from .maxent import maxent
 from .structure import STATE_PLATE, LatentLayer, Structure, structure_of
 
-__all__ = ["dgpirl", "gpirl", "maxent", "LatentLayer", "Structure", "STATE_PLATE", "structure_of"]
+__all__ = [
+    "dgpirl",
+    "gpirl",
+    "maxent",
+    "latent_layer",
+    "reward_gp",
+    "LatentLayer",
+    "Structure",
+    "STATE_PLATE",
+    "structure_of",
+]

@@ -46,10 +46,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro
-import numpyro.distributions as dist
 
 from .. import gp
-from ..distributions import InducingGaussian
+from .blocks import latent_layer, reward_gp
 from .common import (
     check_demos,
     check_features,
@@ -217,15 +216,6 @@ def reward_hyperparameters(
     return Z, kernel
 
 
-def inducing_prior(L_WW: jax.Array, width: int) -> dist.Distribution:
-    """p(V): ``width`` independent N(0, K_WW) rows, event shape (width, K)."""
-    K = L_WW.shape[0]
-    loc = jnp.zeros((width, K), L_WW.dtype)
-    # The factor stays (K, K): broadcasting it to (width, K, K) would make every
-    # log density a batched LAPACK call (see DESIGN-NOTES.md on jaxlib 0.10).
-    return InducingGaussian(loc, L_WW).to_event(1)
-
-
 def reward_inputs(cfg: DGPConfig, D: jax.Array) -> jax.Array:
     """The reward GP's inputs: the last latent layer, with X appended if input-connected."""
     return jnp.concatenate([D, cfg.X.astype(D.dtype)], 1) if cfg.input_connected else D
@@ -260,24 +250,9 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
     h = cfg.X
     for l, (layer, m) in enumerate(zip(sites.layers, cfg.layers, strict=True)):
         hyper = layer_hyperparameters(cfg, l)
-        mom = gp.layer_moments(h, hyper.W, hyper.kernel)
-        V = numpyro.sample(layer.inducing, inducing_prior(mom.L_WW, m))
-        with numpyro.plate(sites.state_plate, cfg.num_states, dim=-1):
-            B = numpyro.sample(
-                layer.conditional,
-                dist.Normal(
-                    mom.A @ V.T, gp.fitc_scale(mom.sigma_b, hyper.kernel.variance)
-                ).to_event(1),
-            )
-            h = numpyro.sample(layer.latent, dist.Normal(B, jax.lax.rsqrt(hyper.lam)).to_event(1))
-    H = reward_inputs(cfg, h)
+        h = latent_layer(layer, h, m, hyper.W, hyper.kernel, hyper.lam, plate=sites.state_plate)
     Z, kernel = reward_hyperparameters(cfg)
-    L_ZZ, K_hZ = gp.dtc_factors(H, Z, kernel)
-    f = numpyro.sample(
-        "f", dist.MultivariateNormal(jnp.zeros(Z.shape[0], H.dtype), scale_tril=L_ZZ)
-    )
-    r = gp.dtc_mean(K_hZ, L_ZZ, f)
-    numpyro.deterministic("reward", r)
+    r = reward_gp(reward_inputs(cfg, h), Z, kernel, site=sites.reward_inducing, reward=sites.reward)
     observe_demonstrations(mdp, r, cfg.demos, cfg.num_demos, cfg.length)
 
 
