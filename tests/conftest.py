@@ -34,8 +34,10 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 # (a 3-step AutoNormal fit of dgpirl: 32 s -> 16 s, the same loss to the digit).
 # Flags already in XLA_FLAGS come after ours, so they win.
 _FAST_COMPILE = "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"
-if not os.environ.get("DGPIRL_TEST_DEFAULT_XLA"):
-    os.environ["XLA_FLAGS"] = f"{_FAST_COMPILE} {os.environ.get('XLA_FLAGS', '')}".strip()
+_XLA_FLAGS = os.environ.get("XLA_FLAGS", "")
+if not os.environ.get("DGPIRL_TEST_DEFAULT_XLA") and not _XLA_FLAGS.startswith(_FAST_COMPILE):
+    # (children inherit the flags already prepended: add them once)
+    os.environ["XLA_FLAGS"] = f"{_FAST_COMPILE} {_XLA_FLAGS}".strip()
 
 _OWN_CACHE = None
 if not os.environ.get("DGPIRL_TEST_NO_CACHE") and "JAX_COMPILATION_CACHE_DIR" not in os.environ:

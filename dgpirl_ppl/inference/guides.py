@@ -25,6 +25,7 @@ B's mean and variance under q), and the deltas are point values.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -87,18 +88,18 @@ class PaperGuide:
         self.init_scale = float(init_scale)
         self.prefix = "paper"
         self._checked = False  # _check_mirrors has run
-        self._points: dict = {}
 
     def __call__(self, features: Any, mdp: Any, demos: Any = None, **options: Any) -> dict:
         cfg = dgp.configure(features, mdp, demos, **options)
         sites = structure_of(self.model, **options)
-        self._points = {}  # the learned hyperparameters' point values, for _check_mirrors
+        points = {}  # the learned hyperparameters' point values, for _check_mirrors
+        latent = functools.partial(self._point_mass, points)
         n = cfg.num_states
         h = cfg.X
         out, mirrored = {}, []
         for l, (layer, m) in enumerate(zip(sites.layers, cfg.layers, strict=True)):
             name_v, name_b, name_d = layer.inducing, layer.conditional, layer.latent
-            hyper = dgp.layer_hyperparameters(cfg, l, latent=self._point_mass)
+            hyper = dgp.layer_hyperparameters(cfg, l, latent=latent)
             mom = gp.layer_moments(h, hyper.W, hyper.kernel)
             K = mom.L_WW.shape[0]
 
@@ -132,7 +133,7 @@ class PaperGuide:
             mirrored.append((layer, v_loc, d_mean, hyper.lam))
         # The reward GP's hyperparameters (shared parameters, or point masses
         # when learned); f is a point mass at f~.
-        Z, _ = dgp.reward_hyperparameters(cfg, latent=self._point_mass)
+        Z, _ = dgp.reward_hyperparameters(cfg, latent=latent)
 
         def f_init(_key):
             return jnp.zeros(Z.shape[0], cfg.X.dtype)
@@ -140,10 +141,10 @@ class PaperGuide:
         f_loc = numpyro.param(f"{self.prefix}_f_loc", f_init)
         out["f"] = numpyro.sample("f", dist.Delta(f_loc, event_dim=1))
         if not self._checked and not isinstance(f_loc, jax.core.Tracer):
-            self._check_mirrors(mirrored, (features, mdp, demos), options)
+            self._check_mirrors(mirrored, points, (features, mdp, demos), options)
         return out
 
-    def _check_mirrors(self, layers, args, options) -> None:
+    def _check_mirrors(self, layers, points, args, options) -> None:
         """Once, eagerly: the model's B | V and D | B are the ones this guide computes.
 
         PaperGuide computes each layer's A, Sigma_B and lambda itself, as
@@ -152,7 +153,7 @@ class PaperGuide:
         would get a q(B) that is not its p(B | V, X). The model is run hidden,
         at V = ṽ and D = A ṽ, and its conditional means and noise compared.
         """
-        values = dict(self._points)
+        values = dict(points)
         for layer, v_loc, d_mean, _ in layers:
             values[layer.inducing], values[layer.latent] = v_loc, d_mean
         # parameters pass (the model shares them, and sees the same values); nothing else
@@ -181,11 +182,14 @@ class PaperGuide:
                 )
         self._checked = True
 
-    def _point_mass(self, name: str, default: jax.Array, event_dim: int) -> jax.Array:
-        """q of a learned hyperparameter: a point mass at ``{prefix}_{name}_loc`` (positive)."""
+    def _point_mass(self, points: dict, name: str, default: jax.Array, event_dim: int) -> jax.Array:
+        """q of a learned hyperparameter: a point mass at ``{prefix}_{name}_loc`` (positive).
+
+        Its value is also recorded in ``points``, for :meth:`_check_mirrors`.
+        """
         loc = numpyro.param(f"{self.prefix}_{name}_loc", default, constraint=constraints.positive)
         value = numpyro.sample(name, dist.Delta(loc, event_dim=event_dim))
-        self._points[name] = value
+        points[name] = value
         return value
 
     def _covariance(self, name_v, mom, lam, m, K):

@@ -160,15 +160,15 @@ def sample_posterior(
         )
     if isinstance(num_samples, bool) or int(num_samples) != num_samples or num_samples < 1:
         raise ValueError(f"num_samples must be a positive integer; got {num_samples!r}")
+    sites = structure_of(model, **{**(fit_result.model_kwargs or {}), **model_kwargs})
     if demos is None and (return_sites is None or "demos" not in return_sites):
-        options = {**(fit_result.model_kwargs or {}), **model_kwargs}
-        if mdp is not None and structure_of(model, **options).predicts_without_mdp:
+        if mdp is not None and sites.predicts_without_mdp:
             check_features(features, mdp)
             mdp = None  # no demonstrations wanted: the model runs without simulating any
     args, kwargs = call_arguments(
         fit_result.model_args, fit_result.model_kwargs, features, mdp, demos, model_kwargs
     )
-    for name in structure_of(model, **kwargs).init_options - set(model_kwargs):
+    for name in sites.init_options - set(model_kwargs):
         kwargs.pop(name, None)  # the fitted params hold what these chose
     if demos is None:
         kwargs = _simulation_defaults(model, kwargs)

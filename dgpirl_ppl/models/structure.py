@@ -104,8 +104,7 @@ class Structure:
 
 def _declared(model: Any) -> Structure | Callable[..., Structure] | None:
     """``model.structure``, looking through NumPyro handlers and ``functools.partial``."""
-    seen = 0
-    while seen < 100:
+    for _ in range(100):  # a bound, in case a wrapper wraps itself
         declared = getattr(model, "structure", None)
         if declared is not None:
             return declared
@@ -115,7 +114,6 @@ def _declared(model: Any) -> Structure | Callable[..., Structure] | None:
             model = model.func
         else:
             return None
-        seen += 1
     return None
 
 
