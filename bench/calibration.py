@@ -1,18 +1,46 @@
-"""Simulation-based calibration of reward credible intervals: NUTS vs the variational families.
+"""Simulation-based calibration of reward posteriors: NUTS, posterior="auto" and the variational families.
 
-Rewards are drawn from the DGP-IRL model's own prior on a small grid with
-random features, demonstrations are simulated from them, and the posterior is
-inferred by NUTS, by SVI with the paper's guide (PaperBound) and by SVI with
-AutoNormal (Trace_ELBO). For every state and repetition we check whether the
-true reward lies in the central 50% and 90% credible intervals; a calibrated
-posterior covers it 50% and 90% of the time.
+Each repetition draws a reward from the prior of the DGP-IRL model that
+``run_method("dgpirl")`` fits (its recommended settings: ``layers=(2,)``,
+input-connected; here every state inducing) on a 5x5 grid with 3 random
+features, simulates 16 demonstrations of length 8 from it, and infers the
+posterior with
 
-    python bench/calibration.py [--size 6] [--reps 6] [--demos 16]
+* ``run_method(..., posterior="nuts")`` (NUTS on the fitted model, 4 chains),
+* ``run_method(..., posterior="auto")`` (the Laplace posterior at the fit,
+  linearised predictive),
+* SVI with PaperGuide + PaperBound (the paper's family: q(f) a point mass),
+* SVI with AutoNormal and with AutoLowRankMultivariateNormal (Trace_ELBO).
+
+It reports, per method, the share of states whose true reward lies in the
+central 50% and 90% intervals (± the standard error over repetitions), for
+the reward and for the centred reward (r - mean_s r: a soft policy does not
+see a constant, so only the prior informs it), seconds per fit (posterior
+included), and the measures of the Bayesian-IRL literature:
+
+* ``heldout``: log-probability of 16 held-out demonstrations under the
+  posterior predictive (log mean_i p(demos | r_i)) minus that under the
+  point estimate (``rm.reward``); positive = the posterior predicts better;
+* ``ks``: per-state two-sample Kolmogorov-Smirnov distance of the centred
+  reward's draws to NUTS's, averaged over states (NUTS: 0 by definition);
+* ``var95``: the share of repetitions in which the posterior's 95%
+  value-at-risk of the EVD of the plug-in policy (greedy on the point
+  estimate) bounds its true EVD (Brown and Niekum's high-confidence policy
+  evaluation; about 95% when calibrated);
+* NUTS's seconds per effective sample (smallest bulk ESS of the centred
+  reward, warm-up included).
+
+    python bench/calibration.py [--reps 20] [--nuts-reps 20] [--methods nuts,auto,...]
+        [--out calibration.jsonl]
+
+Rows stream to ``--out`` (one JSON line per repetition and method) and a
+rerun skips the rows already there.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -22,20 +50,28 @@ import jax
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 jax.config.update("jax_enable_x64", True)
 
+import arviz as az  # noqa: E402
 import numpy as np  # noqa: E402
 import optax  # noqa: E402
 from _common import header  # noqa: E402
 from numpyro.infer import Predictive, Trace_ELBO  # noqa: E402
-from numpyro.infer.autoguide import AutoNormal  # noqa: E402
+from numpyro.infer.autoguide import AutoLowRankMultivariateNormal, AutoNormal  # noqa: E402
+from scipy.special import logsumexp  # noqa: E402
+from scipy.stats import ks_2samp  # noqa: E402
 
 import dgpirl_ppl as dp  # noqa: E402
-from dgpirl_ppl.inference import PaperBound, PaperGuide, fit, run_nuts, sample_posterior  # noqa: E402
+from dgpirl_ppl.experiments import run_method  # noqa: E402
+from dgpirl_ppl.inference import sample_posterior  # noqa: E402
 
 LEVELS = (0.5, 0.9)
+N, S, DEMOS, LENGTH, DRAWS = 5, 25, 16, 8, 400
+MODEL = dict(layers=(2,), input_connected=True, inducing=np.arange(S))
+METHODS = ("nuts", "auto", "paper", "autonormal", "lowrank")
+SVI = dict(steps=1500, optimizer=optax.adam(0.02), loss=Trace_ELBO(num_particles=4))
 
 
 def coverage(draws: np.ndarray, truth: np.ndarray) -> list[float]:
-    """Fraction of states whose true reward lies in each central interval."""
+    """Share of states whose truth lies in each central interval of the draws."""
     out = []
     for level in LEVELS:
         lo, hi = np.quantile(draws, [(1 - level) / 2, (1 + level) / 2], axis=0)
@@ -43,85 +79,143 @@ def coverage(draws: np.ndarray, truth: np.ndarray) -> list[float]:
     return out
 
 
+def centred(r: np.ndarray) -> np.ndarray:
+    return r - r.mean(-1, keepdims=True)
+
+
+def problem(rep: int):
+    """World, true reward, training and held-out demonstrations of one repetition."""
+    rng = np.random.default_rng(rep)
+    world = dp.worlds.gridworld(N, features=rng.normal(size=(S, 3)))
+    X, mdp = world.features, world.mdp
+    draw = Predictive(dp.models.dgpirl, num_samples=1)(
+        jax.random.PRNGKey(100 + rep), X, mdp, None, num_demos=DEMOS, length=LENGTH, **MODEL
+    )
+    truth = np.asarray(draw["reward"][0])
+    demos = dp.Demonstrations.from_array(np.asarray(draw["demos"][0]))
+    policy = dp.soft_value_iteration(mdp, truth).policy
+    heldout = dp.sample_demonstrations(jax.random.PRNGKey(200 + rep), mdp, policy, DEMOS, LENGTH)
+    return X, mdp, truth, demos, heldout
+
+
+def infer(method: str, X, mdp, demos, rep: int, nuts_opts: dict):
+    """(draws (DRAWS, S), point reward (S,), seconds, extra dict) of one method."""
+    t0 = time.perf_counter()
+    if method in ("nuts", "auto"):
+        opts = nuts_opts if method == "nuts" else None
+        rm = run_method("dgpirl", X, mdp, demos, seed=rep, posterior=method, posterior_options=opts, **MODEL)  # fmt: skip
+        draws = rm.sample(DRAWS, seed=rep)
+        extra = {}
+        if method == "nuts":
+            r = centred(rm.posterior.samples["reward"])
+            ess = az.ess(az.convert_to_dataset(r), method="bulk")
+            extra = {"min_ess": float(np.min(ess.to_array().values))}
+        return draws, rm.reward, time.perf_counter() - t0, extra
+    guide = {"paper": "paper", "autonormal": AutoNormal, "lowrank": AutoLowRankMultivariateNormal}[method]  # fmt: skip
+    opts = {} if method == "paper" else dict(SVI)
+    rm = run_method("dgpirl", X, mdp, demos, seed=rep, guide=guide, **opts, **MODEL)
+    draws = sample_posterior(rm.fit, X, mdp, num_samples=DRAWS, seed=rep)["reward"]
+    return np.asarray(draws), rm.reward, time.perf_counter() - t0, {}
+
+
+_loglik = jax.jit(jax.vmap(dp.maxent_log_likelihood, in_axes=(None, 0, None)))
+_evd = jax.jit(jax.vmap(dp.expected_value_difference, in_axes=(None, 0, None)))
+
+
+def measures(draws, point, truth, mdp, heldout) -> dict:
+    """Coverage, held-out log-probability gain and the EVD value-at-risk test."""
+    ll = np.asarray(_loglik(mdp, draws, heldout))
+    ll_point = float(dp.maxent_log_likelihood(mdp, point, heldout))
+    evd_draws = np.asarray(_evd(mdp, draws, point))  # EVD of the plug-in policy under each draw
+    true_evd = float(dp.expected_value_difference(mdp, truth, point))
+    return dict(
+        cover=coverage(draws, truth),
+        cover_centred=coverage(centred(draws), centred(truth)),
+        heldout=float(logsumexp(ll) - np.log(len(ll)) - ll_point),
+        var95=bool(true_evd <= np.quantile(evd_draws, 0.95)),
+    )
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--size", type=int, default=6)
-    p.add_argument("--reps", type=int, default=6)
-    p.add_argument("--demos", type=int, default=16)
-    p.add_argument("--warmup", type=int, default=300)
-    p.add_argument("--samples", type=int, default=300)
-    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--reps", type=int, default=20)
+    p.add_argument("--nuts-reps", type=int, default=20, help="NUTS on the first this many")
+    p.add_argument("--methods", default=",".join(METHODS))
+    p.add_argument("--chains", type=int, default=4)
+    p.add_argument("--warmup", type=int, default=500)
+    p.add_argument("--samples", type=int, default=500)
+    p.add_argument("--out", default="calibration.jsonl")
     args = p.parse_args(argv)
-    n = args.size
-    S = n * n
-    model = dp.models.dgpirl
-    opts = dict(layers=(2,), inducing=np.arange(0, S, max(1, S // 12)), noise=True)
+    methods = [m for m in args.methods.split(",") if m]
+    methods.sort(key=lambda m: METHODS.index(m) if m in METHODS else -1)  # NUTS first
+    unknown = sorted(set(methods) - set(METHODS))
+    if unknown:
+        p.error(f"--methods: unknown {unknown}; choose from {METHODS}")
+    nuts_opts = dict(num_warmup=args.warmup, num_samples=args.samples, num_chains=args.chains)
+    out = Path(args.out)
+    rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
+    done = {(r["rep"], r["method"]) for r in rows}
     print(header("float64"))
-    print(f"# {n}x{n} grid, 3 random features, determinism 0.7, {args.demos} demonstrations of length 8, "
-          f"dgpirl layers=(2,), K={len(opts['inducing'])} inducing states, {args.reps} repetitions")  # fmt: skip
-    results = {"NUTS": [], "PaperGuide SVI": [], "AutoNormal SVI": []}
-    seconds = {k: [] for k in results}
+    print(f"# {N}x{N} grid, 3 random features, {DEMOS} demonstrations of length {LENGTH}, dgpirl {MODEL['layers']} "
+          f"input-connected, every state inducing; NUTS {args.chains} chains x {args.warmup}+{args.samples}")  # fmt: skip
     for rep in range(args.reps):
-        rng = np.random.default_rng(rep)
-        world = dp.worlds.gridworld(n, features=rng.normal(size=(S, 3)))
-        X, mdp = world.features, world.mdp
-        prior = Predictive(model, num_samples=1)(
-            jax.random.PRNGKey(100 + rep), X, mdp, None, num_demos=args.demos, length=8, **opts
-        )
-        truth = np.asarray(prior["reward"][0])
-        demos = dp.Demonstrations.from_array(np.asarray(prior["demos"][0]))
+        X, mdp, truth, demos, heldout = problem(rep)
+        nuts_path = out.with_name(f"{out.stem}_nuts{rep}.npy")  # NUTS's draws: the KS reference
+        for method in methods:
+            if (rep, method) in done or (method == "nuts" and rep >= args.nuts_reps):
+                continue
+            draws, point, seconds, extra = infer(method, X, mdp, demos, rep, nuts_opts)
+            if method == "nuts":
+                np.save(nuts_path, draws)
+            row = dict(rep=rep, method=method, seconds=seconds, **extra)
+            row.update(measures(draws, point, truth, mdp, heldout))
+            if nuts_path.exists():
+                ref = centred(np.load(nuts_path))
+                row["ks"] = float(
+                    np.mean([ks_2samp(centred(draws)[:, s], ref[:, s]).statistic for s in range(S)])
+                )
+            with out.open("a") as fh:
+                fh.write(json.dumps(row) + "\n")
+            rows.append(row)
+            print(f"#   rep {rep} {method}: cover {np.round(row['cover'], 2).tolist()} centred "
+                  f"{np.round(row['cover_centred'], 2).tolist()} ({seconds:.1f} s)", flush=True)  # fmt: skip
+    print(table(rows, methods))
 
-        t = time.perf_counter()
-        nuts = run_nuts(
-            model,
-            X,
-            mdp,
-            demos,
-            num_warmup=args.warmup,
-            num_samples=args.samples,
-            num_chains=2,
-            seed=rep,
-            progress=False,
-            **opts,
-        )
-        seconds["NUTS"].append(time.perf_counter() - t)
-        results["NUTS"].append(coverage(np.asarray(nuts.samples["reward"]).reshape(-1, S), truth))
 
-        for name, guide, loss in (
-            ("PaperGuide SVI", PaperGuide(model), PaperBound()),
-            ("AutoNormal SVI", AutoNormal(model), Trace_ELBO(num_particles=4)),
-        ):
-            t = time.perf_counter()
-            res = fit(
-                model,
-                guide,
-                X,
-                mdp,
-                demos,
-                steps=args.steps,
-                optimizer=optax.adam(0.02),
-                loss=loss,
-                seed=rep,
-                progress=False,
-                **opts,
-            )
-            draws = sample_posterior(res, X, mdp, num_samples=400, seed=rep)["reward"]
-            seconds[name].append(time.perf_counter() - t)
-            results[name].append(coverage(np.asarray(draws).reshape(-1, S), truth))
-        print(
-            f"#   rep {rep}: "
-            + ", ".join(f"{k} {np.round(v[-1], 2).tolist()}" for k, v in results.items()),
-            flush=True,
+def table(rows: list[dict], methods) -> str:
+    def mean_se(values):
+        v = np.asarray(values, float)
+        se = v.std(0, ddof=1) / np.sqrt(len(v)) if len(v) > 1 else np.zeros(v.shape[1:])
+        return v.mean(0), se
+
+    lines = [
+        "| inference | reps | 50% | 90% | 50% centred | 90% centred | s per fit | heldout | KS to NUTS | VaR95 bounds |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for m in methods:
+        rs = [r for r in rows if r["method"] == m]
+        if not rs:
+            continue
+        c, cs = mean_se([r["cover"] for r in rs])
+        k, ks = mean_se([r["cover_centred"] for r in rs])
+        ks_vals = [r["ks"] for r in rs if "ks" in r]
+        kstext = f"{np.mean(ks_vals):.2f}" if ks_vals else "-"
+        lines.append(
+            f"| {m} | {len(rs)} | {100 * c[0]:.0f}% ± {100 * cs[0]:.0f} | {100 * c[1]:.0f}% ± {100 * cs[1]:.0f} "
+            f"| {100 * k[0]:.0f}% ± {100 * ks[0]:.0f} | {100 * k[1]:.0f}% ± {100 * ks[1]:.0f} "
+            f"| {np.median([r['seconds'] for r in rs]):.1f} | {np.mean([r['heldout'] for r in rs]):+.2f} "
+            f"| {kstext} | {100 * np.mean([r['var95'] for r in rs]):.0f}% |"
         )
-    print("| inference | 50% interval coverage | 90% interval coverage | seconds per fit |")
-    print("|---|---|---|---|")
-    for name, cov in results.items():
-        c = np.asarray(cov)
-        se = c.std(0, ddof=1) / np.sqrt(len(c)) if len(c) > 1 else np.zeros(2)
-        print(f"| {name} | {100 * c[:, 0].mean():.1f}% ± {100 * se[0]:.1f} | {100 * c[:, 1].mean():.1f}% ± {100 * se[1]:.1f} | {np.median(seconds[name]):.1f} |")  # fmt: skip
-    print(
-        "# nominal: 50% and 90%; ± is the standard error over repetitions (states within a repetition are correlated)"
-    )
+    nuts = [r for r in rows if r["method"] == "nuts" and "min_ess" in r]
+    if nuts:
+        spe = np.median([r["seconds"] / r["min_ess"] for r in nuts])
+        lines.append(
+            f"\nNUTS: median smallest bulk ESS of the centred reward "
+            f"{np.median([r['min_ess'] for r in nuts]):.0f}, {spe:.2f} s per effective sample "
+            "(warm-up included)"
+        )
+    lines.append("nominal: 50% and 90%; ± one standard error over repetitions")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

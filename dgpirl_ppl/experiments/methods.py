@@ -17,12 +17,21 @@ from numpyro.infer import Trace_ELBO
 from numpyro.infer.autoguide import AutoDelta, AutoNormal
 
 from .. import baselines, models
-from ..inference import PaperBound, PaperGuide, fit, fit_gpirl, predict_reward
+from ..inference import (
+    PaperBound,
+    PaperGuide,
+    fit,
+    fit_gpirl,
+    laplace_posterior,
+    nuts_posterior,
+    posterior_rewards,
+    predict_reward,
+)
 from ..inference.fit import positive_int
 from ..mdp import Demonstrations
 from ..models.common import check_features
 
-__all__ = ["RewardModel", "run_method", "METHODS", "GUIDES"]
+__all__ = ["RewardModel", "run_method", "METHODS", "GUIDES", "POSTERIORS"]
 
 
 @dataclasses.dataclass
@@ -37,6 +46,10 @@ class RewardModel:
             methods (None for the baselines).
         baseline: the baseline's :class:`~dgpirl_ppl.baselines.LinearRewardModel`.
         options: the settings used.
+        posterior: ``run_method(..., posterior=...)``'s posterior over rewards
+            (a :func:`~dgpirl_ppl.inference.laplace_posterior` fit or an
+            :class:`~dgpirl_ppl.inference.MCMCResult`), or None.
+        posterior_seconds: wall-clock seconds of computing it (beyond ``seconds``).
     """
 
     method: str
@@ -45,6 +58,8 @@ class RewardModel:
     fit: Any = None
     baseline: Any = None
     options: dict = dataclasses.field(default_factory=dict)
+    posterior: Any = None
+    posterior_seconds: float = 0.0
 
     def predict(self, features: Any, mdp: Any = None) -> np.ndarray:
         """(S*,) reward on new states, from their (S*, F) features alone.
@@ -58,6 +73,20 @@ class RewardModel:
             return np.asarray(self.baseline.predict(features), np.float64)
         return np.asarray(predict_reward(self.fit, features, mdp), np.float64)
 
+    def sample(self, num: int, seed: int = 0, features: Any = None, mdp: Any = None) -> np.ndarray:
+        """(num, S) reward draws from the posterior on the training states.
+
+        Needs ``run_method(..., posterior="auto" | "nuts")``. With
+        ``features`` (S*, F): (num, S*) draws on those states instead (a
+        transfer world; ``mdp``, optional, checks the row count).
+        """
+        if self.posterior is None:
+            raise ValueError(
+                f"{self.method}: no posterior to sample; fit with "
+                "run_method(..., posterior='auto') or posterior='nuts'"
+            )
+        return posterior_rewards(self.posterior, num, seed=seed, features=features, mdp=mdp)
+
 
 #: Recommended settings of the probabilistic methods: model, guide, loss, optimiser.
 #: GPIRL is fitted as the toolkit fits it (:func:`~dgpirl_ppl.inference.fit_gpirl`);
@@ -69,6 +98,9 @@ METHODS: dict[str, dict[str, Any]] = {
         model=models.dgpirl, guide="paper", steps=500, lr=0.05, layers=(2,), input_connected=True
     ),
 }
+
+#: run_method's ``posterior`` choices.
+POSTERIORS = (None, "auto", "nuts")
 
 #: Guide names for the command line.
 GUIDES: dict[str, Callable] = {
@@ -129,6 +161,8 @@ def run_method(
     mdp: Any,
     demos: Any,
     seed: int = 0,
+    posterior: str | None = None,
+    posterior_options: dict[str, Any] | None = None,
     **options: Any,
 ) -> RewardModel:
     """Fit ``method`` on the user's features, MDP and demonstrations.
@@ -157,10 +191,45 @@ def run_method(
             ``hyperparameters="data"`` asks for the data-driven variant, which
             is fitted by SVI with the settings above.
             For the baselines, options go to the baseline function.
+        posterior: ``None`` (the point estimate only), ``"auto"`` (the
+            recommended fast posterior: :func:`~dgpirl_ppl.inference.laplace_posterior`
+            at the fit) or ``"nuts"`` (:func:`~dgpirl_ppl.inference.nuts_posterior`,
+            NUTS on the fitted model; small worlds only). Then
+            :meth:`RewardModel.sample` draws rewards; ``reward`` and
+            ``predict`` stay the point estimate. Not for the baselines.
+        posterior_options: options of that function (e.g. ``newton_steps``,
+            or ``num_warmup``, ``num_samples``, ``num_chains`` for NUTS).
 
     Returns:
         :class:`RewardModel`.
     """
+    if posterior not in POSTERIORS:
+        raise ValueError(f"posterior must be one of {POSTERIORS}; got {posterior!r}")
+    if posterior is not None and isinstance(method, str) and method in baselines.BASELINES:
+        raise ValueError(
+            f"posterior={posterior!r}: {method} is a point-estimate baseline; posteriors are "
+            "for the probabilistic methods (maxent, gpirl, dgpirl, a NumPyro model)"
+        )
+    if posterior_options is not None and not isinstance(posterior_options, dict):
+        raise TypeError(f"posterior_options must be a dict; got {type(posterior_options).__name__}")
+    rm = _point_fit(method, features, mdp, demos, seed, options)
+    if posterior is None:
+        return rm
+    t0 = time.perf_counter()
+    popts = dict(posterior_options or {})
+    if posterior == "auto":
+        rm.posterior = laplace_posterior(rm.fit, **popts)
+    else:
+        popts.setdefault("progress", False)
+        popts.setdefault("seed", seed)
+        rm.posterior = nuts_posterior(rm.fit, **popts)
+    rm.posterior_seconds = time.perf_counter() - t0
+    rm.options = dict(rm.options, posterior=posterior)
+    return rm
+
+
+def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
+    """run_method without a posterior: the fit with the recommended settings."""
     demos = _to_demos(demos)
     if not (isinstance(method, str) and method in baselines.BASELINES):
         _warn_float32()

@@ -9,6 +9,8 @@
   same model programs.
 * :func:`predict_reward`, :func:`sample_posterior`: the fitted reward (point
   or draws) on the training world or a new one.
+* :func:`laplace_posterior`, :func:`nuts_posterior`, :func:`posterior_rewards`:
+  a posterior over rewards at a fit (Laplace in seconds, or NUTS), and its draws.
 * :func:`to_inference_data`: ArviZ.
 """
 
@@ -22,9 +24,11 @@ from .guides import PaperGuide
 from .mcmc import LaplaceResult, MCMCResult, laplace, run_nuts
 from .posterior import sample_posterior
 from .predict import point_values, predict_reward
+from .reward_posterior import LaplaceGuide, laplace_posterior, nuts_posterior, posterior_rewards
 
 __all__ = [
     "FitResult",
+    "LaplaceGuide",
     "LaplaceResult",
     "MCMCResult",
     "PaperBound",
@@ -33,6 +37,9 @@ __all__ = [
     "fit",
     "fit_gpirl",
     "laplace",
+    "laplace_posterior",
+    "nuts_posterior",
+    "posterior_rewards",
     "point_values",
     "predict_reward",
     "run_nuts",

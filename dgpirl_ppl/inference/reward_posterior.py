@@ -1,0 +1,448 @@
+"""A Laplace approximation of the reward's posterior at a fitted point, for any fit.
+
+:func:`laplace_posterior` turns a point fit (PaperGuide, AutoDelta, the
+toolkit's GPIRL scheme, ...) into a posterior over rewards in seconds:
+
+1. **The global latents.** The Gaussian is over the latent sites that do not
+   live on the states: the latent layers' inducing outputs ``V`` and the
+   reward GP's ``f`` (``u`` for GPIRL) as the model's
+   :class:`~dgpirl_ppl.models.Structure` names them, or every non-state
+   latent (MaxEnt's ``w``) when it names none. Every other latent site the
+   fit holds (learned kernel hyperparameters) stays at its fitted value, and
+   so do the fitted params (``W``, ``Z``): an empirical-Bayes posterior.
+2. **The log density it approximates** is the model's log joint with every
+   per-state latent (``B``, ``D``) at its conditional mean given the global
+   ones -- the paper's q(D) = delta(A v~) -- so that for DGP-IRL it is, up to
+   a constant, PaperBound as a function of (v~, f~); for MaxEnt and GPIRL it
+   is the exact log joint.
+3. **The mode** is refined from the fitted point by damped Newton steps
+   (a few; a PaperGuide fit is already close), and the **precision** is the
+   exact negative Hessian there (``jax.hessian`` through the implicit
+   planner), its eigenvalues below ``floor`` x the largest raised to that
+   floor (``info["clipped"]`` counts them; 0 at a proper mode).
+
+Draws are made the NumPyro way: :class:`LaplaceGuide` is a guide (one
+multivariate normal over the flattened global sites, the rest as point
+masses), so :func:`~dgpirl_ppl.inference.sample_posterior` and
+:class:`numpyro.infer.Predictive` run the *model* on each draw, which draws
+the per-state sites from their conditionals p(B | V, X) and p(D | B) -- on the
+training world or on a transfer world of any size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+from jax.flatten_util import ravel_pytree
+from numpyro.handlers import block, condition, seed, substitute, trace
+from numpyro.infer import Predictive
+
+from ..models.common import check_features
+from ..models.structure import structure_of
+from .mcmc import MCMCResult, run_nuts
+from .posterior import sample_posterior
+from .predict import _in_plate, _LocalMeans, point_values
+
+#: laplace_posterior's ``predictive`` choices.
+PREDICTIVES = ("linear", "mean", "sample")
+
+__all__ = [
+    "LaplaceGuide",
+    "LinearizedReward",
+    "laplace_posterior",
+    "nuts_posterior",
+    "posterior_rewards",
+]
+
+
+class LaplaceGuide:
+    """A fixed Gaussian over a model's global latent sites (a NumPyro guide).
+
+    Args:
+        model: the model it approximates the posterior of.
+        loc: (d,) mean of the flattened global sites.
+        scale_tril: (d, d) lower Cholesky factor of their covariance.
+        shapes: ``{site: shape}`` of the Gaussian sites, in flattening order.
+        fixed: ``{site: value}`` latent sites held at a point.
+
+    Calling it samples ``"_laplace_latent"`` (auxiliary) and sets every
+    Gaussian site to its slice and every fixed site to its value (point
+    masses). It takes and ignores the model's arguments.
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        loc: Any,
+        scale_tril: Any,
+        shapes: dict[str, tuple[int, ...]],
+        fixed: dict[str, Any] | None = None,
+    ):
+        self.model = model
+        self.loc = jnp.asarray(loc)
+        self.scale_tril = jnp.asarray(scale_tril)
+        self.shapes = {k: tuple(v) for k, v in shapes.items()}
+        self.fixed = {k: jnp.asarray(v) for k, v in (fixed or {}).items()}
+        d = sum(int(np.prod(s)) for s in self.shapes.values())
+        if self.loc.shape != (d,) or self.scale_tril.shape != (d, d):
+            raise ValueError(
+                f"loc must be ({d},) and scale_tril ({d}, {d}) for sites {self.shapes}; "
+                f"got {self.loc.shape} and {self.scale_tril.shape}"
+            )
+
+    def _unpack(self, z: jax.Array) -> dict[str, jax.Array]:
+        out, start = {}, 0
+        for name, shape in self.shapes.items():
+            size = int(np.prod(shape))
+            out[name] = z[..., start : start + size].reshape(z.shape[:-1] + shape)
+            start += size
+        return out
+
+    def __call__(self, *args: Any, **kwargs: Any) -> dict[str, jax.Array]:
+        z = numpyro.sample(
+            "_laplace_latent",
+            dist.MultivariateNormal(self.loc, scale_tril=self.scale_tril),
+            infer={"is_auxiliary": True},
+        )
+        out = {}
+        for name, value in {**self._unpack(z), **self.fixed}.items():
+            out[name] = numpyro.sample(name, dist.Delta(value, event_dim=jnp.ndim(value)))
+        return out
+
+    def median(self, params: dict | None = None) -> dict[str, jax.Array]:
+        """The mode: every Gaussian site at its mean, every fixed site at its value."""
+        return {**self._unpack(self.loc), **self.fixed}
+
+    @property
+    def covariance(self) -> jax.Array:
+        """(d, d) covariance of the flattened Gaussian sites."""
+        return self.scale_tril @ self.scale_tril.T
+
+    def __repr__(self) -> str:
+        return f"LaplaceGuide(sites={list(self.shapes)}, fixed={list(self.fixed)})"
+
+
+class LinearizedReward:
+    """The posterior predictive of a Laplace fit with the reward linearised at the mode.
+
+    A NumPyro program ``(features, mdp=None, demos=None, **options)``: it draws
+    the flattened Gaussian sites ``z ~ N(mode, Sigma)`` (site
+    ``"_laplace_latent"``; the sites themselves as point masses on its
+    slices, so a :class:`LaplaceGuide` given to ``Predictive`` fills them),
+    and records ``reward = r(mode) + J (z - mode)`` on ``features``, where
+    ``r`` is the model's reward as a function of the Gaussian sites (per-state
+    latents at their conditional means, everything else at the fit) and ``J``
+    its Jacobian -- one Jacobian-vector product per draw. It has no
+    likelihood site. This is the "GLM predictive" of a Laplace
+    approximation: the Gaussian's width is pushed through the tangent of the
+    reward map rather than through its curvature.
+    """
+
+    def __init__(self, model: Any, guide: LaplaceGuide, params: dict, plate: str):
+        self.model, self.guide, self.params, self.plate = model, guide, params, plate
+        base = structure_of(model)
+        self.structure = lambda **kw: dataclasses.replace(structure_of(model, **kw), layers=())
+        self._reward = base.reward
+
+    def reward_at(self, z: jax.Array, features: Any, mdp: Any = None, *args: Any, **kwargs: Any):
+        """(S*,) the model's reward at flattened Gaussian sites ``z`` on ``features``."""
+        values = {**self.guide.fixed, **self.guide._unpack(z)}
+        run = _LocalMeans(
+            condition(substitute(self.model, data=self.params), data=values), self.plate
+        )
+        with block():
+            tr = trace(seed(run, 0)).get_trace(features, mdp, None, *args, **kwargs)
+        return tr[structure_of(self.model, **kwargs).reward]["value"]
+
+    def __call__(self, features: Any, mdp: Any = None, demos: Any = None, *args, **kwargs):
+        g = self.guide
+        z = numpyro.sample(
+            "_laplace_latent", dist.MultivariateNormal(g.loc, scale_tril=g.scale_tril)
+        )
+        for name, value in g.fixed.items():
+            numpyro.sample(name, dist.Delta(value, event_dim=jnp.ndim(value)))
+        # The sites' values, not z itself: a conditioned or substituted site wins.
+        theta = jnp.concatenate(
+            [
+                jnp.reshape(numpyro.sample(k, dist.Delta(v, event_dim=jnp.ndim(v))), (-1,))
+                for k, v in g._unpack(z).items()
+            ]
+        )
+        if structure_of(self.model, **kwargs).predicts_without_mdp:
+            mdp = None  # the reward alone: nothing to simulate
+        r0, dr = jax.jvp(
+            lambda t: self.reward_at(t, features, mdp, *args, **kwargs), (g.loc,), (theta - g.loc,)
+        )
+        return numpyro.deterministic(self._reward, r0 + dr)
+
+
+def _gaussian_sites(model: Any, latent: Sequence[str], kwargs: dict) -> list[str]:
+    """The global sites the Gaussian is over (see the module docstring)."""
+    st = structure_of(model, **kwargs)
+    named = [layer.inducing for layer in st.layers] + (
+        [st.reward_inducing] if st.reward_inducing else []
+    )
+    named = [n for n in named if n in latent]
+    return named or list(latent)
+
+
+def laplace_posterior(
+    fit_result: Any,
+    *,
+    sites: Sequence[str] | None = None,
+    newton_steps: int = 10,
+    floor: float = 1e-8,
+    predictive: str = "linear",
+) -> Any:
+    """The fit's Laplace posterior, as a copy of ``fit_result`` with a :class:`LaplaceGuide`.
+
+    Args:
+        fit_result: a :class:`~dgpirl_ppl.inference.FitResult` with its model,
+            guide and training arguments ``(features, mdp, demos)`` attached.
+        sites: the latent sites to make Gaussian (default: see the module
+            docstring); every other global latent stays at its fitted value.
+        newton_steps: at most this many damped Newton steps refine the mode
+            from the fitted point (0: the fitted point itself).
+        floor: eigenvalues of the precision below ``floor`` x its largest are
+            raised to that (a saddle or a flat direction stays finite).
+
+    Returns:
+        A :class:`~dgpirl_ppl.inference.FitResult` whose ``guide`` is the
+        :class:`LaplaceGuide` and whose ``params`` are the fit's; use it with
+        :func:`~dgpirl_ppl.inference.sample_posterior` (``["reward"]``:
+        (num, S') draws on any world) and
+        :func:`~dgpirl_ppl.inference.predict_reward` (the reward at the mode).
+        ``info["laplace"]`` holds ``sites``, ``newton_steps`` run,
+        ``clipped`` eigenvalues, the log joint before and after refining,
+        the gradient's largest entry at the mode, and ``seconds``.
+    """
+    if isinstance(newton_steps, bool) or int(newton_steps) != newton_steps or newton_steps < 0:
+        raise ValueError(f"newton_steps must be a non-negative integer; got {newton_steps!r}")
+    if predictive not in PREDICTIVES:
+        raise ValueError(f"predictive must be one of {PREDICTIVES}; got {predictive!r}")
+    if not 0.0 < float(floor) < 1.0:
+        raise ValueError(f"floor must lie in (0, 1); got {floor!r}")
+    t0 = time.perf_counter()
+    split = _split(fit_result, sites)
+    args, kwargs, params, plate = split.args, split.kwargs, split.params, split.plate
+    gaussian, fixed, start = split.gaussian, split.fixed, split.start
+    theta0, unravel = ravel_pytree({k: jnp.asarray(start[k]) for k in gaussian})
+    model = fit_result.model
+    log_joint = _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs)
+    value_and_grad = jax.jit(jax.value_and_grad(log_joint))
+    hessian = jax.jit(jax.hessian(log_joint))
+
+    theta, (lp0, g) = theta0, value_and_grad(theta0)
+    if not np.isfinite(float(lp0)):
+        raise FloatingPointError(
+            "laplace_posterior: the log joint is not finite at the fitted point"
+        )
+    lp, steps = lp0, 0
+    H = -hessian(theta)
+    for steps in range(1, int(newton_steps) + 1):
+        if float(jnp.max(jnp.abs(g))) <= 1e-8 * (1.0 + abs(float(lp))):
+            steps -= 1
+            break
+        step = _solve(_clip(H, floor), g)
+        for _ in range(30):  # backtrack until the log joint does not fall
+            new = theta + step
+            new_lp, new_g = value_and_grad(new)
+            if np.isfinite(float(new_lp)) and float(new_lp) >= float(lp):
+                break
+            step = 0.5 * step
+        else:
+            steps -= 1
+            break
+        theta, lp, g = new, new_lp, new_g
+        H = -hessian(theta)
+    H = 0.5 * (H + H.T)
+    evals, evecs = jnp.linalg.eigh(H)
+    low = floor * jnp.max(jnp.abs(evals))
+    clipped = int(jnp.sum(evals < low))
+    evals = jnp.maximum(evals, low)
+    # Covariance = U diag(1/e) U^T; its Cholesky factor by a QR of diag(e^-1/2) U^T.
+    cov = (evecs / evals) @ evecs.T
+    scale_tril = jnp.linalg.cholesky(0.5 * (cov + cov.T))
+    if not bool(jnp.all(jnp.isfinite(scale_tril))):
+        raise FloatingPointError("laplace_posterior: the covariance has no Cholesky factor")
+    shapes = {k: tuple(np.shape(start[k])) for k in gaussian}
+    lg = LaplaceGuide(model, theta, scale_tril, shapes, fixed)
+    if predictive == "linear":
+        model = LinearizedReward(model, lg, params, plate)
+    elif predictive == "mean":
+        model = _LocalMeans(model, plate)  # the density that was approximated
+    lg.model = model
+    info = dict(fit_result.info or {})
+    info["laplace"] = {
+        "sites": gaussian,
+        "fixed": sorted(fixed),
+        "dimension": int(theta.shape[0]),
+        "newton_steps": int(steps),
+        "clipped": clipped,
+        "log_joint_fitted": float(lp0),
+        "log_joint_mode": float(lp),
+        "max_abs_grad": float(jnp.max(jnp.abs(g))),
+        "seconds": time.perf_counter() - t0,
+    }
+    return dataclasses.replace(fit_result, model=model, guide=lg, info=info)
+
+
+@dataclasses.dataclass
+class _Split:
+    """A fit's training call and its global latent sites, split into Gaussian and fixed."""
+
+    args: tuple
+    kwargs: dict
+    params: dict
+    plate: str
+    start: dict  # the fit's point value of every global latent site
+    gaussian: list
+    fixed: dict
+
+
+def _split(fit_result: Any, sites: Sequence[str] | None) -> _Split:
+    model, guide = fit_result.model, fit_result.guide
+    if model is None or guide is None or not fit_result.model_args:
+        raise ValueError(
+            "a posterior at a fit needs the fit's model, guide and training arguments attached"
+        )
+    args, kwargs = tuple(fit_result.model_args), dict(fit_result.model_kwargs or {})
+    params = {k: jnp.asarray(v) for k, v in fit_result.params.items()}
+    plate = structure_of(model, **kwargs).state_plate
+    start = point_values(guide, params, *args, **kwargs)
+    latent = global_latents(model, params, args, kwargs)
+    missing = sorted(set(latent) - set(start))
+    if missing:
+        raise ValueError(f"the fitted guide gives no point for the sites {missing}")
+    gaussian = list(sites) if sites is not None else _gaussian_sites(model, latent, kwargs)
+    unknown = sorted(set(gaussian) - set(latent))
+    if unknown:
+        raise ValueError(
+            f"sites {unknown} are not global latent sites of the model; choose from {latent}"
+        )
+    fixed = {k: start[k] for k in latent if k not in gaussian}
+    return _Split(args, kwargs, params, plate, start, gaussian, fixed)
+
+
+def global_latents(model: Any, params: dict, args: tuple, kwargs: dict) -> list[str]:
+    """The model's latent sample sites outside its state plate, in trace order."""
+    plate = structure_of(model, **kwargs).state_plate
+    with block():
+        tr = trace(seed(substitute(model, data=params), 0)).get_trace(*args, **kwargs)
+    return [
+        k
+        for k, s in tr.items()
+        if s["type"] == "sample" and not s["is_observed"] and not _in_plate(s, plate)
+    ]
+
+
+def _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs):
+    """theta -> log joint with the per-state latents at their conditional means."""
+
+    def log_joint(theta):
+        values = {**fixed, **unravel(theta)}
+        run = _LocalMeans(condition(substitute(model, data=params), data=values), plate)
+        with block():
+            tr = trace(seed(run, 0)).get_trace(*args, **kwargs)
+        total = 0.0
+        for site in tr.values():
+            if site["type"] != "sample" or not site["is_observed"]:
+                continue  # the per-state latents: at their means, not scored
+            lp = site["fn"].log_prob(site["value"])
+            if site.get("mask") is not None:
+                lp = jnp.where(site["mask"], lp, 0.0)
+            if site.get("scale") is not None:
+                lp = site["scale"] * lp
+            total = total + jnp.sum(lp)
+        return total
+
+    return log_joint
+
+
+def _clip(H: jax.Array, floor: float) -> jax.Array:
+    """H with its eigenvalues raised to floor x the largest |eigenvalue| (positive definite)."""
+    H = 0.5 * (H + H.T)
+    evals, evecs = jnp.linalg.eigh(H)
+    evals = jnp.maximum(jnp.abs(evals), floor * jnp.max(jnp.abs(evals)))
+    return (evecs * evals) @ evecs.T
+
+
+def _solve(H: jax.Array, g: jax.Array) -> jax.Array:
+    return jnp.linalg.solve(H, g)
+
+
+def nuts_posterior(fit_result: Any, **nuts_options: Any) -> MCMCResult:
+    """NUTS on the fitted model, with the fit's params and fixed sites held (empirical Bayes).
+
+    The model is run with the fit's params (``W``, ``Z``, ``Xu``, ...)
+    substituted and every global latent that :func:`laplace_posterior` would
+    hold fixed (learned kernel hyperparameters) conditioned on its fitted
+    value, so that NUTS and the Laplace approximation target the same
+    posterior; ``**nuts_options`` go to :func:`~dgpirl_ppl.inference.run_nuts`.
+    """
+    split = _split(fit_result, nuts_options.pop("sites", None))
+    model = condition(substitute(fit_result.model, data=split.params), data=split.fixed)
+    return run_nuts(model, *split.args, **{**split.kwargs, **nuts_options})
+
+
+def posterior_rewards(
+    posterior: Any, num: int, seed: int = 0, features: Any = None, mdp: Any = None
+) -> np.ndarray:
+    """(num, S') reward draws from a posterior: a :func:`laplace_posterior` fit or an :class:`MCMCResult`.
+
+    Args:
+        posterior: what :func:`laplace_posterior` or :func:`nuts_posterior` returned.
+        num: draws (NUTS: drawn from the chains without replacement while
+            there are enough, else with).
+        seed: the draws' seed.
+        features: (S', F) features of a transfer world (default the training
+            world's). NUTS's own reward draws are returned on the training
+            world; on a transfer world its global draws (``V``, ``f``, ``u``,
+            ``w``) are pushed through the model, whose per-state sites are
+            drawn from their conditionals given them.
+        mdp: the transfer world's MDP (only its state count is checked).
+    """
+    if isinstance(num, bool) or int(num) != num or num < 1:
+        raise ValueError(f"num must be a positive integer; got {num!r}")
+    num = int(num)
+    if isinstance(posterior, MCMCResult):
+        return _nuts_rewards(posterior, num, seed, features, mdp)
+    if not isinstance(getattr(posterior, "guide", None), LaplaceGuide):
+        raise TypeError(
+            "posterior must come from laplace_posterior or nuts_posterior; got "
+            f"{type(posterior).__name__}"
+        )
+    if features is None:
+        features, mdp = posterior.model_args[0], posterior.model_args[1]
+    draws = sample_posterior(posterior, features, mdp, num_samples=num, seed=seed)
+    return np.asarray(draws[structure_of(posterior.model).reward], np.float64)
+
+
+def _nuts_rewards(result: MCMCResult, num: int, seed: int, features: Any, mdp: Any):
+    sites = structure_of(result.model, **result.kwargs)
+    flat = result.get_samples(group_by_chain=False)
+    total = next(iter(flat.values())).shape[0]
+    key = jax.random.PRNGKey(int(seed))
+    if num <= total:
+        idx = np.asarray(jax.random.permutation(key, total)[:num])
+    else:
+        idx = np.asarray(jax.random.randint(key, (num,), 0, total))
+    if features is None:
+        return np.asarray(flat[sites.reward][idx], np.float64)
+    if mdp is not None:
+        check_features(features, mdp)
+    kwargs = {k: v for k, v in result.kwargs.items() if k not in sites.init_options}
+    names = global_latents(result.model, {}, result.args, result.kwargs)
+    samples = {k: jnp.asarray(flat[k][idx]) for k in names if k in flat}
+    predictive = Predictive(result.model, posterior_samples=samples, return_sites=[sites.reward])
+    run_mdp = None if sites.predicts_without_mdp else mdp
+    out = predictive(jax.random.fold_in(key, 1), features, run_mdp, None, **kwargs)
+    return np.asarray(out[sites.reward], np.float64)

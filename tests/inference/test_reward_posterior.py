@@ -1,0 +1,183 @@
+"""The posterior over rewards at a fit: Laplace (checked against numpy) and NUTS, through run_method."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.stats import norm
+
+import dgpirl_ppl as dp
+from dgpirl_ppl.experiments import run_method
+from dgpirl_ppl.inference import (
+    LaplaceGuide,
+    PaperBound,
+    laplace_posterior,
+    posterior_rewards,
+    predict_reward,
+    sample_posterior,
+)
+
+from ..mdp import reference as ref
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """A random 10-state, 3-action MDP, 3 features, 12 demonstrations from a linear reward."""
+    succ, probs = ref.random_mdp(7, 10, 3, 3)
+    mdp = dp.TabularMDP(succ, probs, 0.9)
+    X = np.random.default_rng(1).normal(size=(10, 3))
+    r = X @ np.array([1.0, -0.5, 0.3])
+    sol = dp.soft_value_iteration(mdp, r)
+    demos = dp.sample_demonstrations(jax.random.PRNGKey(2), mdp, sol.policy, num=12, length=6)
+    return X, mdp, demos, ref.dense(succ, probs)
+
+
+def _numpy_log_joint(w, X, P, demos):
+    """log N(w | 0, I) + sum over demonstrated steps of log pi_w(a | s), by dense numpy."""
+    _, _, pi = ref.soft_vi(P, X @ w, 0.9)
+    s, a = np.asarray(demos.states), np.asarray(demos.actions)
+    return norm.logpdf(w).sum() + np.log(pi[s, a]).sum()
+
+
+def test_maxent_laplace_is_the_mode_and_hessian_of_the_log_joint(tiny):
+    X, mdp, demos, P = tiny
+    rm = run_method("maxent", X, mdp, demos, steps=40, posterior="auto")
+    post = rm.posterior
+    assert isinstance(post.guide, LaplaceGuide) and post.info["laplace"]["sites"] == ["w"]
+    mode = np.asarray(post.guide.loc)
+    h, F = 1e-4, len(mode)
+    eye = np.eye(F) * h
+
+    def f(w):
+        return _numpy_log_joint(w, X, P, demos)
+
+    grad = np.array([(f(mode + e) - f(mode - e)) / (2 * h) for e in eye])
+    assert np.max(np.abs(grad)) < 1e-5  # Newton refined the 40-step fit to the mode
+    hess = np.array(
+        [[(f(mode + a + b) - f(mode + a - b) - f(mode - a + b) + f(mode - a - b)) / (4 * h * h)
+          for b in eye] for a in eye]
+    )  # fmt: skip
+    precision = np.linalg.inv(np.asarray(post.guide.covariance))
+    assert_allclose(precision, -hess, rtol=1e-4, atol=1e-6)
+    assert post.info["laplace"]["clipped"] == 0
+
+    draws = rm.sample(4000, seed=3)
+    assert draws.shape == (4000, 10)
+    # Draws of r = X w: mean X mode, covariance X Sigma X^T (sampling error ~ 1/sqrt(4000)).
+    assert_allclose(draws.mean(0), X @ mode, atol=0.1)
+    assert_allclose(np.cov(draws.T), X @ np.asarray(post.guide.covariance) @ X.T, atol=0.1)
+
+
+def test_dgpirl_laplace_log_joint_is_the_paper_bound_up_to_a_constant():
+    """Collapsed at q(D) = delta(A v~), the Laplace target differs from PaperBound by a
+    constant in (v~, f~): shown at the fit and at a perturbed point."""
+    world = dp.worlds.objectworld(6, seed=1)
+    demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=6, length=6)
+    rm = run_method("dgpirl", world.features, world.mdp, demos, steps=20)
+    fit = rm.fit
+    params = dict(fit.params)
+    rng = np.random.default_rng(0)
+    moved = dict(params)
+    for name in ("paper_V_loc", "paper_f_loc"):
+        moved[name] = params[name] + 0.3 * rng.normal(size=np.shape(params[name]))
+    gaps = []
+    for p in (params, moved):
+        res = dataclasses.replace(fit, params=p)
+        log_joint = laplace_posterior(res, newton_steps=0).info["laplace"]["log_joint_fitted"]
+        loss = PaperBound().loss(jax.random.PRNGKey(0), p, fit.model, fit.guide, *fit.model_args,
+                                 **fit.model_kwargs)  # fmt: skip
+        gaps.append(float(-loss) - log_joint)
+    assert abs(gaps[0] - gaps[1]) < 1e-7 * (1 + abs(gaps[0]))
+
+
+@pytest.mark.parametrize("method", ["gpirl", "dgpirl"])
+def test_auto_posterior_draws_on_training_and_transfer_worlds(method):
+    world = dp.worlds.objectworld(6, seed=1)
+    other = dp.worlds.objectworld(5, seed=2)
+    demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=6, length=6)
+    rm = run_method(method, world.features, world.mdp, demos, steps=20, posterior="auto")
+    info = rm.posterior.info["laplace"]
+    assert info["sites"] == (["u"] if method == "gpirl" else ["V", "f"])
+    assert info["log_joint_mode"] >= info["log_joint_fitted"]  # Newton never goes downhill
+    draws = rm.sample(50, seed=0)
+    assert draws.shape == (50, 36) and np.all(np.isfinite(draws))
+    assert np.all(draws.std(0) > 0)
+    assert_allclose(rm.sample(50, seed=0), draws)  # seeded
+    transfer = rm.sample(20, seed=1, features=other.features, mdp=other.mdp)
+    assert transfer.shape == (20, 25) and np.all(np.isfinite(transfer))
+    # The NumPyro way: sample_posterior on the Laplace fit gives the same draws.
+    direct = sample_posterior(rm.posterior, world.features, world.mdp, num_samples=50, seed=0)
+    assert_allclose(np.asarray(direct["reward"]), draws)
+    # predict stays the point estimate.
+    assert_allclose(rm.predict(world.features), rm.reward)
+
+
+def test_nuts_posterior_through_run_method():
+    world = dp.worlds.objectworld(5, seed=1)
+    demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=6, length=6)
+    rm = run_method(
+        "maxent", world.features, world.mdp, demos, steps=20, posterior="nuts",
+        posterior_options=dict(num_warmup=50, num_samples=40, num_chains=1),
+    )  # fmt: skip
+    assert rm.posterior.samples["w"].shape == (1, 40, world.features.shape[1])
+    draws = rm.sample(30, seed=0)
+    assert draws.shape == (30, 25)
+    # Without replacement from the 40 draws: every row is one of NUTS's own rewards.
+    own = rm.posterior.samples["reward"].reshape(40, 25)
+    assert all(np.any(np.all(np.isclose(own, d), axis=1)) for d in draws)
+    assert rm.sample(100, seed=0).shape == (100, 25)  # more than there are: with replacement
+    other = dp.worlds.objectworld(4, seed=3)
+    t = rm.sample(10, features=other.features)
+    w = rm.posterior.samples["w"].reshape(40, -1)
+    # MaxEnt's reward is X* w: every transfer draw is one of the w draws applied to X*.
+    assert all(np.any(np.all(np.isclose(w @ other.features.T, d), axis=1)) for d in t)
+    assert rm.posterior_seconds > 0 and rm.options["posterior"] == "nuts"
+
+
+def test_posterior_errors(tiny):
+    X, mdp, demos, _ = tiny
+    with pytest.raises(ValueError, match="posterior must be one of"):
+        run_method("maxent", X, mdp, demos, posterior="laplace")
+    with pytest.raises(ValueError, match="point-estimate baseline"):
+        run_method("mwal", X, mdp, demos, posterior="auto")
+    with pytest.raises(TypeError, match="posterior_options must be a dict"):
+        run_method("maxent", X, mdp, demos, posterior="auto", posterior_options=3)
+    rm = run_method("maxent", X, mdp, demos, steps=5)
+    with pytest.raises(ValueError, match="no posterior to sample"):
+        rm.sample(3)
+    with pytest.raises(ValueError, match="newton_steps"):
+        laplace_posterior(rm.fit, newton_steps=-1)
+    with pytest.raises(ValueError, match="not global latent sites"):
+        laplace_posterior(rm.fit, sites=["nope"])
+    with pytest.raises(TypeError, match="posterior must come from"):
+        posterior_rewards(rm.fit, 3)
+    post = laplace_posterior(rm.fit)
+    with pytest.raises(ValueError, match="num must be a positive integer"):
+        posterior_rewards(post, 0)
+
+
+def test_linearised_predictive_against_the_nonlinear_one(tiny):
+    """MaxEnt's reward is linear in w: both predictives give the same draws. DGP-IRL's
+    linearised draws centre on the reward at the mode, which both agree on."""
+    X, mdp, demos, _ = tiny
+    rm = run_method("maxent", X, mdp, demos, steps=40)
+    lin, sam = (laplace_posterior(rm.fit, predictive=p) for p in ("linear", "sample"))
+    a = sample_posterior(lin, X, mdp, num_samples=20, seed=4)["reward"]
+    b = sample_posterior(sam, X, mdp, num_samples=20, seed=4)["reward"]
+    assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-10)
+    with pytest.raises(ValueError, match="predictive must be one of"):
+        laplace_posterior(rm.fit, predictive="exact")
+
+    world = dp.worlds.objectworld(6, seed=1)
+    d = world.sample_demonstrations(jax.random.PRNGKey(0), num=6, length=6)
+    fit = run_method("dgpirl", world.features, world.mdp, d, steps=20).fit
+    lin, mean = (laplace_posterior(fit, predictive=p) for p in ("linear", "mean"))
+    mode = np.asarray(predict_reward(lin, world.features))
+    assert_allclose(mode, np.asarray(predict_reward(mean, world.features)), rtol=1e-9, atol=1e-9)
+    draws = posterior_rewards(lin, 2000, seed=0)
+    sd = draws.std(0)
+    assert np.all(np.abs(draws.mean(0) - mode) < 5 * sd / np.sqrt(2000) + 1e-9)
