@@ -1,15 +1,17 @@
 """Choose DGP-IRL's recommended fit settings on tuning worlds, by a written rule.
 
 The candidates differ in how the paper's bound is optimised (Adam or L-BFGS,
-steps, restarts from different starts). Each is fitted on *tuning* worlds
-that no other benchmark uses (object world and binary world 16x16, placement
-seeds 100..; 4 and 16 demonstrations of length 8 drawn with the world's
-seed), and scored by the greedy EVD on the training world and on one fresh
-transfer world per seed. The rule (DESIGN-NOTES.md): a candidate replaces
-the current recommendation (``adam500``) only when its mean of (training EVD
-+ transfer EVD) / 2 over all tuning fits is lower by more than 5%, and among
-such candidates the cheapest wins; the result is then checked on data it was
-not tuned on, the original code's runs (``bench/vs_original.py``).
+steps, restarts from different starts), in the model's options (widths,
+lambda, inducing points, the fixed kernels' lengthscale factors), or average
+several fits (an ensemble). Each is fitted on *tuning* worlds that no other
+benchmark uses (object world and binary world 16x16, placement seeds 100..;
+4 and 16 demonstrations of length 8 drawn with the world's seed), and scored
+by the greedy EVD on the training world and on one fresh transfer world per
+seed. The rule (DESIGN-NOTES.md): a candidate replaces the current
+recommendation (``adam500``) only when its mean of (training EVD + transfer
+EVD) / 2 over all tuning fits is lower by more than 5%, and among such
+candidates the cheapest wins; the result is then checked on data it was not
+tuned on, the original code's runs (``bench/vs_original.py``).
 
     python bench/dgpirl_settings.py [--seeds 4] [--demos 4,16] [--candidates a,b,...]
         [--out dgpirl_settings.jsonl]
@@ -36,6 +38,12 @@ from _common import header  # noqa: E402
 BASE_SEED = 100
 TRANSFER_OFFSET = 500
 
+#: run_method's options that are not the model's (the rest of METHODS["dgpirl"] is).
+FIT_OPTIONS = frozenset(
+    {"model", "guide", "loss", "steps", "lr", "optimizer", "restarts", "restart_jitter", "tol"}
+    | {"window", "progress", "init_params"}
+)
+
 
 def candidates():
     import optax
@@ -57,7 +65,71 @@ def candidates():
         "adam1000": dict(steps=1000, lr=0.05),
         "lbfgs300": dict(steps=300, optimizer=optax.lbfgs(), window=1),
         "lbfgs300_r4": dict(steps=300, optimizer=optax.lbfgs(), window=1, restarts=4),
+        # The fixed kernels' inverse squared lengthscales, factor / range^2
+        # (default 10): the reward GP's (rls) and the latent layers' (lls).
+        **{
+            f"adam500_{tag}{f:g}": dict(steps=500, lr=0.05, **{option: float(f)})
+            for tag, option in (
+                ("rls", "reward_lengthscale_factor"),
+                ("lls", "latent_lengthscale_factor"),
+            )
+            for f in (1, 3, 30)
+        },
+        "adam500_ls3": dict(
+            steps=500, lr=0.05, reward_lengthscale_factor=3.0, latent_lengthscale_factor=3.0
+        ),
+        # An ensemble: the mean reward of fits from the restarts' starts (see fit_and_score).
+        "adam500_ens4": dict(steps=500, lr=0.05, ensemble=4),
     }
+
+
+def fit_and_score(spec: dict, train, test, demos) -> dict:
+    """Fit one candidate on ``train``; its EVDs on ``train`` and ``test`` and its bound.
+
+    ``ensemble=K`` in ``spec`` fits K members instead, one from each of the K
+    starts that ``restarts=K`` would use (:meth:`PaperGuide.starts`), and
+    scores the mean of their rewards (on ``test``, the mean of their
+    transferred rewards); the bound reported is the best member's, and each
+    member's own EVDs are kept too (``members``: ``[[train, transfer], ...]``).
+    """
+    import dgpirl_ppl as dp
+    from dgpirl_ppl.experiments import METHODS, run_method
+    from dgpirl_ppl.inference import PaperGuide
+
+    spec = dict(spec)
+    members = spec.pop("ensemble", None)
+    t0 = time.perf_counter()
+    if members is None:
+        fits = [run_method("dgpirl", train.features, train.mdp, demos, seed=0, **spec)]
+    else:
+        settings = {**METHODS["dgpirl"], **spec}
+        model_kwargs = {k: v for k, v in settings.items() if k not in FIT_OPTIONS}
+        starts = PaperGuide(settings["model"]).starts(
+            jax.random.PRNGKey(0), train.features, train.mdp, demos, num=int(members),
+            jitter=float(spec.get("restart_jitter", 0.5)), **model_kwargs,
+        )  # fmt: skip
+        fits = [
+            run_method("dgpirl", train.features, train.mdp, demos, seed=0, init_params=s, **spec)
+            for s in starts
+        ]
+    rewards = [rm.reward for rm in fits]
+    rewards_t = [np.asarray(rm.predict(test.features, test.mdp)) for rm in fits]
+    seconds = time.perf_counter() - t0
+
+    def evds(reward, reward_t):
+        return [
+            float(dp.expected_value_difference(train.mdp, train.reward, reward)),
+            float(dp.expected_value_difference(test.mdp, test.reward, reward_t)),
+        ]
+
+    evd, evd_t = evds(np.mean(rewards, 0), np.mean(rewards_t, 0))
+    out = dict(
+        evd_train=evd, evd_transfer=evd_t,
+        bound=-min(float(np.min(rm.fit.final_losses)) for rm in fits), seconds=seconds,
+    )  # fmt: skip
+    if members is not None:
+        out["members"] = [evds(r, r_t) for r, r_t in zip(rewards, rewards_t, strict=True)]
+    return out
 
 
 def main(argv=None) -> int:
@@ -70,8 +142,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
 
-    import dgpirl_ppl as dp
-    from dgpirl_ppl.experiments import make_world, run_method
+    from dgpirl_ppl.experiments import make_world
 
     cands = candidates()
     names = args.candidates.split(",") if args.candidates else list(cands)
@@ -92,20 +163,8 @@ def main(argv=None) -> int:
                 for name in names:
                     key = (name, world, N, seed)
                     if key not in done:
-                        t0 = time.perf_counter()
-                        rm = run_method(
-                            "dgpirl", train.features, train.mdp, demos, seed=0, **cands[name]
-                        )
-                        evd = float(
-                            dp.expected_value_difference(train.mdp, train.reward, rm.reward)
-                        )
-                        r_t = rm.predict(test.features, test.mdp)
-                        evd_t = float(dp.expected_value_difference(test.mdp, test.reward, r_t))
-                        row = dict(
-                            candidate=name, world=world, demos=N, seed=seed, evd_train=evd,
-                            evd_transfer=evd_t, bound=-float(np.min(rm.fit.final_losses)),
-                            seconds=time.perf_counter() - t0,
-                        )  # fmt: skip
+                        scores = fit_and_score(cands[name], train, test, demos)
+                        row = dict(candidate=name, world=world, demos=N, seed=seed, **scores)
                         with out.open("a") as fh:
                             fh.write(json.dumps(row) + "\n")
                         done[key] = row

@@ -145,6 +145,7 @@ def se_kernel(
     learn: bool,
     noise: bool,
     latent: Callable[[str, jax.Array, int], jax.Array] = lognormal_site,
+    lengthscale_factor: float = 10.0,
 ) -> gp.ARDSquaredExponential:
     """The ARD SE kernel of one GP: the data-driven defaults of its inputs, fixed or latent.
 
@@ -157,10 +158,18 @@ def se_kernel(
     sites ``{prefix}kernel_variance`` and ``{prefix}kernel_inv_lengthscales``
     made by ``latent(name, default, event_dim)`` -- a log-normal prior
     (:func:`lognormal_site`) in a model; a guide passes its own point mass.
+    ``lengthscale_factor`` is the default inverse squared lengthscales'
+    ``lengthscale_factor / range^2`` (the authors' 10).
     """
 
     def default(field):
-        return lambda _key: getattr(gp.default_hyperparameters(jnp.asarray(inputs(), dtype)), field)
+        def init(_key):
+            defaults = gp.default_hyperparameters(
+                jnp.asarray(inputs(), dtype), lengthscale_factor=lengthscale_factor
+            )
+            return getattr(defaults, field)
+
+        return init
 
     var0 = frozen_param(f"{prefix}kernel_variance_default", default("variance"))
     ils0 = frozen_param(f"{prefix}kernel_inv_lengthscales_default", default("inv_lengthscales"))

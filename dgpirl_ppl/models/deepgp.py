@@ -20,8 +20,10 @@ previous latent space and are learned.
 Fixed by default at the authors' data-driven values (kept as untrained
 parameters so transfer reuses them): the inducing inputs W (a subset of the
 training features), every kernel's hyperparameters (inverse squared
-lengthscales 10/range^2, variance = the largest input variance, toolkit noise),
-and lambda = 50 / var(D_init). ``learn_kernel=True`` / ``learn_lambda=True``
+lengthscales 10/range^2 of the kernel's initial inputs -- the factor 10 is
+``latent_lengthscale_factor`` for the latent layers and
+``reward_lengthscale_factor`` for the reward GP --, variance = the largest
+input variance, toolkit noise), and lambda = 50 / var(D_init). ``learn_kernel=True`` / ``learn_lambda=True``
 make them latent with log-normal priors centred on those values (scale 1 in
 log space) -- a prior is what keeps ``log N(f|0, K_ZZ)`` from collapsing the
 kernel (docs/design.md, pitfall 2).
@@ -86,6 +88,8 @@ class DGPConfig:
     learn_lambda: bool
     noise: bool
     lambda_factor: float
+    latent_lengthscale_factor: float
+    reward_lengthscale_factor: float
     seed: int
     num_demos: int | None
     length: int | None
@@ -142,6 +146,8 @@ def configure(
     learn_lambda: bool = False,
     noise: bool = True,
     lambda_factor: float = 50.0,
+    latent_lengthscale_factor: float = 10.0,
+    reward_lengthscale_factor: float = 10.0,
     seed: int = 0,
     num_demos: int | None = None,
     length: int | None = None,
@@ -153,9 +159,16 @@ def configure(
     num_inducing = check_num_inducing(num_inducing, inducing, X.shape[0])
     if not lambda_factor > 0:
         raise ValueError(f"lambda_factor must be positive; got {lambda_factor}")
+    for name, factor in (
+        ("latent_lengthscale_factor", latent_lengthscale_factor),
+        ("reward_lengthscale_factor", reward_lengthscale_factor),
+    ):
+        if not factor > 0:
+            raise ValueError(f"{name} must be positive; got {factor}")
     return DGPConfig(
         X, concrete(features), mdp, demos, layers, num_inducing, inducing, bool(input_connected),
-        bool(learn_kernel), bool(learn_lambda), bool(noise), float(lambda_factor), int(seed),
+        bool(learn_kernel), bool(learn_lambda), bool(noise), float(lambda_factor),
+        float(latent_lengthscale_factor), float(reward_lengthscale_factor), int(seed),
         num_demos, length,
     )  # fmt: skip
 
@@ -189,8 +202,9 @@ def layer_hyperparameters(cfg: DGPConfig, l: int, latent: Latent = lognormal_sit
     # layers' inducing inputs live in the previous latent space and are learned.
     W = frozen_param("W", W_init) if l == 0 else numpyro.param(f"{prefix}W", W_init)
     kernel = se_kernel(
-        prefix, inputs_init, cfg.X.dtype, learn=cfg.learn_kernel, noise=cfg.noise, latent=latent
-    )
+        prefix, inputs_init, cfg.X.dtype, learn=cfg.learn_kernel, noise=cfg.noise,
+        latent=latent, lengthscale_factor=cfg.latent_lengthscale_factor,
+    )  # fmt: skip
 
     def lam_init(_key):
         return jnp.asarray(cfg.lambda_factor / np.var(cfg.init.latents[l]), cfg.X.dtype)
@@ -212,6 +226,7 @@ def reward_hyperparameters(
     kernel = se_kernel(
         "reward_", lambda: cfg.init.reward_inputs, cfg.X.dtype,
         learn=cfg.learn_kernel, noise=cfg.noise, latent=latent,
+        lengthscale_factor=cfg.reward_lengthscale_factor,
     )  # fmt: skip
     return Z, kernel
 
@@ -242,6 +257,14 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
         learn_lambda: latent lambda with a log-normal prior.
         noise: use the toolkit's uniform-noise kernel variant (default True).
         lambda_factor: lambda = lambda_factor / var(D_init) (default 50).
+        latent_lengthscale_factor: the latent layers' kernels' inverse
+            squared lengthscales are ``latent_lengthscale_factor / range^2``
+            of their inputs (X, or the previous layer's initial D); default
+            10, the authors' value (:func:`~dgpirl_ppl.gp.default_hyperparameters`).
+            With ``learn_kernel`` it moves the prior's centre.
+        reward_lengthscale_factor: the same for the reward GP's kernel, on
+            its initial inputs (the last layer's initial D, with X when
+            input-connected); default 10.
         seed: seed of the random parts of the initialisation.
         num_demos, length: trajectory count and length when simulating.
     """

@@ -129,3 +129,23 @@ def test_dgpirl_bad_options(world):
         dp.models.dgpirl(w.features, w.mdp, demos, inducing=[0, 99])
     with pytest.raises(ValueError, match="prior must be one of"):
         dp.models.maxent(w.features, w.mdp, demos, prior="cauchy")
+
+
+def test_dgpirl_lengthscale_factors(world):
+    """The fixed kernels' inverse squared lengthscales scale with their factor (default 10)."""
+    w, demos = world
+
+    def ils(**kw):
+        tr = _trace(dp.models.dgpirl, w.features, w.mdp, demos, **kw)
+        return {
+            k: np.asarray(tr[f"{k}kernel_inv_lengthscales_default"]["value"])
+            for k in ("", "reward_")
+        }
+
+    base = ils()
+    scaled = ils(latent_lengthscale_factor=1.0, reward_lengthscale_factor=30.0)
+    np.testing.assert_allclose(scaled[""], base[""] / 10, rtol=1e-12)
+    np.testing.assert_allclose(scaled["reward_"], base["reward_"] * 3, rtol=1e-12)
+    for name in ("latent_lengthscale_factor", "reward_lengthscale_factor"):
+        with pytest.raises(ValueError, match=f"{name} must be positive"):
+            dp.models.dgpirl(w.features, w.mdp, demos, **{name: 0.0})
