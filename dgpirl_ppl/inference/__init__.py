@@ -24,12 +24,14 @@ from .guides import PaperGuide
 from .mcmc import LaplaceResult, MCMCResult, laplace, run_nuts
 from .posterior import sample_posterior
 from .predict import point_values, predict_reward
-from .reward_posterior import LaplaceGuide, laplace_posterior, nuts_posterior, posterior_rewards
+from .reward_draws import nuts_posterior, posterior_rewards
+from .reward_posterior import LaplaceGuide, LinearizedReward, laplace_posterior
 
 __all__ = [
     "FitResult",
     "LaplaceGuide",
     "LaplaceResult",
+    "LinearizedReward",
     "MCMCResult",
     "PaperBound",
     "bound_terms",

@@ -12,7 +12,7 @@ from ..models.common import check_features
 from ..models.structure import structure_of
 from .guides import PaperGuide
 
-__all__ = ["predict_reward", "point_values"]
+__all__ = ["predict_reward", "point_values", "global_latents"]
 
 
 class _LocalMeans(Messenger):
@@ -52,14 +52,25 @@ def _global_sites(guide, params, args, kwargs) -> set[str]:
         raise TypeError(
             "predict_reward needs a guide that knows its model (an AutoGuide or PaperGuide)"
         )
+    return set(global_latents(model, params, args, kwargs))
+
+
+def global_latents(model: Any, params: dict, args: tuple, kwargs: dict) -> list[str]:
+    """The model's latent sample sites outside its state plate, in trace order.
+
+    Args:
+        model: the program; ``args``, ``kwargs`` its call.
+        params: param values to substitute (e.g. a fit's: frozen inputs keep
+            their fitted shapes).
+    """
+    plate = structure_of(model, **kwargs).state_plate
     with block():
         tr = trace(seed(substitute(model, data=params), 0)).get_trace(*args, **kwargs)
-    plate = structure_of(model, **kwargs).state_plate
-    return {
+    return [
         k
         for k, s in tr.items()
         if s["type"] == "sample" and not s["is_observed"] and not _in_plate(s, plate)
-    }
+    ]
 
 
 def predict_reward(

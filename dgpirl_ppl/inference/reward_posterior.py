@@ -23,10 +23,13 @@ toolkit's GPIRL scheme, ...) into a posterior over rewards in seconds:
 
 Draws are made the NumPyro way: :class:`LaplaceGuide` is a guide (one
 multivariate normal over the flattened global sites, the rest as point
-masses), so :func:`~dgpirl_ppl.inference.sample_posterior` and
-:class:`numpyro.infer.Predictive` run the *model* on each draw, which draws
-the per-state sites from their conditionals p(B | V, X) and p(D | B) -- on the
-training world or on a transfer world of any size.
+masses), and the fit it returns carries a model to run it with --
+:class:`LinearizedReward` (the default ``predictive="linear"``: the reward
+linearised at the mode) or the model itself (``"mean"``: per-state sites at
+their conditional means, ``"sample"``: drawn from p(B | V, X) and p(D | B))
+-- so :func:`~dgpirl_ppl.inference.sample_posterior` and
+:class:`numpyro.infer.Predictive` give reward draws on the training world or
+on a transfer world of any size.
 """
 
 from __future__ import annotations
@@ -43,24 +46,14 @@ import numpyro
 import numpyro.distributions as dist
 from jax.flatten_util import ravel_pytree
 from numpyro.handlers import block, condition, seed, substitute, trace
-from numpyro.infer import Predictive
 
-from ..models.common import check_features
 from ..models.structure import structure_of
-from .mcmc import MCMCResult, run_nuts
-from .posterior import sample_posterior
-from .predict import _in_plate, _LocalMeans, point_values
+from .predict import _LocalMeans, global_latents, point_values
 
 #: laplace_posterior's ``predictive`` choices.
 PREDICTIVES = ("linear", "mean", "sample")
 
-__all__ = [
-    "LaplaceGuide",
-    "LinearizedReward",
-    "laplace_posterior",
-    "nuts_posterior",
-    "posterior_rewards",
-]
+__all__ = ["LaplaceGuide", "LinearizedReward", "laplace_posterior"]
 
 
 class LaplaceGuide:
@@ -332,18 +325,6 @@ def _split(fit_result: Any, sites: Sequence[str] | None) -> _Split:
     return _Split(args, kwargs, params, plate, start, gaussian, fixed)
 
 
-def global_latents(model: Any, params: dict, args: tuple, kwargs: dict) -> list[str]:
-    """The model's latent sample sites outside its state plate, in trace order."""
-    plate = structure_of(model, **kwargs).state_plate
-    with block():
-        tr = trace(seed(substitute(model, data=params), 0)).get_trace(*args, **kwargs)
-    return [
-        k
-        for k, s in tr.items()
-        if s["type"] == "sample" and not s["is_observed"] and not _in_plate(s, plate)
-    ]
-
-
 def _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs):
     """theta -> log joint with the per-state latents at their conditional means."""
 
@@ -377,72 +358,3 @@ def _clip(H: jax.Array, floor: float) -> jax.Array:
 
 def _solve(H: jax.Array, g: jax.Array) -> jax.Array:
     return jnp.linalg.solve(H, g)
-
-
-def nuts_posterior(fit_result: Any, **nuts_options: Any) -> MCMCResult:
-    """NUTS on the fitted model, with the fit's params and fixed sites held (empirical Bayes).
-
-    The model is run with the fit's params (``W``, ``Z``, ``Xu``, ...)
-    substituted and every global latent that :func:`laplace_posterior` would
-    hold fixed (learned kernel hyperparameters) conditioned on its fitted
-    value, so that NUTS and the Laplace approximation target the same
-    posterior; ``**nuts_options`` go to :func:`~dgpirl_ppl.inference.run_nuts`.
-    """
-    split = _split(fit_result, nuts_options.pop("sites", None))
-    model = condition(substitute(fit_result.model, data=split.params), data=split.fixed)
-    return run_nuts(model, *split.args, **{**split.kwargs, **nuts_options})
-
-
-def posterior_rewards(
-    posterior: Any, num: int, seed: int = 0, features: Any = None, mdp: Any = None
-) -> np.ndarray:
-    """(num, S') reward draws from a posterior: a :func:`laplace_posterior` fit or an :class:`MCMCResult`.
-
-    Args:
-        posterior: what :func:`laplace_posterior` or :func:`nuts_posterior` returned.
-        num: draws (NUTS: drawn from the chains without replacement while
-            there are enough, else with).
-        seed: the draws' seed.
-        features: (S', F) features of a transfer world (default the training
-            world's). NUTS's own reward draws are returned on the training
-            world; on a transfer world its global draws (``V``, ``f``, ``u``,
-            ``w``) are pushed through the model, whose per-state sites are
-            drawn from their conditionals given them.
-        mdp: the transfer world's MDP (only its state count is checked).
-    """
-    if isinstance(num, bool) or int(num) != num or num < 1:
-        raise ValueError(f"num must be a positive integer; got {num!r}")
-    num = int(num)
-    if isinstance(posterior, MCMCResult):
-        return _nuts_rewards(posterior, num, seed, features, mdp)
-    if not isinstance(getattr(posterior, "guide", None), LaplaceGuide):
-        raise TypeError(
-            "posterior must come from laplace_posterior or nuts_posterior; got "
-            f"{type(posterior).__name__}"
-        )
-    if features is None:
-        features, mdp = posterior.model_args[0], posterior.model_args[1]
-    draws = sample_posterior(posterior, features, mdp, num_samples=num, seed=seed)
-    return np.asarray(draws[structure_of(posterior.model).reward], np.float64)
-
-
-def _nuts_rewards(result: MCMCResult, num: int, seed: int, features: Any, mdp: Any):
-    sites = structure_of(result.model, **result.kwargs)
-    flat = result.get_samples(group_by_chain=False)
-    total = next(iter(flat.values())).shape[0]
-    key = jax.random.PRNGKey(int(seed))
-    if num <= total:
-        idx = np.asarray(jax.random.permutation(key, total)[:num])
-    else:
-        idx = np.asarray(jax.random.randint(key, (num,), 0, total))
-    if features is None:
-        return np.asarray(flat[sites.reward][idx], np.float64)
-    if mdp is not None:
-        check_features(features, mdp)
-    kwargs = {k: v for k, v in result.kwargs.items() if k not in sites.init_options}
-    names = global_latents(result.model, {}, result.args, result.kwargs)
-    samples = {k: jnp.asarray(flat[k][idx]) for k in names if k in flat}
-    predictive = Predictive(result.model, posterior_samples=samples, return_sites=[sites.reward])
-    run_mdp = None if sites.predicts_without_mdp else mdp
-    out = predictive(jax.random.fold_in(key, 1), features, run_mdp, None, **kwargs)
-    return np.asarray(out[sites.reward], np.float64)

@@ -1,0 +1,89 @@
+"""Draws of rewards from a posterior at a fit: the Laplace one, or NUTS on the fitted model."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from numpyro.handlers import condition, substitute
+from numpyro.infer import Predictive
+
+from ..models.common import check_features
+from ..models.structure import structure_of
+from .mcmc import MCMCResult, run_nuts
+from .posterior import sample_posterior
+from .predict import global_latents
+from .reward_posterior import LaplaceGuide, _split
+
+__all__ = ["nuts_posterior", "posterior_rewards"]
+
+
+def nuts_posterior(fit_result: Any, **nuts_options: Any) -> MCMCResult:
+    """NUTS on the fitted model, with the fit's params and fixed sites held (empirical Bayes).
+
+    The model is run with the fit's params (``W``, ``Z``, ``Xu``, ...)
+    substituted and every global latent that :func:`laplace_posterior` would
+    hold fixed (learned kernel hyperparameters) conditioned on its fitted
+    value, so that NUTS and the Laplace approximation target the same
+    posterior; ``**nuts_options`` go to :func:`~dgpirl_ppl.inference.run_nuts`.
+    """
+    split = _split(fit_result, nuts_options.pop("sites", None))
+    model = condition(substitute(fit_result.model, data=split.params), data=split.fixed)
+    return run_nuts(model, *split.args, **{**split.kwargs, **nuts_options})
+
+
+def posterior_rewards(
+    posterior: Any, num: int, seed: int = 0, features: Any = None, mdp: Any = None
+) -> np.ndarray:
+    """(num, S') reward draws from a posterior: a :func:`laplace_posterior` fit or an :class:`MCMCResult`.
+
+    Args:
+        posterior: what :func:`laplace_posterior` or :func:`nuts_posterior` returned.
+        num: draws (NUTS: drawn from the chains without replacement while
+            there are enough, else with).
+        seed: the draws' seed.
+        features: (S', F) features of a transfer world (default the training
+            world's). NUTS's own reward draws are returned on the training
+            world; on a transfer world its global draws (``V``, ``f``, ``u``,
+            ``w``) are pushed through the model, whose per-state sites are
+            drawn from their conditionals given them.
+        mdp: the transfer world's MDP (only its state count is checked).
+    """
+    if isinstance(num, bool) or int(num) != num or num < 1:
+        raise ValueError(f"num must be a positive integer; got {num!r}")
+    num = int(num)
+    if isinstance(posterior, MCMCResult):
+        return _nuts_rewards(posterior, num, seed, features, mdp)
+    if not isinstance(getattr(posterior, "guide", None), LaplaceGuide):
+        raise TypeError(
+            "posterior must come from laplace_posterior or nuts_posterior; got "
+            f"{type(posterior).__name__}"
+        )
+    if features is None:
+        features, mdp = posterior.model_args[0], posterior.model_args[1]
+    draws = sample_posterior(posterior, features, mdp, num_samples=num, seed=seed)
+    return np.asarray(draws[structure_of(posterior.model).reward], np.float64)
+
+
+def _nuts_rewards(result: MCMCResult, num: int, seed: int, features: Any, mdp: Any):
+    sites = structure_of(result.model, **result.kwargs)
+    flat = result.get_samples(group_by_chain=False)
+    total = next(iter(flat.values())).shape[0]
+    key = jax.random.PRNGKey(int(seed))
+    if num <= total:
+        idx = np.asarray(jax.random.permutation(key, total)[:num])
+    else:
+        idx = np.asarray(jax.random.randint(key, (num,), 0, total))
+    if features is None:
+        return np.asarray(flat[sites.reward][idx], np.float64)
+    if mdp is not None:
+        check_features(features, mdp)
+    kwargs = {k: v for k, v in result.kwargs.items() if k not in sites.init_options}
+    names = global_latents(result.model, {}, result.args, result.kwargs)
+    samples = {k: jnp.asarray(flat[k][idx]) for k in names if k in flat}
+    predictive = Predictive(result.model, posterior_samples=samples, return_sites=[sites.reward])
+    run_mdp = None if sites.predicts_without_mdp else mdp
+    out = predictive(jax.random.fold_in(key, 1), features, run_mdp, None, **kwargs)
+    return np.asarray(out[sites.reward], np.float64)
