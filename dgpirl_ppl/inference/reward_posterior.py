@@ -18,8 +18,10 @@ toolkit's GPIRL scheme, ...) into a posterior over rewards in seconds:
 3. **The mode** is refined from the fitted point by damped Newton steps
    (a few; a PaperGuide fit is already close), and the **precision** is the
    exact negative Hessian there (``jax.hessian`` through the implicit
-   planner), its eigenvalues below ``floor`` x the largest raised to that
-   floor (``info["clipped"]`` counts them; 0 at a proper mode).
+   planner). Where the curvature is not positive (a saddle, or a mode not
+   reached) the precision takes the eigenvalue's absolute value, raised to
+   at least ``floor`` x the largest (``info["clipped"]`` counts such
+   directions; 0 at a proper mode).
 
 Draws are made the NumPyro way: :class:`LaplaceGuide` is a guide (one
 multivariate normal over the flattened global sites, the rest as point
@@ -204,8 +206,9 @@ def laplace_posterior(
             docstring); every other global latent stays at its fitted value.
         newton_steps: at most this many damped Newton steps refine the mode
             from the fitted point (0: the fitted point itself).
-        floor: eigenvalues of the precision below ``floor`` x its largest are
-            raised to that (a saddle or a flat direction stays finite).
+        floor: the precision's eigenvalues are replaced by their absolute
+            values, raised to at least ``floor`` x the largest (a saddle or a
+            flat direction stays finite).
 
     Returns:
         A :class:`~dgpirl_ppl.inference.FitResult` whose ``guide`` is the
@@ -260,8 +263,8 @@ def laplace_posterior(
     evals, evecs = jnp.linalg.eigh(H)
     low = floor * jnp.max(jnp.abs(evals))
     clipped = int(jnp.sum(evals < low))
-    evals = jnp.maximum(evals, low)
-    # Covariance = U diag(1/e) U^T; its Cholesky factor by a QR of diag(e^-1/2) U^T.
+    evals = jnp.maximum(jnp.abs(evals), low)
+    # The covariance U diag(1/e) U^T, and its Cholesky factor for the draws.
     cov = (evecs / evals) @ evecs.T
     scale_tril = jnp.linalg.cholesky(0.5 * (cov + cov.T))
     if not bool(jnp.all(jnp.isfinite(scale_tril))):
