@@ -29,6 +29,12 @@ class _LocalMeans(Messenger):
             msg["value"] = msg["fn"].mean
 
 
+def at_point(model: Any, params: dict, values: dict, plate: str) -> Any:
+    """``model`` with ``params`` substituted, the latent sites of ``values`` conditioned
+    on them, and every other latent site inside ``plate`` at its conditional mean."""
+    return _LocalMeans(condition(substitute(model, data=params), data=values), plate)
+
+
 def _in_plate(site, plate: str) -> bool:
     return any(f.name == plate for f in site["cond_indep_stack"])
 
@@ -124,7 +130,7 @@ def predict_reward(
         if sites.predicts_without_mdp:
             mdp = None  # nothing to simulate: the reward is all we want
     values = point_values(guide, params, features, mdp, None, **kwargs)
-    run = _LocalMeans(condition(substitute(model, data=params), data=values), sites.state_plate)
+    run = at_point(model, params, values, sites.state_plate)
     with block():
         tr = trace(seed(run, 0)).get_trace(features, mdp, None, **kwargs)
     if sites.reward not in tr:

@@ -47,10 +47,10 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 from jax.flatten_util import ravel_pytree
-from numpyro.handlers import block, condition, seed, substitute, trace
+from numpyro.handlers import block, seed, trace
 
 from ..models.structure import structure_of
-from .predict import _LocalMeans, global_latents, point_values
+from .predict import _LocalMeans, at_point, global_latents, point_values
 
 #: laplace_posterior's ``predictive`` choices.
 PREDICTIVES = ("linear", "mean", "sample")
@@ -143,16 +143,12 @@ class LinearizedReward:
 
     def __init__(self, model: Any, guide: LaplaceGuide, params: dict, plate: str):
         self.model, self.guide, self.params, self.plate = model, guide, params, plate
-        base = structure_of(model)
         self.structure = lambda **kw: dataclasses.replace(structure_of(model, **kw), layers=())
-        self._reward = base.reward
 
     def reward_at(self, z: jax.Array, features: Any, mdp: Any = None, *args: Any, **kwargs: Any):
         """(S*,) the model's reward at flattened Gaussian sites ``z`` on ``features``."""
         values = {**self.guide.fixed, **self.guide._unpack(z)}
-        run = _LocalMeans(
-            condition(substitute(self.model, data=self.params), data=values), self.plate
-        )
+        run = at_point(self.model, self.params, values, self.plate)
         with block():
             tr = trace(seed(run, 0)).get_trace(features, mdp, None, *args, **kwargs)
         return tr[structure_of(self.model, **kwargs).reward]["value"]
@@ -171,12 +167,13 @@ class LinearizedReward:
                 for k, v in g._unpack(z).items()
             ]
         )
-        if structure_of(self.model, **kwargs).predicts_without_mdp:
+        sites = structure_of(self.model, **kwargs)
+        if sites.predicts_without_mdp:
             mdp = None  # the reward alone: nothing to simulate
         r0, dr = jax.jvp(
             lambda t: self.reward_at(t, features, mdp, *args, **kwargs), (g.loc,), (theta - g.loc,)
         )
-        return numpyro.deterministic(self._reward, r0 + dr)
+        return numpyro.deterministic(sites.reward, r0 + dr)
 
 
 def _gaussian_sites(model: Any, latent: Sequence[str], kwargs: dict) -> list[str]:
@@ -247,7 +244,8 @@ def laplace_posterior(
         if float(jnp.max(jnp.abs(g))) <= 1e-8 * (1.0 + abs(float(lp))):
             steps -= 1
             break
-        step = _solve(_clip(H, floor), g)
+        evals, evecs, _ = _saddle_free(H, floor)
+        step = (evecs / evals) @ (evecs.T @ g)
         for _ in range(30):  # backtrack until the log joint does not fall
             new = theta + step
             new_lp, new_g = value_and_grad(new)
@@ -259,11 +257,7 @@ def laplace_posterior(
             break
         theta, lp, g = new, new_lp, new_g
         H = -hessian(theta)
-    H = 0.5 * (H + H.T)
-    evals, evecs = jnp.linalg.eigh(H)
-    low = floor * jnp.max(jnp.abs(evals))
-    clipped = int(jnp.sum(evals < low))
-    evals = jnp.maximum(jnp.abs(evals), low)
+    evals, evecs, clipped = _saddle_free(H, floor)
     # The covariance U diag(1/e) U^T, and its Cholesky factor for the draws.
     cov = (evecs / evals) @ evecs.T
     scale_tril = jnp.linalg.cholesky(0.5 * (cov + cov.T))
@@ -332,8 +326,7 @@ def _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs):
     """theta -> log joint with the per-state latents at their conditional means."""
 
     def log_joint(theta):
-        values = {**fixed, **unravel(theta)}
-        run = _LocalMeans(condition(substitute(model, data=params), data=values), plate)
+        run = at_point(model, params, {**fixed, **unravel(theta)}, plate)
         with block():
             tr = trace(seed(run, 0)).get_trace(*args, **kwargs)
         total = 0.0
@@ -351,13 +344,9 @@ def _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs):
     return log_joint
 
 
-def _clip(H: jax.Array, floor: float) -> jax.Array:
-    """H with its eigenvalues raised to floor x the largest |eigenvalue| (positive definite)."""
-    H = 0.5 * (H + H.T)
-    evals, evecs = jnp.linalg.eigh(H)
-    evals = jnp.maximum(jnp.abs(evals), floor * jnp.max(jnp.abs(evals)))
-    return (evecs * evals) @ evecs.T
-
-
-def _solve(H: jax.Array, g: jax.Array) -> jax.Array:
-    return jnp.linalg.solve(H, g)
+def _saddle_free(H: jax.Array, floor: float) -> tuple[jax.Array, jax.Array, int]:
+    """Eigenvalues of symmetric H as |e| raised to floor x max |e|, its eigenvectors, and
+    how many eigenvalues were below that (non-positive curvature among them)."""
+    evals, evecs = jnp.linalg.eigh(0.5 * (H + H.T))
+    low = floor * jnp.max(jnp.abs(evals))
+    return jnp.maximum(jnp.abs(evals), low), evecs, int(jnp.sum(evals < low))
