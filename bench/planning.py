@@ -1,10 +1,18 @@
 """Speed of one MaxEnt-IRL log-likelihood value-and-gradient on grid worlds.
 
 Compares the library's implicit-gradient soft value iteration (Anderson-
-accelerated fixed point, ``lax.custom_root``) against a naive version that
-unrolls a fixed 200-step ``lax.scan`` and differentiates through it.
+accelerated fixed point, ``lax.custom_root``) against
+
+* a naive version that unrolls a fixed 200-step ``lax.scan`` and
+  differentiates through it, and
+* a dense-matrix numpy MCE IRL step in the style of ``imitation``'s
+  ``mce_irl``: soft value iteration with an (S, A, S) transition array to
+  the same tolerance, then the gradient from the discounted occupancy of the
+  soft policy, iterated to the same tolerance (grids up to ``--dense-max``
+  states; the array takes 40 S^2 bytes in float64).
 
     python bench/planning.py [--sizes 32,64,128,256] [--dtype both|float32|float64]
+        [--dense-max 4096]
 """
 
 from __future__ import annotations
@@ -46,11 +54,45 @@ def naive_log_likelihood(mdp, reward, states, actions, steps=200):
     return jnp.sum(log_pi[states, actions])
 
 
+def dense_mce_step(T, gamma, reward, states, actions, tol):
+    """Log-likelihood sum_t log pi(a_t | s_t) and its gradient in r, by dense numpy.
+
+    T: (S, A, S) transition probabilities. The gradient is
+    ``counts + (I - gamma P_pi)^-T c`` with ``c = sum_t (gamma T[s_t, a_t] - e_{s_t})``
+    (``P_pi`` the soft policy's state transitions), the adjoint solved by the
+    same fixed-point iteration as the value.
+    """
+    S = T.shape[0]
+    v = np.zeros(S)
+    while True:  # soft value iteration
+        q = reward[:, None] + gamma * (T @ v)
+        m = q.max(1, keepdims=True)
+        new = (m + np.log(np.exp(q - m).sum(1, keepdims=True)))[:, 0]
+        done = np.max(np.abs(new - v)) < tol
+        v = new
+        if done:
+            break
+    q = reward[:, None] + gamma * (T @ v)
+    log_pi = q - v[:, None]
+    value = float(log_pi[states, actions].sum())
+    P_pi = np.einsum("sa,sat->st", np.exp(log_pi), T)
+    c = gamma * T[states, actions].sum(0) - np.bincount(states, minlength=S)
+    x = c.copy()
+    while True:  # the adjoint: x = c + gamma P_pi^T x
+        new = c + gamma * (P_pi.T @ x)
+        done = np.max(np.abs(new - x)) < tol * max(1.0, np.max(np.abs(new)))
+        x = new
+        if done:
+            break
+    return value, np.bincount(states, minlength=S) + x
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="32,64,128,256")
     p.add_argument("--dtype", default="both", choices=["both", "float32", "float64"])
     p.add_argument("--demos", type=int, default=64)
+    p.add_argument("--dense-max", type=int, default=4096, help="largest S for dense numpy")
     args = p.parse_args(argv)
     dtypes = ["float64", "float32"] if args.dtype == "both" else [args.dtype]
     print(header("/".join(dtypes)))
@@ -66,6 +108,8 @@ def main(argv=None):
         "ours ms",
         "naive ms",
         "naive/ours",
+        "dense numpy ms",
+        "dense/ours",
         "ours ns/(S*A*K)",
     )
     print("| " + " | ".join(cols) + " |")
@@ -80,10 +124,10 @@ def main(argv=None):
             jax.random.PRNGKey(0), mdp, policy, num=args.demos, length=8
         )
         for dtype in dtypes:
-            print(row(n, mdp, demos, dtype, rng), flush=True)
+            print(row(n, mdp, demos, dtype, rng, args.dense_max), flush=True)
 
 
-def row(n, mdp, demos, dtype, rng):
+def row(n, mdp, demos, dtype, rng, dense_max):
     dt = jnp.dtype(dtype)
     m = jax.tree_util.tree_map(
         lambda x: x.astype(dt) if jnp.issubdtype(x.dtype, jnp.floating) else x, mdp
@@ -106,10 +150,27 @@ def row(n, mdp, demos, dtype, rng):
     iters = int(dp.soft_value_iteration(m, reward, tol=tol).iterations)
     t_ours = median_ms(ours, reward)
     t_naive = median_ms(naive, reward)
+    dense = "— | —"
+    if dtype == "float64" and mdp.num_states <= dense_max:
+        T = np.zeros((mdp.num_states, mdp.num_actions, mdp.num_states))
+        np.add.at(
+            T,
+            (np.arange(mdp.num_states)[:, None, None], np.arange(mdp.num_actions)[None, :, None],
+             np.asarray(mdp.successors)),
+            np.asarray(mdp.probs),
+        )  # fmt: skip
+        s, a = np.asarray(demos.states).ravel(), np.asarray(demos.actions).ravel()
+        r = np.asarray(reward, np.float64)
+        l3, g3 = dense_mce_step(T, mdp.discount, r, s, a, tol)
+        assert np.isclose(l1, l3, rtol=1e-6) and np.allclose(g1, g3, atol=1e-4), (
+            "ours and dense numpy disagree"
+        )
+        t_dense = median_ms(lambda: dense_mce_step(T, mdp.discount, r, s, a, tol), repeats=3)
+        dense = f"{t_dense:.1f} | {t_dense / t_ours:.0f}x"
     sak = mdp.num_states * mdp.num_actions * mdp.num_successors
     return (
         f"| {n}x{n} | {n * n} | {dtype} | {tol:g} | {iters} | {t_ours:.2f} | {t_naive:.2f} | "
-        f"{t_naive / t_ours:.1f}x | {1e6 * t_ours / sak:.1f} |"
+        f"{t_naive / t_ours:.1f}x | {dense} | {1e6 * t_ours / sak:.1f} |"
     )
 
 

@@ -14,16 +14,19 @@
 # ---
 
 # %% [markdown]
-# # One model, four inference schemes
+# # One model, five inference schemes
 #
 # The DGP-IRL program is written once; the inference scheme is a separate choice.
 # On a small object world we fit the same two-layer model with
 #
 # 1. the paper's guide `PaperGuide` and its exact bound `PaperBound` (SVI, Adam);
 # 2. NumPyro's mean-field `AutoNormal` with the Monte-Carlo `Trace_ELBO`;
-# 3. a Laplace approximation (`laplace`: MAP by L-BFGS, then the inverse Hessian);
-# 4. NUTS (`run_nuts`), asymptotically exact and so the reference, as far as its
-#    own diagnostics (below) allow,
+# 3. a Laplace approximation of every latent (`laplace`: MAP by L-BFGS, then the
+#    inverse Hessian);
+# 4. the library's fast posterior at the paper's fit (`laplace_posterior`, what
+#    `run_method(..., posterior="auto")` gives);
+# 5. NUTS at the same fit (`nuts_posterior`, `posterior="nuts"`), asymptotically
+#    exact and so the reference once its own diagnostics (below) pass,
 #
 # and put the posterior mean and standard deviation of the reward side by side,
 # with the wall time of each.
@@ -58,7 +61,9 @@ from dgpirl_ppl.inference import (
     PaperGuide,
     fit,
     laplace,
-    run_nuts,
+    laplace_posterior,
+    nuts_posterior,
+    posterior_rewards,
     sample_posterior,
 )
 
@@ -70,7 +75,7 @@ SIZE, SEED = (5, 22) if SMALL else (6, 6)  # a small world with all three reward
 NUM_DEMOS = 8 if SMALL else 16
 SVI_STEPS = 100 if SMALL else 2000  # Adam steps
 LBFGS_STEPS = 100 if SMALL else 1000  # the most L-BFGS steps of Laplace's MAP fit
-NUTS_WARMUP, NUTS_SAMPLES, NUTS_CHAINS = (30, 30, 1) if SMALL else (400, 400, 2)
+NUTS_WARMUP, NUTS_SAMPLES, NUTS_CHAINS = (30, 30, 2) if SMALL else (500, 500, 4)
 NUM_DRAWS = 100 if SMALL else 800  # posterior draws from the approximations
 print("quick run (DGPIRL_SMALL=1)" if SMALL else "full run")
 
@@ -86,7 +91,7 @@ world = dp.worlds.objectworld(size=SIZE, seed=SEED, placement_prob=0.1)
 demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=NUM_DEMOS, length=8)
 X, mdp = world.features, world.mdp
 model = dp.models.dgpirl
-OPTIONS = dict(layers=(2,), inducing=np.arange(0, world.num_states, 2))
+OPTIONS = dict(layers=(2,), inducing=np.arange(0, world.num_states, 2))  # not input-connected
 K, m1 = len(OPTIONS["inducing"]), 2
 print(world, demos, sep="\n")
 print(f"latent dimension: {m1 * K + 2 * world.num_states * m1 + K}")
@@ -154,23 +159,47 @@ results["Laplace"] = (lap.samples["reward"], time.perf_counter() - t0)
 print(lap.fit)
 
 # %% [markdown]
-# ## 4. NUTS
+# ## 4. The fast posterior at the fit
 #
-# `run_nuts` runs NumPyro's NUTS on the unchanged program. Each leapfrog step solves
-# the soft Bellman equation and its tangent system once (implicit differentiation),
-# which is what limits NUTS to small worlds. For `dgpirl` the default
-# `reparam="auto"` non-centres B and D (`LocScaleReparam`): D | B has precision
-# λ = 50 / var(D_init), a narrow funnel in the centred form, and a unit Gaussian
-# after the change of variables.
+# `laplace_posterior(paper)` keeps the paper's fit (its params and learned kernel
+# hyperparameters) and puts a Gaussian over the latents that do not live on the
+# states, V and f: at the mode of the log joint with B and D at their conditional
+# means (a few Newton steps from the fitted point), with the exact Hessian through
+# the planner as precision, and the reward linearised around the mode. It takes
+# seconds on top of the fit; the time below includes the paper fit's.
 
 # %%
 t0 = time.perf_counter()
-nuts = run_nuts(
-    model, X, mdp, demos,
-    num_warmup=NUTS_WARMUP, num_samples=NUTS_SAMPLES, num_chains=NUTS_CHAINS,
-    progress=False, **OPTIONS,
+fast = laplace_posterior(paper)
+draws = posterior_rewards(fast, NUM_DRAWS, seed=1)
+paper_seconds = results["PaperGuide + PaperBound"][1]  # the fit it starts from
+results["fast (laplace_posterior)"] = (draws, paper_seconds + time.perf_counter() - t0)
+info = fast.info["laplace"]
+print(f"{info['dimension']} Gaussian dimensions ({', '.join(info['sites'])}), "
+      f"{info['newton_steps']} Newton steps, largest gradient entry {info['max_abs_grad']:.1e}, "
+      f"{info['clipped']} clipped directions")  # fmt: skip
+
+# %% [markdown]
+# ## 5. NUTS
+#
+# `nuts_posterior(paper)` runs NumPyro's NUTS on the program with the same params
+# and hyperparameters held as the fast posterior, so the two target the same
+# posterior. Each leapfrog step solves the soft Bellman equation and its tangent
+# system once (implicit differentiation), which is what limits NUTS to small
+# worlds. Three choices make it mix: B and D are non-centred (`reparam="auto"`:
+# D | B has precision λ = 50 / var(D_init), a narrow funnel in the centred form, a
+# unit Gaussian after the change of variables); the mass matrix is dense over V and
+# f, whose posterior is strongly correlated; and each chain starts at its own draw
+# from the fast posterior, which also gives the warm-up its first mass matrix.
+
+# %%
+t0 = time.perf_counter()
+nuts = nuts_posterior(
+    paper, num_warmup=NUTS_WARMUP, num_samples=NUTS_SAMPLES, num_chains=NUTS_CHAINS,
+    progress=False,
 )  # fmt: skip
-results["NUTS"] = (nuts.samples["reward"].reshape(-1, world.num_states), time.perf_counter() - t0)
+draws = nuts.samples["reward"].reshape(-1, world.num_states)
+results["NUTS"] = (draws, paper_seconds + time.perf_counter() - t0)
 steps = nuts.extra_fields["num_steps"]
 print(
     f"{nuts.num_chains} chain(s) x {nuts.num_samples} draws, {nuts.chain_method}; "
@@ -183,33 +212,27 @@ print(
 # chains (near 1 when they agree), the bulk and tail effective sample sizes say how
 # many independent draws the correlated chains are worth, and the tree size says
 # how hard each draw was to make (a tree of depth d takes up to 2^d − 1 leapfrog
-# steps). Notebook 04 goes through these in detail.
+# steps). `identified_diagnostics` computes them on what the demonstrations
+# identify: the reward, the centred reward (the likelihood cannot see a constant
+# added to r) and the soft policy. V and f are only weakly identified (they reach
+# the reward through a kernel with long lengthscales), so their chains may wander
+# while the rewards agree. Notebook 04 goes through these in detail.
 
 # %%
-diagnostics = az.summary(
-    dp.inference.to_inference_data(nuts), var_names=["reward", "f"], kind="diagnostics"
-)
 depth = np.ceil(np.log2(steps + 1)).astype(int)
-pd.Series(
-    {
-        "R-hat, largest": diagnostics["r_hat"].max(),
-        "bulk ESS, smallest": diagnostics["ess_bulk"].min(),
-        "tail ESS, smallest": diagnostics["ess_tail"].min(),
-        "draws": nuts.num_chains * nuts.num_samples,
-        "tree depth, median": np.median(depth),
-        "tree depth, largest": depth.max(),
-    },
-    name="NUTS over the reward and f",
-).round(3)
+print(f"{nuts.num_chains * nuts.num_samples} draws; tree depth median {np.median(depth):.0f}, "
+      f"largest {depth.max()}")  # fmt: skip
+dp.inference.identified_diagnostics(nuts, mdp).round(3)
 
 # %% [markdown]
-# By the usual thresholds (R-hat at most 1.01, bulk ESS at least 100 per chain)
-# these chains have not converged: the largest R-hat is 1.06, the smallest bulk ESS
-# 47 of 800 draws, and every draw took a tree of depth 8 (255 leapfrog steps). So
-# NUTS is a rough reference here, not an exact one. Possible causes, not examined
-# here: a likelihood that cannot see a constant added to the reward (a direction
-# only the prior constrains) and near-symmetries of the latent layer. Notebook 04
-# shows the full diagnostics of such a run.
+# The centred reward and the soft policy pass the usual thresholds (R-hat at most
+# 1.01, bulk ESS at least 100 per chain): R-hat 1.005 and 1.007, bulk ESS 856 and
+# 826 of 2,000 draws, no divergences, trees of median depth 5 (33 leapfrog steps
+# per draw on average). The reward itself, whose level only the prior informs,
+# mixes more slowly: R-hat 1.011 and bulk ESS 241, just short on both, so its
+# level carries a larger Monte-Carlo error than the rest; longer chains would
+# settle it. The comparisons below lean on the posterior mean and the centred
+# reward. (Notebook 04 runs the same sampler at its own fit, where all three pass.)
 
 # %% [markdown]
 # ## Side by side
@@ -219,43 +242,50 @@ pd.Series(
 # reward, and how far its mean and standard deviation are from NUTS's, averaged
 # over states.
 
+
 # %%
-ref_mean, ref_std = results["NUTS"][0].mean(0), results["NUTS"][0].std(0)
+def centred(draws):
+    return draws - draws.mean(1, keepdims=True)
+
+
+ref_mean, ref_std = results["NUTS"][0].mean(0), centred(results["NUTS"][0]).std(0)
 rows = []
 for name, (draws, seconds) in results.items():
-    mean, std = draws.mean(0), draws.std(0)
+    mean = draws.mean(0)
     rows.append(
         {
             "scheme": name,
             "seconds": seconds,
             "EVD of mean": float(dp.expected_value_difference(mdp, world.reward, mean)),
             "mean |Δ mean| vs NUTS": np.abs(mean - ref_mean).mean(),
-            "mean std": std.mean(),
+            "mean std": draws.std(0).mean(),
+            "mean std, centred": centred(draws).std(0).mean(),
         }
     )
 pd.DataFrame(rows).set_index("scheme").round(3)
 
 # %% [markdown]
-# Read out: Laplace and NUTS give the best posterior-mean rewards (EVD 0.39 and
-# 0.37), the two SVI schemes clearly worse ones (1.31 for the paper's guide, 1.40
-# for AutoNormal), and Laplace does it in 15 s against NUTS's 251 s. Laplace's MAP
-# fit ran to its 1000-step limit without meeting its stopping tolerance
-# (`converged=False` above), so its mode, and the curvature it takes there, are
-# approximate too. The standard deviations differ by family: 0 for the paper's
-# guide, 0.49 on average for AutoNormal, 1.67 for Laplace, 1.25 for NUTS.
+# Read out: Laplace (over every latent) and NUTS give the best posterior-mean
+# rewards (EVD 0.39 and 0.37); the paper's guide and the fast posterior, whose mean
+# is the reward at the paper fit's mode, reach 1.31, and AutoNormal 1.40. So NUTS at
+# the paper fit's hyperparameters finds a better posterior-mean reward than the
+# fit's own point. The fast posterior costs 11 s on top of the 17 s fit, NUTS 241 s.
+# Laplace's MAP fit ran to its 1000-step limit without meeting its stopping
+# tolerance (`converged=False` above), so its mode, and the curvature it takes
+# there, are approximate. The standard deviations of the centred reward, averaged
+# over states: 0 for the paper's guide, 0.42 for AutoNormal, 1.07 for Laplace, 0.69
+# for the fast posterior and 0.59 for NUTS. On the reward itself every family is
+# wider (1.22 for NUTS), the reward's level being left to the prior.
 
 # %% [markdown]
-# Posterior means on one colour scale (top) and posterior standard deviations on
-# another (bottom). In the standard deviations: zero everywhere for the paper's
-# point-mass reward, about 40% of NUTS's for mean-field AutoNormal, about a third
-# more than NUTS's for Laplace. NUTS's own map is nearly flat (1.1 to 1.45 across
-# states), which is what a shift of the whole reward would give: the MaxEnt
-# likelihood does not change when a constant is added to r, so that direction is
-# left to the prior.
+# Posterior means on one colour scale (top) and standard deviations of the centred
+# reward on another (bottom): zero everywhere for the paper's point-mass reward,
+# about 70% of NUTS's for mean-field AutoNormal, nearly twice NUTS's for Laplace
+# over every latent, and about a sixth above NUTS's for the fast posterior.
 
 # %%
 means = {name: draws.mean(0) for name, (draws, _) in results.items()}
-stds = {name: draws.std(0) for name, (draws, _) in results.items()}
+stds = {name: centred(draws).std(0) for name, (draws, _) in results.items()}
 display(dp.plotting.plot_rewards(world, means))
 dp.plotting.plot_rewards(world, stds, cmap="magma", vmin=0.0)
 
@@ -265,24 +295,26 @@ for name in results:
     if name != "NUTS":
         axes[0].plot(ref_mean, means[name], "o", ms=4, label=name)
         axes[1].plot(ref_std, stds[name], "o", ms=4, label=name)
-for ax, what in zip(axes, ["mean", "std"], strict=True):
+for ax, what in zip(axes, ["posterior mean", "std of the centred reward"], strict=True):
     lo, hi = ax.get_xlim()
     ax.plot([lo, hi], [lo, hi], "--", color="0.5", lw=1)
-    ax.set_xlabel(f"NUTS posterior {what}")
-    ax.set_ylabel(f"approximate posterior {what}")
+    ax.set_xlabel(f"NUTS: {what}")
+    ax.set_ylabel(f"approximation: {what}")
 axes[0].legend(fontsize="small", frameon=False)
 plt.show()
 
 # %% [markdown]
-# Reading the comparison: points on the diagonal agree with NUTS. Laplace's and the
-# paper's guide's means lie close to each other along a steeper line than the
-# diagonal (more extreme rewards than NUTS's mean); AutoNormal's fall below it for
-# the most rewarding states, a shrunken reward. On
-# the right, no approximation follows NUTS state by state: each family's standard
-# deviation is close to a constant of its own. The paper's guide is built for speed
-# and transfer (its q(D) is recomputed on any new world's features) and gives a
-# point reward; for reward uncertainty on a small world, sample with NUTS for long
-# enough that its diagnostics pass (2 × 400 draws are not enough here), and check
-# an approximation against it before trusting its standard deviations (notebook 04
-# runs the diagnostics and a calibration check; `bench/calibration.py` repeats that
-# check over worlds).
+# Reading the comparison: points on the diagonal agree with NUTS. The means of
+# Laplace, the paper's guide and the fast posterior lie close to each other along
+# a steeper line than the diagonal (more extreme rewards than NUTS's mean);
+# AutoNormal's fall below it for the most rewarding states, a shrunken reward. On
+# the right, the fast posterior lies closest to the diagonal, above it in most
+# states (wider than NUTS); Laplace is wider still, and both rise with NUTS's
+# standard deviation; AutoNormal's is narrower and nearly the same in every state;
+# the paper's guide has none. The paper's guide is built for speed and transfer (its
+# q(D) is recomputed on any new world's features) and gives a point reward;
+# `laplace_posterior` (what `run_method(..., posterior="auto")` runs) adds reward
+# uncertainty to it in seconds, and NUTS at the same fit is the reference on a small
+# world once its diagnostics pass. Notebook 04 runs the diagnostics in full and
+# checks the calibration of both; `bench/calibration.py` repeats that check over
+# worlds.

@@ -21,7 +21,8 @@
 # plots), which demonstrations the posterior leans on (per-demonstration PSIS-LOO
 # and its Pareto k), whether the fitted model reproduces the behaviour it was fitted
 # to (posterior predictive demonstrations against the observed ones), where the
-# reward is uncertain, and whether its credible intervals are calibrated.
+# reward is uncertain, how the library's fast posterior compares with NUTS, and
+# whether the credible intervals are calibrated.
 #
 # We switch JAX to float64 first. That is a choice for your own session: the GP algebra (Cholesky factors of kernel matrices with a jitter of 1e-6 of the kernel variance) is reliable in float64, and the library never flips this global switch behind your back. `DGPIRL_SMALL=1` in the environment runs everything on tiny worlds with few steps (the test suite does this); the stored outputs come from the full run.
 
@@ -47,7 +48,12 @@ import pandas as pd
 from numpyro.infer import Predictive
 
 import dgpirl_ppl as dp
-from dgpirl_ppl.inference import run_nuts, to_inference_data
+from dgpirl_ppl.inference import (
+    identified_diagnostics,
+    laplace_posterior,
+    posterior_rewards,
+    to_inference_data,
+)
 
 # %matplotlib inline
 # %config InlineBackend.figure_format = "png"
@@ -56,22 +62,33 @@ mpl.rcParams["figure.dpi"] = 72
 SIZE, SEED = (5, 22) if SMALL else (6, 6)
 NUM_DEMOS = 12 if SMALL else 16
 NUTS = dict(num_warmup=30, num_samples=30) if SMALL else dict(num_warmup=500, num_samples=500)
-NUM_CHAINS = 2  # R-hat compares chains: at least two
+NUM_CHAINS = 2 if SMALL else 4  # R-hat compares chains: at least two
 print("quick run (DGPIRL_SMALL=1)" if SMALL else "full run")
 
 # %% [markdown]
 # The world and model of `03_inference_schemes`: an object world, DGP-IRL with one
 # latent layer of width 2 and every second state as an inducing state.
+# `run_method(..., posterior="nuts")` fits the model (the paper's guide and bound)
+# and then runs NUTS on it with the fit's params and learned kernel hyperparameters
+# held (an empirical-Bayes posterior over V, B, D and f). Three things make these
+# chains mix (notebook 03 shows the same): B and D are non-centred, the mass matrix
+# is dense over V and f, and each chain starts at its own draw from the fast
+# Laplace posterior at the fit, whose covariance is also the warm-up's first mass
+# matrix.
 
 # %%
 world = dp.worlds.objectworld(size=SIZE, seed=SEED, placement_prob=0.1)
 demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=NUM_DEMOS, length=8)
 X, mdp, n = world.features, world.mdp, world.shape[1]
 model = dp.models.dgpirl
-OPTIONS = dict(layers=(2,), inducing=np.arange(0, world.num_states, 2))
+OPTIONS = dict(layers=(2,), inducing=np.arange(0, world.num_states, 2), input_connected=False)
 
-nuts = run_nuts(model, X, mdp, demos, num_chains=NUM_CHAINS, progress=False, **NUTS, **OPTIONS)
-print(f"{nuts.num_chains} chains x {nuts.num_samples} draws: {nuts.seconds:.0f} s")
+fitted = dp.experiments.run_method(
+    "dgpirl", X, mdp, demos, posterior="nuts", posterior_options=dict(num_chains=NUM_CHAINS, **NUTS), **OPTIONS,
+)  # fmt: skip
+nuts = fitted.posterior
+print(f"fit: {fitted.seconds:.0f} s; NUTS, {nuts.num_chains} chains x {nuts.num_samples} draws: "
+      f"{nuts.seconds:.0f} s")  # fmt: skip
 
 # %% [markdown]
 # `to_inference_data` converts the result: `posterior` holds every latent and the
@@ -118,6 +135,22 @@ pd.DataFrame(
     }
 ).round(3)
 
+# %% [markdown]
+# The latents are only *weakly identified*, though. V, B and D reach the reward
+# only through the reward kernel between the latent points and the reward GP's
+# inducing inputs, whose lengthscales are long, so many latent configurations
+# (traded off against f) give nearly the same reward, and the chains can wander
+# along directions the reward hardly sees. The likelihood is moreover unchanged by
+# adding a constant to the reward (a soft policy does not see it), so the reward's
+# level is informed by the prior alone. What the demonstrations determine is the
+# *centred* reward r − mean_s r and the soft-optimal policy it gives; with the
+# reward itself, these are the quantities to judge convergence by
+# (`identified_diagnostics` computes their worst R-hat and smallest ESS over every
+# state and action):
+
+# %%
+identified_diagnostics(nuts, mdp).round(3)
+
 # %%
 stats = idata.sample_stats
 print(f"divergent transitions: {int(stats['diverging'].sum())}")
@@ -126,23 +159,25 @@ print(f"tree depth: mean {depth.mean():.1f}, max {depth.max()}")
 print(f"step size per chain: {stats['step_size'].mean('draw').values.round(4).tolist()}")
 
 # %% [markdown]
-# By the thresholds above, **these chains have not converged**. The latents have
-# R-hat up to 1.063 (f) and 1.045 (B, D), above 1.01, and bulk ESS of about 44 to
-# 47 out of 1,000 draws, far below 100 per chain. The reward is a function of those
-# latents and looks better (R-hat 1.012, bulk ESS 203), so it varies little along
-# the directions in which the chains are still wandering. There are no divergences,
-# but every draw took a tree of depth 8 (255 leapfrog steps, under the cap of 10)
-# with a step size of about 0.02: small steps and long, correlated trajectories.
-# So the summaries below come with large Monte-Carlo errors. Longer chains, or a
-# parameterisation in which the posterior is easier to traverse, are what this
-# model needs before NUTS can serve as an exact reference.
+# On what the demonstrations identify, **these chains have converged** by the
+# thresholds above: R-hat is at most 1.005 over every state (and every action of
+# the soft policy), and the smallest bulk ESS is 607 of 2,000 draws for the reward,
+# 1,271 for the centred reward and 1,269 for the soft policy (tail ESS at least
+# 1,023). The weakly identified latents lag, as expected: V, B and D reach R-hat
+# 1.034 with a bulk ESS of 116, f 1.022 and 160; they are not reported on. There are
+# no divergences, trees of depth 6 on average (at most 7, under the cap of 10) and
+# step sizes of 0.08 to 0.10. Started from a uniform draw with a diagonal mass
+# matrix instead, the same sampler took trees of depth 8 (255 leapfrog steps) on
+# every draw and had not converged after 2 × 300 draws (R-hat 1.025 on the reward;
+# `DESIGN-NOTES.md` has the comparison).
 
 # %% [markdown]
 # Trace plots (left: the per-chain marginal densities, right: the draws in order)
 # should look like stationary noise with overlapping densities; rank plots
 # (histograms of each chain's ranks among all draws) should be flat and alike
 # across chains. A chain stuck in one region shows as a sloping or lopsided rank
-# histogram long before the trace looks wrong.
+# histogram long before the trace looks wrong. Here the four chains' rank
+# histograms are flat within their noise for all three states.
 
 # %%
 coords = {"state": SHOW[:3]}
@@ -203,7 +238,10 @@ ax.figure
 
 # %% [markdown]
 # (Squares mark the start states; the paths are offset slightly so that they do not
-# hide each other.)
+# hide each other.) Here two of the 16 demonstrations have k above 0.7, 8 and 15
+# (k 0.73 and 0.70), and both spend much of their time where no other demonstration
+# goes (75% and 50% of their steps); over all 16 the rank correlation of k and
+# novelty is a weak 0.22.
 #
 # ## Posterior predictive demonstrations
 #
@@ -215,13 +253,11 @@ ax.figure
 # within its predictive spread.
 
 # %%
-latents = {  # chains and draws flattened
-    name: nuts.samples[name].reshape(-1, *nuts.samples[name].shape[2:])
-    for name in ("V", "B", "D", "f")
-}
-predictive = Predictive(model, posterior_samples=latents, return_sites=["demos"])
+# nuts.model: the model NUTS ran (the fit's params and hyperparameters held);
+# get_samples(): every site's draws, chains flattened
+predictive = Predictive(nuts.model, posterior_samples=nuts.get_samples(), return_sites=["demos"])
 replicated = predictive(
-    jax.random.PRNGKey(1), X, mdp, None, num_demos=demos.num, length=demos.length, **OPTIONS
+    jax.random.PRNGKey(1), X, mdp, None, num_demos=demos.num, length=demos.length, **nuts.kwargs
 )["demos"]  # (draws, N, T, 2) state-action pairs
 rep_visits = np.stack(
     [np.bincount(d[..., 0].ravel(), minlength=world.num_states) for d in np.asarray(replicated)]
@@ -250,24 +286,72 @@ plt.show()
 # handful of trajectories the predictive intervals are wide, so this check detects
 # gross misfit only. Here every state's observed count is inside its 90% interval,
 # but the intervals span most of the range: the most visited state (15 visits) has
-# a predictive mean of about 8.5.
+# a predictive mean of about 8.
 #
 # ## Where the reward is uncertain
 #
-# The posterior standard deviation of the reward should be largest where the
-# demonstrations say least. Here it falls from about 1.3 to 1.4 in states visited
-# once or never to about 1.15 in the most visited ones, a narrow range. Most of
-# the spread is common to all states, which is what a shift of the whole reward
-# would give, since the MaxEnt likelihood cannot see a constant added to r.
+# The posterior standard deviation should be largest where the demonstrations say
+# least. For the reward itself it lies between about 1.0 and 1.35 in every state: most
+# of it is common to all states, the reward's overall level, which the MaxEnt
+# likelihood cannot see. The centred reward r − mean_s r removes that shift (the
+# map shows its posterior mean and standard deviation): its standard deviation
+# falls from 0.5 to 0.85 in states visited at most twice to about 0.4 in the most
+# visited ones.
 
 # %%
 std = reward_draws.std(0)
-display(dp.plotting.plot_reward_uncertainty(world, reward_draws.mean(0), std))
+centred_draws = reward_draws - reward_draws.mean(1, keepdims=True)
+centred_std = centred_draws.std(0)
+display(dp.plotting.plot_reward_uncertainty(world, centred_draws.mean(0), centred_std))
 fig, ax = plt.subplots(figsize=(4.2, 3.2), layout="constrained")
-ax.plot(visits + np.random.default_rng(0).uniform(-0.15, 0.15, visits.size), std, "o", ms=4)
+jitter = np.random.default_rng(0).uniform(-0.15, 0.15, visits.size)
+ax.plot(visits + jitter, std, "o", ms=4, label="reward")
+ax.plot(visits + jitter, centred_std, "s", ms=4, label="centred reward")
 ax.set_xlabel("visits in the demonstrations")
-ax.set_ylabel("posterior std of the reward")
+ax.set_ylabel("posterior std")
+ax.legend(frameon=False)
 plt.show()
+
+# %% [markdown]
+# ## The fast posterior beside NUTS
+#
+# `run_method(..., posterior="auto")` is the library's fast posterior:
+# `laplace_posterior` at the fit, a Gaussian over V and f at the (Newton-refined)
+# mode with the exact Hessian through the planner, the reward linearised around the
+# mode. Here it is computed at the very fit NUTS started from, so the two differ
+# only in the approximation.
+
+# %%
+fast = laplace_posterior(fitted.fit)
+fast_draws = posterior_rewards(fast, len(reward_draws), seed=0)
+fast_centred = fast_draws - fast_draws.mean(1, keepdims=True)
+info = fast.info["laplace"]
+print(f"Laplace: {info['seconds']:.1f} s, {info['dimension']} dimensions, "
+      f"{info['newton_steps']} Newton steps, {info['clipped']} clipped directions")  # fmt: skip
+fig, ax = plt.subplots(figsize=(4.2, 3.6), layout="constrained")
+ax.plot(centred_std, fast_centred.std(0), "o", ms=4)
+top = max(centred_std.max(), fast_centred.std(0).max()) * 1.05
+ax.plot([0, top], [0, top], "--", color="0.5", lw=1)
+ax.set_xlabel("NUTS: std of the centred reward")
+ax.set_ylabel('posterior="auto": std')
+plt.show()
+pd.DataFrame(
+    {
+        "NUTS": [nuts.seconds, np.median(centred_std), np.median(std)],
+        'posterior="auto"': [info["seconds"], np.median(fast_centred.std(0)), np.median(fast_draws.std(0))],
+    },
+    index=["seconds beyond the fit", "median std, centred reward", "median std, reward"],
+).round(2)  # fmt: skip
+
+# %% [markdown]
+# The fast posterior took 8 s beyond the fit (6 Newton steps, no direction of
+# non-positive curvature), NUTS 330 s, 40 times as long. State by state its
+# standard deviation of the centred reward rises with NUTS's, but it is wider in
+# most states: a median of 0.73 against 0.66, and up to 1.27 where NUTS has 0.78.
+# On the reward itself the gap is larger (median 1.46 against 1.18): the Gaussian
+# leaves the reward's level, which only the prior informs, wider than NUTS does.
+# Wider errs on the side of caution; the calibration below measures it against the
+# truth.
 
 # %% [markdown]
 # ## Calibration
@@ -277,37 +361,76 @@ plt.show()
 # the model's prior, and IRL fixes a reward only up to a shift). Simulation-based
 # calibration asks it properly: draw a reward *from the model's prior* on a grid
 # with random features, simulate demonstrations from it with the same model, infer
-# the posterior by NUTS, and count how often the true reward lies in each central
-# interval. This is one repetition of `bench/calibration.py` (which repeats it and
-# compares the variational families); the states of one world are correlated, so a
-# single repetition shows gross miscalibration only.
+# the posterior, and count how often the true reward lies in each central interval.
+# NUTS runs on one such world; the fast posterior, at seconds a world, on several.
+# The states of one world are correlated, so one repetition shows gross
+# miscalibration only; `bench/calibration.py` repeats it 20 times and compares the
+# variational families.
 
 # %%
-rng = np.random.default_rng(0)
-grid = dp.worlds.gridworld(SIZE, features=rng.normal(size=(SIZE * SIZE, 3)))
-prior = Predictive(model, num_samples=1)(
-    jax.random.PRNGKey(100), grid.features, grid.mdp, None, num_demos=NUM_DEMOS, length=8, **OPTIONS
-)
-truth = np.asarray(prior["reward"][0])
-sim_demos = dp.Demonstrations.from_array(np.asarray(prior["demos"][0]))
-sim = run_nuts(
-    model, grid.features, grid.mdp, sim_demos, num_chains=NUM_CHAINS, seed=1, progress=False,
-    **NUTS, **OPTIONS,
-)  # fmt: skip
-draws = sim.samples["reward"].reshape(-1, grid.num_states)
-
 levels = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
-coverage = []
-for level in levels:
-    q_lo, q_hi = np.quantile(draws, [(1 - level) / 2, (1 + level) / 2], axis=0)
-    coverage.append(np.mean((truth >= q_lo) & (truth <= q_hi)))
-print(dict(zip(levels.round(1).tolist(), np.round(coverage, 2).tolist(), strict=True)))
-dp.plotting.plot_calibration(levels, coverage, labels=["NUTS"]).figure
+REPS = 3 if SMALL else 12
+
+
+def simulate(rep):
+    """A grid with random features, a reward from the prior, demonstrations from it."""
+    features = np.random.default_rng(rep).normal(size=(SIZE * SIZE, 3))
+    grid = dp.worlds.gridworld(SIZE, features=features)
+    prior = Predictive(model, num_samples=1)(
+        jax.random.PRNGKey(100 + rep), grid.features, grid.mdp, None, num_demos=NUM_DEMOS,
+        length=8, **OPTIONS,
+    )  # fmt: skip
+    sim_demos = dp.Demonstrations.from_array(np.asarray(prior["demos"][0]))
+    return grid, np.asarray(prior["reward"][0]), sim_demos
+
+
+def coverage(draws, truth):
+    """The share of states whose true value lies in each central interval."""
+    bounds = np.quantile(draws, np.stack([(1 - levels) / 2, (1 + levels) / 2]), axis=0)
+    return np.mean((truth >= bounds[0]) & (truth <= bounds[1]), axis=-1)
+
+
+grid, truth, sim_demos = simulate(0)
+sim = dp.experiments.run_method(
+    "dgpirl", grid.features, grid.mdp, sim_demos, seed=1, posterior="nuts",
+    posterior_options=dict(num_chains=NUM_CHAINS, **NUTS), **OPTIONS,
+)  # fmt: skip
+print(f"NUTS: {int(sim.posterior.extra_fields['diverging'].sum())} divergences, "
+      f"{sim.posterior.extra_fields['num_steps'].mean():.0f} leapfrog steps per draw")  # fmt: skip
+display(identified_diagnostics(sim.posterior, grid.mdp).round(3))
+coverage_nuts = coverage(sim.sample(2000, seed=1), truth)
+coverage_fast = [coverage(posterior_rewards(laplace_posterior(sim.fit), 2000, seed=1), truth)]
+for rep in range(1, REPS):
+    grid, truth, sim_demos = simulate(rep)
+    fast_rep = dp.experiments.run_method(
+        "dgpirl", grid.features, grid.mdp, sim_demos, seed=1, posterior="auto", **OPTIONS
+    )
+    coverage_fast.append(coverage(fast_rep.sample(2000, seed=1), truth))
+coverage_fast = np.array(coverage_fast)
+pd.DataFrame(
+    {
+        "NUTS (1 world)": coverage_nuts,
+        f'"auto" ({REPS} worlds)': coverage_fast.mean(0),
+        '"auto" standard error': coverage_fast.std(0, ddof=1) / np.sqrt(REPS),
+    },
+    index=pd.Index(levels, name="level"),
+).round(2)
+
+# %%
+dp.plotting.plot_calibration(
+    levels, [coverage_nuts, coverage_fast.mean(0)], labels=["NUTS", '"auto"']
+).figure
 
 # %% [markdown]
 # Points below the diagonal are over-confident intervals, above it too wide ones.
-# In this repetition every level covers more than its share (0.72 at 50%, all
-# states at 70% and 90%), so the intervals are too wide. Exact inference is
-# calibrated by construction, so a clear departure points to unconverged chains
-# (see the diagnostics above), not to the model. With one repetition on correlated
-# states this is a hint, not a measurement: `bench/calibration.py` repeats it.
+# NUTS's chains on the simulated world pass their diagnostics (R-hat at most 1.008,
+# bulk ESS at least 615 on the reward, the centred reward and the soft policy, no
+# divergences), and on this one world its intervals cover more than their share at
+# every level (0.72 at 50%, 0.97 at 70%, every state at 90%). That is not a sign of
+# unconverged chains: calibration is a property of the average over worlds drawn
+# from the prior, and the 36 states of one world share one reward draw, so one
+# world's coverage scatters widely. The fast posterior, averaged over 12 worlds,
+# covers 0.43 ± 0.10 at 50% and 0.88 ± 0.05 at 90% (± one standard error): below
+# the diagonal at every level, but within one standard error of it at each. With
+# 12 worlds that is all it can show; `bench/calibration.py` measures both over 20
+# worlds, with the variational families beside them.

@@ -11,17 +11,18 @@
   or draws) on the training world or a new one.
 * :func:`laplace_posterior`, :func:`nuts_posterior`, :func:`posterior_rewards`:
   a posterior over rewards at a fit (Laplace in seconds, or NUTS), and its draws.
-* :func:`to_inference_data`: ArviZ.
+* :func:`to_inference_data`: ArviZ; :func:`identified_diagnostics`: R-hat and ESS
+  of the reward, the centred reward and the soft policy.
 """
 
 from __future__ import annotations
 
-from .arviz_io import to_inference_data
+from .arviz_io import identified_diagnostics, to_inference_data
 from .bound import PaperBound, bound_terms
 from .fit import FitResult, fit
 from .gpirl_scheme import fit_gpirl
 from .guides import PaperGuide
-from .mcmc import LaplaceResult, MCMCResult, laplace, run_nuts
+from .mcmc import LaplaceResult, MCMCResult, init_to_gaussian, laplace, run_nuts
 from .posterior import sample_posterior
 from .predict import point_values, predict_reward
 from .reward_draws import nuts_posterior, posterior_rewards
@@ -38,6 +39,8 @@ __all__ = [
     "PaperGuide",
     "fit",
     "fit_gpirl",
+    "identified_diagnostics",
+    "init_to_gaussian",
     "laplace",
     "laplace_posterior",
     "nuts_posterior",

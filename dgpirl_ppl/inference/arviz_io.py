@@ -38,7 +38,7 @@ from numpyro.infer import Predictive
 from numpyro.infer import log_likelihood as numpyro_log_likelihood
 from numpyro.infer.util import log_density
 
-from ..mdp import Demonstrations
+from ..mdp import Demonstrations, soft_value_iteration
 from .fit import FitResult
 from .mcmc import LaplaceResult, MCMCResult
 from .posterior import call_arguments, model_sites, sample_posterior
@@ -47,7 +47,7 @@ with warnings.catch_warnings():  # ArviZ 0.23 announces its 1.0 refactor on impo
     warnings.simplefilter("ignore", FutureWarning)
     import arviz as az
 
-__all__ = ["to_inference_data"]
+__all__ = ["identified_diagnostics", "to_inference_data"]
 
 
 def _split_args(args: tuple, kwargs: Mapping[str, Any]) -> tuple[Any, Any, Any]:
@@ -252,3 +252,46 @@ def to_inference_data(
         constant, coords=coords, dims=const_dims, default_dims=[], attrs=attrs
     )
     return az.InferenceData(**groups)
+
+
+def identified_diagnostics(result: MCMCResult, mdp: Any = None, reward: str = "reward") -> Any:
+    """R-hat and effective sample sizes of what the demonstrations identify.
+
+    A reward model's latents are often weakly identified (DGP-IRL's V, B and D
+    reach the reward only through a kernel with long lengthscales) and the
+    MaxEnt likelihood does not see a constant added to the reward, so chains
+    are judged on the reward, the centred reward ``r - mean_s r`` and, given
+    the MDP, the soft-optimal policy of each draw.
+
+    Args:
+        result: an :class:`MCMCResult` with a ``reward`` site of shape
+            (chains, draws, S).
+        mdp: the training MDP; the soft-policy row is left out without it.
+        reward: the name of the reward site.
+
+    Returns:
+        A :class:`pandas.DataFrame` with a row per quantity (``"reward"``,
+        ``"centred reward"``, ``"soft policy"``) and columns ``max_r_hat``,
+        ``min_ess_bulk`` and ``min_ess_tail``, each over every state (and
+        action), by ArviZ's rank-normalised split R-hat and ESS.
+    """
+    import pandas as pd  # ArviZ's dependency
+
+    if not isinstance(result, MCMCResult):
+        raise TypeError(f"result must be an MCMCResult; got {type(result).__name__}")
+    if reward not in result.samples:
+        raise ValueError(f"result has no {reward!r} site; its sites are {sorted(result.samples)}")
+    r = np.asarray(result.samples[reward], np.float64)  # (chains, draws, S)
+    quantities = {"reward": r, "centred reward": r - r.mean(-1, keepdims=True)}
+    if mdp is not None:
+        policy = jax.jit(jax.vmap(jax.vmap(lambda x: soft_value_iteration(mdp, x).policy)))
+        quantities["soft policy"] = np.asarray(policy(jnp.asarray(r)))
+    rows = {}
+    for name, x in quantities.items():
+        data = az.convert_to_dataset(x)
+        rows[name] = {
+            "max_r_hat": float(az.rhat(data)["x"].max()),
+            "min_ess_bulk": float(az.ess(data, method="bulk")["x"].min()),
+            "min_ess_tail": float(az.ess(data, method="tail")["x"].min()),
+        }
+    return pd.DataFrame(rows).T

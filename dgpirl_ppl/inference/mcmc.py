@@ -20,6 +20,7 @@ deadlock on (DESIGN-NOTES.md). Ask for ``"vectorized"`` explicitly to get it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable
 from typing import Any
@@ -28,14 +29,14 @@ import jax
 import numpy as np
 import numpyro
 import optax
-from numpyro.infer import MCMC, NUTS, Predictive, Trace_ELBO
+from numpyro.infer import MCMC, NUTS, Predictive, Trace_ELBO, init_to_median
 from numpyro.infer.autoguide import AutoLaplaceApproximation
 
 from ..models.structure import structure_of
 from .fit import FitResult, fit
 from .posterior import model_sites
 
-__all__ = ["LaplaceResult", "MCMCResult", "laplace", "run_nuts"]
+__all__ = ["LaplaceResult", "MCMCResult", "init_to_gaussian", "laplace", "run_nuts"]
 
 CHAIN_METHODS = ("auto", "parallel", "vectorized", "sequential")
 #: NUTS diagnostics collected with every run (``MCMC.get_extra_fields``).
@@ -137,6 +138,44 @@ def _count(name: str, value: Any, minimum: int) -> int:
     return int(value)
 
 
+def init_to_gaussian(
+    site: dict | None = None,
+    loc: dict[str, Any] | None = None,
+    scale_tril: dict[str, Any] | None = None,
+    fallback: Callable | None = None,
+) -> Any:
+    """A NumPyro init strategy: each named site starts at a draw of its own Gaussian.
+
+    ``init_to_gaussian(loc={"V": m}, scale_tril={"V": L})`` starts site ``V``
+    at ``m + L z``, z ~ N(0, I), flattened in row-major order; every chain
+    gets its own draw (the site's init key). Sites without a ``loc`` use
+    ``fallback`` (default ``init_to_median``). The value is taken as the
+    site's value, so name only sites with real support (as ``V``, ``f``,
+    ``u``, ``w`` are).
+
+    Args:
+        site: the site (NumPyro calls the strategy with it).
+        loc: ``{site: mean}``.
+        scale_tril: ``{site: (d, d) lower Cholesky factor}`` of the flattened
+            site's covariance (d its size); a site without one starts at its mean.
+        fallback: the strategy for every other site.
+    """
+    if site is None:
+        return functools.partial(
+            init_to_gaussian, loc=loc, scale_tril=scale_tril, fallback=fallback
+        )
+    loc, scale_tril = loc or {}, scale_tril or {}
+    name = site.get("name")
+    if site["type"] != "sample" or site.get("is_observed") or name not in loc:
+        return (fallback or init_to_median)(site)
+    mean = jax.numpy.asarray(loc[name])
+    key = site["kwargs"].get("rng_key")
+    if name not in scale_tril or key is None:
+        return mean
+    z = jax.random.normal(key, (mean.size,), mean.dtype)
+    return mean + jax.numpy.reshape(jax.numpy.asarray(scale_tril[name]) @ z, mean.shape)
+
+
 def resolve_chain_method(chain_method: str, num_chains: int) -> str:
     """``"auto"`` -> ``"parallel"`` with a device per chain, else ``"sequential"`` on
     CPU and ``"vectorized"`` on an accelerator (see the module docstring)."""
@@ -161,7 +200,9 @@ def run_nuts(
     target_accept: float = 0.8,
     init_strategy: Callable | None = None,
     max_tree_depth: int = 10,
-    dense_mass: bool = False,
+    dense_mass: bool | list = False,
+    inverse_mass_matrix: Any = None,
+    adapt_mass_matrix: bool = True,
     reparam: Any = "auto",
     **kwargs: Any,
 ) -> MCMCResult:
@@ -181,7 +222,14 @@ def run_nuts(
         init_strategy: a ``numpyro.infer.init_to_*`` strategy (default
             ``init_to_uniform``).
         max_tree_depth: NUTS's tree depth limit.
-        dense_mass: adapt a dense mass matrix.
+        dense_mass: adapt a dense mass matrix: ``True`` over every latent,
+            or a list of site-name tuples, each a dense block (NumPyro's
+            convention; the other sites get a diagonal one).
+        inverse_mass_matrix: the warm-up's initial inverse mass matrix
+            (NumPyro's ``NUTS(inverse_mass_matrix=...)``; e.g.
+            ``{("V", "f"): covariance}``); adaptation updates it.
+        adapt_mass_matrix: adapt the mass matrix during warm-up (else keep
+            ``inverse_mass_matrix``, identity where it gives none).
         reparam: a ``numpyro.handlers.reparam`` config, ``None``, or
             ``"auto"``: the latent layers' B and D sites that the model's
             :class:`~dgpirl_ppl.models.Structure` names (those of
@@ -205,11 +253,14 @@ def run_nuts(
     method = resolve_chain_method(chain_method, num_chains)
     model = _reparameterized(model, reparam, kwargs)
     options = {} if init_strategy is None else {"init_strategy": init_strategy}
+    if inverse_mass_matrix is not None:
+        options["inverse_mass_matrix"] = inverse_mass_matrix
     kernel = NUTS(
         model,
         target_accept_prob=float(target_accept),
         max_tree_depth=max_tree_depth,
         dense_mass=dense_mass,
+        adapt_mass_matrix=bool(adapt_mass_matrix),
         **options,
     )
     mcmc = MCMC(

@@ -12,15 +12,19 @@ from numpyro.infer import Predictive
 
 from ..models.common import check_features
 from ..models.structure import structure_of
-from .mcmc import MCMCResult, run_nuts
+from .mcmc import MCMCResult, init_to_gaussian, run_nuts
 from .posterior import sample_posterior
 from .predict import global_latents
-from .reward_posterior import LaplaceGuide, _split
+from .reward_posterior import LaplaceGuide, _split, laplace_posterior
 
-__all__ = ["nuts_posterior", "posterior_rewards"]
+__all__ = ["NUTS_INITS", "nuts_posterior", "posterior_rewards"]
 
 
-def nuts_posterior(fit_result: Any, **nuts_options: Any) -> MCMCResult:
+#: nuts_posterior's ``init`` choices.
+NUTS_INITS = ("laplace", "fit", "uniform")
+
+
+def nuts_posterior(fit_result: Any, *, init: str = "laplace", **nuts_options: Any) -> MCMCResult:
     """NUTS on the fitted model, with the fit's params and fixed sites held (empirical Bayes).
 
     The model is run with the fit's params (``W``, ``Z``, ``Xu``, ...)
@@ -28,10 +32,53 @@ def nuts_posterior(fit_result: Any, **nuts_options: Any) -> MCMCResult:
     hold fixed (learned kernel hyperparameters) conditioned on its fitted
     value, so that NUTS and the Laplace approximation target the same
     posterior; ``**nuts_options`` go to :func:`~dgpirl_ppl.inference.run_nuts`.
+
+    The sampler is set up from the fit unless ``nuts_options`` say otherwise:
+    4 chains (R-hat compares them); the mass matrix dense over the Gaussian
+    sites (``V`` and ``f`` for DGP-IRL: their posterior is strongly
+    correlated) and diagonal over the per-state ones; and, with
+    ``init="laplace"``, each chain started at its own draw of each Gaussian
+    site's Laplace marginal (chains that start apart make R-hat meaningful)
+    with the Laplace covariance as the warm-up's first mass matrix. On
+    notebook 04's world this cut the leapfrog steps per draw from 255 (a
+    uniform start, a diagonal mass) to 62; judge the chains with
+    :func:`~dgpirl_ppl.inference.identified_diagnostics`.
+
+    Args:
+        fit_result: a point fit with its model, guide and arguments attached.
+        init: ``"laplace"`` (above), ``"fit"`` (every chain at the fitted
+            point) or ``"uniform"`` (NumPyro's ``init_to_uniform``, as
+            :func:`run_nuts`).
+        **nuts_options: :func:`run_nuts`'s options, and ``sites`` (which
+            sites are Gaussian, as :func:`laplace_posterior`'s).
     """
-    split = _split(fit_result, nuts_options.pop("sites", None))
+    if init not in NUTS_INITS:
+        raise ValueError(f"init must be one of {NUTS_INITS}; got {init!r}")
+    sites = nuts_options.pop("sites", None)
+    split = _split(fit_result, sites)
     model = condition(substitute(fit_result.model, data=split.params), data=split.fixed)
-    return run_nuts(model, *split.args, **{**split.kwargs, **nuts_options})
+    options = {"dense_mass": [tuple(split.gaussian)], "num_chains": 4, **nuts_options}
+    if init == "fit":
+        options.setdefault(
+            "init_strategy", init_to_gaussian(loc={k: split.start[k] for k in split.gaussian})
+        )
+    elif init == "laplace":
+        guide = laplace_posterior(fit_result, sites=sites).guide
+        loc, cov = guide._unpack(guide.loc), np.asarray(guide.covariance)
+        blocks, start = {}, 0
+        for name, shape in guide.shapes.items():
+            size = int(np.prod(shape))
+            blocks[name] = cov[start : start + size, start : start + size]
+            start += size
+        options.setdefault(
+            "init_strategy",
+            init_to_gaussian(
+                loc=loc, scale_tril={k: np.linalg.cholesky(b) for k, b in blocks.items()}
+            ),
+        )
+        if options["dense_mass"] == [tuple(guide.shapes)]:
+            options.setdefault("inverse_mass_matrix", {tuple(guide.shapes): jnp.asarray(cov)})
+    return run_nuts(model, *split.args, **{**split.kwargs, **options})
 
 
 def posterior_rewards(

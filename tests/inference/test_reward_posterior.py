@@ -15,7 +15,9 @@ from dgpirl_ppl.experiments import run_method
 from dgpirl_ppl.inference import (
     LaplaceGuide,
     PaperBound,
+    init_to_gaussian,
     laplace_posterior,
+    nuts_posterior,
     posterior_rewards,
     predict_reward,
     sample_posterior,
@@ -138,6 +140,41 @@ def test_nuts_posterior_through_run_method():
     assert rm.posterior_seconds > 0 and rm.options["posterior"] == "nuts"
 
 
+def test_init_to_gaussian_draws_each_site_from_its_gaussian():
+    mean = np.array([[1.0, -2.0], [0.5, 3.0]])
+    L = np.tril(np.random.default_rng(0).normal(size=(4, 4))) + 2 * np.eye(4)
+    strategy = init_to_gaussian(loc={"a": mean, "b": mean}, scale_tril={"a": L})
+
+    def start(name, key):
+        site = {"type": "sample", "name": name, "is_observed": False, "kwargs": {"rng_key": key}}
+        return strategy(site)
+
+    keys = jax.random.split(jax.random.PRNGKey(0), 20000)
+    a = np.asarray(jax.vmap(lambda k: start("a", k))(keys)).reshape(-1, 4)
+    assert_allclose(a.mean(0), mean.ravel(), atol=0.06)
+    assert_allclose(np.cov(a.T), L @ L.T, rtol=0.05, atol=0.1)  # row-major flattening
+    assert_allclose(start("b", keys[0]), mean)  # no scale: the mean itself
+
+
+def test_nuts_posterior_starts_from_the_laplace_posterior(tiny):
+    X, mdp, demos, _ = tiny
+    rm = run_method("maxent", X, mdp, demos, steps=40)
+    covariance = laplace_posterior(rm.fit).guide.covariance
+    # No warm-up: the mass matrix NUTS samples with is the one it was given.
+    res = nuts_posterior(rm.fit, num_warmup=0, num_samples=2, num_chains=1, progress=False)
+    inverse_mass = res.mcmc.last_state.adapt_state.inverse_mass_matrix
+    assert list(inverse_mass) == [("w",)]
+    assert_allclose(inverse_mass[("w",)], covariance, rtol=1e-6)
+    res = nuts_posterior(
+        rm.fit, num_warmup=20, num_samples=2, num_chains=1, adapt_mass_matrix=False
+    )  # warm-up adapts the step size only
+    assert_allclose(res.mcmc.last_state.adapt_state.inverse_mass_matrix[("w",)], covariance)
+    res = nuts_posterior(rm.fit, init="uniform", num_warmup=0, num_samples=2, num_chains=1)
+    assert_allclose(res.mcmc.last_state.adapt_state.inverse_mass_matrix[("w",)], np.eye(3))
+    with pytest.raises(ValueError, match="init must be one of"):
+        nuts_posterior(rm.fit, init="prior")
+
+
 def test_posterior_errors(tiny):
     X, mdp, demos, _ = tiny
     with pytest.raises(ValueError, match="posterior must be one of"):
@@ -181,3 +218,23 @@ def test_linearised_predictive_against_the_nonlinear_one(tiny):
     draws = posterior_rewards(lin, 2000, seed=0)
     sd = draws.std(0)
     assert np.all(np.abs(draws.mean(0) - mode) < 5 * sd / np.sqrt(2000) + 1e-9)
+
+
+def test_identified_diagnostics_see_through_a_constant_shift(tiny):
+    """Chains that differ by a constant added to the reward have not mixed on the
+    reward, but the centred reward and the soft policy cannot tell them apart."""
+    from dgpirl_ppl.inference import MCMCResult, identified_diagnostics
+
+    _, mdp, _, _ = tiny
+    rng = np.random.default_rng(0)
+    r = rng.normal(size=(4, 400, 10)) + np.array([-3.0, -1.0, 1.0, 3.0])[:, None, None]
+    result = MCMCResult(None, {"reward": r}, {}, 0.0, "sequential", None, (), {})
+    table = identified_diagnostics(result, mdp)
+    assert list(table.index) == ["reward", "centred reward", "soft policy"]
+    assert table.loc["reward", "max_r_hat"] > 1.5
+    assert table.loc["centred reward", "max_r_hat"] < 1.01
+    assert table.loc["soft policy", "max_r_hat"] < 1.01
+    assert table.loc["centred reward", "min_ess_bulk"] > 1000  # independent draws
+    assert list(identified_diagnostics(result).index) == ["reward", "centred reward"]
+    with pytest.raises(TypeError, match="MCMCResult"):
+        identified_diagnostics({"reward": r})
