@@ -254,6 +254,13 @@ def to_inference_data(
     return az.InferenceData(**groups)
 
 
+@jax.jit
+def _soft_policies(mdp: Any, rewards: jax.Array) -> jax.Array:
+    """(chains, draws, S, A) soft-optimal policies of (chains, draws, S) rewards."""
+    one = jax.vmap(lambda r: soft_value_iteration(mdp, r).policy)
+    return jax.vmap(one)(rewards)
+
+
 def identified_diagnostics(result: MCMCResult, mdp: Any = None, reward: str = "reward") -> Any:
     """R-hat and effective sample sizes of what the demonstrations identify.
 
@@ -284,8 +291,7 @@ def identified_diagnostics(result: MCMCResult, mdp: Any = None, reward: str = "r
     r = np.asarray(result.samples[reward], np.float64)  # (chains, draws, S)
     quantities = {"reward": r, "centred reward": r - r.mean(-1, keepdims=True)}
     if mdp is not None:
-        policy = jax.jit(jax.vmap(jax.vmap(lambda x: soft_value_iteration(mdp, x).policy)))
-        quantities["soft policy"] = np.asarray(policy(jnp.asarray(r)))
+        quantities["soft policy"] = np.asarray(_soft_policies(mdp, jnp.asarray(r)))
     rows = {}
     for name, x in quantities.items():
         data = az.convert_to_dataset(x)

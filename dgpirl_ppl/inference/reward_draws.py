@@ -64,20 +64,16 @@ def nuts_posterior(fit_result: Any, *, init: str = "laplace", **nuts_options: An
         )
     elif init == "laplace":
         guide = laplace_posterior(fit_result, sites=sites).guide
-        loc, cov = guide._unpack(guide.loc), np.asarray(guide.covariance)
-        blocks, start = {}, 0
-        for name, shape in guide.shapes.items():
-            size = int(np.prod(shape))
-            blocks[name] = cov[start : start + size, start : start + size]
-            start += size
+        marginals = guide.marginals()
         options.setdefault(
             "init_strategy",
             init_to_gaussian(
-                loc=loc, scale_tril={k: np.linalg.cholesky(b) for k, b in blocks.items()}
+                loc={k: mean for k, (mean, _) in marginals.items()},
+                scale_tril={k: jnp.linalg.cholesky(cov) for k, (_, cov) in marginals.items()},
             ),
         )
         if options["dense_mass"] == [tuple(guide.shapes)]:
-            options.setdefault("inverse_mass_matrix", {tuple(guide.shapes): jnp.asarray(cov)})
+            options.setdefault("inverse_mass_matrix", {tuple(guide.shapes): guide.covariance})
     return run_nuts(model, *split.args, **{**split.kwargs, **options})
 
 

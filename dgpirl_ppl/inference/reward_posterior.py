@@ -93,13 +93,26 @@ class LaplaceGuide:
                 f"got {self.loc.shape} and {self.scale_tril.shape}"
             )
 
-    def _unpack(self, z: jax.Array) -> dict[str, jax.Array]:
+    def _slices(self) -> dict[str, slice]:
+        """Each Gaussian site's slice of the flattened vector."""
         out, start = {}, 0
         for name, shape in self.shapes.items():
             size = int(np.prod(shape))
-            out[name] = z[..., start : start + size].reshape(z.shape[:-1] + shape)
+            out[name] = slice(start, start + size)
             start += size
         return out
+
+    def _unpack(self, z: jax.Array) -> dict[str, jax.Array]:
+        return {
+            name: z[..., part].reshape(z.shape[:-1] + self.shapes[name])
+            for name, part in self._slices().items()
+        }
+
+    def marginals(self) -> dict[str, tuple[jax.Array, jax.Array]]:
+        """``{site: (mean, covariance)}`` of each Gaussian site alone: the mean in the
+        site's shape, the (size, size) covariance of its flattened values."""
+        cov, mean = self.covariance, self._unpack(self.loc)
+        return {name: (mean[name], cov[part, part]) for name, part in self._slices().items()}
 
     def __call__(self, *args: Any, **kwargs: Any) -> dict[str, jax.Array]:
         z = numpyro.sample(

@@ -105,6 +105,15 @@ def test_auto_posterior_draws_on_training_and_transfer_worlds(method):
     info = rm.posterior.info["laplace"]
     assert info["sites"] == (["u"] if method == "gpirl" else ["V", "f"])
     assert info["log_joint_mode"] >= info["log_joint_fitted"]  # Newton never goes downhill
+    guide = rm.posterior.guide
+    marginals = guide.marginals()  # each site's mean and its diagonal block, in order
+    assert list(marginals) == info["sites"]
+    assert_allclose(np.concatenate([np.ravel(m) for m, _ in marginals.values()]), guide.loc)
+    cov, sizes = np.asarray(guide.covariance), [c.shape[0] for _, c in marginals.values()]
+    ends = np.cumsum(sizes)
+    for (_, block), end, size in zip(marginals.values(), ends, sizes, strict=True):
+        assert_allclose(block, cov[end - size : end, end - size : end])
+    assert ends[-1] == cov.shape[0]
     draws = rm.sample(50, seed=0)
     assert draws.shape == (50, 36) and np.all(np.isfinite(draws))
     assert np.all(draws.std(0) > 0)
