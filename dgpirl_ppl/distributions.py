@@ -5,10 +5,13 @@
   q(V) = N(ṽ, G). Their KL divergence is registered with
   ``numpyro.distributions.kl.kl_divergence`` (a multiple-dispatch function) in
   closed form.
+* :class:`GPConditional`: p(B | V, X) = N(A V^T, Sigma_B + eps) of a latent
+  layer, carrying the projection ``A = K_XW K_WW^-1`` (the model's site, from
+  which :class:`~dgpirl_ppl.inference.PaperGuide` reads the layer);
 * :class:`LayerConditional`: q(B) = p(B | V, X) carrying B's mean and
   variance with V integrated out under q(V), which the paper's bound needs.
 
-Both are pure NumPyro distributions (pytrees; jit, vmap and grad pass through).
+All are pure NumPyro distributions (pytrees; jit, vmap and grad pass through).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from numpyro.distributions.kl import kl_divergence
 
 from dgpirl_ppl import gp
 
-__all__ = ["InducingGaussian", "LayerConditional"]
+__all__ = ["GPConditional", "InducingGaussian", "LayerConditional"]
 
 
 class InducingGaussian(dist.MultivariateNormal):
@@ -74,6 +77,37 @@ def _shared_factor(L: jax.Array) -> jax.Array | None:
     if all(d == 1 for d in L.shape[:-2]):
         return L.reshape(L.shape[-2:])
     return None
+
+
+class GPConditional(dist.Normal):
+    """p(B | V, X) of a latent layer: ``N(A V^T, scale^2)`` elementwise, keeping ``A``.
+
+    The draws and densities are those of ``dist.Normal(A @ V.T, scale)``; the
+    projection ``A`` (S, K) is kept so that the paper's variational family
+    (:class:`~dgpirl_ppl.inference.PaperGuide`) can read the layer off the
+    model instead of recomputing it: whatever kernel or inputs the layer has,
+    ``A`` and ``scale`` here, ``K_WW`` from V's prior and lambda from D's
+    noise are all the guide needs. Build it with :meth:`project`; the plain
+    constructor (``loc``, ``scale``) is what reparameterisations such as
+    NumPyro's ``LocScaleReparam`` call, and leaves ``A`` as ``None``.
+
+    Args:
+        loc: (S, m) ``A V^T``.
+        scale: (S, 1) or (S, m) the conditional standard deviations
+            (``sqrt(Sigma_B + eps)``).
+        A: (S, K) ``K_XW K_WW^-1``, or None.
+    """
+
+    pytree_data_fields = ("A",)
+
+    def __init__(self, loc=0.0, scale=1.0, A=None, *, validate_args=None):
+        self.A = A
+        super().__init__(loc, scale, validate_args=validate_args)
+
+    @classmethod
+    def project(cls, A: jax.Array, inducing: jax.Array, scale: jax.Array) -> GPConditional:
+        """``N(A V^T, scale^2)`` for ``A`` (S, K) and V = ``inducing`` (m, K)."""
+        return cls(A @ jnp.swapaxes(inducing, -1, -2), scale, A)
 
 
 class LayerConditional(dist.Normal):

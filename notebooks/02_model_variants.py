@@ -21,10 +21,11 @@
 # recommended setting (one latent layer of width 2, input-connected; what
 # `run_method("dgpirl")` uses), a wider layer, a deeper stack, an
 # input-connected wide layer and a layer with learned kernel hyperparameters,
-# then writes a GP reward model with a Matérn
-# kernel from scratch out of the library's likelihood and GP pieces, and compares
-# them by their objectives, the log-likelihood of held-out demonstrations, and
-# training and transfer EVD.
+# then writes two models from scratch: a GP reward model with a Matérn kernel out
+# of the library's likelihood and GP pieces, and a deep-GP reward model with a
+# Matérn latent layer out of its blocks, which keeps the paper's variational
+# family and bound. It compares them by their objectives, the log-likelihood of
+# held-out demonstrations, and training and transfer EVD.
 #
 # We switch JAX to float64 first. That is a choice for your own session: the GP algebra (Cholesky factors of kernel matrices with a jitter of 1e-6 of the kernel variance) is reliable in float64, and the library never flips this global switch behind your back. `DGPIRL_SMALL=1` in the environment runs everything on tiny worlds with few steps (the test suite does this); the stored outputs come from the full run.
 
@@ -190,6 +191,92 @@ print(f"Matérn GPIRL ({len(inducing)} inducing states): {scratch.fit}")
 # `run_method` accepts the function as it accepts a method's name (a user model
 # needs `guide=`); `AutoDelta` makes it a MAP fit over u, β and Λ, as GPIRL is.
 #
+# ## A deep-GP variant from scratch, with the paper's inference
+#
+# A deep-GP model of your own keeps the paper's variational family and its exact
+# bound when its layers are built from two blocks: `dp.models.latent_layer` (sites
+# V, B, D of one latent layer, any kernel object with `kernel(x1, x2)`, `.gram`,
+# `.diag` and `.variance`) and `dp.models.reward_gp` (site f and the reward).
+# `PaperGuide` runs the program hidden at its own point values and reads each
+# layer off its sites: K_WW from V's prior, A = K_XW K_WW⁻¹ and B's variance from
+# B's law, λ from D's noise. So q(B) is the program's own p(B | V, X) and
+# `PaperBound` is the paper's bound for its kernel.
+#
+# Here: the recommended DGP-IRL (one latent layer of width 2, input-connected)
+# with a Matérn-5/2 latent kernel (`gp.ARDMatern52`) instead of the toolkit's
+# squared exponential, written out: the inducing states, the data-driven kernel
+# defaults, λ = 50 / var(D_init) and the PCA start of ṽ (the V site's
+# `infer["init"]`, which `latent_layer(..., init=)` sets) are the same choices
+# `dgpirl` makes. The program declares its one layer in a `Structure`.
+
+
+# %%
+def pca(x, width):
+    z = (x - x.mean(0)) / np.where(x.std(0) > 0, x.std(0), 1.0)
+    return z @ np.linalg.svd(z, full_matrices=False)[2][:width].T
+
+
+def matern_dgpirl(features, mdp, demos=None, *, inducing, width=2, num_demos=16, length=8):
+    X = jnp.asarray(features)
+    D0 = pca(np.asarray(features), width)  # (S, width) the initial latent coordinates
+    H0 = np.concatenate([D0, np.asarray(features)], 1)  # the reward GP's initial inputs
+    W = frozen("W", lambda _: X[jnp.asarray(inducing)])
+    lat = gp.default_hyperparameters(X)
+    var = frozen("kernel_variance_default", lambda _: lat.variance)
+    ils = frozen("kernel_inv_lengthscales_default", lambda _: lat.inv_lengthscales)
+    lam = frozen("lambda_default", lambda _: jnp.asarray(50.0 / D0.var()))
+    D = dp.models.latent_layer(
+        dp.models.LatentLayer("V", "B", "D"), X, width, W, gp.ARDMatern52(var, ils), lam,
+        init=lambda: D0[inducing].T,
+    )  # fmt: skip
+    H = jnp.concatenate([D, X], 1)  # input-connected
+    Z = numpyro.param("Z", lambda _: jnp.asarray(H0[inducing]))
+    rew = gp.default_hyperparameters(jnp.asarray(H0))
+    kernel = gp.ARDSquaredExponential(
+        frozen("reward_kernel_variance_default", lambda _: rew.variance),
+        frozen("reward_kernel_inv_lengthscales_default", lambda _: rew.inv_lengthscales),
+    )
+    r = dp.models.reward_gp(H, Z, kernel, site="f", reward="reward")
+    pairs = None if demos is None else demos.as_array()
+    n, T = (num_demos, length) if pairs is None else pairs.shape[:2]
+    with numpyro.plate("demonstrations", n):
+        numpyro.sample("demos", dp.MaxEntIRL(mdp, r, length=T), obs=pairs)
+
+
+matern_dgpirl.structure = dp.models.Structure(
+    layers=(dp.models.LatentLayer("V", "B", "D"),), reward_inducing="f"
+)
+
+matern_dgp = fit(
+    matern_dgpirl,
+    PaperGuide(matern_dgpirl),
+    X,
+    mdp,
+    demos,
+    steps=STEPS,
+    optimizer=optax.adam(0.05),
+    loss=PaperBound(),
+    progress=False,
+    inducing=inducing,
+)
+print(f"Matérn DGP-IRL: {matern_dgp}")
+bound_terms(
+    jax.random.PRNGKey(0),
+    {k: jnp.asarray(v) for k, v in matern_dgp.params.items()},
+    matern_dgpirl,
+    PaperGuide(matern_dgpirl),
+    X,
+    mdp,
+    demos,
+    inducing=inducing,
+)
+
+# %% [markdown]
+# The bound's terms are the paper's: `demos` the MaxEnt log-likelihood, `f` the
+# reward GP's log prior, `V` minus the KL of q(V), `B` zero (q(B) is p(B | V, X)),
+# `D` the λ term. A layer the guide cannot read (B written as a plain `Normal`,
+# which forgets A) is refused with a `TypeError` naming the site.
+#
 # ## Comparison
 #
 # * **objective**: the fitted 𝓛 (−loss). For the DGP variants it is the paper's
@@ -239,6 +326,15 @@ rows.append(
         scratch.seconds,
     )
 )
+rows.append(
+    row(
+        "Matérn DGP-IRL (scratch)",
+        -matern_dgp.loss,
+        predict_reward(matern_dgp, X, mdp),
+        predict_reward(matern_dgp, new.features, new.mdp),
+        matern_dgp.seconds,
+    )
+)
 pd.DataFrame(rows).set_index("model").round(3)
 
 # %% [markdown]
@@ -284,6 +380,7 @@ def standardise(r):
 rewards = {"truth": world.reward}
 rewards.update({name: predict_reward(res, X, mdp) for name, res in fits.items()})
 rewards["Matérn GPIRL"] = scratch.reward
+rewards["Matérn DGP-IRL"] = predict_reward(matern_dgp, X, mdp)
 dp.plotting.plot_rewards(world, {k: standardise(v) for k, v in rewards.items()}, ncols=3)
 
 # %% [markdown]
@@ -294,9 +391,13 @@ dp.plotting.plot_rewards(world, {k: standardise(v) for k, v in rewards.items()},
 # (−0.98 per step; the wider, deeper and input-connected-wide variants −1.01 to
 # −1.06); the deeper stack has the lowest training EVD (1.4 against 1.8-2.1),
 # within what one seed can tell apart; learning the kernel hyperparameters fits
-# the demonstrations worse (−1.20) at twice the cost. This transfer world is hard
-# for every variant (EVD 23-36; it is the first of the quickstart's transfer
-# worlds, where a constant reward averages 42 and DGP-IRL ranges from 2 to 27),
-# and `dgpirl-ppl sweep` runs the protocol over restarts and worlds. `dgpirl`
-# offers only the ARD SE family; another kernel family means writing the model,
-# as above.
+# the demonstrations worse (−1.20) at 1.5 times the cost. The Matérn latent layer,
+# fitted with the paper's family, explains the held-out demonstrations less well
+# than the recommended squared exponential (−1.12 against −0.98; training EVD 2.4
+# against 1.8) and has the lowest transfer EVD of the table (9.6). This transfer
+# world is hard for every variant (EVD 10-36; it is the first of the quickstart's
+# transfer worlds, where a constant reward averages 42 and DGP-IRL ranges from 2
+# to 27), so one world and one seed do not rank the kernels; `dgpirl-ppl sweep`
+# runs the protocol over restarts and worlds. `dgpirl` offers only the ARD SE
+# family; another kernel means writing the model from the blocks, as above, and
+# keeps `PaperGuide` and `PaperBound`.

@@ -3,7 +3,7 @@
 * :mod:`~dgpirl_ppl.gp.kernels`: the ARD squared-exponential kernel in the IRL
   toolkit's convention (``k = beta exp(-0.5 sum_d Lambda_d (x_d - x'_d)^2)``,
   ``Lambda`` the inverse squared lengthscales), its uniform-noise variant, and
-  the authors' data-driven defaults.
+  the authors' data-driven defaults; an ARD Matérn-5/2 kernel with the same interface.
 * :mod:`~dgpirl_ppl.gp.linalg`: jitter, Cholesky solves, log-determinants,
   Gaussian log densities and KL divergences.
 * :mod:`~dgpirl_ppl.gp.sparse`: ``A = K_XW K_WW^-1``, the FITC diagonal, the
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dgpirl_ppl.gp.inducing import INDUCING_METHODS, select_inducing
 from dgpirl_ppl.gp.kernels import (
+    ARDMatern52,
     ARDSquaredExponential,
     KernelDefaults,
     ard_se,
@@ -55,6 +56,7 @@ from dgpirl_ppl.gp.sparse import (
 )
 
 __all__ = [
+    "ARDMatern52",
     "ARDSquaredExponential",
     "INDUCING_METHODS",
     "JITTER_SCALE",

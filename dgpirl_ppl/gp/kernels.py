@@ -1,4 +1,4 @@
-"""The ARD squared-exponential kernel of GPIRL and DGP-IRL, and its defaults.
+"""The ARD squared-exponential kernel of GPIRL and DGP-IRL, its defaults, and a Matérn-5/2.
 
 Convention (Levine's IRL toolkit, ``gpirlkernel.m``, reused unchanged by the
 DGP-IRL authors' ``dgpUpdateStats.m``): the kernel is parameterised by its
@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 
 __all__ = [
+    "ARDMatern52",
     "ARDSquaredExponential",
     "KernelDefaults",
     "ard_se",
@@ -276,6 +277,62 @@ class ARDSquaredExponential:
         return (
             f"ARDSquaredExponential(variance={self.variance!r}, "
             f"inv_lengthscales={self.inv_lengthscales!r}, noise_var={self.noise_var!r})"
+        )
+
+
+@jax.tree_util.register_pytree_node_class
+class ARDMatern52:
+    """The ARD Matérn-5/2 kernel, in the same parameterisation, as a small pytree.
+
+    .. math::
+
+        k(x, x') = \\beta (1 + \\sqrt5 \\rho + 5 \\rho^2 / 3) e^{-\\sqrt5 \\rho},
+        \\quad \\rho^2 = \\sum_d \\Lambda_d (x_d - x'_d)^2
+
+    (``Lambda`` inverse squared lengthscales, as for the squared exponential).
+    Rougher than the squared exponential (twice differentiable), for latent
+    layers or reward GPs of a model built from
+    :func:`~dgpirl_ppl.models.latent_layer` and :func:`~dgpirl_ppl.models.reward_gp`.
+    The gradient at coinciding inputs is the limit (zero), not NaN.
+
+    Args:
+        variance: scalar ``beta``.
+        inv_lengthscales: (D,) or scalar ``Lambda``.
+    """
+
+    def __init__(self, variance: Any, inv_lengthscales: Any):
+        self.variance = variance
+        self.inv_lengthscales = inv_lengthscales
+
+    def tree_flatten(self):
+        return (self.variance, self.inv_lengthscales), None
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        del aux
+        return cls(*children)
+
+    def __call__(self, x1: Any, x2: Any = None) -> jax.Array:
+        """(N, M) cross-covariance, or the (N, N) Gram matrix when ``x2`` is None."""
+        x1 = _as_inputs(x1, "x1")
+        x2 = x1 if x2 is None else _as_inputs(x2, "x2")
+        d2 = scaled_squared_distance(x1, x2, self.inv_lengthscales)
+        positive = d2 > 0
+        # sqrt with a finite gradient at 0 (where the kernel's slope in rho^2 is finite)
+        s = jnp.sqrt(5.0) * jnp.where(positive, jnp.sqrt(jnp.where(positive, d2, 1.0)), 0.0)
+        return self.variance * (1.0 + s + s**2 / 3.0) * jnp.exp(-s)
+
+    def gram(self, x: Any) -> jax.Array:
+        """(N, N) covariance of ``x`` with itself."""
+        return self(x, x)
+
+    def diag(self, x: Any) -> jax.Array:
+        """(N,) prior variances ``k(x_i, x_i) = beta``."""
+        return ard_se_diag(x, self.variance)
+
+    def __repr__(self) -> str:
+        return (
+            f"ARDMatern52(variance={self.variance!r}, inv_lengthscales={self.inv_lengthscales!r})"
         )
 
 

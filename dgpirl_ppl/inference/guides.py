@@ -14,7 +14,8 @@ m, ``"diagonal"`` a free diagonal. ``q(D)`` is recomputed from whatever
 features the guide is called with, so a fitted guide predicts D* = A* v~ on a
 transfer world. Every depth of :func:`~dgpirl_ppl.models.dgpirl` is supported
 (each latent layer gets the same family; D of one layer is the input of the
-next).
+next), and so is any program built from :func:`~dgpirl_ppl.models.latent_layer`
+with any kernel: the guide reads A, K_WW and lambda off the model's sites.
 
 Its distributions tell :class:`~dgpirl_ppl.inference.PaperBound` what to do:
 q(V) is an :class:`~dgpirl_ppl.distributions.InducingGaussian` (a registered
@@ -25,6 +26,7 @@ B's mean and variance under q), and the deltas are point values.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -33,13 +35,14 @@ import jax.numpy as jnp
 import numpyro
 import numpyro.distributions as dist
 from numpyro.distributions import constraints
-from numpyro.handlers import block, condition, seed, substitute, trace
+from numpyro.handlers import block, seed, substitute, trace
+from numpyro.primitives import Messenger
 
 from .. import gp
-from ..distributions import InducingGaussian, LayerConditional
+from ..distributions import GPConditional, InducingGaussian, LayerConditional
 from ..models import deepgp as dgp
-from ..models.structure import structure_of
-from .bound import _base, point_value
+from ..models.structure import LatentLayer, Structure, structure_of
+from .bound import point_value
 
 __all__ = ["PaperGuide", "COVARIANCES"]
 
@@ -47,21 +50,32 @@ COVARIANCES = ("optimal", "full", "diagonal")
 
 
 class PaperGuide:
-    """The paper's variational family for :func:`~dgpirl_ppl.models.dgpirl`.
+    """The paper's variational family for a deep-GP reward model.
 
     Behaves like an autoguide: ``PaperGuide(model)`` returns a callable with
     the model's signature; its parameters are prefixed ``"paper_"`` (the
     model's own parameters -- W, Z, the fixed defaults -- are shared by name);
     :meth:`sample_posterior` and :meth:`median` give draws and point values.
 
+    The guide follows the model rather than knowing it: on every call it runs
+    the model hidden, at the guide's point values, up to the reward site, and
+    reads each declared latent layer off its three sites -- ``K_WW`` from V's
+    prior, ``A`` and B's conditional scale from B's
+    :class:`~dgpirl_ppl.distributions.GPConditional`, lambda from D's noise --
+    so q(B) is the model's own p(B | V, X) whatever the layer's kernel or
+    inputs. Every other latent site (the reward GP's f, learned kernel
+    hyperparameters, a user's extra priors) gets a point mass
+    ``{prefix}_{name}_loc``, started at its prior's median (log-normal,
+    normal) or mean.
+
     Args:
-        model: :func:`~dgpirl_ppl.models.dgpirl`, or a program declaring the
-            same latent layers (its :class:`~dgpirl_ppl.models.Structure`)
-            and building them as dgpirl does, e.g. a wrapper around it. The
-            guide computes each layer's A, Sigma_B and lambda itself; on its
-            first eager call it runs the model at ṽ and checks that the
-            model's B | V and D | B are those, and raises ``TypeError``
-            otherwise (a layer with another kernel needs an autoguide).
+        model: :func:`~dgpirl_ppl.models.dgpirl`, or any program declaring
+            its latent layers in a :class:`~dgpirl_ppl.models.Structure` and
+            building them with :func:`~dgpirl_ppl.models.latent_layer` (or
+            the same three laws); a layer the guide cannot read raises a
+            ``TypeError`` naming the site. ṽ starts where the V site's
+            ``infer["init"]`` says (dgpirl: the PCA coordinates of the
+            inducing states), else at a draw from p(V).
         covariance: ``"optimal"`` (closed form, default), ``"full"`` or ``"diagonal"``.
         init_scale: initial standard deviation of the free covariances.
 
@@ -75,7 +89,7 @@ class PaperGuide:
     ):
         if not structure_of(model).deep_gp:
             raise TypeError(
-                "PaperGuide mirrors the latent layers of dgpirl_ppl.models.dgpirl; "
+                "PaperGuide is the variational family of a deep-GP model's latent layers; "
                 f"{getattr(model, '__name__', model)!r} declares none (its Structure). "
                 "Use an autoguide for other models."
             )
@@ -87,120 +101,57 @@ class PaperGuide:
         self.covariance = covariance
         self.init_scale = float(init_scale)
         self.prefix = "paper"
-        self._checked = False  # _check_mirrors has run
 
-    def __call__(self, features: Any, mdp: Any, demos: Any = None, **options: Any) -> dict:
-        cfg = dgp.configure(features, mdp, demos, **options)
+    def __call__(self, *args: Any, **options: Any) -> dict:
         sites = structure_of(self.model, **options)
-        points = {}  # the learned hyperparameters' point values, for _check_mirrors
-        latent = functools.partial(self._point_mass, points)
-        n = cfg.num_states
-        h = cfg.X
-        out, mirrored = {}, []
-        for l, (layer, m) in enumerate(zip(sites.layers, cfg.layers, strict=True)):
-            name_v, name_b, name_d = layer.inducing, layer.conditional, layer.latent
-            hyper = dgp.layer_hyperparameters(cfg, l, latent=latent)
-            mom = gp.layer_moments(h, hyper.W, hyper.kernel)
-            K = mom.L_WW.shape[0]
-
-            def v_init(_key, l=l):
-                return jnp.asarray(cfg.init.latents[l][cfg.init.inducing].T, cfg.X.dtype)
-
-            v_loc = numpyro.param(f"{self.prefix}_{name_v}_loc", v_init)
-            chol = self._covariance(name_v, mom, hyper.lam, m, K)  # (K, K) or (m, K, K)
-            AL = jnp.einsum("sk,...kj->...sj", mom.A, chol)
-            # Var_q[B] (S, m): B's own variance given V (FITC diagonal plus the
-            # jitter the model adds, i.e. its scale squared) plus diag(A G A^T).
-            var_b = jnp.broadcast_to(
-                gp.fitc_scale(mom.sigma_b, hyper.kernel.variance) ** 2
-                + jnp.atleast_2d(jnp.sum(AL**2, -1)).T,
-                (n, m),
-            )
-            d_mean = mom.A @ v_loc.T  # (S, m): D~ = A v~
-            V = numpyro.sample(name_v, InducingGaussian(v_loc, chol).to_event(1))
-            with numpyro.plate(sites.state_plate, n, dim=-1):
-                numpyro.sample(
-                    name_b,
-                    LayerConditional(
-                        mom.A @ V.T,
-                        gp.fitc_scale(mom.sigma_b, hyper.kernel.variance),
-                        marginal_mean=d_mean,
-                        marginal_variance=var_b,
-                    ).to_event(1),
-                )
-                h = numpyro.sample(name_d, dist.Delta(d_mean, event_dim=1))
-            out[name_d] = h
-            mirrored.append((layer, v_loc, d_mean, hyper.lam))
-        # The reward GP's hyperparameters (shared parameters, or point masses
-        # when learned); f is a point mass at f~.
-        Z, _ = dgp.reward_hyperparameters(cfg, latent=latent)
-
-        def f_init(_key):
-            return jnp.zeros(Z.shape[0], cfg.X.dtype)
-
-        f_loc = numpyro.param(f"{self.prefix}_f_loc", f_init)
-        out["f"] = numpyro.sample("f", dist.Delta(f_loc, event_dim=1))
-        if not self._checked and not isinstance(f_loc, jax.core.Tracer):
-            self._check_mirrors(mirrored, points, (features, mdp, demos), options)
+        read = _ReadLayers(self.prefix, sites)
+        # The model runs hidden at the guide's point values (its parameters pass,
+        # shared by name), up to the reward; it says what each layer is.
+        with block(hide_fn=lambda msg: msg["type"] != "param"), read:
+            try:
+                self.model(*args, **options)
+            except _ReachedReward:
+                pass
+        by_v = {layer.inducing: layer for layer in sites.layers}
+        for layer in sites.layers:
+            read.layer(layer)  # each declared layer was read, or a TypeError
+        out = {}
+        for name in read.order:  # the model's order, so the bound sums its terms alike
+            if name in read.points:
+                loc, fn = read.points[name]
+                out[name] = numpyro.sample(name, dist.Delta(loc, event_dim=fn.event_dim))
+            else:
+                out.update(self._layer(by_v[name], read.layer(by_v[name]), sites.state_plate))
         return out
 
-    def _check_mirrors(self, layers, points, args, options) -> None:
-        """Once, eagerly: the model's B | V and D | B are the ones this guide computes.
-
-        PaperGuide computes each layer's A, Sigma_B and lambda itself, as
-        :func:`~dgpirl_ppl.models.dgpirl` does; a program that declares the
-        same layers but builds them otherwise (another kernel, other inputs)
-        would get a q(B) that is not its p(B | V, X). The model is run hidden,
-        at V = ṽ and D = A ṽ, and its conditional means and noise compared.
-        """
-        values = dict(points)
-        for layer, v_loc, d_mean, _ in layers:
-            values[layer.inducing], values[layer.latent] = v_loc, d_mean
-        # parameters pass (the model shares them, and sees the same values); nothing else
-        name = getattr(self.model, "__name__", self.model)
-        advice = "Use an autoguide (e.g. AutoNormal) for this program."
-        try:
-            with block(hide_fn=lambda msg: msg["type"] != "param"):
-                tr = trace(seed(condition(self.model, data=values), 0)).get_trace(*args, **options)
-        except (TypeError, ValueError) as err:  # e.g. another number of inducing points
-            raise TypeError(
-                f"PaperGuide mirrors dgpirl's latent layers, but {name!r} does not run at "
-                f"this guide's values of them ({type(err).__name__}: {err}). {advice}"
-            ) from err
-        for layer, _, d_mean, lam in layers:
-            b_mean = _base(tr[layer.conditional]["fn"]).loc
-            noise = _base(tr[layer.latent]["fn"]).scale
-            same = jnp.allclose(b_mean, d_mean, rtol=1e-6, atol=1e-9) and jnp.allclose(
-                noise, jax.lax.rsqrt(lam), rtol=1e-6
+    def _layer(self, layer: LatentLayer, lay: _Layer, plate: str) -> dict:
+        """q(V), q(B) = p(B | V, X) and q(D) = delta(D - A ṽ) of one latent layer."""
+        (n, m), K = lay.d_mean.shape, lay.L_WW.shape[-1]
+        chol = self._covariance(layer.inducing, lay, m, K)  # (K, K) or (m, K, K)
+        AL = jnp.einsum("sk,...kj->...sj", lay.A, chol)
+        # Var_q[B] (S, m): B's own variance given V (its scale squared: the
+        # FITC diagonal plus the model's jitter) plus diag(A G A^T).
+        var_b = jnp.broadcast_to(lay.scale**2 + jnp.atleast_2d(jnp.sum(AL**2, -1)).T, (n, m))
+        V = numpyro.sample(layer.inducing, InducingGaussian(lay.v_loc, chol).to_event(1))
+        with numpyro.plate(plate, n, dim=-1):
+            B = numpyro.sample(
+                layer.conditional,
+                LayerConditional(
+                    lay.A @ V.T, lay.scale, marginal_mean=lay.d_mean, marginal_variance=var_b
+                ).to_event(1),
             )
-            if not bool(same):
-                raise TypeError(
-                    f"PaperGuide mirrors dgpirl's latent layers, but the layer of {name!r} "
-                    f"with sites {layer.inducing}/{layer.conditional}/{layer.latent} has "
-                    "another B | V or D | B (another kernel, inputs or lambda?); its q(B) "
-                    f"would not be p(B | V, X). {advice}"
-                )
-        self._checked = True
+            D = numpyro.sample(layer.latent, dist.Delta(lay.d_mean, event_dim=1))
+        return {layer.inducing: V, layer.conditional: B, layer.latent: D}
 
-    def _point_mass(self, points: dict, name: str, default: jax.Array, event_dim: int) -> jax.Array:
-        """q of a learned hyperparameter: a point mass at ``{prefix}_{name}_loc`` (positive).
-
-        Its value is also recorded in ``points``, for :meth:`_check_mirrors`.
-        """
-        loc = numpyro.param(f"{self.prefix}_{name}_loc", default, constraint=constraints.positive)
-        value = numpyro.sample(name, dist.Delta(loc, event_dim=event_dim))
-        points[name] = value
-        return value
-
-    def _covariance(self, name_v, mom, lam, m, K):
+    def _covariance(self, name_v, lay, m, K):
         """Lower Cholesky factors of G_m: (K, K) shared by the m columns, or (m, K, K).
 
         The shared optimal factor is not broadcast: a (m, K, K) stack would turn
         each solve against it into a batched LAPACK call (DESIGN-NOTES.md).
         """
         if self.covariance == "optimal":
-            return gp.optimal_inducing_covariance(mom.L_WW, mom.A, lam).chol
-        dtype = mom.L_WW.dtype
+            return gp.optimal_inducing_covariance(lay.L_WW, lay.A, lay.lam).chol
+        dtype = lay.L_WW.dtype
         if self.covariance == "full":
             init = jnp.broadcast_to(self.init_scale * jnp.eye(K, dtype=dtype), (m, K, K))
             return numpyro.param(
@@ -294,3 +245,148 @@ class PaperGuide:
             raise TypeError("PaperGuide.median needs the model's arguments (features, mdp, ...)")
         tr = trace(seed(substitute(self, data=params), 0)).get_trace(*args, **kwargs)
         return {name: point_value(site) for name, site in tr.items() if site["type"] == "sample"}
+
+
+# -- reading the model's layers ---------------------------------------------
+class _ReachedReward(Exception):
+    """The model's reward site is reached: nothing after it is needed by the guide."""
+
+
+@dataclasses.dataclass
+class _Layer:
+    """One latent layer as the model builds it, at the guide's ṽ."""
+
+    v_loc: jax.Array  # (m, K) ṽ, the guide's parameter
+    L_WW: jax.Array  # (K, K) the Cholesky factor of p(V)'s covariance
+    A: jax.Array | None = None  # (S, K) K_XW K_WW^-1
+    scale: jax.Array | None = None  # (S, 1) or (S, m) B's conditional standard deviation
+    lam: jax.Array | None = None  # () the precision of D given B
+    d_mean: jax.Array | None = None  # (S, m) D~ = E_q[B] = A ṽ^T
+
+
+def _unwrap(fn):
+    """``fn`` without its Independent / Expanded / Masked layers (not a transform's base)."""
+    while isinstance(fn, (dist.Independent, dist.ExpandedDistribution, dist.MaskedDistribution)):
+        fn = fn.base_dist
+    return fn
+
+
+def _point_init(fn) -> jax.Array:
+    """Where a point mass starts: the prior's median for a (log-)normal, else its mean."""
+    base = _unwrap(fn)
+    if isinstance(base, dist.LogNormal):
+        value = jnp.exp(base.loc)
+    elif isinstance(base, (dist.Normal, dist.MultivariateNormal)):
+        value = base.loc
+    else:
+        value = fn.mean
+    return jnp.broadcast_to(value, fn.shape())
+
+
+class _ReadLayers(Messenger):
+    """Run the model at the guide's point values, reading its latent layers off their sites.
+
+    Every latent site of the model is given a value: a layer's V its inducing
+    means ṽ (the parameter ``{prefix}_{V}_loc``), B and D the mean ``A ṽ^T``,
+    any other site its point mass (``{prefix}_{name}_loc``). From the sites'
+    laws it records each layer's ``K_WW`` (V's prior), ``A`` and B's scale (a
+    :class:`~dgpirl_ppl.distributions.GPConditional`) and lambda (D's noise),
+    so the guide builds q(B) = p(B | V, X) from the model's own layer,
+    whatever its kernel. Stops at the model's reward site.
+    """
+
+    def __init__(self, prefix: str, structure: Structure):
+        super().__init__()
+        self.prefix, self.structure = prefix, structure
+        self.roles = {}
+        for layer in structure.layers:
+            for role, name in zip(
+                "VBD", (layer.inducing, layer.conditional, layer.latent), strict=True
+            ):
+                self.roles[name] = (role, layer)
+        self.layers: dict[str, _Layer] = {}  # by V's name
+        self.points: dict[str, tuple[jax.Array, Any]] = {}  # name -> (value, prior)
+        self.order: list[str] = []  # point masses and layers (by V's name), as sampled
+
+    def layer(self, layer: LatentLayer) -> _Layer:
+        lay = self.layers.get(layer.inducing)
+        if lay is None or lay.lam is None:
+            raise TypeError(
+                f"PaperGuide: the model declares a latent layer with sites {layer.inducing}/"
+                f"{layer.conditional}/{layer.latent} but did not sample all three before "
+                f"its reward site {self.structure.reward!r}"
+            )
+        return lay
+
+    def process_message(self, msg):
+        if msg["type"] != "sample" or msg["is_observed"] or msg["value"] is not None:
+            return
+        name, fn = msg["name"], msg["fn"]
+        role, layer = self.roles.get(name, (None, None))
+        if role is None:
+            msg["value"] = self._point(name, fn)
+            return
+        base = _unwrap(fn)
+        if role == "V":
+            L = getattr(base, "scale_tril", None)  # (..., K, K): one factor for every row?
+            if isinstance(base, dist.MultivariateNormal) and all(d == 1 for d in L.shape[:-2]):
+                L = L.reshape(L.shape[-2:])
+            else:
+                raise TypeError(
+                    f"PaperGuide: the prior of {name!r} must be rows N(0, K_WW) sharing one "
+                    f"(K, K) factor (dgpirl_ppl.models.inducing_prior); got {type(base).__name__}"
+                )
+            init = msg["infer"].get("init")
+            if init is None:
+                init_fn = functools.partial(_prior_draw, fn)
+            else:
+                init_fn = functools.partial(_declared_init, init, L.dtype)
+            v_loc = numpyro.param(f"{self.prefix}_{name}_loc", init_fn)
+            self.layers[name] = _Layer(v_loc, L)
+            self.order.append(name)
+            msg["value"] = v_loc
+            return
+        lay = self.layers.get(layer.inducing)
+        if lay is None:
+            raise TypeError(
+                f"PaperGuide: {name!r} is sampled before its layer's {layer.inducing!r}"
+            )
+        if role == "B":
+            if not isinstance(base, GPConditional) or base.A is None:
+                raise TypeError(
+                    f"PaperGuide reads each latent layer's A off its conditional site, so "
+                    f"{name!r} must be a dgpirl_ppl.distributions.GPConditional.project (as "
+                    f"dgpirl_ppl.models.latent_layer builds it); got {type(base).__name__}"
+                )
+            lay.A, lay.scale, lay.d_mean = base.A, base.scale, base.A @ lay.v_loc.T
+        else:
+            scale = getattr(base, "scale", None)
+            if not isinstance(base, dist.Normal) or jnp.size(scale) != 1:
+                raise TypeError(
+                    f"PaperGuide: {name!r} must be N({layer.conditional}, 1/lambda) with one "
+                    f"lambda for the layer; got {type(base).__name__}"
+                )
+            lay.lam = jnp.reshape(scale, ()) ** -2
+        msg["value"] = jnp.broadcast_to(lay.d_mean, fn.shape())
+
+    def postprocess_message(self, msg):
+        if msg["type"] == "deterministic" and msg["name"] == self.structure.reward:
+            raise _ReachedReward
+
+    def _point(self, name, fn) -> jax.Array:
+        if fn.support.is_discrete:
+            raise TypeError(f"PaperGuide has no point mass for the discrete site {name!r}")
+        loc = numpyro.param(
+            f"{self.prefix}_{name}_loc", lambda _key: _point_init(fn), constraint=fn.support
+        )
+        self.points[name] = (loc, fn)
+        self.order.append(name)
+        return loc
+
+
+def _prior_draw(fn, key):
+    return fn.sample(key)
+
+
+def _declared_init(init, dtype, _key):
+    return jnp.asarray(init() if callable(init) else init, dtype)

@@ -23,7 +23,7 @@ import numpyro
 import numpyro.distributions as dist
 
 from .. import gp
-from ..distributions import InducingGaussian
+from ..distributions import GPConditional, InducingGaussian
 from .structure import STATE_PLATE, LatentLayer
 
 __all__ = ["latent_layer", "reward_gp", "inducing_prior"]
@@ -47,6 +47,7 @@ def latent_layer(
     lam: jax.Array,
     *,
     plate: str = STATE_PLATE,
+    init: Any = None,
 ) -> jax.Array:
     """One deep-GP latent layer on ``inputs`` (S, d); returns its D (S, width).
 
@@ -68,14 +69,21 @@ def latent_layer(
         kernel: the layer's covariance (see the module docstring).
         lam: scalar precision of D given B.
         plate: the plate over states.
+        init: (width, K) where the paper's variational family starts its
+            inducing means ṽ, or a function of no arguments returning them
+            (called once, when the guide's parameter is created); recorded as
+            the V site's ``infer["init"]``. Default: a draw from p(V).
+
+    B's law is a :class:`~dgpirl_ppl.distributions.GPConditional`, which keeps
+    ``A``: :class:`~dgpirl_ppl.inference.PaperGuide` reads the layer off
+    these three sites, so a layer with any kernel keeps the paper's family.
     """
     mom = gp.layer_moments(inputs, W, kernel)
-    V = numpyro.sample(sites.inducing, inducing_prior(mom.L_WW, width))
+    infer = {} if init is None else {"init": init}
+    V = numpyro.sample(sites.inducing, inducing_prior(mom.L_WW, width), infer=infer)
     with numpyro.plate(plate, inputs.shape[0], dim=-1):
-        B = numpyro.sample(
-            sites.conditional,
-            dist.Normal(mom.A @ V.T, gp.fitc_scale(mom.sigma_b, kernel.variance)).to_event(1),
-        )
+        scale = gp.fitc_scale(mom.sigma_b, kernel.variance)
+        B = numpyro.sample(sites.conditional, GPConditional.project(mom.A, V, scale).to_event(1))
         return numpyro.sample(sites.latent, dist.Normal(B, jax.lax.rsqrt(lam)).to_event(1))
 
 

@@ -144,7 +144,6 @@ def se_kernel(
     *,
     learn: bool,
     noise: bool,
-    latent: Callable[[str, jax.Array, int], jax.Array] = lognormal_site,
     lengthscale_factor: float = 10.0,
 ) -> gp.ARDSquaredExponential:
     """The ARD SE kernel of one GP: the data-driven defaults of its inputs, fixed or latent.
@@ -156,8 +155,8 @@ def se_kernel(
     toolkit's uniform noise ``{prefix}kernel_noise_default`` (else 0). With
     ``learn``, the variance () and inverse squared lengthscales (d,) are the
     sites ``{prefix}kernel_variance`` and ``{prefix}kernel_inv_lengthscales``
-    made by ``latent(name, default, event_dim)`` -- a log-normal prior
-    (:func:`lognormal_site`) in a model; a guide passes its own point mass.
+    made by :func:`lognormal_site` (a log-normal prior centred on the default;
+    :class:`~dgpirl_ppl.inference.PaperGuide` puts a point mass on each).
     ``lengthscale_factor`` is the default inverse squared lengthscales'
     ``lengthscale_factor / range^2`` (the authors' 10).
     """
@@ -180,8 +179,8 @@ def se_kernel(
     )
     if not learn:
         return gp.ARDSquaredExponential(var0, ils0, noise_var)
-    variance = latent(f"{prefix}kernel_variance", var0, 0)
-    ils = latent(f"{prefix}kernel_inv_lengthscales", ils0, 1)
+    variance = lognormal_site(f"{prefix}kernel_variance", var0, 0)
+    ils = lognormal_site(f"{prefix}kernel_inv_lengthscales", ils0, 1)
     return gp.ARDSquaredExponential(variance, ils, noise_var)
 
 

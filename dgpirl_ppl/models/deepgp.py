@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -67,9 +66,6 @@ __all__ = ["dgpirl", "DGPConfig", "configure", "structure"]
 
 #: Options that only choose the (then frozen) inducing states.
 INIT_OPTIONS = frozenset({"inducing", "num_inducing"})
-
-#: ``latent(name, default, event_dim)``: makes a learned hyperparameter's site.
-Latent = Callable[[str, jax.Array, int], jax.Array]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -188,8 +184,8 @@ def _prefix(l: int | None) -> str:
     return "reward_" if l is None else ("" if l == 0 else f"layer{l + 1}_")
 
 
-def layer_hyperparameters(cfg: DGPConfig, l: int, latent: Latent = lognormal_site) -> LayerHyper:
-    """W, kernel and lambda of latent layer ``l``; learned ones are sites made by ``latent``."""
+def layer_hyperparameters(cfg: DGPConfig, l: int) -> LayerHyper:
+    """W, kernel and lambda of latent layer ``l``; learned ones are log-normal sites."""
     prefix = _prefix(l)
 
     def inputs_init():
@@ -203,20 +199,18 @@ def layer_hyperparameters(cfg: DGPConfig, l: int, latent: Latent = lognormal_sit
     W = frozen_param("W", W_init) if l == 0 else numpyro.param(f"{prefix}W", W_init)
     kernel = se_kernel(
         prefix, inputs_init, cfg.X.dtype, learn=cfg.learn_kernel, noise=cfg.noise,
-        latent=latent, lengthscale_factor=cfg.latent_lengthscale_factor,
+        lengthscale_factor=cfg.latent_lengthscale_factor,
     )  # fmt: skip
 
     def lam_init(_key):
         return jnp.asarray(cfg.lambda_factor / np.var(cfg.init.latents[l]), cfg.X.dtype)
 
     lam0 = frozen_param(f"{prefix}lambda_default", lam_init)
-    lam = latent(f"{prefix}lambda", lam0, 0) if cfg.learn_lambda else lam0
+    lam = lognormal_site(f"{prefix}lambda", lam0, 0) if cfg.learn_lambda else lam0
     return LayerHyper(W, kernel, lam)
 
 
-def reward_hyperparameters(
-    cfg: DGPConfig, latent: Latent = lognormal_site
-) -> tuple[jax.Array, gp.ARDSquaredExponential]:
+def reward_hyperparameters(cfg: DGPConfig) -> tuple[jax.Array, gp.ARDSquaredExponential]:
     """The reward GP's inducing inputs Z (learned) and kernel."""
 
     def Z_init(_key):
@@ -225,7 +219,7 @@ def reward_hyperparameters(
     Z = numpyro.param("Z", Z_init)
     kernel = se_kernel(
         "reward_", lambda: cfg.init.reward_inputs, cfg.X.dtype,
-        learn=cfg.learn_kernel, noise=cfg.noise, latent=latent,
+        learn=cfg.learn_kernel, noise=cfg.noise,
         lengthscale_factor=cfg.reward_lengthscale_factor,
     )  # fmt: skip
     return Z, kernel
@@ -273,7 +267,13 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
     h = cfg.X
     for l, (layer, m) in enumerate(zip(sites.layers, cfg.layers, strict=True)):
         hyper = layer_hyperparameters(cfg, l)
-        h = latent_layer(layer, h, m, hyper.W, hyper.kernel, hyper.lam, plate=sites.state_plate)
+
+        def v_init(l=l):  # the PCA coordinates of the inducing states
+            return jnp.asarray(cfg.init.latents[l][cfg.init.inducing].T, cfg.X.dtype)
+
+        h = latent_layer(
+            layer, h, m, hyper.W, hyper.kernel, hyper.lam, plate=sites.state_plate, init=v_init
+        )
     Z, kernel = reward_hyperparameters(cfg)
     r = reward_gp(reward_inputs(cfg, h), Z, kernel, site=sites.reward_inducing, reward=sites.reward)
     observe_demonstrations(mdp, r, cfg.demos, cfg.num_demos, cfg.length)

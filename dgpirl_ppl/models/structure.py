@@ -37,7 +37,8 @@ class LatentLayer:
 
     Attributes:
         inducing: ``V`` (m, K): the inducing outputs, each row ``~ N(0, K_WW)``.
-        conditional: ``B`` (S, m): ``N(A V^T, Sigma_B)`` given V, in the state plate.
+        conditional: ``B`` (S, m): ``N(A V^T, Sigma_B)`` given V, in the state plate
+            (a :class:`~dgpirl_ppl.distributions.GPConditional`, which keeps A).
         latent: ``D`` (S, m): ``N(B, lambda^-1)``, a Gaussian noisy copy of B.
     """
 
@@ -59,7 +60,7 @@ class Structure:
     Attributes:
         layers: the deep-GP latent layers, first (on the features) to last; a
             model with layers is one the paper's variational family
-            (:class:`~dgpirl_ppl.inference.PaperGuide`) mirrors.
+            (:class:`~dgpirl_ppl.inference.PaperGuide`) reads.
         reward_inducing: the reward GP's inducing outputs (``"f"``, ``"u"``),
             or ``None`` when the reward is not a sparse GP.
         reward: the deterministic site of the (S,) reward.

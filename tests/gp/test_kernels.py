@@ -9,6 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from dgpirl_ppl.gp import (
+    ARDMatern52,
     ARDSquaredExponential,
     ard_se,
     ard_se_diag,
@@ -140,22 +141,24 @@ def test_gradients_match_finite_differences(data):
         v, l, x = params
         return jnp.sum(jnp.sin(ard_se(x, x2, v, l, noise_var=0.02)))
 
-    params = (jnp.asarray(variance), jnp.asarray(lam), jnp.asarray(x1))
-    f = jax.jit(f)
+    _assert_grad_is_central_difference(jax.jit(f), (variance, lam, x1))
+
+
+def _assert_grad_is_central_difference(f, params, eps=1e-6):
+    """jax.grad of ``f`` at ``params`` (a tuple of arrays) against central
+    differences, in the first four entries of each."""
+    params = tuple(jnp.asarray(p) for p in params)
     grads = jax.grad(f)(params)
-    eps = 1e-6
-    for k in range(3):
-        flat = np.asarray(params[k], dtype=float).ravel()
+    for k, p in enumerate(params):
+        flat = np.asarray(p, dtype=float).ravel()
         for idx in range(min(flat.size, 4)):
             up, dn = flat.copy(), flat.copy()
             up[idx] += eps
             dn[idx] -= eps
-            shape = np.shape(params[k])
-            p_up = list(params)
-            p_dn = list(params)
-            p_up[k] = jnp.asarray(up.reshape(shape))
-            p_dn[k] = jnp.asarray(dn.reshape(shape))
+            p_up, p_dn = list(params), list(params)
+            p_up[k], p_dn[k] = (jnp.asarray(a.reshape(np.shape(p))) for a in (up, dn))
             fd = (f(tuple(p_up)) - f(tuple(p_dn))) / (2 * eps)
+            assert np.isfinite(np.ravel(grads[k])[idx])
             assert_allclose(np.ravel(grads[k])[idx], fd, rtol=1e-6, atol=1e-8)
 
 
@@ -240,3 +243,37 @@ def test_default_hyperparameters_guard_constant_columns():
     assert jnp.issubdtype(
         default_hyperparameters(np.eye(3, dtype=int)).variance.dtype, jnp.floating
     )
+
+
+def _naive_matern52(x1, x2, variance, lam):
+    out = np.empty((x1.shape[0], x2.shape[0]))
+    for i in range(x1.shape[0]):
+        for j in range(x2.shape[0]):
+            r = np.sqrt(5.0 * np.sum(lam * (x1[i] - x2[j]) ** 2))
+            out[i, j] = variance * (1 + r + r**2 / 3) * np.exp(-r)
+    return out
+
+
+def test_matern52_matches_naive_double_loop_and_is_a_pytree(data):
+    x1, x2, variance, lam = data
+    kern = ARDMatern52(jnp.asarray(variance), jnp.asarray(lam))
+    assert_allclose(kern(x1, x2), _naive_matern52(x1, x2, variance, lam), rtol=1e-12)
+    assert_allclose(kern.gram(x1), _naive_matern52(x1, x1, variance, lam), rtol=1e-12)
+    assert_allclose(np.diag(kern.gram(x1)), kern.diag(x1), rtol=0)
+    assert np.linalg.eigvalsh(np.asarray(kern.gram(x1))).min() > 0
+    K = jax.jit(lambda k, a, b: k(a, b))(kern, x1, x2)
+    assert_allclose(K, kern(x1, x2), rtol=1e-13)
+    assert "ARDMatern52" in repr(kern)
+
+
+def test_matern52_gradients_are_finite_at_coinciding_inputs_and_match_fd(data):
+    x1, x2, variance, lam = data
+    x2 = np.concatenate([x2, x1[:2]])  # two coinciding pairs
+
+    def f(params):
+        v, l, x = params
+        return jnp.sum(jnp.sin(ARDMatern52(v, l)(x, x2))) + jnp.sum(ARDMatern52(v, l).gram(x))
+
+    grads = jax.grad(f)((jnp.asarray(variance), jnp.asarray(lam), jnp.asarray(x1)))
+    assert all(np.all(np.isfinite(g)) for g in grads)
+    _assert_grad_is_central_difference(f, (variance, lam, x1))

@@ -40,17 +40,35 @@ def _reference_bound(p, X, mdp, demos, input_connected=False):
     With the model's jitter: B | V has variance Sigma_B + eps I (eps = JITTER * var),
     so L_B = -(lam/2) sum_m tr(Sigma_B + eps I + A G_m A^T).
     """
-    n = X.shape[0]
     g = lambda k: np.asarray(p[k], np.float64)  # noqa: E731
-    W, lam = g("W"), float(g("lambda_default"))
+    W = g("W")
     var, ils, noise = (
         float(g("kernel_variance_default")),
         g("kernel_inv_lengthscales_default"),
         float(g("kernel_noise_default")),
     )
-    L_WW = _chol(_kernel(W, W, var, ils, noise, True), var)
+    rv, ril, rn = (
+        float(g("reward_kernel_variance_default")),
+        g("reward_kernel_inv_lengthscales_default"),
+        float(g("reward_kernel_noise_default")),
+    )
+    return _bound_of_layer(
+        X, mdp, demos, p,
+        K_WW=_kernel(W, W, var, ils, noise, True), K_XW=_kernel(X, W, var, ils, noise, False),
+        var=var, lam=float(g("lambda_default")),
+        reward_kernel=lambda a, b, same: _kernel(a, b, rv, ril, rn, same), rv=rv,
+        input_connected=input_connected,
+    )  # fmt: skip
+
+
+def _bound_of_layer(X, mdp, demos, p, *, K_WW, K_XW, var, lam, reward_kernel, rv,
+                    input_connected=False):  # fmt: skip
+    """The bound of one latent layer with any kernel: its K_WW and K_XW (no jitter),
+    prior variance ``var``; the reward GP's kernel ``reward_kernel(a, b, same)``."""
+    n = X.shape[0]
+    g = lambda k: np.asarray(p[k], np.float64)  # noqa: E731
+    L_WW = _chol(K_WW, var)
     K_WW = L_WW @ L_WW.T
-    K_XW = _kernel(X, W, var, ils, noise, False)
     A = K_XW @ np.linalg.inv(K_WW)
     sigma_b = np.clip(var - np.einsum("sk,sk->s", A, K_XW), 0, None)
     v = g("paper_V_loc")  # (m1, K)
@@ -67,14 +85,9 @@ def _reference_bound(p, X, mdp, demos, input_connected=False):
     const = -0.5 * n * m1 * np.log(2 * np.pi / lam)
     H = np.concatenate([D, X], 1) if input_connected else D
     Z, f = g("Z"), g("paper_f_loc")
-    rv, ril, rn = (
-        float(g("reward_kernel_variance_default")),
-        g("reward_kernel_inv_lengthscales_default"),
-        float(g("reward_kernel_noise_default")),
-    )
-    L_ZZ = _chol(_kernel(Z, Z, rv, ril, rn, True), rv)
+    L_ZZ = _chol(reward_kernel(Z, Z, True), rv)
     K_ZZ = L_ZZ @ L_ZZ.T
-    r = _kernel(H, Z, rv, ril, rn, False) @ np.linalg.solve(K_ZZ, f)
+    r = reward_kernel(H, Z, False) @ np.linalg.solve(K_ZZ, f)
     L_G = -0.5 * f @ np.linalg.solve(K_ZZ, f) - 0.5 * np.linalg.slogdet(2 * np.pi * K_ZZ)[1]
     P = ref.dense(np.asarray(mdp.successors), np.asarray(mdp.probs))
     q, vv, _ = ref.soft_vi(P, r, mdp.discount)
@@ -378,3 +391,35 @@ def test_a_guide_without_closed_form_terms_is_refused(setting):
     params = svi.get_params(svi.init(jax.random.PRNGKey(0), *args, layers=(2,)))
     with pytest.raises(ValueError, match="no closed-form KL between the guide's q"):
         _terms(model, guide, params, w, demos, layers=(2,))
+
+
+def _matern(a, b, var, ils):
+    """Matérn-5/2, transcribed directly."""
+    r = np.sqrt(5.0 * (((a[:, None, :] - b[None, :, :]) ** 2) * ils).sum(-1))
+    return var * (1 + r + r**2 / 3) * np.exp(-r)
+
+
+def test_a_variant_with_another_latent_kernel_keeps_the_paper_bound(setting):
+    """A program built from the blocks with a Matérn-5/2 latent layer: PaperGuide reads
+    A, K_WW and lambda off the model's sites, and PaperBound is the paper's bound for
+    that kernel (the transcription above, with the Matérn matrices)."""
+    from ..models.test_structure import matern_variant
+
+    w, demos = setting
+    guide = PaperGuide(matern_variant)
+    svi = SVI(matern_variant, guide, optax.adam(1e-2), loss=PaperBound())
+    params = svi.get_params(svi.init(jax.random.PRNGKey(0), w.features, w.mdp, demos))
+    rng = np.random.default_rng(0)
+    for k in ("paper_V_loc", "paper_f_loc", "Z"):
+        params[k] = params[k] + rng.normal(size=params[k].shape)
+    loss = PaperBound().loss(
+        jax.random.PRNGKey(5), params, matern_variant, guide, w.features, w.mdp, demos
+    )
+    X = np.asarray(w.features, np.float64)
+    W, ils = X[::2], np.ones(X.shape[1])
+    expected = _bound_of_layer(
+        X, w.mdp, demos, params,
+        K_WW=_matern(W, W, 1.0, ils), K_XW=_matern(X, W, 1.0, ils), var=1.0, lam=50.0,
+        reward_kernel=lambda a, b, same: _kernel(a, b, 1.0, np.ones(2), 0.0, same), rv=1.0,
+    )  # fmt: skip
+    assert_allclose(-loss, expected, rtol=1e-7, atol=1e-6)

@@ -110,7 +110,7 @@ def test_transfer_predictor(setting):
 def test_predict_reward_needs_model(setting):
     with pytest.raises(TypeError, match="needs model= and guide="):
         predict_reward({}, setting[0].features, setting[0].mdp)
-    with pytest.raises(TypeError, match="PaperGuide mirrors"):
+    with pytest.raises(TypeError, match="PaperGuide is the variational family"):
         PaperGuide(dp.models.gpirl)
     with pytest.raises(ValueError, match="covariance must be one of"):
         PaperGuide(dp.models.dgpirl, covariance="banded")

@@ -104,30 +104,12 @@ def test_paper_guide_follows_the_declared_structure_not_the_name(world):
     assert r.shape == (w.num_states,) and np.all(np.isfinite(r))
 
 
-class _Matern52:
-    """A Matérn-5/2 kernel with the blocks' interface (call, gram, diag, variance)."""
-
-    def __init__(self, variance, inv_lengthscales):
-        self.variance, self.inv_lengthscales = variance, inv_lengthscales
-
-    def __call__(self, x1, x2):
-        rho = jnp.sqrt(dp.gp.scaled_squared_distance(x1, x2, self.inv_lengthscales) + 1e-12)
-        s = jnp.sqrt(5.0) * rho
-        return self.variance * (1.0 + s + s**2 / 3.0) * jnp.exp(-s)
-
-    def gram(self, x):
-        return self(x, x)
-
-    def diag(self, x):
-        return jnp.full((x.shape[0],), self.variance)
-
-
-def _matern_variant(features, mdp, demos=None, **options):
+def matern_variant(features, mdp, demos=None, **options):
     """dgpirl's sites, but a Matérn kernel in the latent layer: built from the blocks."""
     X = jnp.asarray(features)
     W = numpyro.param("W", X[::2])
     layer = LatentLayer.numbered(0)
-    D = dp.models.latent_layer(layer, X, 2, W, _Matern52(1.0, jnp.ones(X.shape[1])), 50.0)
+    D = dp.models.latent_layer(layer, X, 2, W, dp.gp.ARDMatern52(1.0, jnp.ones(X.shape[1])), 50.0)
     Z = numpyro.param("Z", lambda _: jnp.zeros((W.shape[0], 2)) + jnp.arange(W.shape[0])[:, None])
     r = dp.models.reward_gp(D, Z, dp.gp.ARDSquaredExponential(1.0, jnp.ones(2)))
     if mdp is not None:
@@ -136,33 +118,49 @@ def _matern_variant(features, mdp, demos=None, **options):
             numpyro.sample("demos", dp.MaxEntIRL(mdp, r, length=5), obs=pairs)
 
 
-_matern_variant.structure = dp.models.dgpirl.structure
+matern_variant.structure = dp.models.dgpirl.structure
 
 
 def test_blocks_compose_a_variant_that_trains(world):
     w, demos = world
-    guide = AutoNormal(_matern_variant)
-    res = dp.inference.fit(_matern_variant, guide, w.features, w.mdp, demos, steps=5,
+    guide = AutoNormal(matern_variant)
+    res = dp.inference.fit(matern_variant, guide, w.features, w.mdp, demos, steps=5,
                            optimizer=optax.adam(0.02), progress=False)  # fmt: skip
     assert np.all(np.isfinite(res.losses))
-    tr = trace(seed(_matern_variant, 0)).get_trace(w.features, w.mdp, demos)
+    tr = trace(seed(matern_variant, 0)).get_trace(w.features, w.mdp, demos)
     assert {"V", "B", "D", "f", "reward", "demos"} <= set(tr)
 
 
-@pytest.mark.parametrize(
-    "options, says",
-    [
-        ({}, "does not run at this guide's values"),  # another inducing set: shapes differ
-        ({"inducing": np.arange(0, 16, 2)}, "has another B \\| V or D \\| B"),  # another kernel
-    ],
-)
-def test_paper_guide_refuses_a_program_whose_layers_it_does_not_compute(world, options, says):
-    """A program declaring dgpirl's layers but building them otherwise would get a q(B)
-    that is not its p(B | V, X): PaperGuide checks on its first call and says so."""
+def test_paper_guide_fits_a_variant_with_another_kernel(world):
+    """PaperGuide reads the Matérn layer off the model (its exact bound is checked in
+    tests/inference/test_bound.py); the fit trains and predicts on the training world."""
     w, demos = world
-    with pytest.raises(TypeError, match=says):
-        dp.inference.fit(
-            _matern_variant, dp.inference.PaperGuide(_matern_variant), w.features, w.mdp,
-            demos, steps=2, loss=dp.inference.PaperBound(), progress=False, layers=(2,),
-            **options,
-        )  # fmt: skip
+    res = dp.inference.fit(
+        matern_variant, dp.inference.PaperGuide(matern_variant), w.features, w.mdp, demos,
+        steps=20, optimizer=optax.adam(0.05), loss=dp.inference.PaperBound(), progress=False,
+    )  # fmt: skip
+    losses = res.best_losses
+    assert np.all(np.isfinite(losses)) and losses[-1] < losses[0]
+    r = dp.inference.predict_reward(res, w.features)
+    assert r.shape == (w.num_states,) and np.all(np.isfinite(r))
+
+
+def _plain_normal_variant(features, mdp, demos=None, **options):
+    """A layer written by hand with B ~ Normal(A V^T, ...): the guide cannot read A."""
+    X = jnp.asarray(features)
+    W = X[::2]
+    kern = dp.gp.ARDSquaredExponential(1.0, jnp.ones(X.shape[1]))
+    mom = dp.gp.layer_moments(X, W, kern)
+    V = numpyro.sample("V", dp.models.inducing_prior(mom.L_WW, 2))
+    with numpyro.plate("states", X.shape[0], dim=-1):
+        B = numpyro.sample("B", dist.Normal(mom.A @ V.T, 0.1).to_event(1))
+        numpyro.sample("D", dist.Normal(B, 0.1).to_event(1))
+
+
+_plain_normal_variant.structure = dp.models.dgpirl.structure
+
+
+def test_paper_guide_says_what_a_layer_it_cannot_read_lacks(world):
+    w, demos = world
+    with pytest.raises(TypeError, match="GPConditional"):
+        seed(dp.inference.PaperGuide(_plain_normal_variant), 0)(w.features, w.mdp, demos)
