@@ -1,7 +1,8 @@
 """The evaluation protocol, sweeps and the paper's figures.
 
 * :func:`run_method`: fit any method (MaxEnt, GPIRL, DGP-IRL, MMP, MWAL,
-  LEARCH or a user's NumPyro model and guide) with its recommended settings.
+  LEARCH or a user's NumPyro model and guide) with its recommended settings;
+  :func:`run_method_batch`: the same over many problems, fitted together.
 * :func:`run_setting`, :func:`sweep`, :func:`aggregate`, :func:`load_results`:
   the protocol (training and transfer EVD, speeding probability, seconds),
   streamed to a JSONL file row by row and resumable, and its mean ± std tables.
@@ -11,6 +12,7 @@
 
 from __future__ import annotations
 
+from .batched import common_inducing_size, run_method_batch
 from .latent import latent_figure, latent_points
 from .methods import GUIDES, METHODS, RewardModel, run_method
 from .protocol import (
@@ -44,6 +46,8 @@ __all__ = [
     "report",
     "row_key",
     "run_method",
+    "run_method_batch",
+    "common_inducing_size",
     "run_setting",
     "sweep",
 ]

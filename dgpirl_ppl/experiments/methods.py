@@ -246,6 +246,49 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
         return RewardModel(
             method, np.asarray(lin.reward, np.float64), seconds, baseline=lin, options=options
         )
+    plan = _svi_plan(method, options)
+    t0 = time.perf_counter()
+    result = fit(
+        plan.model, plan.guide, features, mdp, demos,
+        steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss, seed=seed,
+        restarts=plan.restarts, progress=plan.progress, tol=plan.tol, window=plan.window,
+        init_params=_restart_starts(plan, seed, features, mdp, demos), **plan.model_kwargs,
+    )  # fmt: skip
+    return _reward_model(plan, result, features, mdp, t0)
+
+
+def _reward_model(plan, result, features, mdp, t0) -> RewardModel:
+    """The RewardModel of one SVI fit (its reward on the training states, its settings)."""
+    reward = np.asarray(predict_reward(result, features, mdp), np.float64)
+    jax.block_until_ready(reward)
+    seconds = time.perf_counter() - t0
+    options = dict(plan.model_kwargs, steps=plan.steps, lr=plan.lr, restarts=plan.restarts,
+                   guide=type(plan.guide).__name__)  # fmt: skip
+    return RewardModel(plan.name, reward, seconds, fit=result, options=options)
+
+
+@dataclasses.dataclass
+class _Plan:
+    """How run_method fits a probabilistic method by SVI (its settings resolved)."""
+
+    name: str
+    model: Callable
+    guide: Any
+    loss: Any
+    optimizer: Any
+    steps: int
+    lr: float
+    restarts: int
+    jitter: float
+    tol: float | None
+    window: int
+    progress: bool
+    init_params: Any
+    model_kwargs: dict
+
+
+def _svi_plan(method, options) -> _Plan:
+    """The recommended settings of ``method``, overridden by ``options``."""
     if isinstance(method, str):
         if method not in METHODS:
             names = sorted(METHODS) + sorted(baselines.BASELINES)
@@ -284,21 +327,16 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
     window = int(settings.pop("window", 20))
     progress = bool(settings.pop("progress", False))
     init_params = settings.pop("init_params", None)
-    model_kwargs = settings
-    t0 = time.perf_counter()
-    if init_params is None and restarts > 1 and isinstance(guide, PaperGuide):
+    return _Plan(name, model, guide, loss, optimizer, steps, lr, restarts, jitter, tol, window,
+                 progress, init_params, settings)  # fmt: skip
+
+
+def _restart_starts(plan: _Plan, seed: int, features, mdp, demos):
+    """init_params for the restarts: PaperGuide's own starts when it has none."""
+    if plan.init_params is None and plan.restarts > 1 and isinstance(plan.guide, PaperGuide):
         # PaperGuide initialises from the data alone: give every restart its own start.
-        init_params = guide.starts(
-            jax.random.PRNGKey(seed), features, mdp, demos, num=restarts, jitter=jitter,
-            **model_kwargs,
+        return plan.guide.starts(
+            jax.random.PRNGKey(seed), features, mdp, demos, num=plan.restarts,
+            jitter=plan.jitter, **plan.model_kwargs,
         )  # fmt: skip
-    result = fit(
-        model, guide, features, mdp, demos,
-        steps=steps, optimizer=optimizer, loss=loss, seed=seed, restarts=restarts,
-        progress=progress, tol=tol, window=window, init_params=init_params, **model_kwargs,
-    )  # fmt: skip
-    reward = np.asarray(predict_reward(result, features, mdp), np.float64)
-    jax.block_until_ready(reward)
-    seconds = time.perf_counter() - t0
-    options = dict(model_kwargs, steps=steps, lr=lr, restarts=restarts, guide=type(guide).__name__)
-    return RewardModel(name, reward, seconds, fit=result, options=options)
+    return plan.init_params

@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 from .arviz_io import identified_diagnostics, to_inference_data
+from .batch import fit_batch
 from .bound import PaperBound, bound_terms
 from .fit import FitResult, fit
 from .gpirl_scheme import fit_gpirl
@@ -38,6 +39,7 @@ __all__ = [
     "bound_terms",
     "PaperGuide",
     "fit",
+    "fit_batch",
     "fit_gpirl",
     "identified_diagnostics",
     "init_to_gaussian",

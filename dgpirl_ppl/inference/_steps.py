@@ -1,7 +1,9 @@
 """The compiled chunk of safe SVI steps that :func:`~dgpirl_ppl.inference.fit.fit` runs.
 
 :func:`_make_chunk_fn` builds one ``jit``-compiled ``lax.scan`` over a chunk of
-steps, shared by every chunk and every restart of a call. Its carry is a dict
+steps, shared by every chunk and every restart of a call;
+:func:`_make_batched_chunk_fn` the same scan ``vmap``ped over a batch of
+problems (:func:`~dgpirl_ppl.inference.fit_batch`). Its carry is a dict
 of the current point ``cur`` and the last ``good`` one (optimiser states, see
 :mod:`.optimizers`), ``good_loss``, ``has_good``, the step ``scale`` and the
 ``rejected`` count, and the ``frozen`` parameters (stored constants, passed
@@ -31,7 +33,25 @@ def _select(pred, a, b):
 
 
 def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
-    """A jitted ``(carry, key, (idx, mode)) -> (carry, losses)`` scan over one chunk.
+    """A jitted ``(carry, key, (idx, mode)) -> (carry, losses)`` scan over one chunk
+    of the problem ``args`` (closed over; see :func:`_make_scan`)."""
+    scan = _make_scan(opt, loss, model, guide, kwargs, constrain_fn)
+
+    @jax.jit
+    def chunk_fn(carry, base_key, xs):
+        return scan(carry, base_key, xs, args)
+
+    return chunk_fn
+
+
+def _make_batched_chunk_fn(opt, loss, model, guide, kwargs, constrain_fn):
+    """:func:`_make_chunk_fn` over a batch: every argument has a leading batch
+    axis, the model's positional arguments (a pytree) are the fourth."""
+    return jax.jit(jax.vmap(_make_scan(opt, loss, model, guide, kwargs, constrain_fn)))
+
+
+def _make_scan(opt, loss, model, guide, kwargs, constrain_fn):
+    """The un-jitted ``(carry, key, (idx, mode), args) -> (carry, losses)`` scan.
 
     ``mode`` per step: 0 skip (padding of the last chunk), 1 optimisation
     step, 2 evaluate the current point only. A step evaluates the loss and
@@ -44,10 +64,11 @@ def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
     the scale back towards 1, so no rejected step is ever replayed exactly.
     """
 
-    def loss_at(key, uparams, frozen):
-        return loss.loss(key, constrain_fn({**uparams, **frozen}), model, guide, *args, **kwargs)
+    def run(base_key, carry, idx, mode, args):
+        def loss_at(key, uparams, frozen):
+            params = constrain_fn({**uparams, **frozen})
+            return loss.loss(key, params, model, guide, *args, **kwargs)
 
-    def run(base_key, carry, idx, mode):
         key = base_key if opt.linesearch else jax.random.fold_in(base_key, idx)
         cur, good, scale = carry["cur"], carry["good"], carry["scale"]
         value, grads, new = opt.step(lambda p: loss_at(key, p, carry["frozen"]), cur, scale)
@@ -79,18 +100,17 @@ def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
         nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
         return out, jnp.where(ok & (new_ok | ~step), value, nan)
 
-    def body(base_key, carry, x):
+    def body(base_key, carry, x, args):
         idx, mode = x
         nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
         return lax.cond(
             mode > _SKIP,
-            lambda c: run(base_key, c, idx, mode),
+            lambda c: run(base_key, c, idx, mode, args),
             lambda c: (c, nan),
             carry,
         )
 
-    @jax.jit
-    def chunk_fn(carry, base_key, xs):
-        return lax.scan(lambda c, x: body(base_key, c, x), carry, xs)
+    def scan(carry, base_key, xs, args):
+        return lax.scan(lambda c, x: body(base_key, c, x, args), carry, xs)
 
-    return chunk_fn
+    return scan

@@ -281,7 +281,7 @@ def fit(
     svi = SVI(model, guide, numpyro.optim.SGD(1.0), loss)
     chunk_fn = constrain_fn = None
     warned_same = False
-    traces, finals, rejected, steps_run, conv, results = [], [], [], [], [], []
+    traces, finals, rejected, steps_run, results = [], [], [], [], []
     for r in range(restarts):
         init_key, run_key = jax.random.split(jax.random.PRNGKey(int(seed) + r))
         if r > 0 and hasattr(guide, "prototype_trace"):
@@ -290,17 +290,12 @@ def fit(
             fresh = copy.copy(guide)
             fresh.prototype_trace = None
             svi = SVI(model, fresh, numpyro.optim.SGD(1.0), loss)
-        frozen_names = _FrozenNames()
-        with frozen_names:
-            state0 = svi.init(init_key, *model_args, init_params=inits[r], **model_kwargs)
-        if state0.mutable_state is not None:
-            raise NotImplementedError("fit does not support models or guides with mutable sites")
+        start, frozen = _start(svi, init_key, model_args, inits[r], model_kwargs)
         if chunk_fn is None:
             constrain_fn = svi.constrain_fn
             chunk_fn = _make_chunk_fn(
                 opt, loss, model, guide, model_args, model_kwargs, constrain_fn
             )
-        start = _strong(svi.optim.get_params(state0.optim_state))
         if r == 0:
             starts = [start]
         else:
@@ -310,19 +305,7 @@ def fit(
                 warned_same = True
                 warnings.warn(_same_start_message(r, same, guide, inits), UserWarning, stacklevel=2)
             starts.append(start)
-        # Constants that are stored but never trained (frozen_param) stay out of
-        # the optimiser: no weight decay or momentum can move them.
-        frozen = {k: v for k, v in start.items() if k in frozen_names.names}
-        cur = _strong(opt.init({k: v for k, v in start.items() if k not in frozen}))
-        carry = {
-            "frozen": frozen,
-            "cur": cur,
-            "good": cur,
-            "good_loss": jnp.asarray(jnp.inf, jnp.result_type(float)),
-            "has_good": jnp.array(False),
-            "scale": jnp.ones((), jnp.result_type(float)),
-            "rejected": jnp.array(0, jnp.int32),
-        }
+        carry = _initial_carry(opt, start, frozen)
         trace = np.full(steps, np.nan)
         done, stop = 0, False
         bar = tqdm(total=steps, desc=f"fit {r + 1}/{restarts}", disable=not progress, leave=True)
@@ -344,15 +327,75 @@ def fit(
         # One evaluation-only step scores the final iterate (accepting it if finite).
         mode = jnp.zeros(chunk, jnp.int32).at[0].set(_EVAL)
         carry, _ = chunk_fn(carry, run_key, (jnp.full(chunk, done, jnp.int32), mode))
-        change = _relative_change(trace[:done], window)
         traces.append(trace)
-        finals.append(float(carry["good_loss"]) if bool(carry["has_good"]) else math.nan)
-        rejected.append(int(carry["rejected"]))
         steps_run.append(done)
-        conv.append(change is not None and change < (REPORT_TOL if tol is None else tol))
-        good = {**opt.params(carry["good"]), **carry["frozen"]}
-        results.append(constrain_fn(good) if bool(carry["has_good"]) else None)
+        final, count, params = _outcome(opt, carry, constrain_fn)
+        finals.append(final)
+        rejected.append(count)
+        results.append(params)
+    info = {
+        "optimizer": _describe(optimizer) if optimizer is not None else "optax.adam(1e-2)",
+        "loss": type(loss).__name__,
+        "guide": type(guide).__name__,
+        "model": getattr(model, "__name__", type(model).__name__),
+        "steps": steps,
+        "restarts": restarts,
+        "tol": tol,
+        "window": window,
+        "chunk_size": chunk,
+        "linesearch": bool(opt.linesearch),
+        "init_params": inits[0] is not None,
+    }
+    return _result(
+        traces, steps_run, finals, rejected, results, window, tol, time.perf_counter() - t0,
+        seed=seed, info=info, model=model, guide=guide, model_args=model_args,
+        model_kwargs=model_kwargs,
+    )  # fmt: skip
 
+
+def _start(svi, init_key, model_args, init, model_kwargs):
+    """One restart's initial parameters (unconstrained, as SVI's optimiser holds
+    them) and the names of those declared ``frozen=True``."""
+    frozen_names = _FrozenNames()
+    with frozen_names:
+        state0 = svi.init(init_key, *model_args, init_params=init, **model_kwargs)
+    if state0.mutable_state is not None:
+        raise NotImplementedError("fit does not support models or guides with mutable sites")
+    return _strong(svi.optim.get_params(state0.optim_state)), frozen_names.names
+
+
+def _initial_carry(opt, start: Mapping, frozen_names: set) -> dict:
+    """The chunk function's carry at a restart's start (see :mod:`._steps`)."""
+    # Constants that are stored but never trained (frozen_param) stay out of
+    # the optimiser: no weight decay or momentum can move them.
+    frozen = {k: v for k, v in start.items() if k in frozen_names}
+    cur = _strong(opt.init({k: v for k, v in start.items() if k not in frozen}))
+    return {
+        "frozen": frozen,
+        "cur": cur,
+        "good": cur,
+        "good_loss": jnp.asarray(jnp.inf, jnp.result_type(float)),
+        "has_good": jnp.array(False),
+        "scale": jnp.ones((), jnp.result_type(float)),
+        "rejected": jnp.array(0, jnp.int32),
+    }
+
+
+def _outcome(opt, carry: dict, constrain_fn) -> tuple[float, int, dict | None]:
+    """A finished restart's final loss, rejected-step count and constrained parameters."""
+    ok = bool(carry["has_good"])
+    good = {**opt.params(carry["good"]), **carry["frozen"]}
+    final = float(carry["good_loss"]) if ok else math.nan
+    return final, int(carry["rejected"]), constrain_fn(good) if ok else None
+
+
+def _result(
+    traces, steps_run, finals, rejected, results, window, tol, seconds, **fields
+) -> FitResult:
+    """The :class:`FitResult` of one problem's restarts: the best by score."""
+    restarts, steps = len(traces), len(traces[0])
+    changes = [_relative_change(t[:d], window) for t, d in zip(traces, steps_run, strict=True)]
+    conv = [c is not None and c < (REPORT_TOL if tol is None else tol) for c in changes]
     finals_np = np.asarray(finals)
     scores = np.array(
         [_score(t[:d], f, window) for t, d, f in zip(traces, steps_run, finals, strict=True)]
@@ -371,37 +414,24 @@ def fit(
                 "loss, gradient or update (its parameters were kept at the last finite point); "
                 "the learning rate may be too large",
                 RuntimeWarning,
-                stacklevel=2,
+                stacklevel=3,
             )
     params = {k: np.asarray(v) for k, v in results[best].items()}
-    info = {
-        "optimizer": _describe(optimizer) if optimizer is not None else "optax.adam(1e-2)",
-        "loss": type(loss).__name__,
-        "guide": type(guide).__name__,
-        "model": getattr(model, "__name__", type(model).__name__),
-        "steps": steps,
-        "restarts": restarts,
-        "tol": tol,
-        "window": window,
-        "chunk_size": chunk,
-        "linesearch": bool(opt.linesearch),
-        "init_params": inits[0] is not None,
-    }
     return FitResult(
         params=params,
         losses=np.stack(traces),
         final_losses=finals_np,
         scores=scores,
         best_restart=best,
-        seconds=time.perf_counter() - t0,
+        seconds=seconds,
         converged=bool(conv[best]),
         restart_converged=np.asarray(conv, dtype=bool),
         steps_run=np.asarray(steps_run, dtype=np.int64),
         rejected=np.asarray(rejected, dtype=np.int64),
-        seed=int(seed),
-        info=info,
-        model=model,
-        guide=guide,
-        model_args=tuple(model_args),
-        model_kwargs=dict(model_kwargs),
+        seed=int(fields["seed"]),
+        info=fields["info"],
+        model=fields["model"],
+        guide=fields["guide"],
+        model_args=tuple(fields["model_args"]),
+        model_kwargs=dict(fields["model_kwargs"]),
     )

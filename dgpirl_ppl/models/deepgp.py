@@ -65,7 +65,7 @@ from .structure import LatentLayer, Structure
 __all__ = ["dgpirl", "DGPConfig", "configure", "structure"]
 
 #: Options that only choose the (then frozen) inducing states.
-INIT_OPTIONS = frozenset({"inducing", "num_inducing"})
+INIT_OPTIONS = frozenset({"inducing", "num_inducing", "inducing_size"})
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -79,6 +79,7 @@ class DGPConfig:
     layers: tuple[int, ...]
     num_inducing: int
     inducing: Any
+    inducing_size: int | None
     input_connected: bool
     learn_kernel: bool
     learn_lambda: bool
@@ -109,18 +110,54 @@ class DGPConfig:
             )
         X = self.X_np
         idx = choose_inducing(X, self.demos, self.num_inducing, self.inducing, self.seed)
+        size = len(idx) if self.inducing_size is None else self.inducing_size
+        if size < len(idx):
+            raise ValueError(
+                f"inducing_size={size} is below the {len(idx)} inducing states chosen "
+                "(every demonstrated state is kept); pad to at least that many"
+            )
         latents, h = [], X
         for l, m in enumerate(self.layers):
             h = latent_init(h, m, self.seed + l)
             latents.append(h)
         top = np.concatenate([h, X], 1) if self.input_connected else h
-        return _Init(idx, latents, top)
+        return _Init(idx, latents, top, size - len(idx))
 
 
 class _Init(NamedTuple):
     inducing: np.ndarray  # (K,) state indices
     latents: list  # (S, m_l) initial D of every layer
     reward_inputs: np.ndarray  # (S, m_L [+ F]) initial inputs of the reward GP
+    pad: int  # inert inducing points appended (inducing_size)
+
+    def rows(self, inputs: np.ndarray, dtype: Any) -> jax.Array:
+        """(K + pad, d) inducing inputs: ``inputs`` at the inducing states, then the
+        inert points (see :func:`inert_points`)."""
+        rows = np.concatenate([inputs[self.inducing], inert_points(inputs, self.pad)])
+        return jnp.asarray(rows, dtype)
+
+    def latent_start(self, l: int, dtype: Any) -> jax.Array:
+        """(m_l, K + pad) where PaperGuide starts v~: the PCA coordinates, 0 at inert points."""
+        v = self.latents[l][self.inducing].T
+        return jnp.asarray(np.concatenate([v, np.zeros((v.shape[0], self.pad))], 1), dtype)
+
+
+def inert_points(inputs: np.ndarray, num: int) -> np.ndarray:
+    """(num, d) inducing inputs that no state's kernel reaches.
+
+    Point j sits ``1000 (j + 1)`` input ranges beyond the inputs' maximum in
+    every dimension: with the data-driven inverse squared lengthscales
+    (10 / range^2) its covariance with every state and with every other point
+    underflows to exactly 0, so its column of A = K_XW K_WW^-1 is 0, its
+    inducing output stays at 0 (no gradient reaches it) and the reward and
+    every other parameter are those of the unpadded model. What changes is
+    the bound, by a constant: the padded f's prior normaliser. Exact for fixed
+    kernel hyperparameters (the default); a learned reward-kernel variance
+    would feel that normaliser.
+    """
+    span = np.maximum(np.ptp(inputs, axis=0), 1.0)
+    steps = 1000.0 * np.arange(1, num + 1)[:, None]
+    return inputs.max(0)[None, :] + steps * span[None, :]
 
 
 class LayerHyper(NamedTuple):
@@ -136,6 +173,7 @@ def configure(
     *,
     layers: Any = (2,),
     num_inducing: int | None = None,
+    inducing_size: int | None = None,
     inducing: Any = None,
     input_connected: bool = False,
     learn_kernel: bool = False,
@@ -153,6 +191,12 @@ def configure(
     demos = check_demos(demos, mdp)
     layers = check_layers(layers)
     num_inducing = check_num_inducing(num_inducing, inducing, X.shape[0])
+    if inducing_size is not None and (
+        isinstance(inducing_size, bool)
+        or not isinstance(inducing_size, int | np.integer)
+        or inducing_size < 1
+    ):
+        raise ValueError(f"inducing_size must be a positive integer or None; got {inducing_size!r}")
     if not lambda_factor > 0:
         raise ValueError(f"lambda_factor must be positive; got {lambda_factor}")
     for name, factor in (
@@ -162,7 +206,8 @@ def configure(
         if not factor > 0:
             raise ValueError(f"{name} must be positive; got {factor}")
     return DGPConfig(
-        X, concrete(features), mdp, demos, layers, num_inducing, inducing, bool(input_connected),
+        X, concrete(features), mdp, demos, layers, num_inducing, inducing,
+        None if inducing_size is None else int(inducing_size), bool(input_connected),
         bool(learn_kernel), bool(learn_lambda), bool(noise), float(lambda_factor),
         float(latent_lengthscale_factor), float(reward_lengthscale_factor), int(seed),
         num_demos, length,
@@ -192,7 +237,7 @@ def layer_hyperparameters(cfg: DGPConfig, l: int) -> LayerHyper:
         return cfg.init_features if l == 0 else cfg.init.latents[l - 1]
 
     def W_init(_key):
-        return jnp.asarray(inputs_init()[cfg.init.inducing], cfg.X.dtype)
+        return cfg.init.rows(inputs_init(), cfg.X.dtype)
 
     # The first layer's W is a subset of X (fixed, as in the paper); deeper
     # layers' inducing inputs live in the previous latent space and are learned.
@@ -214,7 +259,7 @@ def reward_hyperparameters(cfg: DGPConfig) -> tuple[jax.Array, gp.ARDSquaredExpo
     """The reward GP's inducing inputs Z (learned) and kernel."""
 
     def Z_init(_key):
-        return jnp.asarray(cfg.init.reward_inputs[cfg.init.inducing], cfg.X.dtype)
+        return cfg.init.rows(cfg.init.reward_inputs, cfg.X.dtype)
 
     Z = numpyro.param("Z", Z_init)
     kernel = se_kernel(
@@ -245,6 +290,11 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
             demonstrated state is kept, so K can exceed it). Default
             ``min(64, S)``.
         inducing: (K,) explicit inducing state indices instead.
+        inducing_size: pad the inducing set to this many points with inert
+            ones that no state's kernel reaches (:func:`inert_points`): the
+            same reward as without them, and one shape for problems whose
+            demonstrations visit different numbers of states, so that
+            :func:`~dgpirl_ppl.inference.fit_batch` runs them as one program.
         input_connected: append X to the last latent layer's D before the
             reward GP (the paper's input-connected option).
         learn_kernel: latent kernel hyperparameters with log-normal priors.
@@ -269,7 +319,7 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
         hyper = layer_hyperparameters(cfg, l)
 
         def v_init(l=l):  # the PCA coordinates of the inducing states
-            return jnp.asarray(cfg.init.latents[l][cfg.init.inducing].T, cfg.X.dtype)
+            return cfg.init.latent_start(l, cfg.X.dtype)
 
         h = latent_layer(
             layer, h, m, hyper.W, hyper.kernel, hyper.lam, plate=sites.state_plate, init=v_init

@@ -1,0 +1,135 @@
+"""Settings per minute of a DGP-IRL sweep: one fit at a time against batched.
+
+The sweep is ``--seeds`` seeds x ``--demos`` demonstration counts on object
+world ``--size`` (the protocol's worlds: seed s places world s and draws its
+demonstrations with key s), DGP-IRL at its recommended settings. Printed in
+one run, on the same machine:
+
+* one seed, one fit (``run_method``) against ``--seeds`` seeds batched, at
+  the middle demonstration count;
+* every setting one at a time (``run_method`` in a loop);
+* every setting batched (``run_method_batch``: one ``fit_batch`` per
+  demonstration count, the inducing sets padded with inert points to one
+  size), optionally sharded over ``--devices``;
+
+each in a fresh process (imports and compilation included, as a new user
+runs a sweep), and for each setting the training EVD both ways (batched fits agree with the
+one-at-a-time ones to roundoff, which a 500-step fit amplifies; see
+DESIGN-NOTES.md).
+
+    python bench/sweep_speed.py [--size 16] [--seeds 8] [--demos 4,16,64]
+        [--steps 500] [--devices all]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+from _common import header  # noqa: E402
+
+import dgpirl_ppl as dp  # noqa: E402
+from dgpirl_ppl.experiments import protocol, run_method, run_method_batch  # noqa: E402
+
+
+def problems(size: int, seeds: int, num_demos: int) -> list:
+    out = []
+    for s in range(seeds):
+        w = protocol.make_world("objectworld", size, s)
+        demos = w.sample_demonstrations(jax.random.PRNGKey(s), num=num_demos, length=8)
+        out.append((w, (w.features, w.mdp, demos)))
+    return out
+
+
+def evd(world, reward) -> float:
+    return float(dp.expected_value_difference(world.mdp, world.reward, reward))
+
+
+def job(kind: str, size: int, seeds: int, counts: list[int], steps: int, devices) -> dict:
+    """One measured sweep, run in a fresh process: ``one`` (run_method in a loop)
+    or ``batch`` (run_method_batch per demonstration count)."""
+    out = {}
+    for n in counts:
+        probs = problems(size, seeds, n)
+        t = time.perf_counter()
+        if kind == "one":
+            fits = [run_method("dgpirl", *p, seed=s, steps=steps) for s, (_, p) in enumerate(probs)]
+        else:
+            fits = run_method_batch("dgpirl", [p for _, p in probs], seeds=list(range(seeds)),
+                                    devices=devices, steps=steps)  # fmt: skip
+        out[n] = dict(
+            seconds=time.perf_counter() - t,
+            evd=[evd(w, rm.reward) for (w, _), rm in zip(probs, fits, strict=True)],
+        )
+    return out
+
+
+def fresh(kind: str, args, seeds: int, counts: list[int]) -> tuple[float, dict]:
+    """Wall seconds of a fresh ``python`` running the job (imports and compilation
+    included, as a new user's sweep), and the job's own numbers."""
+    cmd = [
+        sys.executable,
+        __file__,
+        "--job",
+        kind,
+        "--size",
+        str(args.size),
+        "--seeds",
+        str(seeds),
+        "--demos",
+        ",".join(map(str, counts)),
+        "--steps",
+        str(args.steps),
+    ]
+    if args.devices:
+        cmd += ["--devices", args.devices]
+    t = time.perf_counter()
+    done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - t
+    return wall, {int(k): v for k, v in json.loads(done.stdout.strip().splitlines()[-1]).items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=16)
+    ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--demos", default="4,16,64")
+    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--devices", default=None, help="'all' shards each batch over every device")
+    ap.add_argument("--job", choices=["one", "batch"], help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    counts = [int(c) for c in args.demos.split(",")]
+    if args.job:
+        print(json.dumps(job(args.job, args.size, args.seeds, counts, args.steps, args.devices)))
+        return
+    print(header("float64"), f"| {len(jax.local_devices())} device(s) | each row a fresh process")
+    mid = [counts[len(counts) // 2]]
+    w1, _ = fresh("one", args, 1, mid)
+    w8, r8 = fresh("batch", args, args.seeds, mid)
+    print(f"{mid[0]} demonstrations: 1 seed {w1:.1f} s; {args.seeds} seeds batched {w8:.1f} s "
+          f"= {w8 / w1:.2f}x the wall time ({args.seeds * w1 / w8:.1f}x throughput)")  # fmt: skip
+    w_one, r_one = fresh("one", args, args.seeds, counts)
+    w_batch, r_batch = fresh("batch", args, args.seeds, counts)
+    total = args.seeds * len(counts)
+    for n in counts:
+        a, b = r_one[n], r_batch[n]
+        print(f"{n:>3} demos x {args.seeds} seeds: one at a time {a['seconds']:6.1f} s, batched "
+              f"{b['seconds']:6.1f} s; mean EVD {np.mean(a['evd']):.2f} / {np.mean(b['evd']):.2f}, "
+              f"max |difference| {np.max(np.abs(np.subtract(a['evd'], b['evd']))):.3g}")  # fmt: skip
+    print(f"all {total} settings (fresh process each way): one at a time {w_one:.1f} s "
+          f"({60 * total / w_one:.1f} settings/min), batched {w_batch:.1f} s "
+          f"({60 * total / w_batch:.1f} settings/min), {w_one / w_batch:.1f}x")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,106 @@
+"""Many settings at once: :func:`run_method_batch` is :func:`run_method` over a
+batch of problems, fitted together by :func:`~dgpirl_ppl.inference.fit_batch`."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from .. import baselines, models
+from ..inference import fit_batch
+from ..models import deepgp
+from .methods import RewardModel, _restart_starts, _reward_model, _svi_plan, _to_demos, run_method
+
+__all__ = ["run_method_batch", "common_inducing_size"]
+
+
+def common_inducing_size(problems: Sequence[Sequence[Any]], **model_kwargs: Any) -> int:
+    """The largest inducing set :func:`~dgpirl_ppl.models.dgpirl` chooses for any problem.
+
+    Every demonstrated state is an inducing state, so demonstration sets that
+    visit different numbers of states give inducing sets of different sizes;
+    padding each to this size (``inducing_size=``, inert points) gives every
+    problem one shape and leaves each problem's reward as it was.
+    """
+    kwargs = {k: v for k, v in model_kwargs.items() if k != "inducing_size"}
+    return max(
+        len(deepgp.configure(features, mdp, demos, **kwargs).init.inducing)
+        for features, mdp, demos in problems
+    )
+
+
+def run_method_batch(
+    method: str | Callable,
+    problems: Sequence[Sequence[Any]],
+    seeds: int | Sequence[int] = 0,
+    *,
+    devices: Sequence[Any] | str | None = None,
+    **options: Any,
+) -> list[RewardModel]:
+    """:func:`~dgpirl_ppl.experiments.run_method` for every ``(features, mdp, demos)``.
+
+    The probabilistic methods fitted by SVI (MaxEnt, DGP-IRL, GPIRL's
+    data-driven variant, a user model with ``guide=``) run as one
+    :func:`~dgpirl_ppl.inference.fit_batch` per group of problems of equal
+    shape. For ``"dgpirl"`` the inducing sets are padded with inert points to
+    :func:`common_inducing_size` (unless ``inducing_size`` or ``inducing`` is
+    given, or the kernel is learned, where padding would not be exact), so
+    demonstration sets of one size form one group. The baselines and the
+    toolkit's GPIRL scheme (its own L-BFGS) run one at a time.
+
+    Args:
+        method: as for :func:`run_method`.
+        problems: a sequence of ``(features, mdp, demos)``.
+        seeds: one seed for all problems or one per problem (the fit's seed,
+            as ``run_method(..., seed=)``).
+        devices: shard each group over these devices (``"all"``: every local
+            device); see :func:`~dgpirl_ppl.inference.fit_batch`.
+        **options: as for :func:`run_method` (no posterior).
+
+    Returns:
+        one :class:`RewardModel` per problem, in order; ``seconds`` is its
+        share of its group's wall time.
+    """
+    problems = [(f, m, _to_demos(d)) for f, m, d in problems]
+    n = len(problems)
+    seeds = [int(seeds)] * n if isinstance(seeds, int | np.integer) else [int(s) for s in seeds]
+    if len(seeds) != n:
+        raise ValueError(f"seeds has {len(seeds)} entries for {n} problems")
+    toolkit_gpirl = method == "gpirl" and options.get("hyperparameters", "toolkit") == "toolkit"
+    if toolkit_gpirl or (isinstance(method, str) and method in baselines.BASELINES):
+        return [
+            run_method(method, *p, seed=s, **options) for p, s in zip(problems, seeds, strict=True)
+        ]
+    plan = _svi_plan(method, dict(options))
+    kwargs = plan.model_kwargs
+    pad = (
+        plan.model is models.dgpirl
+        and not {"inducing", "inducing_size"} & set(kwargs)
+        and not kwargs.get("learn_kernel", False)
+    )
+    if pad:
+        kwargs = dict(kwargs, inducing_size=common_inducing_size(problems, **kwargs))
+        plan.model_kwargs = kwargs
+    t0 = time.perf_counter()
+    inits = [_restart_starts(plan, s, *p) for p, s in zip(problems, seeds, strict=True)]
+    if all(i is None for i in inits):
+        inits = None
+    results = fit_batch(
+        plan.model, plan.guide, problems,
+        steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss, seeds=seeds,
+        restarts=plan.restarts, progress=plan.progress, tol=plan.tol, window=plan.window,
+        init_params=inits, devices=devices, **kwargs,
+    )  # fmt: skip
+    start_seconds = (time.perf_counter() - t0) - sum(r.seconds for r in results)
+    out = []
+    for (features, mdp, _), res in zip(problems, results, strict=True):
+        t = time.perf_counter()
+        rm = _reward_model(plan, res, features, mdp, t)
+        # its share of the group's fit, of the starts, and its own prediction
+        rm.seconds += res.seconds + start_seconds / n
+        rm.options["batch"] = res.info["batch"]
+        out.append(rm)
+    return out

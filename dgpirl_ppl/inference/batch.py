@@ -1,0 +1,340 @@
+"""Many fits at once: :func:`fit_batch` runs :func:`~dgpirl_ppl.inference.fit`
+over a batch of problems as one ``vmap``ped, compiled program.
+
+A sweep of seeds, demonstration sets or worlds is a list of problems (the
+model's positional arguments, e.g. ``(features, mdp, demos)``) that share one
+model, guide, loss and options. Every (problem, restart) pair is one element
+of the batch: its parameters are initialised as :func:`fit` initialises them
+(the same keys, ``seed + r``), the elements whose parameters and arguments
+have the same shapes are stacked, and each such group runs as one
+``jit(vmap(scan))`` of :func:`fit`'s safe steps -- compiled once for the
+group, however many problems it holds. Elements of other shapes (another
+number of inducing states, of demonstrations) form their own groups rather
+than being refused.
+
+Each element keeps its own step count, early stopping (``tol``), rejection
+bookkeeping and final evaluation, so a problem's :class:`FitResult` is the one
+:func:`fit` returns for it alone, up to floating-point roundoff of the batched
+computation (which a long non-convex fit may amplify; see DESIGN-NOTES.md).
+
+With several local devices (GPUs, or CPU devices from
+``XLA_FLAGS=--xla_force_host_platform_device_count=N``) ``devices=`` shards
+each group along its batch axis over a one-axis mesh ``("runs",)``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import functools
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+from jax import lax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from numpyro.infer import SVI, Trace_ELBO
+from tqdm.auto import tqdm
+
+from ._steps import _EVAL, _SKIP, _STEP, _make_batched_chunk_fn
+from .fit import (
+    _initial_carry,
+    _outcome,
+    _relative_change,
+    _restart_inits,
+    _result,
+    _start,
+    positive_int,
+)
+from .optimizers import _adapter, _describe
+from .result import FitResult
+
+__all__ = ["fit_batch"]
+
+
+def _signature(tree) -> tuple:
+    """What must agree for two elements to share one compiled program."""
+    leaves, treedef = jax.tree.flatten(tree)
+    return treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves)
+
+
+def _stack(trees: Sequence) -> Any:
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+def _unstack(tree, b: int) -> Any:
+    return jax.tree.map(lambda x: x[b], tree)
+
+
+def fit_batch(
+    model: Callable,
+    guide: Callable,
+    problems: Sequence[Sequence[Any]],
+    *,
+    steps: int,
+    optimizer: Any = None,
+    loss: Any = None,
+    seeds: int | Sequence[int] = 0,
+    restarts: int = 1,
+    progress: bool = True,
+    tol: float | None = None,
+    window: int = 20,
+    chunk_size: int | None = None,
+    init_params: Sequence[Any] | None = None,
+    devices: Sequence[Any] | str | None = None,
+    **model_kwargs: Any,
+) -> list[FitResult]:
+    """:func:`~dgpirl_ppl.inference.fit` of every problem, batched.
+
+    Args:
+        model, guide: as for :func:`fit` (an AutoGuide is re-initialised for
+            every problem and restart, as :func:`fit` does for its restarts).
+        problems: a sequence of the model's positional arguments, one tuple
+            per problem, e.g. ``[(features, mdp, demos_1), (features, mdp,
+            demos_2)]``.
+        seeds: the base seed of every problem (one int for all, or one per
+            problem); problem ``p``'s restart ``r`` uses ``seeds[p] + r``,
+            as :func:`fit` does.
+        init_params: None, or one entry per problem of what :func:`fit`'s
+            ``init_params`` accepts (a dict, a FitResult, or one per restart).
+        devices: ``None`` (the default device), ``"all"`` (every local
+            device) or a list of devices: each group is sharded along its
+            batch axis over a mesh of them (padded with copies of its last
+            element to a multiple of their number; the copies are dropped).
+        steps, optimizer, loss, restarts, progress, tol, window, chunk_size,
+        **model_kwargs: as for :func:`fit`, the same for every problem.
+
+    Returns:
+        one :class:`FitResult` per problem, in order. Its ``seconds`` is the
+        wall time of its group divided by the group's problems;
+        ``info["batch"]`` holds the group's size, elements, devices and
+        seconds.
+    """
+    if not callable(model) or not callable(guide):
+        raise TypeError("model and guide must be callable")
+    problems = [tuple(p) for p in problems]
+    if not problems:
+        raise ValueError("problems is empty: give at least one tuple of model arguments")
+    steps = positive_int("steps", steps)
+    restarts = positive_int("restarts", restarts)
+    window = positive_int("window", window)
+    if tol is not None and (not np.isfinite(tol) or tol <= 0):
+        raise ValueError(f"tol must be a positive number or None; got {tol!r}")
+    n = len(problems)
+    seeds = [int(seeds)] * n if isinstance(seeds, int | np.integer) else [int(s) for s in seeds]
+    if len(seeds) != n:
+        raise ValueError(f"seeds has {len(seeds)} entries for {n} problems")
+    if init_params is not None and len(init_params) != n:
+        raise ValueError(f"init_params has {len(init_params)} entries for {n} problems")
+    inits = [_restart_inits(None if init_params is None else init_params[p], restarts)
+             for p in range(n)]  # fmt: skip
+    chunk = (
+        int(np.clip(np.ceil(steps / 10), 1, 100))
+        if chunk_size is None
+        else min(positive_int("chunk_size", chunk_size), steps)
+    )
+    loss = Trace_ELBO() if loss is None else loss
+    opt = _adapter(optimizer)
+    mesh_devices = _devices(devices)
+
+    # Initialise every element eagerly, as fit does, and group them by shape.
+    elements, groups = [], {}
+    for p, args in enumerate(problems):
+        for r in range(restarts):
+            init_key, run_key = jax.random.split(jax.random.PRNGKey(seeds[p] + r))
+            g = guide
+            if (p, r) != (0, 0) and hasattr(guide, "prototype_trace"):
+                g = copy.copy(guide)
+                g.prototype_trace = None
+            svi = SVI(model, g, numpyro.optim.SGD(1.0), loss)
+            start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)
+            carry = _initial_carry(opt, start, frozen)
+            elements.append(dict(problem=p, restart=r, carry=carry, key=run_key, args=args,
+                                 constrain_fn=svi.constrain_fn))  # fmt: skip
+            sig = (_signature(carry), _signature(args))
+            groups.setdefault(sig, []).append(len(elements) - 1)
+
+    outcomes: dict[int, tuple] = {}
+    group_info: dict[int, dict] = {}
+    for members in groups.values():
+        t0 = time.perf_counter()
+        first = elements[members[0]]
+        fn = _unbatched_lapack_calls(
+            _make_batched_chunk_fn(opt, loss, model, guide, model_kwargs, first["constrain_fn"])
+        )
+        size = len(members)
+        padded = members + [members[-1]] * (-size % len(mesh_devices) if mesh_devices else 0)
+        carry = _stack([elements[i]["carry"] for i in padded])
+        keys = jnp.stack([elements[i]["key"] for i in padded])
+        args = _stack([elements[i]["args"] for i in padded])
+        if mesh_devices:
+            sharding = NamedSharding(
+                Mesh(np.asarray(mesh_devices), ("runs",)), PartitionSpec("runs")
+            )
+            carry, keys, args = jax.device_put((carry, keys, args), sharding)
+        B = len(padded)
+        traces = np.full((B, steps), np.nan)
+        done = np.zeros(B, np.int64)
+        active = np.ones(B, bool)
+        bar = tqdm(total=steps * size, desc=f"fit batch of {size}", disable=not progress)
+        while active.any():
+            counts = np.where(active, np.minimum(chunk, steps - done), 0)
+            idx = jnp.asarray(done[:, None] + np.arange(chunk)[None, :], jnp.int32)
+            mode = np.where(np.arange(chunk)[None, :] < counts[:, None], _STEP, _SKIP)
+            carry, losses = fn(carry, keys, (idx, jnp.asarray(mode, jnp.int32)), args)
+            losses = np.asarray(losses)
+            for b in np.flatnonzero(active):
+                traces[b, done[b] : done[b] + counts[b]] = losses[b, : counts[b]]
+            done += counts
+            bar.update(int(counts[:size].sum()))
+            for b in np.flatnonzero(active):
+                change = None if tol is None else _relative_change(traces[b, : done[b]], window)
+                if done[b] >= steps or (change is not None and change < tol):
+                    active[b] = False
+        bar.close()
+        # One evaluation-only step scores every element's final iterate.
+        mode = np.zeros((B, chunk), np.int32)
+        mode[:, 0] = _EVAL
+        idx = jnp.asarray(np.repeat(done[:, None], chunk, 1), jnp.int32)
+        carry, _ = fn(carry, keys, (idx, jnp.asarray(mode)), args)
+        seconds = time.perf_counter() - t0
+        carry = jax.device_get(carry)
+        for b, i in enumerate(members):
+            el = elements[i]
+            final, count, params = _outcome(opt, _unstack(carry, b), el["constrain_fn"])
+            outcomes[i] = (traces[b], int(done[b]), final, count, params)
+        problems_in_group = len({elements[i]["problem"] for i in members})
+        info = dict(size=size, problems=problems_in_group, seconds=seconds,
+                    devices=max(1, len(mesh_devices)))  # fmt: skip
+        for i in members:
+            group_info[i] = dict(info, seconds_per_problem=seconds / problems_in_group)
+
+    results = []
+    for p in range(n):
+        mine = [i for i, el in enumerate(elements) if el["problem"] == p]
+        traces, steps_run, finals, rejected, params = zip(*(outcomes[i] for i in mine), strict=True)
+        batch = group_info[mine[0]]
+        info = {
+            "optimizer": _describe(optimizer) if optimizer is not None else "optax.adam(1e-2)",
+            "loss": type(loss).__name__,
+            "guide": type(guide).__name__,
+            "model": getattr(model, "__name__", type(model).__name__),
+            "steps": steps,
+            "restarts": restarts,
+            "tol": tol,
+            "window": window,
+            "chunk_size": chunk,
+            "linesearch": bool(opt.linesearch),
+            "init_params": inits[p][0] is not None,
+            "batch": batch,
+        }
+        results.append(
+            _result(
+                list(traces),
+                list(steps_run),
+                list(finals),
+                list(rejected),
+                list(params),
+                window,
+                tol,
+                batch["seconds_per_problem"],
+                seed=seeds[p],
+                info=info,
+                model=model,
+                guide=guide,
+                model_args=problems[p],
+                model_kwargs=model_kwargs,
+            )  # fmt: skip
+        )
+    return results
+
+
+def _unbatched_lapack_calls(fn: Callable) -> Callable:
+    """``fn`` (jitted) traced under :func:`lapack_unbatched`."""
+
+    @functools.wraps(fn)
+    def call(*args):
+        with lapack_unbatched():
+            return fn(*args)
+
+    return call
+
+
+#: The LAPACK-backed primitives whose batched form jaxlib 0.10 runs on XLA:CPU's
+#: intra-op pool, blocking the thread that issued it (DESIGN-NOTES.md).
+_LAPACK_PRIMITIVES = ("cholesky_p", "triangular_solve_p", "lu_p", "qr_p", "geqrf_p",
+                      "householder_product_p", "eigh_p", "svd_p")  # fmt: skip
+
+
+@contextlib.contextmanager
+def lapack_unbatched():
+    """While active, ``vmap`` turns a LAPACK call into a loop of unbatched calls.
+
+    A batched triangular solve (or Cholesky) on XLA:CPU runs in chunks on the
+    intra-op pool and blocks the pool thread that issued it, so two of them
+    ready at once on a two-thread pool hang the process for ever (jaxlib
+    0.10; DESIGN-NOTES.md). Traced under this context, a vmapped program
+    calls LAPACK once per batch element instead, inline, like an unbatched
+    program. It changes how JAX batches these primitives, so it is entered
+    only around the first call (the trace) of :func:`fit_batch`'s compiled
+    program; with a JAX that lacks the private batching table it does nothing.
+    """
+    from jax._src.interpreters import batching
+    from jax._src.lax import linalg
+
+    table = getattr(batching, "fancy_primitive_batchers", None)
+    prims = [getattr(linalg, name) for name in _LAPACK_PRIMITIVES if hasattr(linalg, name)]
+    if table is None:
+        yield
+        return
+    # Batched inner jaxprs (of jitted helpers) are cached across vmaps: start
+    # and end with that cache empty, so neither rule leaks into the other's.
+    caches = [getattr(batching, n) for n in ("_batch_jaxpr2", "_batch_jaxpr_axes")]
+    caches = [c for c in caches if hasattr(c, "cache_clear")]
+    saved = {prim: table.get(prim) for prim in prims}
+    for c in caches:
+        c.cache_clear()
+    for prim in prims:
+        table[prim] = functools.partial(_looped, prim)
+    try:
+        yield
+    finally:
+        for prim, rule in saved.items():
+            if rule is None:
+                table.pop(prim, None)
+            else:
+                table[prim] = rule
+        for c in caches:
+            c.cache_clear()
+
+
+def _looped(prim, axis_data, vals, dims, **params):
+    """Batching rule: ``prim`` on each element of the batch, stacked."""
+    if all(d is None for d in dims):
+        out = prim.bind(*vals, **params)
+        return (out, [None] * len(out)) if prim.multiple_results else (out, None)
+    size = next(v.shape[d] for v, d in zip(vals, dims, strict=True) if d is not None)
+    outs = []
+    for i in range(size):
+        parts = [v if d is None else lax.index_in_dim(v, i, d, keepdims=False)
+                 for v, d in zip(vals, dims, strict=True)]  # fmt: skip
+        outs.append(prim.bind(*parts, **params))
+    if prim.multiple_results:
+        return [jnp.stack(o) for o in zip(*outs, strict=True)], [0] * len(outs[0])
+    return jnp.stack(outs), 0
+
+
+def _devices(devices: Sequence[Any] | str | None) -> list:
+    """The devices a group is sharded over ([] for none: the default device)."""
+    if devices is None:
+        return []
+    if devices == "all":
+        devices = jax.local_devices()
+    devices = list(devices)
+    if not devices:
+        raise ValueError("devices is empty")
+    return devices if len(devices) > 1 else []

@@ -1,0 +1,201 @@
+"""fit_batch: many problems as one vmapped program, the same fits as one at a time."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import optax
+import pytest
+from numpy.testing import assert_allclose
+from numpyro.infer.autoguide import AutoDelta
+
+import dgpirl_ppl as dp
+from dgpirl_ppl.inference import PaperBound, PaperGuide, fit, fit_batch, predict_reward
+
+
+@pytest.fixture(scope="module")
+def world():
+    return dp.worlds.objectworld(size=6, seed=3)
+
+
+def _problems(w, counts):
+    return [
+        (w.features, w.mdp, w.sample_demonstrations(jax.random.PRNGKey(i), num=n, length=6))
+        for i, n in enumerate(counts)
+    ]
+
+
+def _evd(w, res):
+    return float(dp.expected_value_difference(w.mdp, w.reward, predict_reward(res, w.features)))
+
+
+def test_maxent_batch_is_the_one_at_a_time_fits(world):
+    """Two demonstration counts: two groups, each compiled once; every parameter,
+    loss trace and EVD as fit gives them, problem by problem."""
+    problems = _problems(world, [4, 4, 8])
+    opts = dict(steps=40, optimizer=optax.adam(0.05), progress=False, tol=1e-6, window=5)
+    batch = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, seeds=[0, 1, 2],
+                      **opts)  # fmt: skip
+    assert [r.info["batch"]["problems"] for r in batch] == [2, 2, 1]
+    for args, s, res in zip(problems, [0, 1, 2], batch, strict=True):
+        one = fit(dp.models.maxent, AutoDelta(dp.models.maxent), *args, seed=s, **opts)
+        assert_allclose(res.params["w_auto_loc"], one.params["w_auto_loc"], rtol=1e-10, atol=1e-12)
+        assert_allclose(res.best_losses, one.best_losses, rtol=1e-10)
+        assert list(res.steps_run) == list(one.steps_run)
+        assert abs(_evd(world, res) - _evd(world, one)) < 1e-6
+
+
+def test_dgpirl_batch_with_restarts_is_the_one_at_a_time_fits(world):
+    """DGP-IRL with PaperGuide, two restarts each (from PaperGuide.starts), three
+    problems of equal shape: one group of six; EVDs to 1e-6, bounds to 1e-6."""
+    problems = _problems(world, [6, 6, 6])
+    kw = dict(layers=(2,), input_connected=True, inducing=np.arange(0, 36, 2))
+    starts = [PaperGuide(dp.models.dgpirl).starts(jax.random.PRNGKey(s), *args, num=2, **kw)
+              for s, args in enumerate(problems)]  # fmt: skip
+    opts = dict(steps=25, optimizer=optax.adam(0.05), loss=PaperBound(), progress=False,
+                restarts=2, **kw)  # fmt: skip
+    batch = fit_batch(dp.models.dgpirl, PaperGuide(dp.models.dgpirl), problems, seeds=[0, 1, 2],
+                      init_params=starts, **opts)  # fmt: skip
+    assert batch[0].info["batch"]["size"] == 6
+    for args, s, start, res in zip(problems, [0, 1, 2], starts, batch, strict=True):
+        one = fit(dp.models.dgpirl, PaperGuide(dp.models.dgpirl), *args, seed=s,
+                  init_params=start, **opts)  # fmt: skip
+        assert res.best_restart == one.best_restart
+        assert_allclose(res.final_losses, one.final_losses, rtol=1e-6)
+        assert abs(_evd(world, res) - _evd(world, one)) < 1e-6
+
+
+def test_bad_batches_are_refused(world):
+    problems = _problems(world, [4])
+    g = AutoDelta(dp.models.maxent)
+    with pytest.raises(ValueError, match="problems is empty"):
+        fit_batch(dp.models.maxent, g, [], steps=2)
+    with pytest.raises(ValueError, match="seeds has 2 entries for 1 problems"):
+        fit_batch(dp.models.maxent, g, problems, steps=2, seeds=[0, 1])
+    with pytest.raises(ValueError, match="steps must be a positive integer"):
+        fit_batch(dp.models.maxent, g, problems, steps=0)
+
+
+_SHARDED = textwrap.dedent(
+    """
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np, optax
+    import dgpirl_ppl as dp
+    from numpyro.infer.autoguide import AutoDelta
+    from dgpirl_ppl.inference import fit_batch
+    assert len(jax.local_devices()) == 2, jax.local_devices()
+    w = dp.worlds.objectworld(size=6, seed=3)
+    problems = [(w.features, w.mdp, w.sample_demonstrations(jax.random.PRNGKey(i), num=4,
+                 length=6)) for i in range(3)]
+    opts = dict(steps=20, optimizer=optax.adam(0.05), progress=False, seeds=[0, 1, 2])
+    g = AutoDelta(dp.models.maxent)
+    two = fit_batch(dp.models.maxent, g, problems, devices="all", **opts)
+    one = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, **opts)
+    assert [r.info["batch"]["devices"] for r in two] == [2, 2, 2]
+    for a, b in zip(two, one):
+        np.testing.assert_allclose(a.params["w_auto_loc"], b.params["w_auto_loc"], rtol=1e-10, atol=1e-12)
+    print("ok")
+    """
+)
+
+
+def test_a_batch_sharded_over_two_cpu_devices_gives_the_same_fits():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    out = subprocess.run([sys.executable, "-c", _SHARDED], env=env, capture_output=True,
+                         text=True, timeout=600)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("ok")
+
+
+def test_inert_inducing_points_leave_the_model_as_it_was(world):
+    """inducing_size pads W, Z and v~ with points no state's kernel reaches: at the
+    start every bound term but f's prior is the unpadded one, f's differs by the
+    padded points' normaliser, and no gradient reaches a padded entry."""
+    from numpyro.infer import SVI
+
+    (args,) = _problems(world, [6])
+    kw = dict(layers=(2,), input_connected=True)
+    terms, grads = [], []
+    for extra in ({}, {"inducing_size": 40}):
+        g = PaperGuide(dp.models.dgpirl)
+        svi = SVI(dp.models.dgpirl, g, optax.adam(0.05), loss=PaperBound())
+        p = svi.get_params(svi.init(jax.random.PRNGKey(0), *args, **kw, **extra))
+        terms.append(PaperBound(sum_sites=False).loss(jax.random.PRNGKey(0), p, dp.models.dgpirl,
+                                                      g, *args, **kw, **extra))  # fmt: skip
+        grads.append(jax.grad(lambda p, g=g, e=extra: PaperBound().loss(
+            jax.random.PRNGKey(0), p, dp.models.dgpirl, g, *args, **kw, **e))(p))  # fmt: skip
+    K = grads[0]["Z"].shape[0]
+    assert grads[1]["Z"].shape[0] == 40 > K
+    for site in ("V", "B", "D", "demos"):
+        assert_allclose(terms[1][site], terms[0][site], rtol=1e-10, atol=1e-10)
+    var = float(p["reward_kernel_variance_default"]) * (1 + 1e-6)  # with the jitter
+    assert_allclose(terms[0]["f"] - terms[1]["f"], -(40 - K) * 0.5 * np.log(2 * np.pi * var),
+                    rtol=1e-8)  # fmt: skip
+    assert np.all(grads[1]["Z"][K:] == 0) and np.all(grads[1]["paper_f_loc"][K:] == 0)
+    assert np.all(grads[1]["paper_V_loc"][:, K:] == 0)
+    assert_allclose(grads[1]["paper_f_loc"][:K], grads[0]["paper_f_loc"], rtol=1e-8, atol=1e-10)
+
+
+def test_run_method_batch_pads_unequal_inducing_sets_into_one_group(world):
+    """Demonstration sets that visit different numbers of states: one group of
+    three after padding, and the EVDs of run_method's one-at-a-time fits at the
+    same padding. (Padded and unpadded fits agree to roundoff at every step's
+    objective and gradient -- the test above.) Few steps: on a world this small
+    the fit is chaotic in its roundoff from step ~8 on (a difference of 1e-13
+    grows ~30-fold per step, even between fit and a batch of one), so longer
+    fits agree only as well as any two compilations do (DESIGN-NOTES.md)."""
+    problems = _problems(world, [6, 6, 6])
+    opts = dict(steps=8, num_inducing=8)  # inducing: the demonstrated states
+    size = dp.experiments.common_inducing_size(problems, num_inducing=8)
+    sizes = {len(dp.models.deepgp.configure(*p, num_inducing=8).init.inducing) for p in problems}
+    assert max(sizes) == size and len(sizes) > 1  # unequal without the padding
+    batch = dp.experiments.run_method_batch("dgpirl", problems, seeds=[0, 1, 2], **opts)
+    assert {rm.options["batch"]["size"] for rm in batch} == {3}
+    for args, s, rm in zip(problems, [0, 1, 2], batch, strict=True):
+        one = dp.experiments.run_method("dgpirl", *args, seed=s, inducing_size=size, **opts)
+        assert_allclose(rm.reward, one.reward, rtol=1e-6, atol=1e-6)
+        evd = [float(dp.expected_value_difference(world.mdp, world.reward, r))
+               for r in (rm.reward, one.reward)]  # fmt: skip
+        assert abs(evd[0] - evd[1]) < 1e-6
+
+
+def test_the_batched_program_makes_no_batched_lapack_call(world):
+    """vmap would batch every Cholesky and triangular solve, which hangs jaxlib
+    0.10's CPU pool (DESIGN-NOTES.md); traced under lapack_unbatched each is a
+    loop of unbatched calls, and the batched step gives the unbatched values."""
+    from numpyro.infer import SVI
+
+    from dgpirl_ppl.inference.batch import lapack_unbatched
+
+    from .test_bound import _batched_lapack_calls
+
+    problems = _problems(world, [6, 6])
+    kw = dict(layers=(3, 2), inducing=np.arange(0, 36, 2))
+    g = PaperGuide(dp.models.dgpirl)
+    svi = SVI(dp.models.dgpirl, g, optax.adam(0.05), loss=PaperBound())
+    params = [svi.get_params(svi.init(jax.random.PRNGKey(0), *a, **kw)) for a in problems]
+
+    def value(p, args):
+        return PaperBound().loss(jax.random.PRNGKey(0), p, dp.models.dgpirl, g, *args, **kw)
+
+    def batched():  # a fresh function each time: JAX caches a trace by function
+        return jax.vmap(jax.value_and_grad(lambda p, a: value(p, a)))
+
+    stack = lambda xs: jax.tree.map(lambda *x: jax.numpy.stack(x), *xs)  # noqa: E731
+    P, A = stack(params), stack(problems)
+    assert _batched_lapack_calls(jax.make_jaxpr(batched())(P, A).jaxpr) != []  # plain vmap
+    with lapack_unbatched():
+        closed = jax.make_jaxpr(batched())(P, A)
+        values, _ = jax.jit(batched())(P, A)
+    assert _batched_lapack_calls(closed.jaxpr) == []
+    assert "triangular_solve" in str(closed.jaxpr)
+    for b in range(2):
+        assert_allclose(values[b], value(params[b], problems[b]), rtol=1e-10)
+    # and the context leaves JAX's own batching as it was
+    assert _batched_lapack_calls(jax.make_jaxpr(batched())(P, A).jaxpr) != []
