@@ -42,6 +42,7 @@ from tqdm.auto import tqdm
 
 from ._steps import _EVAL, _SKIP, _STEP, _make_batched_chunk_fn
 from .fit import (
+    _info,
     _initial_carry,
     _outcome,
     _relative_change,
@@ -50,7 +51,7 @@ from .fit import (
     _start,
     positive_int,
 )
-from .optimizers import _adapter, _describe
+from .optimizers import _adapter
 from .result import FitResult
 
 __all__ = ["fit_batch"]
@@ -218,20 +219,9 @@ def fit_batch(
         mine = [i for i, el in enumerate(elements) if el["problem"] == p]
         traces, steps_run, finals, rejected, params = zip(*(outcomes[i] for i in mine), strict=True)
         batch = group_info[mine[0]]
-        info = {
-            "optimizer": _describe(optimizer) if optimizer is not None else "optax.adam(1e-2)",
-            "loss": type(loss).__name__,
-            "guide": type(guide).__name__,
-            "model": getattr(model, "__name__", type(model).__name__),
-            "steps": steps,
-            "restarts": restarts,
-            "tol": tol,
-            "window": window,
-            "chunk_size": chunk,
-            "linesearch": bool(opt.linesearch),
-            "init_params": inits[p][0] is not None,
-            "batch": batch,
-        }
+        info = _info(optimizer, loss, guide, model, opt, steps=steps, restarts=restarts, tol=tol,
+                     window=window, chunk_size=chunk, init_params=inits[p][0] is not None,
+                     batch=batch)  # fmt: skip
         results.append(
             _result(
                 list(traces),

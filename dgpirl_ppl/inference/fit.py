@@ -333,24 +333,25 @@ def fit(
         finals.append(final)
         rejected.append(count)
         results.append(params)
-    info = {
-        "optimizer": _describe(optimizer) if optimizer is not None else "optax.adam(1e-2)",
-        "loss": type(loss).__name__,
-        "guide": type(guide).__name__,
-        "model": getattr(model, "__name__", type(model).__name__),
-        "steps": steps,
-        "restarts": restarts,
-        "tol": tol,
-        "window": window,
-        "chunk_size": chunk,
-        "linesearch": bool(opt.linesearch),
-        "init_params": inits[0] is not None,
-    }
+    info = _info(optimizer, loss, guide, model, opt, steps=steps, restarts=restarts, tol=tol,
+                 window=window, chunk_size=chunk, init_params=inits[0] is not None)  # fmt: skip
     return _result(
         traces, steps_run, finals, rejected, results, window, tol, time.perf_counter() - t0,
         seed=seed, info=info, model=model, guide=guide, model_args=model_args,
         model_kwargs=model_kwargs,
     )  # fmt: skip
+
+
+def _info(optimizer, loss, guide, model, opt, **settings) -> dict:
+    """FitResult.info: what was fitted, and how."""
+    return {
+        "optimizer": _describe(optimizer) if optimizer is not None else "optax.adam(1e-2)",
+        "loss": type(loss).__name__,
+        "guide": type(guide).__name__,
+        "model": getattr(model, "__name__", type(model).__name__),
+        **settings,
+        "linesearch": bool(opt.linesearch),
+    }
 
 
 def _start(svi, init_key, model_args, init, model_kwargs):
