@@ -244,7 +244,10 @@ def fit_batch(
 
 
 def _unbatched_lapack_calls(fn: Callable) -> Callable:
-    """``fn`` (jitted) traced under :func:`lapack_unbatched`."""
+    """``fn`` (jitted) traced under :func:`lapack_unbatched` on CPU (elsewhere
+    the batched solvers are the device's own, and ``fn`` is left alone)."""
+    if jax.default_backend() != "cpu":
+        return fn
 
     @functools.wraps(fn)
     def call(*args):
