@@ -7,10 +7,9 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import numpy as np
-
 from .. import baselines, models
 from ..inference import fit_batch
+from ..inference.batch import per_problem_seeds
 from ..models import deepgp
 from .methods import RewardModel, _restart_starts, _reward_model, _svi_plan, _to_demos, run_method
 
@@ -66,9 +65,7 @@ def run_method_batch(
     """
     problems = [(f, m, _to_demos(d)) for f, m, d in problems]
     n = len(problems)
-    seeds = [int(seeds)] * n if isinstance(seeds, int | np.integer) else [int(s) for s in seeds]
-    if len(seeds) != n:
-        raise ValueError(f"seeds has {len(seeds)} entries for {n} problems")
+    seeds = per_problem_seeds(seeds, n)
     toolkit_gpirl = method == "gpirl" and options.get("hyperparameters", "toolkit") == "toolkit"
     if toolkit_gpirl or (isinstance(method, str) and method in baselines.BASELINES):
         return [
@@ -76,18 +73,17 @@ def run_method_batch(
         ]
     plan = _svi_plan(method, dict(options))
     kwargs = plan.model_kwargs
-    pad = (
+    if (
         plan.model is models.dgpirl
         and not {"inducing", "inducing_size"} & set(kwargs)
         and not kwargs.get("learn_kernel", False)
-    )
-    if pad:
-        kwargs = dict(kwargs, inducing_size=common_inducing_size(problems, **kwargs))
-        plan.model_kwargs = kwargs
+    ):
+        # before the restarts' starts, which must have the padded shapes too
+        kwargs = plan.model_kwargs = dict(
+            kwargs, inducing_size=common_inducing_size(problems, **kwargs)
+        )
     t0 = time.perf_counter()
     inits = [_restart_starts(plan, s, *p) for p, s in zip(problems, seeds, strict=True)]
-    if all(i is None for i in inits):
-        inits = None
     results = fit_batch(
         plan.model, plan.guide, problems,
         steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss, seeds=seeds,

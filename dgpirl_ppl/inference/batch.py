@@ -25,7 +25,6 @@ each group along its batch axis over a one-axis mesh ``("runs",)``.
 from __future__ import annotations
 
 import contextlib
-import copy
 import functools
 import time
 from collections.abc import Callable, Sequence
@@ -37,19 +36,20 @@ import numpy as np
 import numpyro
 from jax import lax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
-from numpyro.infer import SVI, Trace_ELBO
+from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
 from ._steps import _EVAL, _SKIP, _STEP, _make_batched_chunk_fn
 from .fit import (
+    _fresh,
     _info,
     _initial_carry,
     _outcome,
     _relative_change,
     _restart_inits,
     _result,
+    _settings,
     _start,
-    positive_int,
 )
 from .optimizers import _adapter
 from .result import FitResult
@@ -115,30 +115,18 @@ def fit_batch(
         ``info["batch"]`` holds the group's size, elements, devices and
         seconds.
     """
-    if not callable(model) or not callable(guide):
-        raise TypeError("model and guide must be callable")
+    steps, restarts, window, chunk, loss = _settings(
+        model, guide, steps, restarts, window, tol, chunk_size, loss
+    )
     problems = [tuple(p) for p in problems]
     if not problems:
         raise ValueError("problems is empty: give at least one tuple of model arguments")
-    steps = positive_int("steps", steps)
-    restarts = positive_int("restarts", restarts)
-    window = positive_int("window", window)
-    if tol is not None and (not np.isfinite(tol) or tol <= 0):
-        raise ValueError(f"tol must be a positive number or None; got {tol!r}")
     n = len(problems)
-    seeds = [int(seeds)] * n if isinstance(seeds, int | np.integer) else [int(s) for s in seeds]
-    if len(seeds) != n:
-        raise ValueError(f"seeds has {len(seeds)} entries for {n} problems")
+    seeds = per_problem_seeds(seeds, n)
     if init_params is not None and len(init_params) != n:
         raise ValueError(f"init_params has {len(init_params)} entries for {n} problems")
     inits = [_restart_inits(None if init_params is None else init_params[p], restarts)
              for p in range(n)]  # fmt: skip
-    chunk = (
-        int(np.clip(np.ceil(steps / 10), 1, 100))
-        if chunk_size is None
-        else min(positive_int("chunk_size", chunk_size), steps)
-    )
-    loss = Trace_ELBO() if loss is None else loss
     opt = _adapter(optimizer)
     mesh_devices = _devices(devices)
 
@@ -147,10 +135,7 @@ def fit_batch(
     for p, args in enumerate(problems):
         for r in range(restarts):
             init_key, run_key = jax.random.split(jax.random.PRNGKey(seeds[p] + r))
-            g = guide
-            if (p, r) != (0, 0) and hasattr(guide, "prototype_trace"):
-                g = copy.copy(guide)
-                g.prototype_trace = None
+            g = _fresh(guide) if (p, r) != (0, 0) and hasattr(guide, "prototype_trace") else guide
             svi = SVI(model, g, numpyro.optim.SGD(1.0), loss)
             start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)
             carry = _initial_carry(opt, start, frozen)
@@ -319,6 +304,16 @@ def _looped(prim, axis_data, vals, dims, **params):
     if prim.multiple_results:
         return [jnp.stack(o) for o in zip(*outs, strict=True)], [0] * len(outs[0])
     return jnp.stack(outs), 0
+
+
+def per_problem_seeds(seeds: int | Sequence[int], n: int) -> list[int]:
+    """``seeds`` as one int per problem (one int is every problem's)."""
+    if isinstance(seeds, int | np.integer):
+        return [int(seeds)] * n
+    seeds = [int(s) for s in seeds]
+    if len(seeds) != n:
+        raise ValueError(f"seeds has {len(seeds)} entries for {n} problems")
+    return seeds
 
 
 def _devices(devices: Sequence[Any] | str | None) -> list:

@@ -253,27 +253,11 @@ def fit(
         FloatingPointError: when no restart ever reached a point with a finite
             loss and finite gradients.
     """
-    if not callable(model):
-        raise TypeError(f"model must be callable; got {type(model).__name__}")
-    if not callable(guide):
-        raise TypeError(f"guide must be callable; got {type(guide).__name__}")
-    steps = positive_int("steps", steps)
-    restarts = positive_int("restarts", restarts)
-    window = positive_int("window", window)
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
         raise TypeError(f"seed must be an integer; got {seed!r}")
-    if tol is not None and (not np.isfinite(tol) or tol <= 0):
-        raise ValueError(f"tol must be a positive number or None; got {tol!r}")
-    chunk = (
-        int(np.clip(math.ceil(steps / 10), 1, 100))
-        if chunk_size is None
-        else min(positive_int("chunk_size", chunk_size), steps)
+    steps, restarts, window, chunk, loss = _settings(
+        model, guide, steps, restarts, window, tol, chunk_size, loss
     )
-    loss = Trace_ELBO() if loss is None else loss
-    if not callable(getattr(loss, "loss", None)):
-        raise TypeError(
-            f"loss must have a loss(rng_key, params, model, guide, ...) method; got {loss!r}"
-        )
     inits = _restart_inits(init_params, restarts)
     opt = _adapter(optimizer)
 
@@ -285,11 +269,7 @@ def fit(
     for r in range(restarts):
         init_key, run_key = jax.random.split(jax.random.PRNGKey(int(seed) + r))
         if r > 0 and hasattr(guide, "prototype_trace"):
-            # AutoGuides draw their initial values once, on first use, and keep
-            # them: re-initialise a copy so that each restart starts afresh.
-            fresh = copy.copy(guide)
-            fresh.prototype_trace = None
-            svi = SVI(model, fresh, numpyro.optim.SGD(1.0), loss)
+            svi = SVI(model, _fresh(guide), numpyro.optim.SGD(1.0), loss)
         start, frozen = _start(svi, init_key, model_args, inits[r], model_kwargs)
         if chunk_fn is None:
             constrain_fn = svi.constrain_fn
@@ -340,6 +320,41 @@ def fit(
         seed=seed, info=info, model=model, guide=guide, model_args=model_args,
         model_kwargs=model_kwargs,
     )  # fmt: skip
+
+
+def _settings(model, guide, steps, restarts, window, tol, chunk_size, loss):
+    """fit's (and fit_batch's) common arguments checked: steps, restarts, window,
+    the chunk length and the loss."""
+    if not callable(model):
+        raise TypeError(f"model must be callable; got {type(model).__name__}")
+    if not callable(guide):
+        raise TypeError(f"guide must be callable; got {type(guide).__name__}")
+    steps = positive_int("steps", steps)
+    restarts = positive_int("restarts", restarts)
+    window = positive_int("window", window)
+    if tol is not None and (not np.isfinite(tol) or tol <= 0):
+        raise ValueError(f"tol must be a positive number or None; got {tol!r}")
+    chunk = (
+        int(np.clip(math.ceil(steps / 10), 1, 100))
+        if chunk_size is None
+        else min(positive_int("chunk_size", chunk_size), steps)
+    )
+    loss = Trace_ELBO() if loss is None else loss
+    if not callable(getattr(loss, "loss", None)):
+        raise TypeError(
+            f"loss must have a loss(rng_key, params, model, guide, ...) method; got {loss!r}"
+        )
+    return steps, restarts, window, chunk, loss
+
+
+def _fresh(guide):
+    """A copy of an AutoGuide that will draw its initial values afresh.
+
+    AutoGuides draw their initial values once, on first use, and keep them: a
+    restart (or another problem) re-initialises a copy to start afresh."""
+    fresh = copy.copy(guide)
+    fresh.prototype_trace = None
+    return fresh
 
 
 def _info(optimizer, loss, guide, model, opt, **settings) -> dict:

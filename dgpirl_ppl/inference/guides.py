@@ -359,6 +359,8 @@ class _ReadLayers(Messenger):
                     f"dgpirl_ppl.models.latent_layer builds it); got {type(base).__name__}"
                 )
             lay.A, lay.scale, lay.d_mean = base.A, base.scale, base.A @ lay.v_loc.T
+        elif lay.d_mean is None:
+            raise TypeError(f"PaperGuide: {name!r} is sampled before {layer.conditional!r}")
         else:
             scale = getattr(base, "scale", None)
             if not isinstance(base, dist.Normal) or jnp.size(scale) != 1:
