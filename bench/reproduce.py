@@ -10,8 +10,14 @@ figures and tables go to ``OUT/report/`` and the markdown table is printed.
 
     python bench/reproduce.py [--out reproduce] [--worlds objectworld,binaryworld,highway]
         [--methods maxent,gpirl,dgpirl,mmp,mwal,learch] [--demos 4,16,64] [--seeds 3]
-        [--transfer 2] [--grid-size 16] [--highway-length 32] [--float32]
+        [--transfer 2] [--grid-size 16] [--highway-length 32] [--float32] [--one-at-a-time]
     python bench/reproduce.py --toy --out /tmp/reproduce-toy     # a minute: proves the plumbing
+
+The seeds of each method and demonstration count are fitted as one batch
+(``sweep(batch=True)``, sharded over every local device); ``--one-at-a-time``
+fits every setting on its own, as the record in REPRODUCTION.md was made.
+Both write the same rows (batched fits equal the single ones up to the
+roundoff of batched arithmetic, which a long DGP-IRL fit amplifies).
 
 Wall time, measured on 2 CPU cores in float64 (2026-12-16, REPRODUCTION.md):
 the default run (162 settings) took 1099 s, object world 32x32 (``--worlds
@@ -95,6 +101,9 @@ def main(argv=None) -> int:
     p.add_argument("--highway-length", type=int, default=32, help="highway road length (32)")
     p.add_argument("--float32", action="store_true", help="keep JAX's float32 default")
     p.add_argument("--toy", action="store_true", help="tiny sizes and few steps (a smoke test)")
+    p.add_argument(
+        "--one-at-a-time", action="store_true", help="fit every setting alone (default: batched)"
+    )
     args = p.parse_args(argv)
     bad = sorted(set(args.worlds) - set(WORLDS))
     if bad:
@@ -122,9 +131,14 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.jsonl"
     print(header("float32" if args.float32 else "float64"))
+    how = (
+        "one at a time"
+        if args.one_at_a_time
+        else f"batched over {len(jax.local_devices())} device(s)"
+    )
     print(
         f"# worlds {sizes}, methods {args.methods}, demos {args.demos}, {args.seeds} seeds, "
-        f"{args.transfer} transfer worlds, length {length} -> {results}",
+        f"{args.transfer} transfer worlds, length {length}, {how} -> {results}",
         flush=True,
     )
     t_all = time.perf_counter()
@@ -142,6 +156,8 @@ def main(argv=None) -> int:
             world_options=world_options[world],
             method_options=method_options,
             progress=lambda s: print("#  ", s, flush=True),
+            batch=not args.one_at_a_time,
+            devices=None if args.one_at_a_time else "all",
         )
         print(f"# {world}: {time.perf_counter() - t0:.0f} s", flush=True)
     written = report(results, out / "report")

@@ -115,6 +115,7 @@ def test_planners_and_scores_refuse_bad_rewards(tiny, reward, message):
         (["fit", "--out", "x", "--determinism", "1.5"], r"argument --determinism: expected a probability in \[0, 1\]"),
         (["fit", "--out", "x", "--seed", "-2"], "argument --seed: expected an integer >= 0"),
         (["sweep", "--seeds", "0"], "argument --seeds: expected a positive integer"),
+        (["sweep", "--part", "2/2"], r"argument --part: expected I/N with 0 <= I < N; got '2/2'"),
     ],
 )  # fmt: skip
 def test_command_line_refuses(capsys, argv, message):

@@ -82,13 +82,22 @@ def test_fit_baseline_and_latent_refusal(tmp_path, capsys):
 
 def test_sweep_streams_and_resumes(tmp_path, capsys):
     out = tmp_path / "rows.jsonl"
-    argv = ["sweep", "--world", "objectworld", *TOY, "--methods", "mwal,learch",
-            "--demos", "2,3", "--seeds", "2", "--iterations", "3", "--out", str(out)]  # fmt: skip
+    argv = ["sweep", "--world", "objectworld", *TOY, "--methods", "maxent,mwal",
+            "--demos", "2,3", "--seeds", "2", "--iterations", "3", "--steps", "5",
+            "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "seeds batched over 1 cpu device(s)" in text
+    assert text.count("(a batch of 2 on 1 device(s))") == 4  # maxent's seeds, by N
     assert len(out.read_text().splitlines()) == 8
-    assert main(argv) == 0
-    assert capsys.readouterr().out.count("done already") == 8
+    assert main([*argv, "--one-at-a-time"]) == 0  # the same rows: nothing to redo
+    text = capsys.readouterr().out
+    assert text.count("done already") == 8 and "one at a time" in text
     assert len(out.read_text().splitlines()) == 8
+    # part 1 of 2 (a second host's share): seed 1 only, all of it done already
+    assert main([*argv[:-1], str(out), "--seeds", "3", "--part", "1/2"]) == 0
+    text = capsys.readouterr().out
+    assert "seeds 1," in text and text.count("done already") == 4
 
 
 @pytest.mark.filterwarnings("ignore:highway. placed only")
@@ -109,6 +118,7 @@ def test_report_from_checked_in_results(tmp_path, capsys):
         (["fit", "--out", "x", "--world", "binaryworld", "--discrete"], "--discrete"),
         (["sweep", "--methods", "maxent,foo"], "--methods"),
         (["sweep", "--cars", "4"], "--cars"),
+        (["sweep", "--part", "2/2"], "--part"),
         (["sweep", "--cars", "4,3"], "--cars"),
         (["report", "no-such-file.jsonl"], "results"),
     ],

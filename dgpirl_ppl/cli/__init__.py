@@ -18,6 +18,7 @@ from ._args import (
     _add_world,
     _count,
     _methods,
+    _part,
     _positive,
 )
 from .commands import _demo, _fit, _latent, _report, _sweep
@@ -80,6 +81,20 @@ def _parser() -> argparse.ArgumentParser:
     _add_fitting(s)
     s.add_argument("--seeds", type=_positive, default=8, help="restarts: seeds 0..N-1 (8)")
     s.add_argument("--out", default="results.jsonl", help="results file (JSONL)")
+    s.add_argument(
+        "--part",
+        type=_part,
+        default=(0, 1),
+        metavar="I/N",
+        help="run only the seeds s with s %% N == I (part I of a sweep split over N hosts, "
+        "each with its own --out; concatenate the files to report them together)",
+    )
+    s.add_argument(
+        "--one-at-a-time",
+        action="store_true",
+        help="fit every setting on its own (default: the seeds of a method and "
+        "demonstration count are fitted as one batch, sharded over every local device)",
+    )
     s.add_argument(
         "--keep-going",
         action="store_true",

@@ -68,6 +68,17 @@ _positive = _integer(1)
 _count = _integer(0)
 
 
+def _part(text: str) -> tuple[int, int]:
+    """``I/N``: part I (0-based) of N, for splitting a sweep's seeds over N hosts."""
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        i, n = -1, 0
+    if not 0 <= i < n:
+        raise argparse.ArgumentTypeError(f"expected I/N with 0 <= I < N; got {text!r}")
+    return i, n
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)

@@ -240,11 +240,23 @@ def _sweep(args: argparse.Namespace) -> int:
     wopts = _world_options(args)
     method_options = {m: _method_options(m, args, strict=False) for m in args.methods}
     _setup(args)
+    import jax
+
     from ..experiments import aggregate, sweep
 
+    how = (
+        "one at a time"
+        if args.one_at_a_time
+        else f"seeds batched over {len(jax.local_devices())} {jax.default_backend()} device(s)"
+    )
+    part, parts = args.part
+    seeds = [s for s in range(args.seeds) if s % parts == part]
+    if not seeds:
+        raise ValueError(f"--part {part}/{parts}: no seed of 0..{args.seeds - 1} is in it")
     print(
         f"sweep: {', '.join(args.methods)} on {_describe_world(args.world, args.size or 32, wopts)}; "
-        f"demos {args.demos}, {args.seeds} seeds, {args.transfer} transfer worlds -> {args.out}",
+        f"demos {args.demos}, seeds {_ranges(seeds)}, {args.transfer} transfer worlds, {how} "
+        f"-> {args.out}",
         flush=True,
     )
     rows = sweep(
@@ -252,7 +264,7 @@ def _sweep(args: argparse.Namespace) -> int:
         args.world,
         args.methods,
         args.demos,
-        args.seeds,
+        seeds,
         size=args.size,
         transfer=args.transfer,
         length=args.length,
@@ -260,6 +272,8 @@ def _sweep(args: argparse.Namespace) -> int:
         method_options=method_options,
         progress=lambda line: print(line, flush=True),
         on_error="skip" if args.keep_going else "raise",
+        batch=not args.one_at_a_time,
+        devices=None if args.one_at_a_time else "all",
     )
     failed = sum("error" in r for r in rows)
     print(f"{len(rows)} rows in {args.out}" + (f" ({failed} failed)" if failed else ""))
@@ -274,6 +288,13 @@ def _sweep(args: argparse.Namespace) -> int:
             f"{s['evd_train_std']:.2f}{tr}  ({s['runs']} seeds)"
         )
     return 1 if failed else 0
+
+
+def _ranges(seeds: list[int]) -> str:
+    """``0-7`` for a run of seeds, else the list."""
+    if seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else str(seeds[0])
+    return ",".join(map(str, seeds))
 
 
 # -- report / latent -------------------------------------------------------------------

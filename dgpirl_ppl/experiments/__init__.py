@@ -12,7 +12,7 @@
 
 from __future__ import annotations
 
-from .batched import common_inducing_size, run_method_batch
+from .batched import batchable, common_inducing_size, run_method_batch
 from .latent import latent_figure, latent_points
 from .methods import GUIDES, METHODS, RewardModel, run_method
 from .protocol import (
@@ -23,10 +23,10 @@ from .protocol import (
     evaluate_setting,
     make_world,
     run_setting,
-    sweep,
 )
 from .report import aggregate, markdown_table, report
 from .results import load_results, row_key
+from .sweeps import sweep
 
 __all__ = [
     "DEFAULT_SIZES",
@@ -37,6 +37,7 @@ __all__ = [
     "TRANSFER_SEED",
     "WORLDS",
     "aggregate",
+    "batchable",
     "evaluate_setting",
     "latent_figure",
     "latent_points",

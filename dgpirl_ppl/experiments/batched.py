@@ -13,7 +13,18 @@ from ..inference.batch import per_problem_seeds
 from ..models import deepgp
 from .methods import RewardModel, _restart_starts, _reward_model, _svi_plan, _to_demos, run_method
 
-__all__ = ["run_method_batch", "common_inducing_size"]
+__all__ = ["run_method_batch", "common_inducing_size", "batchable"]
+
+
+def batchable(method: str | Callable, options: dict[str, Any]) -> bool:
+    """Whether :func:`run_method_batch` fits ``method`` as one batched program
+    (the SVI-fitted methods) rather than one problem at a time (the baselines,
+    the toolkit's GPIRL scheme, a fit with a posterior)."""
+    if isinstance(method, str) and method in baselines.BASELINES:
+        return False
+    if method == "gpirl" and options.get("hyperparameters", "toolkit") == "toolkit":
+        return False
+    return options.get("posterior") is None
 
 
 def common_inducing_size(problems: Sequence[Sequence[Any]], **model_kwargs: Any) -> int:
@@ -48,7 +59,8 @@ def run_method_batch(
     :func:`common_inducing_size` (unless ``inducing_size`` or ``inducing`` is
     given, or the kernel is learned, where padding would not be exact), so
     demonstration sets of one size form one group. The baselines and the
-    toolkit's GPIRL scheme (its own L-BFGS) run one at a time.
+    toolkit's GPIRL scheme (its own L-BFGS) run one at a time, as does a fit
+    with ``posterior=`` (see :func:`batchable`).
 
     Args:
         method: as for :func:`run_method`.
@@ -57,7 +69,7 @@ def run_method_batch(
             as ``run_method(..., seed=)``).
         devices: shard each group over these devices (``"all"``: every local
             device); see :func:`~dgpirl_ppl.inference.fit_batch`.
-        **options: as for :func:`run_method` (no posterior).
+        **options: as for :func:`run_method`.
 
     Returns:
         one :class:`RewardModel` per problem, in order; ``seconds`` is its
@@ -66,8 +78,7 @@ def run_method_batch(
     problems = [(f, m, _to_demos(d)) for f, m, d in problems]
     n = len(problems)
     seeds = per_problem_seeds(seeds, n)
-    toolkit_gpirl = method == "gpirl" and options.get("hyperparameters", "toolkit") == "toolkit"
-    if toolkit_gpirl or (isinstance(method, str) and method in baselines.BASELINES):
+    if not batchable(method, options):
         return [
             run_method(method, *p, seed=s, **options) for p, s in zip(problems, seeds, strict=True)
         ]

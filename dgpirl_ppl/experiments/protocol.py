@@ -1,4 +1,4 @@
-"""The evaluation protocol: one setting, a resumable sweep, and mean ± std tables.
+"""The evaluation protocol: one setting, its worlds, its row.
 
 A *setting* is (world kind, size, method, number of demonstrations, seed).
 For each one the protocol builds the training world with ``seed=seed``,
@@ -9,10 +9,7 @@ and on ``transfer`` fresh worlds (seeds ``TRANSFER_SEED + 100 * seed + 1 ...``,
 never a training world), where the reward model is applied to the new
 features without demonstrations, and, on the highway, computes the
 probability of speeding near police under the learned reward's greedy policy.
-
-A sweep writes one JSON line per finished setting, flushed and fsynced, so an
-interrupted sweep loses nothing it finished; rerunning it skips the settings
-already in the file.
+:func:`~dgpirl_ppl.experiments.sweep` (``sweeps.py``) runs it over many settings.
 """
 
 from __future__ import annotations
@@ -21,10 +18,8 @@ import dataclasses
 import datetime
 import functools
 import inspect
-import os
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from pathlib import Path
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import jax
@@ -34,7 +29,7 @@ from ..mdp import expected_value_difference, value_iteration
 from ..worlds import World, binaryworld, highway, objectworld, speeding_probability
 from ..worlds import transfer_worlds as _transfer_worlds
 from .methods import RewardModel, run_method
-from .results import append_row, jsonable, load_results, recorded_options, row_key
+from .results import jsonable, recorded_options
 
 __all__ = [
     "DEFAULT_SIZES",
@@ -44,7 +39,6 @@ __all__ = [
     "make_world",
     "run_setting",
     "evaluate_setting",
-    "sweep",
 ]
 
 #: World constructors by name, each ``fn(size, seed, **world_options)``; ``size``
@@ -131,6 +125,24 @@ def _evaluate(
 ) -> SettingResult:
     t0 = time.perf_counter()
     rm = run_method(method, world.features, world.mdp, demos, seed=seed, **options)
+    return _score(world, transfer, demos, rm, label=label, method=method, spec=spec,
+                  options=options, started=t0)  # fmt: skip
+
+
+def _score(
+    world: World,
+    transfer: Sequence[World],
+    demos: Any,
+    rm: RewardModel,
+    *,
+    label: str,
+    method: str | Callable,
+    spec: Mapping[str, Any],
+    options: Mapping[str, Any],
+    started: float,
+) -> SettingResult:
+    """The row of a fitted setting: EVDs on the training and transfer worlds,
+    speeding on the highway, the NaN audit, how it was fitted."""
     learned = np.asarray(rm.reward, np.float64)
     evd = float(expected_value_difference(world.mdp, world.reward, learned))
     predicted = [np.asarray(rm.predict(t.features, t.mdp), np.float64) for t in transfer]
@@ -150,6 +162,7 @@ def _evaluate(
     nonfinite = int(
         np.sum(~np.isfinite(learned)) + sum(int(np.sum(~np.isfinite(r))) for r in predicted)
     )
+    batch = rm.options.get("batch", {})
     row = dict(
         spec,
         method=label,
@@ -163,11 +176,14 @@ def _evaluate(
         speeding_prob_expert=speed_expert,
         speeding_prob_transfer=speed_t,
         seconds=float(rm.seconds),
-        seconds_total=time.perf_counter() - t0,
+        seconds_total=time.perf_counter() - started,
         # The NaN audit: rejected (non-finite) optimisation steps, and
         # non-finite reward entries or EVDs (both 0 for a healthy fit).
         rejected_steps=int(np.sum(rejected)) if rejected is not None else 0,
         nonfinite=nonfinite + int(np.sum(~np.isfinite(scores))),
+        # How it was fitted: alone (1, 1) or with `batched` problems over `devices`.
+        batched=int(batch.get("problems", 1)),
+        devices=int(batch.get("devices", 1)),
         settings=jsonable(rm.options),
         reward=learned.tolist(),
         x64=bool(jax.config.jax_enable_x64),
@@ -277,141 +293,3 @@ def run_setting(
         label=label,
         **options,
     ).row
-
-
-def _method_specs(methods, method_options) -> list[tuple[str, Any, dict]]:
-    if isinstance(methods, str) or callable(methods):
-        methods = [methods]
-    specs = []
-    for m in methods:
-        if isinstance(m, tuple):
-            if len(m) != 3 or not isinstance(m[0], str) or not isinstance(m[2], Mapping):
-                raise ValueError(
-                    f"methods: a tuple entry must be (label, method, options); got {m!r}"
-                )
-            label, method, opts = m[0], m[1], dict(m[2])
-        elif isinstance(m, str) or callable(m):
-            label = m if isinstance(m, str) else getattr(m, "__name__", "model")
-            method, opts = m, {}
-        else:
-            raise ValueError(
-                f"methods: expected names, models or (label, method, options); got {m!r}"
-            )
-        extra = (method_options or {}).get(label, (method_options or {}).get(method, {}))
-        specs.append((label, method, {**dict(extra), **opts}))
-    labels = [s[0] for s in specs]
-    if len(set(labels)) != len(labels):
-        raise ValueError(f"methods: labels must be distinct; got {labels}")
-    return specs
-
-
-def sweep(
-    path: str | os.PathLike,
-    world: str,
-    methods: Iterable[Any],
-    demos: Iterable[int],
-    seeds: int | Iterable[int],
-    *,
-    size: int | None = None,
-    transfer: int = 4,
-    length: int = 8,
-    world_options: Mapping[str, Any] | None = None,
-    method_options: Mapping[str, Mapping[str, Any]] | None = None,
-    progress: bool | Callable[[str], Any] = True,
-    on_error: str = "raise",
-) -> list[dict[str, Any]]:
-    """Run the protocol over methods x demonstration counts x seeds, resumably.
-
-    Each finished setting is appended to ``path`` as one JSON line (flushed
-    and fsynced). Settings whose :func:`row_key` is already in the file are
-    skipped, so an interrupted sweep picks up where it stopped.
-
-    Args:
-        path: the JSONL results file (created if missing).
-        world: the world kind (a key of :data:`WORLDS`).
-        methods: method names, NumPyro models (with ``guide=`` in their
-            options), or ``(label, method, options)`` tuples, e.g.
-            ``("dgpirl-6-4", "dgpirl", {"layers": (6, 4)})``. Give a user
-            model's guide as a class (``AutoNormal``), so that every fit
-            builds a fresh one.
-        demos: the demonstration counts.
-        seeds: the number of restarts (seeds ``0..seeds-1``) or the seeds.
-        size: grid side / road length.
-        transfer: transfer worlds per restart.
-        length: steps per demonstration.
-        world_options: the world constructor's options.
-        method_options: ``{label or method name: options}`` for :func:`run_method`.
-        progress: print one line per setting (``True``), call a function with
-            it, or stay quiet (``False``).
-        on_error: ``"raise"`` or ``"skip"`` (report the failure, write a row
-            with ``error``; a rerun retries it).
-
-    Returns:
-        The rows of the requested settings (earlier and new), in sweep order.
-    """
-    if on_error not in ("raise", "skip"):
-        raise ValueError(f"on_error must be 'raise' or 'skip'; got {on_error!r}")
-    say = (print if progress is True else progress) if progress else (lambda _m: None)
-    specs = _method_specs(methods, method_options)
-    demos = [int(n) for n in ([demos] if isinstance(demos, int) else demos)]
-    seeds = list(range(seeds)) if isinstance(seeds, int | np.integer) else [int(s) for s in seeds]
-    world_options = dict(world_options or {})
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    done = {}
-    if path.exists():
-        done = {row_key(r): r for r in load_results(path) if "error" not in r}
-    total, count, out = len(specs) * len(demos) * len(seeds), 0, []
-    for seed in seeds:
-        train = tests = None
-        for n in demos:
-            spec = _spec(world, size, n, seed, transfer, length, world_options)
-            sample = None
-            for label, method, opts in specs:
-                count += 1
-                key = row_key(dict(spec, method=label, options=recorded_options(opts)))
-                head = f"[{count}/{total}] {world}{spec['size']} {label} N={n} seed={seed}"
-                if key in done:
-                    say(f"{head}: done already")
-                    out.append(done[key])
-                    continue
-                if train is None:
-                    train = make_world(world, spec["size"], seed, **world_options)
-                    tests = _transfer_for(world, spec["size"], seed, transfer, world_options)
-                if sample is None:
-                    sample = train.sample_demonstrations(
-                        jax.random.PRNGKey(seed), num=n, length=length
-                    )
-                try:
-                    row = _evaluate(
-                        train,
-                        tests,
-                        sample,
-                        label=label,
-                        method=method,
-                        seed=seed,
-                        spec=spec,
-                        options=opts,
-                    ).row
-                except Exception as err:
-                    if on_error == "raise":
-                        raise
-                    row = dict(spec, method=label, options=recorded_options(opts), error=repr(err))
-                    append_row(path, row)
-                    out.append(row)
-                    say(f"{head}: FAILED {err!r}")
-                    continue
-                append_row(path, row)
-                done[key] = row
-                out.append(row)
-                say(f"{head}: {_summary(row)}")
-    return out
-
-
-def _summary(row: Mapping[str, Any]) -> str:
-    text = f"EVD {row['evd_train']:.3g}"
-    if row.get("evd_transfer"):
-        text += f", transfer {row['evd_transfer_mean']:.3g} ({len(row['evd_transfer'])} worlds)"
-    if row.get("speeding_prob") is not None:
-        text += f", speeding {row['speeding_prob']:.3f}"
-    return text + f", {row['seconds']:.1f} s"

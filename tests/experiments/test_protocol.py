@@ -30,6 +30,7 @@ ROW_KEYS = {
     "seed", "transfer", "evd_train", "evd_transfer", "evd_transfer_mean", "evd_zero",
     "speeding_prob", "speeding_prob_expert", "speeding_prob_transfer", "seconds",
     "seconds_total", "settings", "reward", "x64", "finished", "rejected_steps", "nonfinite",
+    "batched", "devices",
 }  # fmt: skip
 
 

@@ -1,0 +1,250 @@
+"""A resumable sweep of the protocol over methods x demonstration counts x seeds.
+
+A sweep writes one JSON line per finished setting, flushed and fsynced, so an
+interrupted sweep loses nothing it finished; rerunning it skips the settings
+already in the file.
+
+With ``batch=True`` the settings that differ only in their seed are fitted
+together: one :func:`~dgpirl_ppl.experiments.run_method_batch` per method
+and demonstration count (one compiled program for all its seeds, sharded
+over ``devices``), then every setting is scored and written as a
+one-at-a-time sweep writes it, with ``batched`` (how many settings shared
+the fit) and ``devices`` in its row. A batch is written when it finishes, so
+an interruption loses the batch in progress, never a finished one.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from . import protocol
+from .batched import batchable, run_method_batch
+from .results import append_row, load_results, recorded_options, row_key
+
+__all__ = ["sweep"]
+
+
+def _method_specs(methods, method_options) -> list[tuple[str, Any, dict]]:
+    if isinstance(methods, str) or callable(methods):
+        methods = [methods]
+    specs = []
+    for m in methods:
+        if isinstance(m, tuple):
+            if len(m) != 3 or not isinstance(m[0], str) or not isinstance(m[2], Mapping):
+                raise ValueError(
+                    f"methods: a tuple entry must be (label, method, options); got {m!r}"
+                )
+            label, method, opts = m[0], m[1], dict(m[2])
+        elif isinstance(m, str) or callable(m):
+            label = m if isinstance(m, str) else getattr(m, "__name__", "model")
+            method, opts = m, {}
+        else:
+            raise ValueError(
+                f"methods: expected names, models or (label, method, options); got {m!r}"
+            )
+        extra = (method_options or {}).get(label, (method_options or {}).get(method, {}))
+        specs.append((label, method, {**dict(extra), **opts}))
+    labels = [s[0] for s in specs]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"methods: labels must be distinct; got {labels}")
+    return specs
+
+
+class _Worlds:
+    """The training and transfer worlds of each seed, and its demonstrations,
+    built once, when first needed."""
+
+    def __init__(self, world, size, transfer, length, world_options):
+        self.world, self.size, self.transfer = world, size, transfer
+        self.length, self.options = length, world_options
+        self._worlds, self._demos = {}, {}
+
+    def worlds(self, seed: int):
+        if seed not in self._worlds:
+            train = protocol.make_world(self.world, self.size, seed, **self.options)
+            tests = protocol._transfer_for(self.world, self.size, seed, self.transfer, self.options)
+            self._worlds[seed] = (train, tests)
+        return self._worlds[seed]
+
+    def demos(self, seed: int, num: int):
+        if (seed, num) not in self._demos:
+            train = self.worlds(seed)[0]
+            key = jax.random.PRNGKey(seed)
+            self._demos[seed, num] = train.sample_demonstrations(key, num=num, length=self.length)
+        return self._demos[seed, num]
+
+
+def sweep(
+    path: str | os.PathLike,
+    world: str,
+    methods: Iterable[Any],
+    demos: Iterable[int],
+    seeds: int | Iterable[int],
+    *,
+    size: int | None = None,
+    transfer: int = 4,
+    length: int = 8,
+    world_options: Mapping[str, Any] | None = None,
+    method_options: Mapping[str, Mapping[str, Any]] | None = None,
+    progress: bool | Callable[[str], Any] = True,
+    on_error: str = "raise",
+    batch: bool = False,
+    devices: Sequence[Any] | str | None = None,
+) -> list[dict[str, Any]]:
+    """Run the protocol over methods x demonstration counts x seeds, resumably.
+
+    Each finished setting is appended to ``path`` as one JSON line (flushed
+    and fsynced). Settings whose :func:`row_key` is already in the file are
+    skipped, so an interrupted sweep picks up where it stopped.
+
+    Args:
+        path: the JSONL results file (created if missing).
+        world: the world kind (a key of :data:`WORLDS`).
+        methods: method names, NumPyro models (with ``guide=`` in their
+            options), or ``(label, method, options)`` tuples, e.g.
+            ``("dgpirl-6-4", "dgpirl", {"layers": (6, 4)})``. Give a user
+            model's guide as a class (``AutoNormal``), so that every fit
+            builds a fresh one.
+        demos: the demonstration counts.
+        seeds: the number of restarts (seeds ``0..seeds-1``) or the seeds.
+        size: grid side / road length.
+        transfer: transfer worlds per restart.
+        length: steps per demonstration.
+        world_options: the world constructor's options.
+        method_options: ``{label or method name: options}`` for :func:`run_method`.
+        progress: print one line per setting (``True``), call a function with
+            it, or stay quiet (``False``).
+        on_error: ``"raise"`` or ``"skip"`` (report the failure, write a row
+            with ``error``; a rerun retries it).
+        batch: fit the unfinished seeds of each method and demonstration
+            count together (:func:`run_method_batch`; the methods it cannot
+            batch run one at a time). The rows are those of a one-at-a-time
+            sweep (same keys, so either kind resumes the other), their fits
+            equal up to floating-point roundoff (which a long non-convex fit
+            amplifies); ``seconds`` is a setting's share of its batch.
+        devices: with ``batch``, shard each batch over these devices
+            (``"all"``: every local device; see
+            :func:`~dgpirl_ppl.inference.fit_batch`).
+
+    Returns:
+        The rows of the requested settings (earlier and new), in sweep order:
+        seed by seed, then demonstration count, then method.
+    """
+    if on_error not in ("raise", "skip"):
+        raise ValueError(f"on_error must be 'raise' or 'skip'; got {on_error!r}")
+    if devices is not None and not batch:
+        raise ValueError("devices= shards batched fits: pass batch=True as well")
+    say = (print if progress is True else progress) if progress else (lambda _m: None)
+    specs = _method_specs(methods, method_options)
+    demos = [int(n) for n in ([demos] if isinstance(demos, int) else demos)]
+    seeds = list(range(seeds)) if isinstance(seeds, int | np.integer) else [int(s) for s in seeds]
+    world_options = dict(world_options or {})
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    done = {}
+    if path.exists():
+        done = {row_key(r): r for r in load_results(path) if "error" not in r}
+
+    # Every setting in sweep order; the finished ones are taken from the file.
+    settings = []
+    for seed in seeds:
+        for n in demos:
+            spec = protocol._spec(world, size, n, seed, transfer, length, world_options)
+            for label, method, opts in specs:
+                key = row_key(dict(spec, method=label, options=recorded_options(opts)))
+                head = f"[{len(settings) + 1}/{len(specs) * len(demos) * len(seeds)}] " + (
+                    f"{world}{spec['size']} {label} N={n} seed={seed}"
+                )
+                settings.append(dict(seed=seed, n=n, spec=spec, label=label, method=method,
+                                     opts=opts, key=key, head=head))  # fmt: skip
+    out: list[dict | None] = [None] * len(settings)
+    pending = []
+    for i, s in enumerate(settings):
+        if s["key"] in done:
+            say(f"{s['head']}: done already")
+            out[i] = done[s["key"]]
+        else:
+            pending.append(i)
+
+    side = settings[0]["spec"]["size"] if settings else size
+    worlds = _Worlds(world, side, transfer, length, world_options)
+    groups = _groups(pending, settings) if batch else [[i] for i in pending]
+    for members in groups:
+        try:
+            results = _fit_group([settings[i] for i in members], worlds, devices)
+        except Exception as err:
+            if on_error == "raise":
+                raise
+            results = [err] * len(members)
+        for i, result in zip(members, results, strict=True):
+            s = settings[i]
+            if isinstance(result, Exception):
+                row = dict(s["spec"], method=s["label"], options=recorded_options(s["opts"]),
+                           error=repr(result))  # fmt: skip
+                say(f"{s['head']}: FAILED {result!r}")
+            else:
+                row = result
+                done[s["key"]] = row
+                say(f"{s['head']}: {_summary(row)}")
+            append_row(path, row)
+            out[i] = row
+    return out
+
+
+def _groups(pending: list[int], settings: list[dict]) -> list[list[int]]:
+    """The pending settings that one batched fit can share (same method, options
+    and demonstration count; different seeds), in order of first appearance."""
+    groups: dict[tuple, list[int]] = {}
+    for i in pending:
+        s = settings[i]
+        if batchable(s["method"], s["opts"]):
+            groups.setdefault((s["n"], s["label"]), []).append(i)
+        else:
+            groups[("alone", i)] = [i]
+    return list(groups.values())
+
+
+def _fit_group(group: list[dict], worlds: _Worlds, devices) -> list[dict]:
+    """The rows of a group of settings, fitted together when there are several."""
+    first = group[0]
+    if len(group) == 1:
+        train, tests = worlds.worlds(first["seed"])
+        sample = worlds.demos(first["seed"], first["n"])
+        return [protocol._evaluate(train, tests, sample, label=first["label"],
+                                   method=first["method"], seed=first["seed"], spec=first["spec"],
+                                   options=first["opts"]).row]  # fmt: skip
+    t0 = time.perf_counter()
+    problems = []
+    for s in group:
+        train = worlds.worlds(s["seed"])[0]
+        problems.append((train.features, train.mdp, worlds.demos(s["seed"], s["n"])))
+    fits = run_method_batch(first["method"], problems, seeds=[s["seed"] for s in group],
+                            devices=devices, **first["opts"])  # fmt: skip
+    share = (time.perf_counter() - t0) / len(group)
+    rows = []
+    for s, rm in zip(group, fits, strict=True):
+        train, tests = worlds.worlds(s["seed"])
+        rows.append(protocol._score(train, tests, worlds.demos(s["seed"], s["n"]), rm,
+                                    label=s["label"], method=s["method"], spec=s["spec"],
+                                    options=s["opts"],
+                                    started=time.perf_counter() - share).row)  # fmt: skip
+    return rows
+
+
+def _summary(row: Mapping[str, Any]) -> str:
+    text = f"EVD {row['evd_train']:.3g}"
+    if row.get("evd_transfer"):
+        text += f", transfer {row['evd_transfer_mean']:.3g} ({len(row['evd_transfer'])} worlds)"
+    if row.get("speeding_prob") is not None:
+        text += f", speeding {row['speeding_prob']:.3f}"
+    text += f", {row['seconds']:.1f} s"
+    if row.get("batched", 1) > 1:
+        text += f" (a batch of {row['batched']} on {row['devices']} device(s))"
+    return text
