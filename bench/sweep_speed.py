@@ -18,13 +18,18 @@ one-at-a-time ones to roundoff, which a 500-step fit amplifies; see
 DESIGN-NOTES.md).
 
     python bench/sweep_speed.py [--size 16] [--seeds 8] [--demos 4,16,64]
-        [--steps 500] [--devices all]
+        [--steps 500] [--devices all] [--sharded 2]
+
+``--sharded N`` also runs the batched seeds in a process with N CPU devices
+(``XLA_FLAGS=--xla_force_host_platform_device_count=N``), every batch sharded
+over them, and prints its wall time and how far its EVDs are from one device's.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -74,7 +79,7 @@ def job(kind: str, size: int, seeds: int, counts: list[int], steps: int, devices
     return out
 
 
-def fresh(kind: str, args, seeds: int, counts: list[int]) -> tuple[float, dict]:
+def fresh(kind: str, args, seeds: int, counts: list[int], devices: int = 0) -> tuple[float, dict]:
     """Wall seconds of a fresh ``python`` running the job (imports and compilation
     included, as a new user's sweep), and the job's own numbers."""
     cmd = [
@@ -91,10 +96,17 @@ def fresh(kind: str, args, seeds: int, counts: list[int]) -> tuple[float, dict]:
         "--steps",
         str(args.steps),
     ]
-    if args.devices:
+    env = None
+    if devices:  # that many CPU devices, and every batch sharded over them
+        flags = (
+            f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
+        )
+        env = dict(os.environ, XLA_FLAGS=flags.strip())
+        cmd += ["--devices", "all"]
+    elif args.devices:
         cmd += ["--devices", args.devices]
     t = time.perf_counter()
-    done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    done = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env)
     wall = time.perf_counter() - t
     return wall, {int(k): v for k, v in json.loads(done.stdout.strip().splitlines()[-1]).items()}
 
@@ -106,6 +118,12 @@ def main() -> None:
     ap.add_argument("--demos", default="4,16,64")
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--devices", default=None, help="'all' shards each batch over every device")
+    ap.add_argument(
+        "--sharded",
+        type=int,
+        default=2,
+        help="also run the batched seeds on this many CPU devices (0: skip)",
+    )
     ap.add_argument("--job", choices=["one", "batch"], help=argparse.SUPPRESS)
     args = ap.parse_args()
     counts = [int(c) for c in args.demos.split(",")]
@@ -118,6 +136,11 @@ def main() -> None:
     w8, r8 = fresh("batch", args, args.seeds, mid)
     print(f"{mid[0]} demonstrations: 1 seed {w1:.1f} s; {args.seeds} seeds batched {w8:.1f} s "
           f"= {w8 / w1:.2f}x the wall time ({args.seeds * w1 / w8:.1f}x throughput)")  # fmt: skip
+    if args.sharded:
+        ws, rs = fresh("batch", args, args.seeds, mid, devices=args.sharded)
+        diff = np.max(np.abs(np.subtract(rs[mid[0]]["evd"], r8[mid[0]]["evd"])))
+        print(f"{mid[0]} demonstrations, {args.seeds} seeds batched over {args.sharded} CPU devices: "
+              f"{ws:.1f} s; max |EVD difference| from 1 device {diff:.3g}")  # fmt: skip
     w_one, r_one = fresh("one", args, args.seeds, counts)
     w_batch, r_batch = fresh("batch", args, args.seeds, counts)
     total = args.seeds * len(counts)

@@ -21,6 +21,7 @@ from ..inference import (
     PaperBound,
     PaperGuide,
     fit,
+    fit_batch,
     fit_gpirl,
     laplace_posterior,
     nuts_posterior,
@@ -181,7 +182,9 @@ def run_method(
             :data:`GUIDES`, a guide class, or a guide instance), ``loss``,
             ``init_params``; with PaperGuide and ``restarts > 1`` each restart
             starts from :meth:`~dgpirl_ppl.inference.PaperGuide.starts`
-            (``restart_jitter``, default 0.5, scales its noise on v~);
+            (``restart_jitter``, default 0.5, scales its noise on v~), and
+            the restarts run together as one batched program
+            (:func:`~dgpirl_ppl.inference.fit_batch`), the best by the loss;
             every other option goes to the model (e.g. ``layers=(6, 4)``).
             ``"gpirl"`` runs :func:`~dgpirl_ppl.inference.fit_gpirl` (the
             toolkit's scheme; its options and the model's go there, with
@@ -248,12 +251,17 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
         )
     plan = _svi_plan(method, options)
     t0 = time.perf_counter()
-    result = fit(
-        plan.model, plan.guide, features, mdp, demos,
-        steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss, seed=seed,
-        restarts=plan.restarts, progress=plan.progress, tol=plan.tol, window=plan.window,
-        init_params=_restart_starts(plan, seed, features, mdp, demos), **plan.model_kwargs,
-    )  # fmt: skip
+    starts = _restart_starts(plan, seed, features, mdp, demos)
+    settings = dict(steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss,
+                    restarts=plan.restarts, progress=plan.progress, tol=plan.tol,
+                    window=plan.window, **plan.model_kwargs)  # fmt: skip
+    if plan.restarts > 1:
+        # the restarts as one batched program (those whose shapes agree)
+        result = fit_batch(plan.model, plan.guide, [(features, mdp, demos)], seeds=seed,
+                           init_params=[starts], **settings)[0]  # fmt: skip
+    else:
+        result = fit(plan.model, plan.guide, features, mdp, demos, seed=seed, init_params=starts,
+                     **settings)  # fmt: skip
     return _reward_model(plan, result, features, mdp, t0)
 
 

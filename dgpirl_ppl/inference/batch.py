@@ -39,6 +39,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
+from ._starts import _restart_inits
 from ._steps import _EVAL, _SKIP, _STEP, _make_batched_chunk_fn
 from .fit import (
     _fresh,
@@ -46,7 +47,6 @@ from .fit import (
     _initial_carry,
     _outcome,
     _relative_change,
-    _restart_inits,
     _result,
     _settings,
     _start,
@@ -137,7 +137,12 @@ def fit_batch(
             init_key, run_key = jax.random.split(jax.random.PRNGKey(seeds[p] + r))
             g = _fresh(guide) if (p, r) != (0, 0) and hasattr(guide, "prototype_trace") else guide
             svi = SVI(model, g, numpyro.optim.SGD(1.0), loss)
-            start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)
+            # NumPyro checks the arguments of every distribution built eagerly:
+            # the first element's checks cover the program, the others skip
+            # them (a third of their start-up; the model's own checks still run).
+            checks = numpyro.validation_enabled(False) if elements else contextlib.nullcontext()
+            with checks:
+                start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)
             carry = _initial_carry(opt, start, frozen)
             elements.append(dict(problem=p, restart=r, carry=carry, key=run_key, args=args,
                                  constrain_fn=svi.constrain_fn))  # fmt: skip

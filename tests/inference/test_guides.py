@@ -78,6 +78,7 @@ def test_restarts_explore_and_the_best_bound_wins(problem):
     finals = result.final_losses
     assert np.all(np.isfinite(finals)) and len(np.unique(finals)) == 3
     assert result.best_restart == int(np.argmin(result.scores))
-    # run_method gives every PaperGuide restart its own start.
+    # run_method gives every PaperGuide restart its own start, and runs them as one batch.
     rm = run_method("dgpirl", *args, steps=30, restarts=2)
     assert rm.fit.final_losses.shape == (2,) and rm.fit.final_losses[0] != rm.fit.final_losses[1]
+    assert rm.fit.info["batch"]["size"] == 2 and rm.fit.best_restart == np.argmin(rm.fit.scores)

@@ -1,0 +1,80 @@
+"""Seconds of one DGP-IRL fit as the world grows, and the planner's share of them.
+
+Object world of side ``--sizes`` (continuous features, determinism 0.7, seed
+0), 16 demonstrations of length 8, DGP-IRL at its recommended settings
+(``run_method("dgpirl")``: PaperGuide + PaperBound, 500 Adam steps), float64.
+Each size runs in a fresh process, so the seconds include compilation and
+start-up as a user's first fit does. Beside them: one MaxEnt log-likelihood
+value and gradient on that world (the planner a DGP-IRL step calls once), in
+milliseconds, and that times the steps taken, as a share of the fit.
+
+    python bench/fit_speed.py [--sizes 16,32,64,128] [--steps 500]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+jax.config.update("jax_enable_x64", True)
+
+from _common import header, median_ms  # noqa: E402
+
+
+def job(size: int, steps: int) -> dict:
+    """One fit (timed from before the world is built) and the planner's value+grad."""
+    import numpy as np
+
+    import dgpirl_ppl as dp
+    from dgpirl_ppl.experiments import run_method
+
+    t0 = time.perf_counter()
+    world = dp.worlds.objectworld(size=size, seed=0)
+    demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=16, length=8)
+    rm = run_method("dgpirl", world.features, world.mdp, demos, seed=0, steps=steps)
+    seconds = time.perf_counter() - t0
+    evd = float(dp.expected_value_difference(world.mdp, world.reward, rm.reward))
+    reward = jax.numpy.asarray(np.random.default_rng(0).normal(size=world.mdp.num_states))
+    vg = jax.jit(jax.value_and_grad(lambda r: dp.maxent_log_likelihood(world.mdp, r, demos)))
+    return dict(seconds=seconds, fit_seconds=rm.seconds, evd=evd,
+                steps=int(rm.fit.steps_run[rm.fit.best_restart]),
+                planner_ms=median_ms(vg, reward))  # fmt: skip
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", default="16,32,64,128")
+    p.add_argument("--steps", type=int, default=500)
+    p.add_argument("--job", type=int, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.job is not None:
+        print(json.dumps(job(args.job, args.steps)))
+        return 0
+    print(header("float64"))
+    print(
+        "# object world, 16 demonstrations of length 8, DGP-IRL recommended; a fresh process each"
+    )
+    print("| grid | S | wall s (fresh process) | fit s | steps | EVD | planner value+grad ms "
+          "| planner x steps / fit |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
+    for n in [int(v) for v in args.sizes.split(",")]:
+        t = time.perf_counter()
+        out = subprocess.run([sys.executable, __file__, "--job", str(n), "--steps", str(args.steps)],
+                             capture_output=True, text=True, check=True)  # fmt: skip
+        wall = time.perf_counter() - t
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        share = r["planner_ms"] * r["steps"] / 1e3 / r["fit_seconds"]
+        print(f"| {n}x{n} | {n * n} | {wall:.1f} | {r['fit_seconds']:.1f} | {r['steps']} | "
+              f"{r['evd']:.2f} | {r['planner_ms']:.2f} | {share:.0%} |", flush=True)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
