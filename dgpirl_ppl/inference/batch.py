@@ -296,19 +296,24 @@ def lapack_unbatched():
 
 
 def _looped(prim, axis_data, vals, dims, **params):
-    """Batching rule: ``prim`` on each element of the batch, stacked."""
+    """Batching rule: ``prim`` on each element of the batch (a ``lax.map``), stacked.
+
+    A loop rather than a Python unrolling, so the compiled program has one call
+    of the primitive whatever the batch size (compilation does not grow with it).
+    """
     if all(d is None for d in dims):
         out = prim.bind(*vals, **params)
         return (out, [None] * len(out)) if prim.multiple_results else (out, None)
-    size = next(v.shape[d] for v, d in zip(vals, dims, strict=True) if d is not None)
-    outs = []
-    for i in range(size):
-        parts = [v if d is None else lax.index_in_dim(v, i, d, keepdims=False)
-                 for v, d in zip(vals, dims, strict=True)]  # fmt: skip
-        outs.append(prim.bind(*parts, **params))
-    if prim.multiple_results:
-        return [jnp.stack(o) for o in zip(*outs, strict=True)], [0] * len(outs[0])
-    return jnp.stack(outs), 0
+    batched = [i for i, d in enumerate(dims) if d is not None]
+
+    def one(slices):
+        args = list(vals)
+        for i, x in zip(batched, slices, strict=True):
+            args[i] = x
+        return prim.bind(*args, **params)
+
+    out = lax.map(one, [jnp.moveaxis(vals[i], dims[i], 0) for i in batched])
+    return (list(out), [0] * len(out)) if prim.multiple_results else (out, 0)
 
 
 def per_problem_seeds(seeds: int | Sequence[int], n: int) -> list[int]:
