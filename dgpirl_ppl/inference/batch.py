@@ -261,8 +261,8 @@ def lapack_unbatched():
     intra-op pool and blocks the pool thread that issued it, so two of them
     ready at once on a two-thread pool hang the process for ever (jaxlib
     0.10; DESIGN-NOTES.md). Traced under this context, a vmapped program
-    calls LAPACK once per batch element instead, inline, like an unbatched
-    program. It changes how JAX batches these primitives, so it is entered
+    calls LAPACK once per batch element instead (a ``lax.map``), as an
+    unbatched program calls it, so each element gets the unbatched bits. It changes how JAX batches these primitives, so it is entered
     only around the first call (the trace) of :func:`fit_batch`'s compiled
     program; with a JAX that lacks the private batching table it does nothing.
     """
