@@ -128,7 +128,9 @@ def sweep(
             batch run one at a time). The rows are those of a one-at-a-time
             sweep (same keys, so either kind resumes the other), their fits
             equal up to floating-point roundoff (which a long non-convex fit
-            amplifies); ``seconds`` is a setting's share of its batch.
+            amplifies; the roundoff depends on the batch, so a resumed
+            batched sweep need not repeat an uninterrupted one's digits);
+            ``seconds`` is a setting's share of its batch.
         devices: with ``batch``, shard each batch over these devices
             (``"all"``: every local device; see
             :func:`~dgpirl_ppl.inference.fit_batch`).
