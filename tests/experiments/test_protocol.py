@@ -96,7 +96,10 @@ def test_sweep_resumes_without_redoing_rows(tmp_path, monkeypatch):
     path.write_text(text + text.splitlines()[0][:40])
     counter = _Counter()
     monkeypatch.setattr(protocol, "run_method", counter)
-    with pytest.warns(UserWarning, match="unreadable line"):
+    with (
+        pytest.warns(UserWarning, match="unreadable line"),
+        pytest.warns(UserWarning, match="dropping a cut-off last line"),
+    ):
         rows = sweep(path, **grid, **kwargs)
     assert counter.calls == 5 and len(rows) == 8
     stored = load_results(path)
