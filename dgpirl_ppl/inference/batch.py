@@ -137,12 +137,7 @@ def fit_batch(
             init_key, run_key = jax.random.split(jax.random.PRNGKey(seeds[p] + r))
             g = _fresh(guide) if (p, r) != (0, 0) and hasattr(guide, "prototype_trace") else guide
             svi = SVI(model, g, numpyro.optim.SGD(1.0), loss)
-            # NumPyro checks the arguments of every distribution built eagerly:
-            # the first element's checks cover the program, the others skip
-            # them (a third of their start-up; the model's own checks still run).
-            checks = numpyro.validation_enabled(False) if elements else contextlib.nullcontext()
-            with checks:
-                start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)
+            start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)
             carry = _initial_carry(opt, start, frozen)
             elements.append(dict(problem=p, restart=r, carry=carry, key=run_key, args=args,
                                  constrain_fn=svi.constrain_fn))  # fmt: skip
