@@ -64,7 +64,9 @@ def _signature(tree) -> tuple:
 
 
 def _stack(trees: Sequence) -> Any:
-    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+    """The elements' trees stacked along a new leading axis (on the host: the
+    same values, without compiling a concatenation per leaf)."""
+    return jax.tree.map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *trees)
 
 
 def _unstack(tree, b: int) -> Any:
