@@ -155,14 +155,14 @@ def sweep(
         done = {row_key(r): r for r in load_results(path) if "error" not in r}
 
     # Every setting in sweep order; the finished ones are taken from the file.
-    settings = []
+    settings, total = [], len(specs) * len(demos) * len(seeds)
     for seed in seeds:
         for n in demos:
             spec = protocol._spec(world, size, n, seed, transfer, length, world_options)
             for label, method, opts in specs:
                 key = row_key(dict(spec, method=label, options=recorded_options(opts)))
-                head = f"[{len(settings) + 1}/{len(specs) * len(demos) * len(seeds)}] " + (
-                    f"{world}{spec['size']} {label} N={n} seed={seed}"
+                head = (
+                    f"[{len(settings) + 1}/{total}] {world}{spec['size']} {label} N={n} seed={seed}"
                 )
                 settings.append(dict(seed=seed, n=n, spec=spec, label=label, method=method,
                                      opts=opts, key=key, head=head))  # fmt: skip

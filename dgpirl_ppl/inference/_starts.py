@@ -21,6 +21,11 @@ def _same_values(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
     )
 
 
+def _first_same(start: Mapping[str, Any], earlier: list) -> int | None:
+    """The first of the ``earlier`` restarts' starts with the same values as ``start``."""
+    return next((j for j, s in enumerate(earlier) if _same_values(start, s)), None)
+
+
 def _as_init(value: Any, where: str) -> dict[str, jax.Array]:
     if isinstance(value, FitResult):
         value = value.params

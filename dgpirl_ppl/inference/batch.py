@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -39,7 +40,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
-from ._starts import _restart_inits
+from ._starts import _first_same, _restart_inits, _same_start_message
 from ._steps import _EVAL, _SKIP, _STEP, _make_batched_chunk_fn
 from .fit import (
     _fresh,
@@ -133,13 +134,21 @@ def fit_batch(
     mesh_devices = _devices(devices)
 
     # Initialise every element eagerly, as fit does, and group them by shape.
-    elements, groups = [], {}
+    elements, groups, warned_same = [], {}, False
     for p, args in enumerate(problems):
+        starts = []
         for r in range(restarts):
             init_key, run_key = jax.random.split(jax.random.PRNGKey(seeds[p] + r))
             g = _fresh(guide) if (p, r) != (0, 0) and hasattr(guide, "prototype_trace") else guide
             svi = SVI(model, g, numpyro.optim.SGD(1.0), loss)
             start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)
+            same = _first_same(start, starts)
+            if same is not None and not warned_same:  # as fit warns, once
+                warned_same = True
+                where = f"problem {p}: " if n > 1 else ""
+                warnings.warn(where + _same_start_message(r, same, guide, inits[p]), UserWarning,
+                              stacklevel=2)  # fmt: skip
+            starts.append(start)
             carry = _initial_carry(opt, start, frozen)
             elements.append(dict(problem=p, restart=r, carry=carry, key=run_key, args=args,
                                  constrain_fn=svi.constrain_fn))  # fmt: skip
@@ -157,7 +166,7 @@ def fit_batch(
         size = len(members)
         padded = members + [members[-1]] * (-size % len(mesh_devices) if mesh_devices else 0)
         carry = _stack([elements[i]["carry"] for i in padded])
-        keys = jnp.stack([elements[i]["key"] for i in padded])
+        keys = _stack([elements[i]["key"] for i in padded])
         args = _stack([elements[i]["args"] for i in padded])
         if mesh_devices:
             sharding = NamedSharding(

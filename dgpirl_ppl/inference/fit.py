@@ -55,7 +55,7 @@ from numpyro.infer import SVI, Trace_ELBO
 from numpyro.primitives import Messenger
 from tqdm.auto import tqdm
 
-from ._starts import _check_same_structure, _restart_inits, _same_start_message, _same_values
+from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
 from ._steps import _EVAL, _SKIP, _STEP, _make_chunk_fn
 from .optimizers import _adapter, _describe
 from .result import FitResult
@@ -205,7 +205,7 @@ def fit(
             starts = [start]
         else:
             _check_same_structure(start, starts[0], r)
-            same = next((j for j, s in enumerate(starts) if _same_values(start, s)), None)
+            same = _first_same(start, starts)
             if same is not None and not warned_same:
                 warned_same = True
                 warnings.warn(_same_start_message(r, same, guide, inits), UserWarning, stacklevel=2)

@@ -70,6 +70,19 @@ def test_dgpirl_batch_with_restarts_is_the_one_at_a_time_fits(world):
         assert abs(_evd(world, res) - _evd(world, one)) < 1e-6
 
 
+def test_restarts_from_one_start_warn_as_fit_warns(world):
+    """A batch's restarts that start from the same values repeat one run under a
+    deterministic loss: fit_batch warns as fit does, and so run_method does."""
+    problems = _problems(world, [4, 4])
+    one = {"w_auto_loc": np.zeros(world.features.shape[1])}
+    opts = dict(steps=2, optimizer=optax.adam(0.05), progress=False, restarts=2)
+    with pytest.warns(UserWarning, match="problem 0: restart 2 starts from the same values"):
+        fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems,
+                  init_params=[one, one], **opts)  # fmt: skip
+    with pytest.warns(UserWarning, match="one init_params dict starts every restart"):
+        dp.experiments.run_method("maxent", *problems[0], steps=2, restarts=2, init_params=one)
+
+
 def test_bad_batches_are_refused(world):
     problems = _problems(world, [4])
     g = AutoDelta(dp.models.maxent)
