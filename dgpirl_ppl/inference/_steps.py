@@ -8,7 +8,8 @@ of the current point ``cur`` and the last ``good`` one (optimiser states, see
 :mod:`.optimizers`), ``good_loss``, ``has_good``, the step ``scale`` and the
 ``rejected`` count, and the ``frozen`` parameters (stored constants, passed
 through untouched and outside the optimiser state); each step's mode is
-:data:`_SKIP`, :data:`_STEP` or :data:`_EVAL`.
+:data:`_SKIP`, :data:`_STEP` or :data:`_EVAL`, the skipped steps (padding)
+after the live ones.
 """
 
 from __future__ import annotations
@@ -100,17 +101,21 @@ def _make_scan(opt, loss, model, guide, kwargs, constrain_fn):
         nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
         return out, jnp.where(ok & (new_ok | ~step), value, nan)
 
-    def body(base_key, carry, x, args):
-        idx, mode = x
-        nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
-        return lax.cond(
-            mode > _SKIP,
-            lambda c: run(base_key, c, idx, mode, args),
-            lambda c: (c, nan),
-            carry,
-        )
-
     def scan(carry, base_key, xs, args):
-        return lax.scan(lambda c, x: body(base_key, c, x, args), carry, xs)
+        # The live steps are a prefix of the chunk (the rest is padding): a loop
+        # with that many iterations, not a scan with a branch per step, so
+        # padding costs nothing and, with no branch around the loss, XLA hoists
+        # what does not change between steps out of the loop (the first latent
+        # layer's moments under fixed kernels: 45% of a 128x128 DGP-IRL step).
+        idx, mode = xs
+        nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
+
+        def body(i, state):
+            c, losses = state
+            c, value = run(base_key, c, idx[i], mode[i], args)
+            return c, losses.at[i].set(value)
+
+        live = jnp.sum(mode > _SKIP)
+        return lax.fori_loop(0, live, body, (carry, jnp.full(mode.shape, nan)))
 
     return scan

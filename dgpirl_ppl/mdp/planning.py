@@ -9,9 +9,9 @@ Soft value iteration (the MaxEnt-IRL planner, the toolkit's
     V(s) = \\log \\sum_a \\exp Q(s, a),
 
 and the soft policy is :math:`\\pi(a|s) = \\exp(Q(s, a) - V(s))`. The fixed
-point is differentiated implicitly (``lax.custom_root``), so ``jax.grad``,
-``jax.jvp`` and ``jax.hessian`` work and memory does not grow with the number of
-iterations.
+point is solved and differentiated implicitly in :mod:`.soft` (one linear solve
+per derivative, no unrolling), so ``jax.grad``, ``jax.jvp`` and ``jax.hessian``
+work and memory does not grow with the number of iterations.
 
 Every solver stops at a stated tolerance on ``max|V_{k+1} - V_k|``. A solve that
 hits ``max_iter`` first is flagged (``Solution.converged``) and reported with a
@@ -31,7 +31,8 @@ import numpy as np
 from jax import lax
 
 from .checks import check_mdp, check_policy, check_reward, check_start, is_tracer
-from .solvers import contraction_solve, default_tol, fixed_point
+from .soft import soft_values
+from .solvers import contraction_solve, default_tol
 from .tabular import TabularMDP
 
 __all__ = [
@@ -143,11 +144,7 @@ def _backup(mdp: TabularMDP, r_sa: jax.Array, v: jax.Array) -> jax.Array:
 @partial(jax.jit, static_argnames=("max_iter",))
 def _soft_vi(mdp, reward, v0, tol, max_iter):
     r_sa = state_action_reward(mdp, reward)
-
-    def step(v):
-        return jax.nn.logsumexp(_backup(mdp, r_sa, v), axis=-1)
-
-    v, info = fixed_point(step, v0, tol=tol, max_iter=max_iter, memory=ANDERSON_MEMORY)
+    v, info = soft_values(mdp, r_sa, v0, tol, max_iter, ANDERSON_MEMORY)
     q = _backup(mdp, r_sa, v)
     log_policy = jax.nn.log_softmax(q, axis=-1)
     return Solution(q, v, log_policy, info.converged, info.iterations, info.residual)

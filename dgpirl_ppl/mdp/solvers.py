@@ -108,6 +108,7 @@ def _anderson_iterate(
         dF: jax.Array  # (m, n) differences of step values
         res: jax.Array
         it: jax.Array
+        k: jax.Array  # differences stored so far (the ring buffer's next slot is k % m)
 
     def cond(s):
         return (s.res > _effective_tol(tol, s.x)) & (s.it < max_iter)
@@ -136,14 +137,18 @@ def _anderson_iterate(
 
         x_new, fx_new, res_new, it_new = lax.cond(use_aa, mixed, plain, None)
         g_new = fx_new - x_new
-        dG = jnp.roll(s.dG, 1, axis=0).at[0].set(g_new - g)
-        dF = jnp.roll(s.dF, 1, axis=0).at[0].set(fx_new - s.fx)
-        return _S(x_new, fx_new, dG, dF, res_new, it_new)
+        # A ring buffer: overwrite the oldest difference in place (the rows'
+        # order does not enter the least-squares problem).
+        slot = s.k % m
+        dG = s.dG.at[slot].set(g_new - g)
+        dF = s.dF.at[slot].set(fx_new - s.fx)
+        return _S(x_new, fx_new, dG, dF, res_new, it_new, s.k + 1)
 
     fx0 = fstep(x0)
     res0 = jnp.max(jnp.abs(fx0 - x0))
     zeros = jnp.zeros((m, n), dtype)
-    s = lax.while_loop(cond, body, _S(x0, fx0, zeros, zeros, res0, jnp.asarray(1, jnp.int32)))
+    one, none = jnp.asarray(1, jnp.int32), jnp.asarray(0, jnp.int32)
+    s = lax.while_loop(cond, body, _S(x0, fx0, zeros, zeros, res0, one, none))
     return s.x.reshape(shape), SolveInfo(s.it, s.res, s.res <= _effective_tol(tol, s.x))
 
 

@@ -1,0 +1,94 @@
+"""The soft Bellman solve's two layouts and its hand-written derivative, in float64."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+import dgpirl_ppl as dp
+from dgpirl_ppl.mdp import soft
+
+from . import reference as ref
+
+GAMMA = 0.9
+TOL = 1e-13
+
+
+def _values(mdp, r_sa):
+    v, info = soft.soft_values(mdp, r_sa, jnp.zeros(mdp.num_states), TOL, 5000, 5)
+    return v
+
+
+@pytest.fixture(params=["shared", "general"])
+def problem(request):
+    S, A, K = 10, 3, 3
+    succ, probs = ref.random_mdp(11, S, A, K)
+    if request.param == "shared":
+        succ = np.broadcast_to(succ[:, :1], succ.shape).copy()
+    mdp = dp.TabularMDP(succ, probs, GAMMA)
+    assert mdp.shared_successors == (request.param == "shared")
+    r_sa = jnp.asarray(np.random.default_rng(1).normal(size=(S, A)))
+    return mdp, r_sa, ref.dense(succ, probs)
+
+
+@pytest.mark.parametrize("unroll_max", [soft.UNROLL_MAX, 0])
+def test_both_layouts_match_dense_value_iteration(problem, unroll_max, monkeypatch):
+    """Unrolled sums and array reductions give the dense reference's V and gradient."""
+    mdp, r_sa, P = problem
+    monkeypatch.setattr(soft, "UNROLL_MAX", unroll_max)
+    assert soft.layout(mdp, jnp.float64).unrolled == (unroll_max > 0)
+    _, v_ref, _ = ref.soft_vi(P, np.asarray(r_sa), GAMMA)
+    assert_allclose(_values(mdp, r_sa), v_ref, atol=1e-10)
+    # dV/dr by forward and reverse mode against central differences of the reference.
+    w = np.random.default_rng(2).normal(size=mdp.num_states)
+
+    def f(r):
+        return _values(mdp, r) @ w
+
+    def f_ref(r):
+        return ref.soft_vi(P, r, GAMMA)[1] @ w
+
+    g = jax.grad(f)(r_sa)
+    h = 1e-6
+    fd = np.zeros(r_sa.shape)
+    for i in np.ndindex(r_sa.shape):
+        e = np.zeros(r_sa.shape)
+        e[i] = h
+        fd[i] = (f_ref(np.asarray(r_sa) + e) - f_ref(np.asarray(r_sa) - e)) / (2 * h)
+    assert_allclose(g, fd, atol=1e-7)
+    t = jnp.asarray(np.random.default_rng(3).normal(size=r_sa.shape))
+    _, jvp = jax.jvp(f, (r_sa,), (t,))
+    assert_allclose(jvp, jnp.sum(g * t), rtol=1e-9)
+
+
+def test_derivative_in_the_transition_probabilities(problem):
+    """The dP term of the tangent: d(w . V)/dP against central differences."""
+    mdp, r_sa, _ = problem
+    w = np.random.default_rng(4).normal(size=mdp.num_states)
+
+    def f(probs):
+        m = dp.TabularMDP.tree_unflatten(
+            (mdp.discount, mdp.shared_successors), (mdp.successors, probs)
+        )
+        return _values(m, r_sa) @ w
+
+    probs = mdp.probs
+    g = np.asarray(jax.grad(f)(probs))
+    h = 1e-6
+    d = np.random.default_rng(5).normal(size=probs.shape)
+    fd = (f(probs + h * d) - f(probs - h * d)) / (2 * h)
+    assert_allclose(np.sum(g * d), fd, rtol=1e-6)
+
+
+def test_policy_push_is_the_transpose_of_pull(problem):
+    """The hand-written transposed map is JAX's transpose of the forward one."""
+    mdp, r_sa, _ = problem
+    lay = soft.layout(mdp, jnp.float64)
+    pi = jax.nn.softmax(jnp.asarray(np.random.default_rng(6).normal(size=(3, 10))), axis=0)
+    w = soft._weights(lay, pi)
+    y = jnp.asarray(np.random.default_rng(7).normal(size=10))
+    (transposed,) = jax.linear_transpose(lambda x: soft.pull(lay, w, x), y)(y)
+    assert_allclose(soft.push(lay, w, y), transposed, atol=1e-14)
