@@ -2,13 +2,13 @@
 
 Object world of side ``--sizes`` (continuous features, determinism 0.7, seed
 0), 16 demonstrations of length 8, DGP-IRL at its recommended settings
-(``run_method("dgpirl")``: PaperGuide + PaperBound, 500 Adam steps), float64.
+(``run_method("dgpirl")``: PaperGuide + PaperBound, its recommended Adam steps), float64.
 Each size runs in a fresh process, so the seconds include compilation and
 start-up as a user's first fit does. Beside them: one MaxEnt log-likelihood
 value and gradient on that world (the planner a DGP-IRL step calls once), in
 milliseconds, and that times the steps taken, as a share of the fit.
 
-    python bench/fit_speed.py [--sizes 16,32,64,128] [--steps 500]
+    python bench/fit_speed.py [--sizes 16,32,64,128] [--steps N]
 """
 
 from __future__ import annotations
@@ -51,9 +51,13 @@ def job(size: int, steps: int) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="16,32,64,128")
-    p.add_argument("--steps", type=int, default=500)
+    p.add_argument("--steps", type=int, default=None, help="Adam steps (default: the recommended)")
     p.add_argument("--job", type=int, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.steps is None:
+        from dgpirl_ppl.experiments import METHODS
+
+        args.steps = METHODS["dgpirl"]["steps"]
     if args.job is not None:
         print(json.dumps(job(args.job, args.steps)))
         return 0

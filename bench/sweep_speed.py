@@ -14,11 +14,11 @@ one run, on the same machine:
 
 each in a fresh process (imports and compilation included, as a new user
 runs a sweep), and for each setting the training EVD both ways (batched fits agree with the
-one-at-a-time ones to roundoff, which a 500-step fit amplifies; see
+one-at-a-time ones to roundoff, which a long fit amplifies; see
 DESIGN-NOTES.md).
 
     python bench/sweep_speed.py [--size 16] [--seeds 8] [--demos 4,16,64]
-        [--steps 500] [--devices all] [--sharded 2]
+        [--steps N] [--devices all] [--sharded 2]
 
 ``--sharded N`` also runs the batched seeds in a process with N CPU devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=N``), every batch sharded
@@ -116,7 +116,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=16)
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--demos", default="4,16,64")
-    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--steps", type=int, default=None, help="Adam steps (default: the recommended)")
     ap.add_argument("--devices", default=None, help="'all' shards each batch over every device")
     ap.add_argument(
         "--sharded",
@@ -126,6 +126,10 @@ def main() -> None:
     )
     ap.add_argument("--job", choices=["one", "batch"], help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.steps is None:
+        from dgpirl_ppl.experiments import METHODS
+
+        args.steps = METHODS["dgpirl"]["steps"]
     counts = [int(c) for c in args.demos.split(",")]
     if args.job:
         print(json.dumps(job(args.job, args.size, args.seeds, counts, args.steps, args.devices)))
