@@ -52,7 +52,7 @@ mpl.rcParams["figure.dpi"] = 72
 
 SIZE = 8 if SMALL else 16  # grid side n: S = n * n states
 NUM_DEMOS = 16 if SMALL else 32  # demonstrations of 8 steps
-STEPS = 60 if SMALL else 150  # optimisation steps per fit (150: the recommended)
+STEPS = 60 if SMALL else 500  # optimisation steps per fit
 NUM_TRANSFER = 1 if SMALL else 3  # fresh worlds for the transfer EVD
 print("quick run (DGPIRL_SMALL=1)" if SMALL else "full run")
 
@@ -223,7 +223,7 @@ dp.plotting.plot_rewards(
 #   original toolkit fits it (MAP over the inducing rewards u and the kernel
 #   hyperparameters by the toolkit's L-BFGS, here from 10 random starts, twice
 #   the toolkit's 5);
-# * `"dgpirl"`: the fit above (the same settings: 150 steps of Adam at 0.05,
+# * `"dgpirl"`: the fit above (the same settings: 500 steps of Adam at 0.05,
 #   `layers=(2,)`, input-connected).
 #
 # Seconds include JAX compilation, which dominates on worlds this small.

@@ -95,10 +95,8 @@ class RewardModel:
 METHODS: dict[str, dict[str, Any]] = {
     "maxent": dict(model=models.maxent, guide="autodelta", steps=300, lr=0.05),
     "gpirl": dict(model=models.gpirl, guide="autodelta", steps=500, lr=0.05),
-    # 150 Adam steps: tied with 500 on the tuning worlds, at 30% of the cost
-    # (DESIGN-NOTES.md, "DGP-IRL's recommended settings, by a written rule").
     "dgpirl": dict(
-        model=models.dgpirl, guide="paper", steps=150, lr=0.05, layers=(2,), input_connected=True
+        model=models.dgpirl, guide="paper", steps=500, lr=0.05, layers=(2,), input_connected=True
     ),
 }
 

@@ -1,13 +1,11 @@
-"""Fixed-point and linear solvers with implicit gradients.
+"""Anderson-accelerated iteration and linear solves with implicit gradients.
 
-Both solvers iterate a contraction inside ``lax.while_loop`` (memory does not
-grow with the iteration count) and are differentiated implicitly:
-
-* :func:`fixed_point` wraps the iteration in ``lax.custom_root`` so that
-  reverse mode, forward mode and higher orders all work; the tangent system
-  ``(I - J) x = y`` is solved by the same kind of iteration.
-* :func:`contraction_solve` solves ``(I - M) x = b`` for a linear map ``M``
-  with spectral radius < 1 through ``lax.custom_linear_solve``.
+:func:`_anderson_iterate` iterates a map to a fixed point inside
+``lax.while_loop`` (memory does not grow with the iteration count);
+:func:`contraction_solve` solves ``(I - M) x = b`` for a linear map ``M``
+with spectral radius < 1 through ``lax.custom_linear_solve``, so it is
+differentiable in every mode. The soft Bellman solve (:mod:`.soft`) uses the
+iteration for its fixed point and its own linear solves for the derivative.
 
 The iteration is Richardson's, ``x <- b + M x``, accelerated with a short
 Anderson mixing memory. For the operators met here (``gamma`` times a
@@ -26,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-__all__ = ["SolveInfo", "fixed_point", "contraction_solve", "default_tol"]
+__all__ = ["SolveInfo", "contraction_solve", "default_tol"]
 
 
 class SolveInfo(NamedTuple):
@@ -150,62 +148,6 @@ def _anderson_iterate(
     one, none = jnp.asarray(1, jnp.int32), jnp.asarray(0, jnp.int32)
     s = lax.while_loop(cond, body, _S(x0, fx0, zeros, zeros, res0, one, none))
     return s.x.reshape(shape), SolveInfo(s.it, s.res, s.res <= _effective_tol(tol, s.x))
-
-
-def fixed_point(
-    step: Callable[[jax.Array], jax.Array],
-    x0: jax.Array,
-    *,
-    tol: float,
-    max_iter: int,
-    memory: int = 0,
-    tangent_tol: float | None = None,
-) -> tuple[jax.Array, SolveInfo]:
-    """Solve ``x = step(x)`` for a contraction, differentiable implicitly.
-
-    ``step`` may close over the quantities to differentiate (e.g. a reward).
-    The gradient follows from the implicit function theorem,
-    ``dx = (I - J)^-1 d(step)`` with ``J = d step / dx`` at the solution, so
-    the iterations are never unrolled.
-
-    Args:
-        step: the contraction, (n,) -> (n,) (any fixed shape).
-        x0: the starting point.
-        tol: stop when ``max|step(x) - x| <= tol``.
-        max_iter: iteration cap.
-        memory: Anderson memory (0 = plain iteration).
-        tangent_tol: tolerance of the tangent solves (default ``tol``).
-
-    Returns:
-        The solution and a :class:`SolveInfo`.
-    """
-    tangent_tol = tol if tangent_tol is None else tangent_tol
-
-    def f(x):
-        return step(x) - x
-
-    def solve(f_, x):
-        x, info = _anderson_iterate(lambda y: f_(y) + y, x, tol, max_iter, memory)
-        # custom_root's JVP gives aux outputs tangents of their own dtype, which
-        # JAX rejects for int/bool; carry the diagnostics as floats.
-        return x, jnp.stack([info.iterations.astype(x.dtype), info.residual, info.converged])
-
-    def tangent_solve(g, y):
-        # g(x) = (J - I) x; solve g(x) = y through custom_linear_solve so the
-        # solve itself is transposable (reverse mode) and differentiable again
-        # (second order). The iteration x <- x + g(x) - y = J x - y contracts,
-        # for J and for J^T alike.
-        def lin_solve(mv, rhs):
-            x, _ = _anderson_iterate(
-                lambda x: x + mv(x) - rhs, -rhs, _scaled(tangent_tol, rhs), max_iter, memory
-            )
-            return x
-
-        return lax.custom_linear_solve(g, y, lin_solve, transpose_solve=lin_solve)
-
-    x, aux = lax.custom_root(f, x0, solve, tangent_solve, has_aux=True)
-    aux = lax.stop_gradient(aux)
-    return x, SolveInfo(aux[0].astype(jnp.int32), aux[1], aux[2] > 0.5)
 
 
 def _scaled(tol, y):
