@@ -98,7 +98,8 @@ def _q_values(lay: Layout, r_t: jax.Array, v: jax.Array, gamma: float):
 
 
 def _log_sum_exp(lay: Layout, q):
-    """``log sum_a exp q`` (S,) and the soft policy ``pi`` (A, S)."""
+    """``log sum_a exp q`` (S,) and the soft policy ``pi``: A arrays (S,) when
+    unrolled, else (A, S)."""
     if not lay.unrolled:
         m = jnp.max(q, axis=0)
         e = jnp.exp(q - m)
@@ -107,13 +108,24 @@ def _log_sum_exp(lay: Layout, q):
     m = functools.reduce(jnp.maximum, q)
     e = [jnp.exp(qa - m) for qa in q]
     z = functools.reduce(jnp.add, e)
-    return m + jnp.log(z), jnp.stack(e) / z
+    return m + jnp.log(z), [ea / z for ea in e]
 
 
-def _weights(lay: Layout, pi: jax.Array) -> jax.Array:
-    """The pairs' weights under the policy ``pi`` (A, S): (K, S) shared, else (A, K, S)."""
-    w = pi[:, None, :] * lay.probs
-    return jnp.sum(w, axis=0) if lay.shared else w
+def _weights(lay: Layout, pi) -> jax.Array:
+    """The pairs' weights under the policy ``pi`` (as :func:`_log_sum_exp` gives
+    it): (K, S) when the successors are shared, else (A, K, S).
+
+    Unrolled, the sum over actions is written out too: computed as one
+    reduction over a stacked (A, K, S) array, XLA:CPU returned wrong weights
+    in float32 on the 128x128 grid inside the derivative's program (off by
+    0.6, while the same expression alone was right); the test
+    ``test_float32_derivative_on_a_large_grid`` keeps that case.
+    """
+    if not lay.unrolled:
+        w = pi[:, None, :] * lay.probs
+        return jnp.sum(w, axis=0) if lay.shared else w
+    terms = [pa[None, :] * lay.probs[a] for a, pa in enumerate(pi)]
+    return functools.reduce(jnp.add, terms) if lay.shared else jnp.stack(terms)
 
 
 def pull(lay: Layout, w: jax.Array, x: jax.Array) -> jax.Array:
@@ -194,9 +206,13 @@ def soft_values(
         _, pi = _log_sum_exp(lay, _q_values(lay, r_sa.T, v, gamma))
         # d step = sum_a pi (dr + gamma dP v) at fixed v; then dV = (I - gamma P_pi)^-1 d step.
         dlay = layout(_with(mdp, succ, dprobs, shared), r_sa.dtype)
-        dnext = _next_values(dlay, v)
-        dnext = jnp.stack(dnext) if lay.unrolled else dnext
-        b = jnp.sum(pi * (dr.T + gamma * dnext), axis=0)
+        dnext, dr_t = _next_values(dlay, v), dr.T
+        if lay.unrolled:
+            b = functools.reduce(
+                jnp.add, [pa * (dr_t[a] + gamma * dnext[a]) for a, pa in enumerate(pi)]
+            )
+        else:
+            b = jnp.sum(pi * (dr_t + gamma * dnext), axis=0)
         dv = _policy_solve(lay, _weights(lay, pi), b, gamma, tol, max_iter, memory)
         return (v, flags), (dv, jnp.zeros_like(flags))
 

@@ -92,3 +92,34 @@ def test_policy_push_is_the_transpose_of_pull(problem):
     y = jnp.asarray(np.random.default_rng(7).normal(size=10))
     (transposed,) = jax.linear_transpose(lambda x: soft.pull(lay, w, x), y)(y)
     assert_allclose(soft.push(lay, w, y), transposed, atol=1e-14)
+
+
+def test_float32_derivative_on_a_large_grid():
+    """float32 gradient and JVP of V on the 128x128 grid agree with float64.
+
+    The derivative's program once computed the policy's weights as one
+    reduction over a stacked array, which XLA:CPU got wrong in float32 at this
+    size only (errors of 130 on derivatives of size 35); see ``soft._weights``.
+    """
+    from dgpirl_ppl.worlds.grid import grid_transitions
+
+    n = 128
+    succ, probs = grid_transitions(n, 0.7)
+    rng = np.random.default_rng(0)
+    r = rng.normal(size=(n * n, 5))
+    w, t = rng.normal(size=n * n), rng.normal(size=(n * n, 5))
+
+    def derivatives(dtype, tol):
+        mdp = dp.TabularMDP(succ, np.asarray(probs, dtype), GAMMA)
+
+        def f(r):
+            return soft.soft_values(mdp, r, jnp.zeros(n * n, dtype), tol, 2000, 5)[0]
+
+        r_, t_ = jnp.asarray(r, dtype), jnp.asarray(t, dtype)
+        grad = jax.jit(jax.grad(lambda r: f(r) @ jnp.asarray(w, dtype)))(r_)
+        jvp = jax.jit(lambda r: jax.jvp(f, (r,), (t_,))[1])(r_)
+        return np.asarray(grad, np.float64), np.asarray(jvp, np.float64)
+
+    (g64, j64), (g32, j32) = derivatives(jnp.float64, 1e-10), derivatives(jnp.float32, 1e-5)
+    assert np.max(np.abs(g32 - g64)) < 1e-3 * np.max(np.abs(g64))
+    assert np.max(np.abs(j32 - j64)) < 1e-3 * np.max(np.abs(j64))
