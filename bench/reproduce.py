@@ -19,12 +19,12 @@ fits every setting on its own, as the record in REPRODUCTION.md was made.
 Both write the same rows (batched fits equal the single ones up to the
 roundoff of batched arithmetic, which a long DGP-IRL fit amplifies).
 
-Wall time, measured on 2 idle CPU cores in float64 (2026-12-16, REPRODUCTION.md):
-the default run (162 settings) took 621 s batched and 749 s one at a time;
+Wall time, measured on 2 idle CPU cores in float64 (2026-12-17, REPRODUCTION.md):
+the default run (162 settings) took 639 s batched and 645 s one at a time;
 object world 32x32 (``--worlds objectworld --grid-size 32``, 54 settings)
-636 s one at a time, the cores shared. Per fit on the 16x16 worlds
-DGP-IRL took 7-24 s and GPIRL 1-18 s, on highway 16-56 s and 4-54 s, on
-object world 32x32 13-79 s and 3-53 s; the other methods under 13 s. More
+297 s one at a time. Mean seconds per fit on the 16x16 worlds: DGP-IRL
+5.5-10.3 and GPIRL 2.2-11.5, on highway 8.5-21.3 and 3.7-25.1, on object
+world 32x32 7.7-19.9 and 3.2-26.9; the other methods under 6. More
 demonstrations cost more (more inducing states). ``--worlds`` and ``--seeds`` split the
 run; finished rows are never redone.
 """

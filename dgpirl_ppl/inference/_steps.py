@@ -106,7 +106,7 @@ def _make_scan(opt, loss, model, guide, kwargs, constrain_fn):
         # with that many iterations, not a scan with a branch per step, so
         # padding costs nothing and, with no branch around the loss, XLA hoists
         # what does not change between steps out of the loop (the first latent
-        # layer's moments under fixed kernels: 45% of a 128x128 DGP-IRL step).
+        # layer's moments under fixed kernels: half of a 128x128 DGP-IRL step).
         idx, mode = xs
         nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
 
