@@ -258,4 +258,4 @@ pd.DataFrame.from_dict(rows, orient="index", columns=["training EVD", "transfer 
 # another reward. This is one fit on one world. Over the seeds of
 # `bench/reproduce.py` (REPRODUCTION.md, binary world 16×16 with 64
 # demonstrations) the two are closer: GPIRL's mean training EVD is the lower, 1.79
-# against 1.94, and DGP-IRL transfers a little better, 7.0 against 7.6.
+# against 1.91, and DGP-IRL transfers a little better, 6.9 against 7.6.
