@@ -232,7 +232,8 @@ dp.inference.identified_diagnostics(nuts, mdp).round(3)
 # informs, mixes more slowly: R-hat 1.007, within the threshold, but bulk ESS 260,
 # short of 400, so its level carries a larger Monte-Carlo error than the rest;
 # longer chains would settle it. The comparisons below lean on the posterior mean and the centred
-# reward. (Notebook 04 runs the same sampler at its own fit, where all three pass.)
+# reward. (Notebook 04 runs the same sampler at its own fit: there too the centred
+# reward and the soft policy pass and the reward's level is just short.)
 
 # %% [markdown]
 # ## Side by side

@@ -160,13 +160,14 @@ print(f"step size per chain: {stats['step_size'].mean('draw').values.round(4).to
 
 # %% [markdown]
 # On what the demonstrations identify, **these chains have converged** by the
-# thresholds above: R-hat is at most 1.005 over every state (and every action of
-# the soft policy), and the smallest bulk ESS is 607 of 2,000 draws for the reward,
-# 1,271 for the centred reward and 1,269 for the soft policy (tail ESS at least
-# 1,023). The weakly identified latents lag, as expected: V, B and D reach R-hat
-# 1.034 with a bulk ESS of 116, f 1.022 and 160; they are not reported on. There are
-# no divergences, trees of depth 6 on average (at most 7, under the cap of 10) and
-# step sizes of 0.08 to 0.10. Started from a uniform draw with a diagonal mass
+# thresholds above: R-hat is at most 1.005 over every state of the centred reward
+# and every action of the soft policy, whose smallest bulk ESS are 1,300 and 1,362
+# of 2,000 draws (tail ESS at least 1,395). The reward itself, whose level only the
+# prior informs, is just over the line: R-hat 1.012 with a bulk ESS of 478. The
+# weakly identified latents lag, as expected: V, B and D reach R-hat 1.06 with a
+# bulk ESS of 61, f 1.038 and 89; they are not reported on. There are no
+# divergences, trees of depth 6 on average (at most 8, under the cap of 10) and
+# step sizes of 0.076 to 0.101. Started from a uniform draw with a diagonal mass
 # matrix instead, the same sampler took trees of depth 8 (255 leapfrog steps) on
 # every draw and had not converged after 2 × 300 draws (R-hat 1.025 on the reward;
 # `DESIGN-NOTES.md` has the comparison).
@@ -238,10 +239,10 @@ ax.figure
 
 # %% [markdown]
 # (Squares mark the start states; the paths are offset slightly so that they do not
-# hide each other.) Here two of the 16 demonstrations have k above 0.7, 8 and 15
-# (k 0.73 and 0.70), and both spend much of their time where no other demonstration
-# goes (75% and 50% of their steps); over all 16 the rank correlation of k and
-# novelty is a weak 0.22.
+# hide each other.) Here one of the 16 demonstrations has k above 0.7, number 14
+# (k 0.71), although none of its steps is in a state that no other demonstration
+# visits; the next, number 1 (k 0.69), spends a quarter of its steps in such
+# states; over all 16 the rank correlation of k and novelty is a weak 0.13.
 #
 # ## Posterior predictive demonstrations
 #
@@ -291,7 +292,7 @@ plt.show()
 # ## Where the reward is uncertain
 #
 # The posterior standard deviation should be largest where the demonstrations say
-# least. For the reward itself it lies between about 1.0 and 1.35 in every state: most
+# least. For the reward itself it lies between about 1.05 and 1.4 in every state: most
 # of it is common to all states, the reward's overall level, which the MaxEnt
 # likelihood cannot see. The centred reward r − mean_s r removes that shift (the
 # map shows its posterior mean and standard deviation): its standard deviation
@@ -344,11 +345,11 @@ pd.DataFrame(
 ).round(2)  # fmt: skip
 
 # %% [markdown]
-# The fast posterior took 8 s beyond the fit (6 Newton steps, no direction of
-# non-positive curvature), NUTS 330 s, 40 times as long. State by state its
+# The fast posterior took 7 s beyond the fit (6 Newton steps, no direction of
+# non-positive curvature), NUTS 303 s, 42 times as long. State by state its
 # standard deviation of the centred reward rises with NUTS's, but it is wider in
 # most states: a median of 0.73 against 0.66, and up to 1.27 where NUTS has 0.78.
-# On the reward itself the gap is larger (median 1.46 against 1.18): the Gaussian
+# On the reward itself the gap is larger (median 1.46 against 1.21): the Gaussian
 # leaves the reward's level, which only the prior informs, wider than NUTS does.
 # Wider errs on the side of caution; the calibration below measures it against the
 # truth.
@@ -423,14 +424,14 @@ dp.plotting.plot_calibration(
 
 # %% [markdown]
 # Points below the diagonal are over-confident intervals, above it too wide ones.
-# NUTS's chains on the simulated world pass their diagnostics (R-hat at most 1.008,
-# bulk ESS at least 615 on the reward, the centred reward and the soft policy, no
+# NUTS's chains on the simulated world pass their diagnostics (R-hat at most 1.005,
+# bulk ESS at least 524 on the reward, the centred reward and the soft policy, no
 # divergences), and on this one world its intervals cover more than their share at
-# every level (0.72 at 50%, 0.97 at 70%, every state at 90%). That is not a sign of
+# every level (0.75 at 50%, 0.92 at 70%, every state at 90%). That is not a sign of
 # unconverged chains: calibration is a property of the average over worlds drawn
 # from the prior, and the 36 states of one world share one reward draw, so one
 # world's coverage scatters widely. The fast posterior, averaged over 12 worlds,
-# covers 0.43 ± 0.10 at 50% and 0.88 ± 0.05 at 90% (± one standard error): below
+# covers 0.42 ± 0.10 at 50% and 0.89 ± 0.05 at 90% (± one standard error): below
 # the diagonal at every level, but within one standard error of it at each. With
 # 12 worlds that is all it can show; `bench/calibration.py` measures both over 20
 # worlds, with the variational families beside them.
