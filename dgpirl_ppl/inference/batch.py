@@ -268,8 +268,9 @@ def lapack_unbatched():
     ready at once on a two-thread pool hang the process for ever (jaxlib
     0.10; DESIGN-NOTES.md). Traced under this context, a vmapped program
     calls LAPACK once per batch element instead (a ``lax.map``), as an
-    unbatched program calls it, so each element gets the unbatched bits. It changes how JAX batches these primitives, so it is entered
-    only around the first call (the trace) of :func:`fit_batch`'s compiled
+    unbatched program calls it, so each element gets the unbatched bits. It
+    changes how JAX batches these primitives, so it is entered only around
+    the first call (the trace) of :func:`fit_batch`'s compiled
     program; with a JAX that lacks the private batching table it does nothing.
     """
     from jax._src.interpreters import batching

@@ -64,7 +64,7 @@ class Layout(NamedTuple):
 
 def layout(mdp: TabularMDP, dtype: Any) -> Layout:
     """The action-major :class:`Layout` of ``mdp``, probabilities in ``dtype``."""
-    S, A, K = mdp.probs.shape
+    A, K = mdp.probs.shape[1:]
     probs = jnp.transpose(mdp.probs.astype(dtype), (1, 2, 0))
     if mdp.shared_successors:
         succ = mdp.successors[:, 0, :].T
