@@ -21,6 +21,7 @@ hits ``max_iter`` first is flagged (``Solution.converged``) and reported with a
 
 from __future__ import annotations
 
+import functools
 import warnings
 from functools import partial
 from typing import Any, NamedTuple
@@ -97,12 +98,34 @@ def _solver_options(tol, max_iter, dtype, discount):
 
 def _report(sol: Solution, what: str) -> None:
     """Warn when a solve did not converge, eagerly or from inside jit."""
+    flags = (sol.converged, sol.iterations, sol.residual)
     if is_tracer(sol.converged):
-        jax.debug.callback(
-            partial(_warn_unconverged, what), sol.converged, sol.iterations, sol.residual
-        )
+        _convergence_check(what)(*lax.stop_gradient(flags))
     else:
-        _warn_unconverged(what, sol.converged, sol.iterations, sol.residual)
+        _warn_unconverged(what, *flags)
+
+
+@functools.cache
+def _convergence_check(what: str):
+    """A function of ``(converged, iterations, residual)`` that warns, from one
+    host callback, if ``converged`` is not all true, and returns it.
+
+    Vmapped, it is still one callback, given the whole batch: JAX's own
+    batching of a debug callback calls back once per batch element, a host
+    round trip each (an eighth of a batched 16x16 DGP-IRL step for 8 fits).
+    """
+
+    @jax.custom_batching.custom_vmap
+    def check(converged, iterations, residual):
+        jax.debug.callback(partial(_warn_unconverged, what), converged, iterations, residual)
+        return converged
+
+    @check.def_vmap
+    def _batched(axis_size, in_batched, converged, iterations, residual):
+        del axis_size
+        return check(converged, iterations, residual), in_batched[0]
+
+    return check
 
 
 def _warn_unconverged(what, converged, iterations, residual):

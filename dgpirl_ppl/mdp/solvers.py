@@ -58,6 +58,38 @@ def _effective_tol(tol, x):
     return jnp.maximum(tol, 8 * eps * jnp.max(jnp.abs(x)))
 
 
+def _spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``a^-1 b`` (m,) for a small symmetric positive-definite ``a`` (m, m), by a
+    Cholesky factorisation written out entry by entry.
+
+    Anderson's least-squares system is m x m with m about 5: written out, it
+    is a few dozen scalar operations that XLA fuses (and, vmapped, vector
+    operations over the batch), where a LAPACK call is a library call per
+    solve -- and one per batch element where a vmapped program loops its
+    LAPACK calls (``fit_batch`` on CPU, DESIGN-NOTES.md).
+    """
+    m = a.shape[0]
+    zero = jnp.zeros((), a.dtype)
+
+    def dot(u, v):
+        return sum((p * q for p, q in zip(u, v, strict=True)), zero)
+
+    low: list[list[jax.Array]] = [[] for _ in range(m)]  # rows of the factor
+    for j in range(m):
+        d = jnp.sqrt(a[j, j] - dot(low[j], low[j]))
+        for i in range(j + 1, m):
+            low[i].append((a[i, j] - dot(low[i], low[j])) / d)
+        low[j].append(d)
+    y: list[jax.Array] = []  # forward substitution
+    for i in range(m):
+        y.append((b[i] - dot(low[i][:i], y)) / low[i][i])
+    x: list[jax.Array] = [zero] * m  # back substitution
+    for i in reversed(range(m)):
+        col = [low[k][i] for k in range(i + 1, m)]
+        x[i] = (y[i] - dot(col, x[i + 1 :])) / low[i][i]
+    return jnp.stack(x)
+
+
 def _anderson_iterate(
     step: Callable[[jax.Array], jax.Array],
     x0: jax.Array,
@@ -100,8 +132,10 @@ def _anderson_iterate(
     reg = jnp.asarray(1e-10 if jnp.finfo(dtype).bits > 32 else 1e-6, dtype)
 
     class _S(NamedTuple):
-        x: jax.Array  # current iterate
+        x: jax.Array  # the last accepted iterate
         fx: jax.Array  # step(x)
+        y: jax.Array  # the candidate the next iteration evaluates
+        plain: jax.Array  # whether y is the plain step fx (always accepted)
         dG: jax.Array  # (m, n) differences of residuals g = step(x) - x
         dF: jax.Array  # (m, n) differences of step values
         res: jax.Array
@@ -112,41 +146,41 @@ def _anderson_iterate(
         return (s.res > _effective_tol(tol, s.x)) & (s.it < max_iter)
 
     def body(s):
-        g = s.fx - s.x
-        # Anderson mixing over the stored differences.
-        gram = s.dG @ s.dG.T
-        scale = jnp.maximum(jnp.trace(gram), jnp.finfo(dtype).tiny)
-        gram = gram + reg * scale * jnp.eye(m, dtype=dtype)
-        coef = jnp.linalg.solve(gram, s.dG @ g)
-        coef = jnp.where(jnp.isfinite(coef), coef, 0.0)
-        x_aa = s.fx - coef @ s.dF
-        fx_aa = fstep(x_aa)
-        res_aa = jnp.max(jnp.abs(fx_aa - x_aa))
-        # Safeguard: keep the mixed iterate if its residual did not grow;
-        # otherwise take the plain step from x (one more evaluation).
-        use_aa = (res_aa <= s.res) & jnp.isfinite(res_aa)
-
-        def plain(_):
-            fx_p = fstep(s.fx)
-            return s.fx, fx_p, jnp.max(jnp.abs(fx_p - s.fx)), s.it + 2
-
-        def mixed(_):
-            return x_aa, fx_aa, res_aa, s.it + 1
-
-        x_new, fx_new, res_new, it_new = lax.cond(use_aa, mixed, plain, None)
-        g_new = fx_new - x_new
-        # A ring buffer: overwrite the oldest difference in place (the rows'
-        # order does not enter the least-squares problem).
+        # One evaluation per iteration and no branch (so that, vmapped, a
+        # batch does not run both sides of one). Safeguard: a mixed candidate
+        # is kept if its residual did not grow; otherwise the next candidate
+        # is the plain step from the last accepted iterate, whose value
+        # ``fx`` is known -- the same iterates as evaluating it at once.
+        fy = fstep(s.y)
+        g_y = fy - s.y
+        res_y = jnp.max(jnp.abs(g_y))
+        ok = s.plain | ((res_y <= s.res) & jnp.isfinite(res_y))
+        # A ring buffer: an accepted step overwrites the oldest difference in
+        # place (the rows' order does not enter the least-squares problem).
         slot = s.k % m
-        dG = s.dG.at[slot].set(g_new - g)
-        dF = s.dF.at[slot].set(fx_new - s.fx)
-        return _S(x_new, fx_new, dG, dF, res_new, it_new, s.k + 1)
+        d_g = g_y - (s.fx - s.x)
+        dG = s.dG.at[slot].set(jnp.where(ok, d_g, s.dG[slot]))
+        dF = s.dF.at[slot].set(jnp.where(ok, fy - s.fx, s.dF[slot]))
+        x, fx = jnp.where(ok, s.y, s.x), jnp.where(ok, fy, s.fx)
+        g = jnp.where(ok, g_y, s.fx - s.x)
+        gram = dG @ dG.T
+        rhs = dG @ g
+        # The mixed candidate: fx minus the differences of step values, with
+        # the coefficients that minimise the mixed residual (regularised).
+        scale = jnp.maximum(jnp.trace(gram), jnp.finfo(dtype).tiny)
+        coef = _spd_solve(gram + reg * scale * jnp.eye(m, dtype=dtype), rhs)
+        coef = jnp.where(jnp.isfinite(coef), coef, 0.0)
+        y_aa = fx - coef @ dF
+        y = jnp.where(ok, y_aa, s.fx)
+        res = jnp.where(ok, res_y, s.res)
+        return _S(x, fx, y, ~ok, dG, dF, res, s.it + 1, s.k + ok.astype(s.k.dtype))
 
     fx0 = fstep(x0)
     res0 = jnp.max(jnp.abs(fx0 - x0))
     zeros = jnp.zeros((m, n), dtype)
     one, none = jnp.asarray(1, jnp.int32), jnp.asarray(0, jnp.int32)
-    s = lax.while_loop(cond, body, _S(x0, fx0, zeros, zeros, res0, one, none))
+    init = _S(x0, fx0, fx0, jnp.asarray(True), zeros, zeros, res0, one, none)
+    s = lax.while_loop(cond, body, init)
     return s.x.reshape(shape), SolveInfo(s.it, s.res, s.res <= _effective_tol(tol, s.x))
 
 

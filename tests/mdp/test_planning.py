@@ -157,6 +157,38 @@ def test_unconverged_is_reported():
         assert bool(dp.soft_value_iteration(mdp, d["r1_r"]).converged)
 
 
+def test_vmapped_report_is_one_callback():
+    # Vmapped (as fit_batch runs it), an unconverged solve warns once for the
+    # whole batch -- one host callback given every element, not one per element
+    # -- and reports the worst element; a converged batch says nothing, also
+    # under grad.
+    d, mdp = _toolkit("ow16_det07")
+    rewards = jnp.stack([jnp.asarray(d["r1_r"]) * c for c in (0.5, 1.0, 2.0, 4.0)])
+
+    def value(r, max_iter):
+        return dp.soft_value_iteration(mdp, r, max_iter=max_iter).v.sum()
+
+    short = jax.jit(jax.vmap(lambda r: value(r, 3)))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        jax.block_until_ready(short(rewards))
+        jax.effects_barrier()
+    unconverged = [w for w in caught if issubclass(w.category, dp.ConvergenceWarning)]
+    assert len(unconverged) == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", dp.ConvergenceWarning)
+        worst = max(float(dp.soft_value_iteration(mdp, r, max_iter=3).residual) for r in rewards)
+    assert f"after 3 iterations with max|dV| = {worst:.3g}" in str(unconverged[0].message)
+
+    full = jax.jit(jax.vmap(jax.grad(lambda r: value(r, None))))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        grads = jax.block_until_ready(full(rewards))
+        jax.effects_barrier()
+    one = jax.grad(lambda r: value(r, None))(rewards[2])
+    assert_allclose(grads[2], one, rtol=1e-10, atol=1e-12)
+
+
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 def test_dtype_follows_reward(dtype):
     d, mdp = _toolkit("bw12_det07")

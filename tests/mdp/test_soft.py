@@ -123,3 +123,38 @@ def test_float32_derivative_on_a_large_grid():
     (g64, j64), (g32, j32) = derivatives(jnp.float64, 1e-10), derivatives(jnp.float32, 1e-5)
     assert np.max(np.abs(g32 - g64)) < 1e-3 * np.max(np.abs(g64))
     assert np.max(np.abs(j32 - j64)) < 1e-3 * np.max(np.abs(j64))
+
+
+@pytest.mark.parametrize("m", [1, 2, 5, 8])
+def test_small_spd_solve(m):
+    """The written-out Cholesky solve of Anderson's m x m system against numpy."""
+    from dgpirl_ppl.mdp.solvers import _spd_solve
+
+    x = np.random.default_rng(m).normal(size=(m, 3 * m))
+    a = x @ x.T + 1e-6 * np.eye(m)
+    b = np.random.default_rng(m + 1).normal(size=m)
+    assert_allclose(_spd_solve(jnp.asarray(a), jnp.asarray(b)), np.linalg.solve(a, b), rtol=1e-8)
+
+
+def test_anderson_vmapped_equals_one_at_a_time(problem):
+    """Vmapped (no branch inside, so a batch runs one evaluation per iteration),
+    each element gets its own solve's iterate (to roundoff) and iteration count."""
+    from dgpirl_ppl.mdp.solvers import _anderson_iterate
+
+    mdp, r_sa, P = problem
+    rewards = jnp.stack([r_sa * c for c in (0.1, 1.0, 5.0)])
+
+    def solve(r):
+        def step(v):
+            return jax.nn.logsumexp(r + GAMMA * jnp.einsum("sat,t->sa", P, v), axis=1)
+
+        return _anderson_iterate(step, jnp.zeros(r.shape[0]), 1e-12, 500, 5)
+
+    batched = jax.jit(jax.vmap(solve))(rewards)
+    singles = [jax.jit(solve)(r) for r in rewards]
+    plain = [ref.soft_vi(P, np.asarray(r), GAMMA)[1] for r in rewards]
+    for b, (v, info), want in zip(range(3), singles, plain, strict=True):
+        assert_allclose(batched[0][b], v, rtol=1e-14)  # vmapped code rounds alike to an ulp
+        assert int(batched[1].iterations[b]) == int(info.iterations)
+        assert bool(info.converged) and int(info.iterations) < 120
+        assert_allclose(v, want, atol=1e-10)
