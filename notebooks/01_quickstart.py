@@ -258,7 +258,7 @@ dp.plotting.plot_rewards(world, learned, ncols=4)
 # its EVD stays high. The GP models represent it; DGP-IRL learns a latent
 # representation D in which the reward is simple (notebook 05 shows this on binary
 # world). Here both GP models fit the training world well, DGP-IRL slightly better
-# than GPIRL (1.86 against 2.11 training EVD). Transfer is where one run says
+# than GPIRL (1.91 against 2.11 training EVD). Transfer is where one run says
 # little: the EVD printed above moves by an order of magnitude from one fresh world
 # to the next, so a mean over three worlds does not rank the two GP models. The
 # protocol with restarts, several demonstration counts and fresh worlds per restart

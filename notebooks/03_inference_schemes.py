@@ -226,14 +226,15 @@ dp.inference.identified_diagnostics(nuts, mdp).round(3)
 
 # %% [markdown]
 # The centred reward and the soft policy pass the usual thresholds (R-hat at most
-# 1.01, bulk ESS at least 100 per chain): R-hat 1.005 and 1.004, bulk ESS 1,077
-# and 1,022 of 2,000 draws, no divergences, trees of median depth 6 (57 leapfrog
+# 1.01, bulk ESS at least 100 per chain): R-hat 1.007 and 1.008, bulk ESS 824
+# and 812 of 2,000 draws, no divergences, trees of median depth 5 (37 leapfrog
 # steps per draw on average). The reward itself, whose level only the prior
-# informs, mixes more slowly: R-hat 1.007, within the threshold, but bulk ESS 260,
+# informs, mixes more slowly: R-hat 1.035, over the threshold, and bulk ESS 188,
 # short of 400, so its level carries a larger Monte-Carlo error than the rest;
 # longer chains would settle it. The comparisons below lean on the posterior mean and the centred
-# reward. (Notebook 04 runs the same sampler at its own fit: there too the centred
-# reward and the soft policy pass and the reward's level is just short.)
+# reward. (Notebook 04 runs the same sampler at its own fit: there the centred
+# reward and the soft policy pass, and the reward's level passes too, with R-hat
+# 1.007 and bulk ESS 700.)
 
 # %% [markdown]
 # ## Side by side
@@ -270,13 +271,13 @@ pd.DataFrame(rows).set_index("scheme").round(3)
 # rewards (EVD 0.39 and 0.37); the paper's guide and the fast posterior, whose mean
 # is the reward at the paper fit's mode, reach 1.31, and AutoNormal 1.40. So NUTS at
 # the paper fit's hyperparameters finds a better posterior-mean reward than the
-# fit's own point. The fast posterior costs 10 s on top of the 12 s fit, NUTS 283 s.
+# fit's own point. The fast posterior costs 10 s on top of the 11 s fit, NUTS 221 s.
 # Laplace's MAP fit ran to its 1000-step limit without meeting its stopping
 # tolerance (`converged=False` above), so its mode, and the curvature it takes
 # there, are approximate. The standard deviations of the centred reward, averaged
-# over states: 0 for the paper's guide, 0.42 for AutoNormal, 1.10 for Laplace, 0.70
+# over states: 0 for the paper's guide, 0.42 for AutoNormal, 1.08 for Laplace, 0.70
 # for the fast posterior and 0.60 for NUTS. On the reward itself every family is
-# wider (1.27 for NUTS), the reward's level being left to the prior.
+# wider (1.19 for NUTS), the reward's level being left to the prior.
 
 # %% [markdown]
 # Posterior means on one colour scale (top) and standard deviations of the centred

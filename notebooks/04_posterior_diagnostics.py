@@ -160,14 +160,14 @@ print(f"step size per chain: {stats['step_size'].mean('draw').values.round(4).to
 
 # %% [markdown]
 # On what the demonstrations identify, **these chains have converged** by the
-# thresholds above: R-hat is at most 1.005 over every state of the centred reward
-# and every action of the soft policy, whose smallest bulk ESS are 1,300 and 1,362
-# of 2,000 draws (tail ESS at least 1,395). The reward itself, whose level only the
-# prior informs, is just over the line: R-hat 1.012 with a bulk ESS of 478. The
-# weakly identified latents lag, as expected: V, B and D reach R-hat 1.06 with a
-# bulk ESS of 61, f 1.038 and 89; they are not reported on. There are no
-# divergences, trees of depth 6 on average (at most 8, under the cap of 10) and
-# step sizes of 0.076 to 0.101. Started from a uniform draw with a diagonal mass
+# thresholds above: R-hat is at most 1.004 over every state of the centred reward
+# and every action of the soft policy, whose smallest bulk ESS are 1,382 and 1,386
+# of 2,000 draws (tail ESS at least 1,489). The reward itself, whose level only the
+# prior informs, mixes more slowly but passes too: R-hat 1.007 with a bulk ESS of
+# 700. The weakly identified latents lag, as expected: V, B and D reach R-hat 1.06
+# with a bulk ESS of 63, f 1.032 and 185; they are not reported on. There are no
+# divergences, trees of depth 5.9 on average (at most 7, under the cap of 10) and
+# step sizes of 0.082 to 0.101. Started from a uniform draw with a diagonal mass
 # matrix instead, the same sampler took trees of depth 8 (255 leapfrog steps) on
 # every draw and had not converged after 2 × 300 draws (R-hat 1.025 on the reward;
 # `DESIGN-NOTES.md` has the comparison).
@@ -239,10 +239,10 @@ ax.figure
 
 # %% [markdown]
 # (Squares mark the start states; the paths are offset slightly so that they do not
-# hide each other.) Here one of the 16 demonstrations has k above 0.7, number 14
-# (k 0.71), although none of its steps is in a state that no other demonstration
-# visits; the next, number 1 (k 0.69), spends a quarter of its steps in such
-# states; over all 16 the rank correlation of k and novelty is a weak 0.13.
+# hide each other.) Here two of the 16 demonstrations have k above 0.7: number 15
+# (k 0.87), half of whose steps are in states that no other demonstration visits,
+# and number 8 (k 0.85), three quarters; the next, number 7 (k 0.69), has no such
+# step; over all 16 the rank correlation of k and novelty is 0.36.
 #
 # ## Posterior predictive demonstrations
 #
@@ -345,10 +345,10 @@ pd.DataFrame(
 ).round(2)  # fmt: skip
 
 # %% [markdown]
-# The fast posterior took 7 s beyond the fit (6 Newton steps, no direction of
-# non-positive curvature), NUTS 303 s, 42 times as long. State by state its
+# The fast posterior took 7 s beyond the fit (4 Newton steps, no direction of
+# non-positive curvature), NUTS 289 s, 41 times as long. State by state its
 # standard deviation of the centred reward rises with NUTS's, but it is wider in
-# most states: a median of 0.73 against 0.66, and up to 1.27 where NUTS has 0.78.
+# most states: a median of 0.73 against 0.65, and up to 1.27 where NUTS has 0.78.
 # On the reward itself the gap is larger (median 1.46 against 1.21): the Gaussian
 # leaves the reward's level, which only the prior informs, wider than NUTS does.
 # Wider errs on the side of caution; the calibration below measures it against the
@@ -424,10 +424,10 @@ dp.plotting.plot_calibration(
 
 # %% [markdown]
 # Points below the diagonal are over-confident intervals, above it too wide ones.
-# NUTS's chains on the simulated world pass their diagnostics (R-hat at most 1.005,
-# bulk ESS at least 524 on the reward, the centred reward and the soft policy, no
+# NUTS's chains on the simulated world pass their diagnostics (R-hat at most 1.004,
+# bulk ESS at least 519 on the reward, the centred reward and the soft policy, no
 # divergences), and on this one world its intervals cover more than their share at
-# every level (0.75 at 50%, 0.92 at 70%, every state at 90%). That is not a sign of
+# every level (0.72 at 50%, 0.94 at 70%, every state at 90%). That is not a sign of
 # unconverged chains: calibration is a property of the average over worlds drawn
 # from the prior, and the 36 states of one world share one reward draw, so one
 # world's coverage scatters widely. The fast posterior, averaged over 12 worlds,

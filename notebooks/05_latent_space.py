@@ -246,7 +246,7 @@ rows = {
 pd.DataFrame.from_dict(rows, orient="index", columns=["training EVD", "transfer EVD"]).round(2)
 
 # %% [markdown]
-# DGP-IRL is the better of the two here, a little on the training world (EVD 1.64
+# DGP-IRL is the better of the two here, a little on the training world (EVD 1.50
 # against GPIRL's 1.79) and clearly on the fresh worlds (7.0 against 9.3, where a
 # constant reward scores about 29). Why the latent layer helps: D̃ = K_XW K_WW⁻¹ ṽ
 # is itself a GP of X, trained through the IRL likelihood, so it is free to bend
@@ -258,4 +258,4 @@ pd.DataFrame.from_dict(rows, orient="index", columns=["training EVD", "transfer 
 # another reward. This is one fit on one world. Over the seeds of
 # `bench/reproduce.py` (REPRODUCTION.md, binary world 16×16 with 64
 # demonstrations) the two are closer: GPIRL's mean training EVD is the lower, 1.79
-# against 1.91, and DGP-IRL transfers a little better, 6.9 against 7.6.
+# against 1.92, and DGP-IRL transfers a little better, 7.0 against 7.6.
