@@ -1,7 +1,7 @@
 """Speed of one MaxEnt-IRL log-likelihood value-and-gradient on grid worlds.
 
 Compares the library's implicit-gradient soft value iteration (Anderson-
-accelerated fixed point, ``lax.custom_root``) against
+accelerated fixed point, its derivative one hand-written linear solve) against
 
 * a naive version that unrolls a fixed 200-step ``lax.scan`` and
   differentiates through it, and
