@@ -137,8 +137,9 @@ def test_small_spd_solve(m):
 
 
 def test_anderson_vmapped_equals_one_at_a_time(problem):
-    """Vmapped (no branch inside, so a batch runs one evaluation per iteration),
-    each element gets its own solve's iterate (to roundoff) and iteration count."""
+    """Vmapped, each element gets its own solve's iterate (to roundoff) and
+    iteration count; the loop holds no branch (vmapped, a ``cond`` runs both
+    sides) and no LAPACK call (looped per element under ``lapack_unbatched``)."""
     from dgpirl_ppl.mdp.solvers import _anderson_iterate
 
     mdp, r_sa, P = problem
@@ -151,6 +152,8 @@ def test_anderson_vmapped_equals_one_at_a_time(problem):
         return _anderson_iterate(step, jnp.zeros(r.shape[0]), 1e-12, 500, 5)
 
     batched = jax.jit(jax.vmap(solve))(rewards)
+    names = _primitives(jax.make_jaxpr(jax.vmap(solve))(rewards).jaxpr)
+    assert "while" in names and not names & {"cond", "lu", "triangular_solve", "cholesky"}
     singles = [jax.jit(solve)(r) for r in rewards]
     plain = [ref.soft_vi(P, np.asarray(r), GAMMA)[1] for r in rewards]
     for b, (v, info), want in zip(range(3), singles, plain, strict=True):
@@ -158,3 +161,16 @@ def test_anderson_vmapped_equals_one_at_a_time(problem):
         assert int(batched[1].iterations[b]) == int(info.iterations)
         assert bool(info.converged) and int(info.iterations) < 120
         assert_allclose(v, want, atol=1e-10)
+
+
+def _primitives(jaxpr) -> set[str]:
+    """The names of every primitive in ``jaxpr`` and the jaxprs inside it."""
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, list | tuple) else [param]:
+                inner = getattr(sub, "jaxpr", None)
+                if inner is not None:
+                    names |= _primitives(getattr(inner, "jaxpr", inner))
+    return names
