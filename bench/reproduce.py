@@ -20,11 +20,11 @@ Both write the same rows (batched fits equal the single ones up to the
 roundoff of batched arithmetic, which a long DGP-IRL fit amplifies).
 
 Wall time, measured on 2 idle CPU cores in float64 (2026-12-17, REPRODUCTION.md):
-the default run (162 settings) took 639 s batched and 645 s one at a time;
+the default run (162 settings) took 650 s batched and 624 s one at a time;
 object world 32x32 (``--worlds objectworld --grid-size 32``, 54 settings)
-297 s one at a time. Mean seconds per fit on the 16x16 worlds: DGP-IRL
-5.5-10.3 and GPIRL 2.2-11.5, on highway 8.5-21.3 and 3.7-25.1, on object
-world 32x32 7.7-19.9 and 3.2-26.9; the other methods under 6. More
+296 s one at a time. Mean seconds per fit on the 16x16 worlds: DGP-IRL
+4.9-9.1 and GPIRL 2.2-10.2, on highway 7.7-19.2 and 3.3-25.6, on object
+world 32x32 7.4-18.0 and 3.2-26.7; the other methods under 6. More
 demonstrations cost more (more inducing states). ``--worlds`` and ``--seeds`` split the
 run; finished rows are never redone.
 """

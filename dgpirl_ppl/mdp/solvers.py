@@ -162,11 +162,12 @@ def _anderson_iterate(
         # and the Gram matrix's row and column of that slot (m x n work, not
         # the m x m x n of recomputing it: 17% of a 128x128 value + gradient).
         slot = s.k % m
-        d_g = g_y - (s.fx - s.x)
+        g_x = s.fx - s.x
+        d_g = g_y - g_x
         dG = s.dG.at[slot].set(jnp.where(ok, d_g, s.dG[slot]))
         dF = s.dF.at[slot].set(jnp.where(ok, fy - s.fx, s.dF[slot]))
         x, fx = jnp.where(ok, s.y, s.x), jnp.where(ok, fy, s.fx)
-        g = jnp.where(ok, g_y, s.fx - s.x)
+        g = jnp.where(ok, g_y, g_x)
         row, rhs = jnp.sum(dG * d_g, axis=1), jnp.sum(dG * g, axis=1)  # (m,) each
         row = jnp.where(ok, row, s.gram[slot])
         gram = s.gram.at[slot].set(row).at[:, slot].set(row)
