@@ -32,7 +32,7 @@ import numpy as np
 from jax import lax
 
 from .checks import check_mdp, check_policy, check_reward, check_start, is_tracer
-from .soft import soft_values
+from .soft import policy_operator, pull, push, soft_values
 from .solvers import contraction_solve, default_tol
 from .tabular import TabularMDP
 
@@ -203,28 +203,12 @@ def _hard_vi(mdp, reward, tol, max_iter, tie_tol):
     return Solution(q, v, log_policy.astype(dtype), res <= tol, it, res)
 
 
-def _policy_matvec(mdp: TabularMDP, policy: jax.Array, x: jax.Array) -> jax.Array:
-    """(P_pi x)(s) = sum_a pi(a|s) sum_k P_k(s, a) x(succ_k(s, a))."""
-    return jnp.sum(policy * _expected_next(mdp, x), axis=-1)
-
-
-def _policy_pushforward(mdp: TabularMDP, policy: jax.Array, d: jax.Array) -> jax.Array:
-    """(P_pi^T d)(s') = sum_{s, a, k: succ = s'} d(s) pi(a|s) P_k(s, a)."""
-    probs = mdp.probs.astype(d.dtype)
-    if mdp.shared_successors:
-        w = d[:, None] * jnp.einsum("sa,sak->sk", policy, probs)
-        idx = mdp.successors[:, 0, :]
-    else:
-        w = d[:, None, None] * policy[:, :, None] * probs
-        idx = mdp.successors
-    return jax.ops.segment_sum(w.reshape(-1), idx.reshape(-1), mdp.num_states)
-
-
 @partial(jax.jit, static_argnames=("max_iter",))
 def _policy_value(mdp, policy, reward, tol, max_iter):
     r_pi = jnp.sum(policy * state_action_reward(mdp, reward), axis=-1)
+    lay, w = policy_operator(mdp, policy)
     return contraction_solve(
-        lambda x: mdp.discount * _policy_matvec(mdp, policy, x),
+        lambda x: mdp.discount * pull(lay, w, x),
         r_pi,
         tol=tol,
         max_iter=max_iter,
@@ -234,8 +218,9 @@ def _policy_value(mdp, policy, reward, tol, max_iter):
 
 @partial(jax.jit, static_argnames=("max_iter",))
 def _occupancy(mdp, policy, start, tol, max_iter):
+    lay, w = policy_operator(mdp, policy)
     return contraction_solve(
-        lambda d: mdp.discount * _policy_pushforward(mdp, policy, d),
+        lambda d: mdp.discount * push(lay, w, d),
         start,
         tol=tol,
         max_iter=max_iter,

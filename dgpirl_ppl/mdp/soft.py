@@ -40,7 +40,7 @@ from jax import lax
 from .solvers import SolveInfo, _anderson_iterate, _scaled
 from .tabular import TabularMDP
 
-__all__ = ["UNROLL_MAX", "Layout", "layout", "soft_values"]
+__all__ = ["UNROLL_MAX", "Layout", "layout", "policy_operator", "pull", "push", "soft_values"]
 
 #: Largest number of (action, successor) pairs per state whose sums are unrolled.
 UNROLL_MAX = 64
@@ -126,6 +126,15 @@ def _weights(lay: Layout, pi) -> jax.Array:
         return jnp.sum(w, axis=0) if lay.shared else w
     terms = [pa[None, :] * lay.probs[a] for a, pa in enumerate(pi)]
     return functools.reduce(jnp.add, terms) if lay.shared else jnp.stack(terms)
+
+
+def policy_operator(mdp: TabularMDP, policy: jax.Array) -> tuple[Layout, jax.Array]:
+    """``(lay, w)`` for any policy (S, A): :func:`pull` ``(lay, w, x)`` is
+    ``P_pi x`` and :func:`push` ``(lay, w, y)`` is ``P_pi^T y`` -- the maps that
+    policy evaluation and the occupancy recursion iterate."""
+    lay = layout(mdp, policy.dtype)
+    pi = [policy[:, a] for a in range(policy.shape[1])] if lay.unrolled else policy.T
+    return lay, _weights(lay, pi)
 
 
 def pull(lay: Layout, w: jax.Array, x: jax.Array) -> jax.Array:
