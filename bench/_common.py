@@ -33,3 +33,10 @@ def median_ms(fn, *args, repeats: int = 7, min_time: float = 0.3) -> float:
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t)
     return 1e3 * float(np.median(times))
+
+
+def recommended_steps(method: str = "dgpirl") -> int:
+    """The optimisation steps ``run_method(method)`` takes by default."""
+    from dgpirl_ppl.experiments import METHODS
+
+    return int(METHODS[method]["steps"])

@@ -25,7 +25,7 @@ import jax
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 jax.config.update("jax_enable_x64", True)
 
-from _common import header, median_ms  # noqa: E402
+from _common import header, median_ms, recommended_steps  # noqa: E402
 
 
 def job(size: int, steps: int) -> dict:
@@ -55,9 +55,7 @@ def main(argv=None) -> int:
     p.add_argument("--job", type=int, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.steps is None:
-        from dgpirl_ppl.experiments import METHODS
-
-        args.steps = METHODS["dgpirl"]["steps"]
+        args.steps = recommended_steps("dgpirl")
     if args.job is not None:
         print(json.dumps(job(args.job, args.steps)))
         return 0

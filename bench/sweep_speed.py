@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
-from _common import header  # noqa: E402
+from _common import header, recommended_steps  # noqa: E402
 
 import dgpirl_ppl as dp  # noqa: E402
 from dgpirl_ppl.experiments import protocol, run_method, run_method_batch  # noqa: E402
@@ -127,9 +127,7 @@ def main() -> None:
     ap.add_argument("--job", choices=["one", "batch"], help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.steps is None:
-        from dgpirl_ppl.experiments import METHODS
-
-        args.steps = METHODS["dgpirl"]["steps"]
+        args.steps = recommended_steps("dgpirl")
     counts = [int(c) for c in args.demos.split(",")]
     if args.job:
         print(json.dumps(job(args.job, args.size, args.seeds, counts, args.steps, args.devices)))
