@@ -10,24 +10,66 @@
   which :class:`~dgpirl_ppl.inference.PaperGuide` reads the layer);
 * :class:`LayerConditional`: q(B) = p(B | V, X) carrying B's mean and
   variance with V integrated out under q(V), which the paper's bound needs.
+* :class:`Normal`, :class:`MultivariateNormal`: NumPyro's, for the models'
+  other Gaussian sites (a layer's D, the reward GP's f).
 
-All are pure NumPyro distributions (pytrees; jit, vmap and grad pass through).
+All are pure NumPyro distributions (pytrees; jit, vmap and grad pass through),
+and all check their arguments as NumPyro does (when validation is on, its
+default), with the same constraints, but in numpy when the arguments are
+concrete: eagerly, every ``jax.numpy`` check is an XLA program compiled on
+first use, and a first DGP-IRL fit's ``SVI.init`` spent about 4 of its 9-10
+s on them (2 cores). Traced arguments (inside ``jit``) are skipped, as
+NumPyro skips them.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import numpyro.distributions as dist
 from numpyro.distributions import constraints
 from numpyro.distributions.kl import kl_divergence
 
 from dgpirl_ppl import gp
 
-__all__ = ["GPConditional", "InducingGaussian", "LayerConditional"]
+__all__ = [
+    "GPConditional",
+    "InducingGaussian",
+    "LayerConditional",
+    "MultivariateNormal",
+    "Normal",
+]
 
 
-class InducingGaussian(dist.MultivariateNormal):
+class _NumpyChecks:
+    """NumPyro's argument validation with its constraints evaluated in numpy
+    on concrete arguments (no XLA compilation); traced ones are skipped."""
+
+    def validate_args(self, strict: bool = True) -> None:
+        for param, value in self.get_args().items():
+            constraint = self.arg_constraints[param]
+            if constraints.is_dependent(constraint):
+                continue
+            if isinstance(value, jax.core.Tracer):
+                if strict:
+                    raise RuntimeError("Cannot validate arguments inside jitted code.")
+                continue
+            if not np.all(constraint(np.asarray(value))):
+                raise ValueError(
+                    f"{type(self).__name__} distribution got invalid {param} parameter."
+                )
+
+
+class Normal(_NumpyChecks, dist.Normal):
+    """``numpyro.distributions.Normal``, its arguments checked in numpy (module docstring)."""
+
+
+class MultivariateNormal(_NumpyChecks, dist.MultivariateNormal):
+    """``numpyro.distributions.MultivariateNormal``, its arguments checked in numpy."""
+
+
+class InducingGaussian(MultivariateNormal):
     """Rows ``v^m ~ N(loc_m, L L^T)`` sharing one lower Cholesky factor ``L`` (K, K).
 
     p(V) of a latent layer (``loc = 0``, ``L = L_WW``) and the paper's q(V)
@@ -79,7 +121,7 @@ def _shared_factor(L: jax.Array) -> jax.Array | None:
     return None
 
 
-class GPConditional(dist.Normal):
+class GPConditional(Normal):
     """p(B | V, X) of a latent layer: ``N(A V^T, scale^2)`` elementwise, keeping ``A``.
 
     The draws and densities are those of ``dist.Normal(A @ V.T, scale)``; the
@@ -110,7 +152,7 @@ class GPConditional(dist.Normal):
         return cls(A @ jnp.swapaxes(inducing, -1, -2), scale, A)
 
 
-class LayerConditional(dist.Normal):
+class LayerConditional(Normal):
     """q(B) = p(B | V, X): ``N(loc, scale^2)`` elementwise, with B's moments under q(V).
 
     Draws and densities are those of the model's conditional ``N(A V^T,

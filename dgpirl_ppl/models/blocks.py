@@ -23,7 +23,7 @@ import numpyro
 import numpyro.distributions as dist
 
 from .. import gp
-from ..distributions import GPConditional, InducingGaussian
+from ..distributions import GPConditional, InducingGaussian, MultivariateNormal, Normal
 from .structure import STATE_PLATE, LatentLayer
 
 __all__ = ["latent_layer", "reward_gp", "inducing_prior"]
@@ -84,7 +84,7 @@ def latent_layer(
     with numpyro.plate(plate, inputs.shape[0], dim=-1):
         scale = gp.fitc_scale(mom.sigma_b, kernel.variance)
         B = numpyro.sample(sites.conditional, GPConditional.project(mom.A, V, scale).to_event(1))
-        return numpyro.sample(sites.latent, dist.Normal(B, jax.lax.rsqrt(lam)).to_event(1))
+        return numpyro.sample(sites.latent, Normal(B, jax.lax.rsqrt(lam)).to_event(1))
 
 
 def reward_gp(
@@ -101,6 +101,6 @@ def reward_gp(
     """
     L_ZZ, K_hZ = gp.dtc_factors(inputs, Z, kernel)
     f = numpyro.sample(
-        site, dist.MultivariateNormal(jnp.zeros(Z.shape[0], inputs.dtype), scale_tril=L_ZZ)
+        site, MultivariateNormal(jnp.zeros(Z.shape[0], inputs.dtype), scale_tril=L_ZZ)
     )
     return numpyro.deterministic(reward, gp.dtc_mean(K_hZ, L_ZZ, f))
