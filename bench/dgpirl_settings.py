@@ -54,6 +54,7 @@ def candidates():
         "adam500_w4": dict(steps=500, lr=0.05, layers=(4,)),
         "adam500_w6_noic": dict(steps=500, lr=0.05, layers=(6,), input_connected=False),
         "adam500_w4_noic": dict(steps=500, lr=0.05, layers=(4,), input_connected=False),
+        "adam500_noic": dict(steps=500, lr=0.05, input_connected=False),
         "adam150": dict(steps=150, lr=0.05),
         "adam500_lr01": dict(steps=500, lr=0.01),
         "adam500_lr02": dict(steps=500, lr=0.02),
