@@ -14,7 +14,10 @@ candidates the cheapest wins; the result is then checked on data it was not
 tuned on, the original code's runs (``bench/vs_original.py``).
 
     python bench/dgpirl_settings.py [--seeds 4] [--demos 4,16] [--candidates a,b,...]
-        [--out dgpirl_settings.jsonl]
+        [--determinism 0.7] [--out dgpirl_settings.jsonl]
+
+``--determinism`` builds the tuning worlds at another determinism (the
+original code's binary world runs use 1.0); rows record it.
 
 Rows stream to ``--out`` and a rerun skips finished rows.
 """
@@ -36,9 +39,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import header  # noqa: E402
 
 BASE_SEED = 100
+#: The tuning worlds' determinism unless --determinism says otherwise (both worlds' default).
+DEFAULT_DETERMINISM = 0.7
 TRANSFER_OFFSET = 500
 
-#: run_method's options that are not the model's (the rest of METHODS["dgpirl"] is).
+#: run_method's options that are not the model's (the rest of its recommended options are).
 FIT_OPTIONS = frozenset(
     {"model", "guide", "loss", "steps", "lr", "optimizer", "restarts", "restart_jitter", "tol"}
     | {"window", "progress", "init_params"}
@@ -49,7 +54,10 @@ def candidates():
     import optax
 
     return {
+        # run_method's recommendation (on 0/1 features: BINARY_FEATURES_DGPIRL)
         "adam500": dict(steps=500, lr=0.05),
+        # the recommendation for continuous features, on every world
+        "adam500_ic": dict(steps=500, lr=0.05, layers=(2,), input_connected=True),
         "adam500_r4": dict(steps=500, lr=0.05, restarts=4),
         "adam500_w4": dict(steps=500, lr=0.05, layers=(4,)),
         "adam500_w6_noic": dict(steps=500, lr=0.05, layers=(6,), input_connected=False),
@@ -64,6 +72,11 @@ def candidates():
         "adam500_learnlam": dict(steps=500, lr=0.05, learn_lambda=True),
         "adam500_learnk": dict(steps=500, lr=0.05, learn_kernel=True),
         "adam1000": dict(steps=1000, lr=0.05),
+        # Adam at 0.05 decayed to 0 over the 500 steps (the last iterates settle).
+        "adam500_cos": dict(
+            steps=500, optimizer=optax.adam(optax.cosine_decay_schedule(0.05, 500))
+        ),
+        "adam500_lin": dict(steps=500, optimizer=optax.adam(optax.linear_schedule(0.05, 0.0, 500))),
         "lbfgs300": dict(steps=300, optimizer=optax.lbfgs(), window=1),
         "lbfgs300_r4": dict(steps=300, optimizer=optax.lbfgs(), window=1, restarts=4),
         # The fixed kernels' inverse squared lengthscales, factor / range^2
@@ -94,7 +107,7 @@ def fit_and_score(spec: dict, train, test, demos) -> dict:
     member's own EVDs are kept too (``members``: ``[[train, transfer], ...]``).
     """
     import dgpirl_ppl as dp
-    from dgpirl_ppl.experiments import METHODS, run_method
+    from dgpirl_ppl.experiments import recommended_options, run_method
     from dgpirl_ppl.inference import PaperGuide
 
     spec = dict(spec)
@@ -103,7 +116,7 @@ def fit_and_score(spec: dict, train, test, demos) -> dict:
     if members is None:
         fits = [run_method("dgpirl", train.features, train.mdp, demos, seed=0, **spec)]
     else:
-        settings = {**METHODS["dgpirl"], **spec}
+        settings = {**recommended_options("dgpirl", train.features), **spec}
         model_kwargs = {k: v for k, v in settings.items() if k not in FIT_OPTIONS}
         starts = PaperGuide(settings["model"]).starts(
             jax.random.PRNGKey(0), train.features, train.mdp, demos, num=int(members),
@@ -139,6 +152,12 @@ def main(argv=None) -> int:
     p.add_argument("--demos", default="4,16")
     p.add_argument("--worlds", default="objectworld,binaryworld")
     p.add_argument("--candidates", default=None)
+    p.add_argument(
+        "--determinism",
+        type=float,
+        default=None,
+        help="the worlds' determinism (default: the world's own, 0.7)",
+    )
     p.add_argument("--out", default="dgpirl_settings.jsonl")
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
@@ -152,20 +171,24 @@ def main(argv=None) -> int:
     if out.exists():
         for line in out.read_text().splitlines():
             row = json.loads(line)
-            done[(row["candidate"], row["world"], row["demos"], row["seed"])] = row
+            done[_row_key(row)] = row
     print(header("float64"), flush=True)
     rows = []
     for world in args.worlds.split(","):
         for seed in range(BASE_SEED, BASE_SEED + args.seeds):
-            train = make_world(world, 16, seed)
-            test = make_world(world, 16, seed + TRANSFER_OFFSET)
+            opts = {} if args.determinism is None else {"determinism": args.determinism}
+            det = DEFAULT_DETERMINISM if args.determinism is None else args.determinism
+            train = make_world(world, 16, seed, **opts)
+            test = make_world(world, 16, seed + TRANSFER_OFFSET, **opts)
             for N in (int(x) for x in args.demos.split(",")):
                 demos = train.sample_demonstrations(jax.random.PRNGKey(seed), num=N, length=8)
                 for name in names:
-                    key = (name, world, N, seed)
+                    key = (name, world, N, seed, det)
                     if key not in done:
                         scores = fit_and_score(cands[name], train, test, demos)
                         row = dict(candidate=name, world=world, demos=N, seed=seed, **scores)
+                        if det != DEFAULT_DETERMINISM:
+                            row["determinism"] = det
                         with out.open("a") as fh:
                             fh.write(json.dumps(row) + "\n")
                         done[key] = row
@@ -179,6 +202,11 @@ def main(argv=None) -> int:
     print()
     print(table(rows))
     return 0
+
+
+def _row_key(row: dict) -> tuple:
+    return (row["candidate"], row["world"], row["demos"], row["seed"],
+            row.get("determinism", DEFAULT_DETERMINISM))  # fmt: skip
 
 
 def table(rows) -> str:

@@ -257,5 +257,6 @@ pd.DataFrame.from_dict(rows, orient="index", columns=["training EVD", "transfer 
 # nearest-neighbour table shows, mostly pairs a rewarded state with states of
 # another reward. This is one fit on one world. Over the seeds of
 # `bench/reproduce.py` (REPRODUCTION.md, binary world 16×16 with 64
-# demonstrations) the two are closer: GPIRL's mean training EVD is the lower, 1.79
-# against 1.92, and DGP-IRL transfers a little better, 7.0 against 7.6.
+# demonstrations), where `run_method("dgpirl")` fits binary features with the
+# authors' `layers=(6,)` and the reward GP on D alone, DGP-IRL's mean training EVD
+# is 1.51 against GPIRL's 1.79 and its transfer 6.1 against 7.6.

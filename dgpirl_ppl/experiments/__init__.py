@@ -14,7 +14,15 @@ from __future__ import annotations
 
 from .batched import batchable, common_inducing_size, run_method_batch
 from .latent import latent_figure, latent_points
-from .methods import GUIDES, METHODS, RewardModel, run_method
+from .methods import (
+    BINARY_FEATURES_DGPIRL,
+    GUIDES,
+    METHODS,
+    RewardModel,
+    binary_features,
+    recommended_options,
+    run_method,
+)
 from .protocol import (
     DEFAULT_SIZES,
     TRANSFER_SEED,
@@ -29,6 +37,7 @@ from .results import load_results, row_key
 from .sweeps import sweep
 
 __all__ = [
+    "BINARY_FEATURES_DGPIRL",
     "DEFAULT_SIZES",
     "GUIDES",
     "METHODS",
@@ -38,6 +47,7 @@ __all__ = [
     "WORLDS",
     "aggregate",
     "batchable",
+    "binary_features",
     "evaluate_setting",
     "latent_figure",
     "latent_points",
@@ -45,6 +55,7 @@ __all__ = [
     "make_world",
     "markdown_table",
     "report",
+    "recommended_options",
     "row_key",
     "run_method",
     "run_method_batch",

@@ -11,7 +11,15 @@ from .. import baselines, models
 from ..inference import fit_batch
 from ..inference.batch import per_problem_seeds
 from ..models import deepgp
-from .methods import RewardModel, _restart_starts, _reward_model, _svi_plan, _to_demos, run_method
+from .methods import (
+    RewardModel,
+    _restart_starts,
+    _reward_model,
+    _svi_plan,
+    _to_demos,
+    binary_features,
+    run_method,
+)
 
 __all__ = ["run_method_batch", "common_inducing_size", "batchable"]
 
@@ -82,7 +90,18 @@ def run_method_batch(
         return [
             run_method(method, *p, seed=s, **options) for p, s in zip(problems, seeds, strict=True)
         ]
-    plan = _svi_plan(method, dict(options))
+    kinds = [method == "dgpirl" and binary_features(f) for f, _, _ in problems]
+    if len(set(kinds)) > 1:
+        # DGP-IRL's recommended structure differs on 0/1 features: a batch for each kind
+        out: list[Any] = [None] * n
+        for kind in (False, True):
+            idx = [i for i, k in enumerate(kinds) if k == kind]
+            part = run_method_batch(method, [problems[i] for i in idx], [seeds[i] for i in idx],
+                                    devices=devices, **options)  # fmt: skip
+            for i, rm in zip(idx, part, strict=True):
+                out[i] = rm
+        return out
+    plan = _svi_plan(method, dict(options), problems[0][0])
     kwargs = plan.model_kwargs
     if (
         plan.model is models.dgpirl

@@ -32,7 +32,16 @@ from ..inference.fit import positive_int
 from ..mdp import Demonstrations
 from ..models.common import check_features
 
-__all__ = ["RewardModel", "run_method", "METHODS", "GUIDES", "POSTERIORS"]
+__all__ = [
+    "RewardModel",
+    "run_method",
+    "recommended_options",
+    "binary_features",
+    "METHODS",
+    "BINARY_FEATURES_DGPIRL",
+    "GUIDES",
+    "POSTERIORS",
+]
 
 
 @dataclasses.dataclass
@@ -100,6 +109,16 @@ METHODS: dict[str, dict[str, Any]] = {
     ),
 }
 
+#: DGP-IRL's recommended structure where every feature is 0 or 1 (binary world's
+#: cells): the DGP-IRL authors' own for binary world, 6 latent dimensions and the
+#: reward GP on D alone. With the input connection the reward kernel is a product
+#: of D's part and X's; on 0/1 features X's part (10 / range^2) correlates two
+#: configurations that differ in one cell by e^-5, so the reward cannot carry what
+#: D learned from one configuration to the next. DESIGN-NOTES.md, "DGP-IRL's
+#: recommended settings": 5.9% better on binary tuning worlds, 31% worse on object
+#: world's continuous features, where the recommendation stays METHODS["dgpirl"].
+BINARY_FEATURES_DGPIRL: dict[str, Any] = dict(layers=(6,), input_connected=False)
+
 #: run_method's ``posterior`` choices.
 POSTERIORS = (None, "auto", "nuts")
 
@@ -139,6 +158,35 @@ def _toolkit_gpirl_options(options: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def binary_features(features: Any) -> bool:
+    """Whether every entry of the (S, F) ``features`` is 0 or 1 (False when traced)."""
+    if isinstance(features, jax.core.Tracer):
+        return False
+    x = np.asarray(features)
+    return x.size > 0 and bool(np.all((x == 0) | (x == 1)))
+
+
+def recommended_options(method: str, features: Any = None) -> dict[str, Any]:
+    """The settings ``run_method(method, features, ...)`` uses when given no options.
+
+    :data:`METHODS` ``[method]``, and for ``"dgpirl"`` on features that are all
+    0 or 1 (:func:`binary_features`) the structure :data:`BINARY_FEATURES_DGPIRL`
+    instead of ``layers=(2,)``, input-connected. An option passed to
+    :func:`run_method` overrides its own key only.
+
+    Args:
+        method: a key of :data:`METHODS`.
+        features: (S, F) the features the method will be fitted on (None: the
+            settings for continuous features).
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {sorted(METHODS)}; got {method!r}")
+    settings = dict(METHODS[method])
+    if method == "dgpirl" and features is not None and binary_features(features):
+        settings.update(BINARY_FEATURES_DGPIRL)
+    return settings
+
+
 def _warn_float32() -> None:
     if not jax.config.jax_enable_x64:
         warnings.warn(
@@ -176,7 +224,10 @@ def run_method(
         mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`.
         demos: :class:`~dgpirl_ppl.mdp.Demonstrations` or an (N, T, 2) array.
         seed: the fit's seed.
-        **options: override the recommended settings. For the probabilistic
+        **options: override the recommended settings
+            (:func:`recommended_options`: :data:`METHODS`, and for ``"dgpirl"``
+            on features that are all 0 or 1 the structure
+            :data:`BINARY_FEATURES_DGPIRL`), each its own key. For the probabilistic
             methods: ``steps``, ``lr``, ``restarts``, ``tol``, ``window``, ``progress``,
             ``optimizer`` (an optax transformation), ``guide`` (a name from
             :data:`GUIDES`, a guide class, or a guide instance), ``loss``,
@@ -249,7 +300,7 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
         return RewardModel(
             method, np.asarray(lin.reward, np.float64), seconds, baseline=lin, options=options
         )
-    plan = _svi_plan(method, options)
+    plan = _svi_plan(method, options, features)
     t0 = time.perf_counter()
     starts = _restart_starts(plan, seed, features, mdp, demos)
     settings = dict(steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss,
@@ -295,13 +346,13 @@ class _Plan:
     model_kwargs: dict
 
 
-def _svi_plan(method, options) -> _Plan:
-    """The recommended settings of ``method``, overridden by ``options``."""
+def _svi_plan(method, options, features=None) -> _Plan:
+    """The recommended settings of ``method`` on ``features``, overridden by ``options``."""
     if isinstance(method, str):
         if method not in METHODS:
             names = sorted(METHODS) + sorted(baselines.BASELINES)
             raise ValueError(f"method must be one of {names} or a NumPyro model; got {method!r}")
-        settings = dict(METHODS[method])
+        settings = recommended_options(method, features)
         name = method
     elif callable(method):
         if "guide" not in options:

@@ -58,3 +58,61 @@ def test_predict_from_features_alone(tiny, method):
     np.testing.assert_allclose(rm.predict(world.features), rm.reward, rtol=1e-12, atol=1e-12)
     with pytest.raises(ValueError, match="rows but the MDP has"):
         rm.predict(new.features, world.mdp)
+
+
+def test_dgpirl_recommends_the_authors_structure_on_binary_features():
+    from dgpirl_ppl.experiments import (
+        BINARY_FEATURES_DGPIRL,
+        METHODS,
+        binary_features,
+        recommended_options,
+    )
+
+    binary = dp.worlds.binaryworld(size=4, seed=0).features
+    continuous = dp.worlds.objectworld(size=4, seed=0).features
+    assert binary_features(binary) and not binary_features(continuous)
+    assert not binary_features(np.full((3, 2), 0.5)) and binary_features(np.eye(3))
+    on_binary = recommended_options("dgpirl", binary)
+    assert on_binary == {**METHODS["dgpirl"], **BINARY_FEATURES_DGPIRL}
+    assert on_binary["layers"] == (6,) and on_binary["input_connected"] is False
+    assert recommended_options("dgpirl", continuous) == METHODS["dgpirl"]
+    assert recommended_options("dgpirl") == METHODS["dgpirl"]
+    # only DGP-IRL's structure depends on the features
+    assert recommended_options("maxent", binary) == METHODS["maxent"]
+    with pytest.raises(ValueError, match="method must be one of"):
+        recommended_options("mwal")
+
+
+@pytest.mark.heavy
+def test_run_method_uses_the_structure_of_the_features_and_options_override_it():
+    world = dp.worlds.binaryworld(size=4, seed=0)
+    demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=2, length=3)
+    rm = run_method("dgpirl", world.features, world.mdp, demos, steps=2)
+    assert rm.options["layers"] == (6,) and rm.options["input_connected"] is False
+    # six latent dimensions, and the reward GP's inputs are D alone (not D and the 9 cells)
+    assert rm.fit.params["paper_V_loc"].shape[0] == 6 and rm.fit.params["Z"].shape[1] == 6
+    mine = run_method("dgpirl", world.features, world.mdp, demos, steps=2, layers=(2,))
+    assert mine.options["layers"] == (2,) and mine.options["input_connected"] is False
+    assert mine.fit.params["paper_V_loc"].shape[0] == 2 and mine.fit.params["Z"].shape[1] == 2
+
+
+@pytest.mark.heavy
+def test_run_method_batch_splits_problems_by_feature_kind():
+    from dgpirl_ppl.experiments import run_method_batch
+
+    worlds = [
+        dp.worlds.binaryworld(size=4, seed=0),
+        dp.worlds.objectworld(size=4, seed=0),
+        dp.worlds.binaryworld(size=4, seed=1),
+    ]
+    problems = [
+        (w.features, w.mdp, w.sample_demonstrations(jax.random.PRNGKey(i), num=2, length=3))
+        for i, w in enumerate(worlds)
+    ]
+    out = run_method_batch("dgpirl", problems, seeds=[0, 1, 2], steps=2)
+    assert [rm.options["layers"] for rm in out] == [(6,), (2,), (6,)]
+    assert [rm.options["input_connected"] for rm in out] == [False, True, False]
+    # the binary pair ran as one batch
+    assert [rm.options["batch"]["problems"] for rm in out] == [2, 1, 2]
+    for rm, w in zip(out, worlds, strict=True):
+        assert rm.reward.shape == (w.num_states,) and np.all(np.isfinite(rm.reward))
