@@ -43,12 +43,6 @@ BASE_SEED = 100
 DEFAULT_DETERMINISM = 0.7
 TRANSFER_OFFSET = 500
 
-#: run_method's options that are not the model's (the rest of its recommended options are).
-FIT_OPTIONS = frozenset(
-    {"model", "guide", "loss", "steps", "lr", "optimizer", "restarts", "restart_jitter", "tol"}
-    | {"window", "progress", "init_params"}
-)
-
 
 def candidates():
     import optax
@@ -108,6 +102,7 @@ def fit_and_score(spec: dict, train, test, demos) -> dict:
     """
     import dgpirl_ppl as dp
     from dgpirl_ppl.experiments import recommended_options, run_method
+    from dgpirl_ppl.experiments.methods import FIT_SETTINGS
     from dgpirl_ppl.inference import PaperGuide
 
     spec = dict(spec)
@@ -117,7 +112,7 @@ def fit_and_score(spec: dict, train, test, demos) -> dict:
         fits = [run_method("dgpirl", train.features, train.mdp, demos, seed=0, **spec)]
     else:
         settings = {**recommended_options("dgpirl", train.features), **spec}
-        model_kwargs = {k: v for k, v in settings.items() if k not in FIT_OPTIONS}
+        model_kwargs = {k: v for k, v in settings.items() if k not in FIT_SETTINGS}
         starts = PaperGuide(settings["model"]).starts(
             jax.random.PRNGKey(0), train.features, train.mdp, demos, num=int(members),
             jitter=float(spec.get("restart_jitter", 0.5)), **model_kwargs,
