@@ -169,10 +169,10 @@ def main(argv=None) -> int:
             done[_row_key(row)] = row
     print(header("float64"), flush=True)
     rows = []
+    opts = {} if args.determinism is None else {"determinism": args.determinism}
+    det = DEFAULT_DETERMINISM if args.determinism is None else args.determinism
     for world in args.worlds.split(","):
         for seed in range(BASE_SEED, BASE_SEED + args.seeds):
-            opts = {} if args.determinism is None else {"determinism": args.determinism}
-            det = DEFAULT_DETERMINISM if args.determinism is None else args.determinism
             train = make_world(world, 16, seed, **opts)
             test = make_world(world, 16, seed + TRANSFER_OFFSET, **opts)
             for N in (int(x) for x in args.demos.split(",")):
