@@ -178,12 +178,12 @@ def main(argv=None) -> int:
             for N in (int(x) for x in args.demos.split(",")):
                 demos = train.sample_demonstrations(jax.random.PRNGKey(seed), num=N, length=8)
                 for name in names:
-                    key = (name, world, N, seed, det)
+                    row = dict(candidate=name, world=world, demos=N, seed=seed)
+                    if det != DEFAULT_DETERMINISM:
+                        row["determinism"] = det
+                    key = _row_key(row)
                     if key not in done:
-                        scores = fit_and_score(cands[name], train, test, demos)
-                        row = dict(candidate=name, world=world, demos=N, seed=seed, **scores)
-                        if det != DEFAULT_DETERMINISM:
-                            row["determinism"] = det
+                        row.update(fit_and_score(cands[name], train, test, demos))
                         with out.open("a") as fh:
                             fh.write(json.dumps(row) + "\n")
                         done[key] = row

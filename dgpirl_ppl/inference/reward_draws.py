@@ -15,7 +15,7 @@ from ..models.structure import structure_of
 from .mcmc import MCMCResult, init_to_gaussian, run_nuts
 from .posterior import sample_posterior
 from .predict import global_latents
-from .reward_posterior import LaplaceGuide, _split, laplace_posterior
+from .reward_posterior import LaplaceGuide, _laplace_at, _split
 
 __all__ = ["NUTS_INITS", "nuts_posterior", "posterior_rewards"]
 
@@ -63,7 +63,7 @@ def nuts_posterior(fit_result: Any, *, init: str = "laplace", **nuts_options: An
             "init_strategy", init_to_gaussian(loc={k: split.start[k] for k in split.gaussian})
         )
     elif init == "laplace":
-        guide = laplace_posterior(fit_result, sites=sites).guide
+        guide = _laplace_at(fit_result, split).guide
         marginals = guide.marginals()
         options.setdefault(
             "init_strategy",

@@ -54,6 +54,10 @@ from .predict import _LocalMeans, at_point, global_latents, point_values
 
 #: laplace_posterior's ``predictive`` choices.
 PREDICTIVES = ("linear", "mean", "sample")
+#: laplace_posterior's default cap on the damped Newton steps that refine the mode.
+NEWTON_STEPS = 10
+#: laplace_posterior's default floor on the precision's eigenvalues, relative to the largest.
+EIGEN_FLOOR = 1e-8
 
 __all__ = ["LaplaceGuide", "LinearizedReward", "laplace_posterior"]
 
@@ -203,8 +207,8 @@ def laplace_posterior(
     fit_result: Any,
     *,
     sites: Sequence[str] | None = None,
-    newton_steps: int = 10,
-    floor: float = 1e-8,
+    newton_steps: int = NEWTON_STEPS,
+    floor: float = EIGEN_FLOOR,
     predictive: str = "linear",
 ) -> Any:
     """The fit's Laplace posterior, as a copy of ``fit_result`` with a :class:`LaplaceGuide`.
@@ -237,7 +241,20 @@ def laplace_posterior(
     if not 0.0 < float(floor) < 1.0:
         raise ValueError(f"floor must lie in (0, 1); got {floor!r}")
     t0 = time.perf_counter()
-    split = _split(fit_result, sites)
+    return _laplace_at(fit_result, _split(fit_result, sites), newton_steps, floor, predictive, t0)
+
+
+def _laplace_at(
+    fit_result: Any,
+    split: _Split,
+    newton_steps: int = NEWTON_STEPS,
+    floor: float = EIGEN_FLOOR,
+    predictive: str = "linear",
+    t0: float | None = None,
+) -> Any:
+    """:func:`laplace_posterior` of ``fit_result`` with its sites already split
+    (:func:`nuts_posterior` splits once for both); ``t0`` starts its seconds."""
+    t0 = time.perf_counter() if t0 is None else t0
     args, kwargs, params, plate = split.args, split.kwargs, split.params, split.plate
     gaussian, fixed, start = split.gaussian, split.fixed, split.start
     theta0, unravel = ravel_pytree({k: jnp.asarray(start[k]) for k in gaussian})
