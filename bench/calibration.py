@@ -7,6 +7,11 @@ features, simulates 16 demonstrations of length 8 from it, and infers the
 posterior with
 
 * ``run_method(..., posterior="nuts")`` (NUTS on the fitted model, 4 chains),
+* ``oracle`` (opt-in, ``--methods``): the same NUTS on the model at the
+  parameters the truth was drawn with (its inducing inputs and kernels, not
+  the fit's: a fit of one step of size 0) -- the exact posterior, calibrated
+  by construction (simulation-based calibration), so it separates what the
+  fit's empirical-Bayes parameters do to NUTS from what the sampler does;
 * ``run_method(..., posterior="auto")`` (the Laplace posterior at the fit,
   linearised predictive),
 * SVI with PaperGuide + PaperBound (the paper's family: q(f) a point mass),
@@ -20,7 +25,8 @@ included), and the measures of the Bayesian-IRL literature:
 
 * ``heldout``: log-probability of 16 held-out demonstrations under the
   posterior predictive (log mean_i p(demos | r_i)) minus that under the
-  point estimate (``rm.reward``); positive = the posterior predicts better;
+  point estimate (``rm.reward``; the oracle's posterior mean); positive = the
+  posterior predicts better;
 * ``ks``: per-state two-sample Kolmogorov-Smirnov distance of the centred
   reward's draws to NUTS's, averaged over states (NUTS: 0 by definition);
 * ``var95``: the share of repetitions in which the posterior's 95%
@@ -67,6 +73,8 @@ LEVELS = (0.5, 0.9)
 N, S, DEMOS, LENGTH, DRAWS = 5, 25, 16, 8, 400
 MODEL = dict(layers=(2,), input_connected=True, inducing=np.arange(S))
 METHODS = ("nuts", "auto", "paper", "autonormal", "lowrank")
+EXTRA = ("oracle",)  # opt-in: run with --methods
+NUTS_LIKE = ("nuts", "oracle")  # run on the first --nuts-reps repetitions only
 SVI = dict(steps=1500, optimizer=optax.adam(0.02), loss=Trace_ELBO(num_particles=4))
 
 
@@ -81,6 +89,12 @@ def coverage(draws: np.ndarray, truth: np.ndarray) -> list[float]:
 
 def centred(r: np.ndarray) -> np.ndarray:
     return r - r.mean(-1, keepdims=True)
+
+
+def min_ess(reward_samples) -> float:
+    """The smallest bulk ESS over states of the centred reward's draws (chain, draw, S)."""
+    ess = az.ess(az.convert_to_dataset(centred(np.asarray(reward_samples))), method="bulk")
+    return float(np.min(ess.to_array().values))
 
 
 def problem(rep: int):
@@ -101,16 +115,17 @@ def problem(rep: int):
 def infer(method: str, X, mdp, demos, rep: int, nuts_opts: dict):
     """(draws (DRAWS, S), point reward (S,), seconds, extra dict) of one method."""
     t0 = time.perf_counter()
-    if method in ("nuts", "auto"):
-        opts = nuts_opts if method == "nuts" else None
-        rm = run_method("dgpirl", X, mdp, demos, seed=rep, posterior=method, posterior_options=opts, **MODEL)  # fmt: skip
+    if method in ("nuts", "auto", "oracle"):
+        opts = None if method == "auto" else nuts_opts
+        # The oracle: a fit that does not move (one step of size 0) keeps the
+        # model's initial parameters, those the truth was drawn with.
+        hold = dict(steps=1, optimizer=optax.sgd(0.0)) if method == "oracle" else {}
+        posterior = "auto" if method == "auto" else "nuts"
+        rm = run_method("dgpirl", X, mdp, demos, seed=rep, posterior=posterior, posterior_options=opts, **hold, **MODEL)  # fmt: skip
         draws = rm.sample(DRAWS, seed=rep)
-        extra = {}
-        if method == "nuts":
-            r = centred(rm.posterior.samples["reward"])
-            ess = az.ess(az.convert_to_dataset(r), method="bulk")
-            extra = {"min_ess": float(np.min(ess.to_array().values))}
-        return draws, rm.reward, time.perf_counter() - t0, extra
+        extra = {} if method == "auto" else {"min_ess": min_ess(rm.posterior.samples["reward"])}
+        point = draws.mean(0) if method == "oracle" else rm.reward  # the oracle's fit: no estimate
+        return draws, point, time.perf_counter() - t0, extra
     guide = {"paper": "paper", "autonormal": AutoNormal, "lowrank": AutoLowRankMultivariateNormal}[method]  # fmt: skip
     opts = {} if method == "paper" else dict(SVI)
     rm = run_method("dgpirl", X, mdp, demos, seed=rep, guide=guide, **opts, **MODEL)
@@ -139,7 +154,9 @@ def measures(draws, point, truth, mdp, heldout) -> dict:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--reps", type=int, default=20)
-    p.add_argument("--nuts-reps", type=int, default=20, help="NUTS on the first this many")
+    p.add_argument(
+        "--nuts-reps", type=int, default=20, help="NUTS (and oracle) on the first this many"
+    )
     p.add_argument("--methods", default=",".join(METHODS))
     p.add_argument("--chains", type=int, default=4)
     p.add_argument("--warmup", type=int, default=500)
@@ -147,10 +164,11 @@ def main(argv=None):
     p.add_argument("--out", default="calibration.jsonl")
     args = p.parse_args(argv)
     methods = [m for m in args.methods.split(",") if m]
-    methods.sort(key=lambda m: METHODS.index(m) if m in METHODS else -1)  # NUTS first
-    unknown = sorted(set(methods) - set(METHODS))
+    known = METHODS + EXTRA
+    unknown = sorted(set(methods) - set(known))
     if unknown:
-        p.error(f"--methods: unknown {unknown}; choose from {METHODS}")
+        p.error(f"--methods: unknown {unknown}; choose from {known}")
+    methods.sort(key=known.index)  # NUTS first: its draws are the KS reference
     nuts_opts = dict(num_warmup=args.warmup, num_samples=args.samples, num_chains=args.chains)
     out = Path(args.out)
     rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
@@ -162,7 +180,7 @@ def main(argv=None):
         X, mdp, truth, demos, heldout = problem(rep)
         nuts_path = out.with_name(f"{out.stem}_nuts{rep}.npy")  # NUTS's draws: the KS reference
         for method in methods:
-            if (rep, method) in done or (method == "nuts" and rep >= args.nuts_reps):
+            if (rep, method) in done or (method in NUTS_LIKE and rep >= args.nuts_reps):
                 continue
             draws, point, seconds, extra = infer(method, X, mdp, demos, rep, nuts_opts)
             if method == "nuts":
@@ -206,14 +224,15 @@ def table(rows: list[dict], methods) -> str:
             f"| {np.median([r['seconds'] for r in rs]):.1f} | {np.mean([r['heldout'] for r in rs]):+.2f} "
             f"| {kstext} | {100 * np.mean([r['var95'] for r in rs]):.0f}% |"
         )
-    nuts = [r for r in rows if r["method"] == "nuts" and "min_ess" in r]
-    if nuts:
-        spe = np.median([r["seconds"] / r["min_ess"] for r in nuts])
-        lines.append(
-            f"\nNUTS: median smallest bulk ESS of the centred reward "
-            f"{np.median([r['min_ess'] for r in nuts]):.0f}, {spe:.2f} s per effective sample "
-            "(warm-up included)"
-        )
+    for m in NUTS_LIKE:
+        nuts = [r for r in rows if r["method"] == m and "min_ess" in r]
+        if nuts:
+            spe = np.median([r["seconds"] / r["min_ess"] for r in nuts])
+            lines.append(
+                f"\n{m}: median smallest bulk ESS of the centred reward "
+                f"{np.median([r['min_ess'] for r in nuts]):.0f}, {spe:.2f} s per effective sample "
+                "(warm-up included)"
+            )
     lines.append("nominal: 50% and 90%; ± one standard error over repetitions")
     return "\n".join(lines)
 
