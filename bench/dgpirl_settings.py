@@ -101,9 +101,8 @@ def fit_and_score(spec: dict, train, test, demos) -> dict:
     member's own EVDs are kept too (``members``: ``[[train, transfer], ...]``).
     """
     import dgpirl_ppl as dp
-    from dgpirl_ppl.experiments import recommended_options, run_method
-    from dgpirl_ppl.experiments.methods import FIT_SETTINGS
-    from dgpirl_ppl.inference import PaperGuide
+    from dgpirl_ppl.experiments import run_method
+    from dgpirl_ppl.experiments.methods import _restart_starts, _svi_plan
 
     spec = dict(spec)
     members = spec.pop("ensemble", None)
@@ -111,12 +110,9 @@ def fit_and_score(spec: dict, train, test, demos) -> dict:
     if members is None:
         fits = [run_method("dgpirl", train.features, train.mdp, demos, seed=0, **spec)]
     else:
-        settings = {**recommended_options("dgpirl", train.features), **spec}
-        model_kwargs = {k: v for k, v in settings.items() if k not in FIT_SETTINGS}
-        starts = PaperGuide(settings["model"]).starts(
-            jax.random.PRNGKey(0), train.features, train.mdp, demos, num=int(members),
-            jitter=float(spec.get("restart_jitter", 0.5)), **model_kwargs,
-        )  # fmt: skip
+        # the starts run_method(..., restarts=members) would give its restarts
+        plan = _svi_plan("dgpirl", {**spec, "restarts": int(members)}, train.features)
+        starts = _restart_starts(plan, 0, train.features, train.mdp, demos)
         fits = [
             run_method("dgpirl", train.features, train.mdp, demos, seed=0, init_params=s, **spec)
             for s in starts

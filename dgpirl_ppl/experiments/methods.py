@@ -133,11 +133,6 @@ GUIDES: dict[str, Callable] = {
 #: SVI settings and what the toolkit's GPIRL scheme calls them.
 _GPIRL_SCHEME = {"steps": "max_iter", "restarts": "initial_rewards", "tol": "tol"}
 _SVI_ONLY = ("lr", "guide", "loss", "optimizer", "window", "init_params", "restart_jitter")
-#: The options run_method's SVI plan takes for itself; every other option goes to the model.
-FIT_SETTINGS = frozenset(
-    {"model", "guide", "loss", "steps", "lr", "optimizer", "restarts", "restart_jitter", "tol"}
-    | {"window", "progress", "init_params"}
-)
 #: Random starts of the recommended GPIRL: twice the toolkit's 5. On the original
 #: code's runs (``bench/vs_original.py``) 10 starts reached the original's EVD on
 #: object world 32x32 with 64 demonstrations (1.40 / 2.35) where 5 stopped in a

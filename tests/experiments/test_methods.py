@@ -116,15 +116,3 @@ def test_run_method_batch_splits_problems_by_feature_kind():
     assert [rm.options["batch"]["problems"] for rm in out] == [2, 1, 2]
     for rm, w in zip(out, worlds, strict=True):
         assert rm.reward.shape == (w.num_states,) and np.all(np.isfinite(rm.reward))
-
-
-def test_fit_settings_are_the_options_the_plan_keeps_from_the_model():
-    from dgpirl_ppl.experiments import recommended_options
-    from dgpirl_ppl.experiments.methods import FIT_SETTINGS, _svi_plan
-
-    every = dict(model=dp.models.dgpirl, guide="paper", loss=None, steps=3, lr=0.1,
-                 optimizer=None, restarts=2, restart_jitter=0.1, tol=1e-3, window=5,
-                 progress=False, init_params=None)  # fmt: skip
-    assert set(every) == FIT_SETTINGS
-    plan = _svi_plan("dgpirl", every)
-    assert set(plan.model_kwargs) == set(recommended_options("dgpirl")) - FIT_SETTINGS
