@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
+import socket
+import subprocess
+import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from dgpirl_ppl.cli import main
@@ -100,6 +105,48 @@ def test_sweep_streams_and_resumes(tmp_path, capsys):
     assert "seeds 1," in text and text.count("done already") == 4
 
 
+def test_a_distributed_sweep_over_two_processes_writes_the_one_process_rows(tmp_path, capsys):
+    """Two processes of one CPU device each join one sweep; process 0 alone
+    reads and writes its file, and process 1 (no file of its own: hosts that
+    share no file system) skips what process 0 had done already."""
+    argv = ["sweep", "--world", "objectworld", *TOY, "--methods", "maxent", "--demos", "3",
+            "--seeds", "3", "--steps", "8"]  # fmt: skip
+    assert main([*argv, "--one-at-a-time", "--out", str(tmp_path / "one.jsonl")]) == 0
+    capsys.readouterr()
+    one = [json.loads(line) for line in (tmp_path / "one.jsonl").read_text().splitlines()]
+    (tmp_path / "p0").mkdir()
+    (tmp_path / "p0" / "rows.jsonl").write_text(json.dumps(one[0]) + "\n")  # seed 0 done
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        port = sock.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # one device a process
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "dgpirl_ppl.cli", *argv, "--distributed",
+                          "--coordinator", f"localhost:{port}", "--num-processes", "2",
+                          "--process-id", str(i), "--out", str(tmp_path / f"p{i}" / "rows.jsonl")],
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for i in range(2)
+    ]  # fmt: skip
+    try:
+        outs = [p.communicate(timeout=600) for p in procs]
+    finally:  # a process that failed leaves the other waiting for it
+        for p in procs:
+            p.kill()
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err[-3000:]
+    assert "seeds batched over 2 cpu device(s) of 2 process(es)" in outs[0][0]
+    assert outs[0][0].count("done already") == 1 and outs[0][0].count("a batch of 2 on 2") == 2
+    assert "sweep:" not in outs[1][0] and "EVD" not in outs[1][0]  # process 0 reports
+    assert not (tmp_path / "p1").exists()
+    rows = [json.loads(line) for line in (tmp_path / "p0" / "rows.jsonl").read_text().splitlines()]
+    assert [r["seed"] for r in rows] == [0, 1, 2]
+    assert [(r["batched"], r["devices"]) for r in rows] == [(1, 1), (2, 2), (2, 2)]
+    for a, b in zip(rows, one, strict=True):
+        assert a["options"] == b["options"]
+        np.testing.assert_allclose(a["evd_train"], b["evd_train"], rtol=1e-6, atol=1e-8)
+        np.testing.assert_allclose(a["reward"], b["reward"], rtol=1e-6, atol=1e-8)
+
+
 @pytest.mark.filterwarnings("ignore:highway. placed only")
 def test_report_from_checked_in_results(tmp_path, capsys):
     assert main(["report", str(RESULTS), "--out", str(tmp_path)]) == 0
@@ -119,6 +166,9 @@ def test_report_from_checked_in_results(tmp_path, capsys):
         (["sweep", "--methods", "maxent,foo"], "--methods"),
         (["sweep", "--cars", "4"], "--cars"),
         (["sweep", "--part", "2/2"], "--part"),
+        (["sweep", "--distributed", "--part", "1/2"], "--part"),
+        (["sweep", "--distributed", "--one-at-a-time"], "--one-at-a-time"),
+        (["sweep", "--process-id", "1"], "--process-id"),
         (["sweep", "--cars", "4,3"], "--cars"),
         (["report", "no-such-file.jsonl"], "results"),
     ],

@@ -239,21 +239,29 @@ def _fit(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     wopts = _world_options(args)
     method_options = {m: _method_options(m, args, strict=False) for m in args.methods}
+    part, parts = args.part
+    seeds = [s for s in range(args.seeds) if s % parts == part]
+    if not seeds:
+        raise ValueError(f"--part {part}/{parts}: no seed of 0..{args.seeds - 1} is in it")
+    _check_distributed(args)
     _setup(args)
     import jax
 
     from ..experiments import aggregate, sweep
 
-    how = (
-        "one at a time"
-        if args.one_at_a_time
-        else f"seeds batched over {len(jax.local_devices())} {jax.default_backend()} device(s)"
-    )
-    part, parts = args.part
-    seeds = [s for s in range(args.seeds) if s % parts == part]
-    if not seeds:
-        raise ValueError(f"--part {part}/{parts}: no seed of 0..{args.seeds - 1} is in it")
-    print(
+    if args.distributed:
+        jax.distributed.initialize(coordinator_address=args.coordinator,
+                                   num_processes=args.num_processes, process_id=args.process_id)  # fmt: skip
+    lead = jax.process_index() == 0
+    say = print if lead else (lambda *_a, **_k: None)
+    if args.one_at_a_time:
+        how = "one at a time"
+    elif args.distributed:
+        how = (f"seeds batched over {jax.device_count()} {jax.default_backend()} device(s) of "
+               f"{jax.process_count()} process(es)")  # fmt: skip
+    else:
+        how = f"seeds batched over {len(jax.local_devices())} {jax.default_backend()} device(s)"
+    say(
         f"sweep: {', '.join(args.methods)} on {_describe_world(args.world, args.size or 32, wopts)}; "
         f"demos {args.demos}, seeds {_ranges(seeds)}, {args.transfer} transfer worlds, {how} "
         f"-> {args.out}",
@@ -273,21 +281,34 @@ def _sweep(args: argparse.Namespace) -> int:
         progress=lambda line: print(line, flush=True),
         on_error="skip" if args.keep_going else "raise",
         batch=not args.one_at_a_time,
-        devices=None if args.one_at_a_time else "all",
+        devices=None if args.one_at_a_time else ("global" if args.distributed else "all"),
     )
     failed = sum("error" in r for r in rows)
-    print(f"{len(rows)} rows in {args.out}" + (f" ({failed} failed)" if failed else ""))
+    say(f"{len(rows)} rows in {args.out}" + (f" ({failed} failed)" if failed else ""))
     for s in aggregate(rows):
         tr = (
             ""
             if s["evd_transfer_mean"] is None
             else (f", transfer {s['evd_transfer_mean']:.2f} ± {s['evd_transfer_std']:.2f}")
         )
-        print(
+        say(
             f"  {s['method']:<8} N={s['demos']:<4} EVD {s['evd_train_mean']:.2f} ± "
             f"{s['evd_train_std']:.2f}{tr}  ({s['runs']} seeds)"
         )
     return 1 if failed else 0
+
+
+def _check_distributed(args: argparse.Namespace) -> None:
+    """--distributed's companions only with it, and it with neither --part nor --one-at-a-time."""
+    if not args.distributed:
+        for flag in ("coordinator", "num_processes", "process_id"):
+            if getattr(args, flag) is not None:
+                raise ValueError(f"--{flag.replace('_', '-')} is for --distributed sweeps")
+        return
+    if args.one_at_a_time:
+        raise ValueError("--distributed shards batched fits: drop --one-at-a-time")
+    if args.part != (0, 1):
+        raise ValueError("--distributed runs one sweep over every process: drop --part")
 
 
 def _ranges(seeds: list[int]) -> str:

@@ -11,10 +11,17 @@ over ``devices``), then every setting is scored and written as a
 one-at-a-time sweep writes it, with ``batched`` (how many settings shared
 the fit) and ``devices`` in its row. A batch is written when it finishes, so
 an interruption loses the batch in progress, never a finished one.
+
+With ``devices="global"`` (after ``jax.distributed.initialize()``) every
+process runs the same sweep and each batch is sharded over the devices of
+all of them; process 0 alone reads and writes the file (its finished rows
+are sent to the others, so the hosts need not share a file system) and
+prints the progress.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -23,6 +30,7 @@ from typing import Any
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 
 from . import protocol
 from .batched import batchable, run_method_batch
@@ -132,8 +140,11 @@ def sweep(
             batched sweep need not repeat an uninterrupted one's digits);
             ``seconds`` is a setting's share of its batch.
         devices: with ``batch``, shard each batch over these devices
-            (``"all"``: every local device; see
-            :func:`~dgpirl_ppl.inference.fit_batch`).
+            (``"all"``: every local device; ``"global"``: every device of
+            every process, each process running this same call, process 0
+            the only one that reads and writes ``path``; see
+            :func:`~dgpirl_ppl.inference.fit_batch`). Settings that are not
+            batched run on every process alike.
 
     Returns:
         The rows of the requested settings (earlier and new), in sweep order:
@@ -143,16 +154,20 @@ def sweep(
         raise ValueError(f"on_error must be 'raise' or 'skip'; got {on_error!r}")
     if devices is not None and not batch:
         raise ValueError("devices= shards batched fits: pass batch=True as well")
-    say = (print if progress is True else progress) if progress else (lambda _m: None)
+    many = devices == "global" and jax.process_count() > 1
+    writer = not many or jax.process_index() == 0
+    say = (print if progress is True else progress) if progress and writer else (lambda _m: None)
     specs = _method_specs(methods, method_options)
     demos = [int(n) for n in ([demos] if isinstance(demos, int) else demos)]
     seeds = list(range(seeds)) if isinstance(seeds, int | np.integer) else [int(s) for s in seeds]
     world_options = dict(world_options or {})
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    done = {}
-    if path.exists():
-        done = {row_key(r): r for r in load_results(path) if "error" not in r}
+    if writer:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    rows = load_results(path) if writer and path.exists() else []
+    if many:
+        rows = _from_process_0(rows)
+    done = {row_key(r): r for r in rows if "error" not in r}
 
     # Every setting in sweep order; the finished ones are taken from the file.
     settings, total = [], len(specs) * len(demos) * len(seeds)
@@ -195,9 +210,18 @@ def sweep(
                 row = result
                 done[s["key"]] = row
                 say(f"{s['head']}: {_summary(row)}")
-            append_row(path, row)
+            if writer:
+                append_row(path, row)
             out[i] = row
     return out
+
+
+def _from_process_0(rows: list[dict]) -> list[dict]:
+    """Process 0's ``rows``, on every process (a collective: all must call it)."""
+    data = np.frombuffer(json.dumps(rows, allow_nan=True).encode(), np.uint8)
+    size = int(multihost_utils.broadcast_one_to_all(np.int64(data.size)))
+    buffer = data if jax.process_index() == 0 else np.zeros(size, np.uint8)
+    return json.loads(np.asarray(multihost_utils.broadcast_one_to_all(buffer)).tobytes())
 
 
 def _groups(pending: list[int], settings: list[dict]) -> list[list[int]]:

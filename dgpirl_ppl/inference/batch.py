@@ -19,7 +19,11 @@ computation (which a long non-convex fit may amplify; see DESIGN-NOTES.md).
 
 With several local devices (GPUs, or CPU devices from
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N``) ``devices=`` shards
-each group along its batch axis over a one-axis mesh ``("runs",)``.
+each group along its batch axis over a one-axis mesh ``("runs",)``. With
+``devices="global"``, after ``jax.distributed.initialize()``, the mesh holds
+every device of every process: each process runs the same program on the
+same problems (SPMD), holds its own devices' slices of a group, and gets
+every element's result back.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro
 from jax import lax
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from numpyro.infer import SVI
 from tqdm.auto import tqdm
@@ -106,9 +111,12 @@ def fit_batch(
         init_params: None, or one entry per problem of what :func:`fit`'s
             ``init_params`` accepts (a dict, a FitResult, or one per restart).
         devices: ``None`` (the default device), ``"all"`` (every local
-            device) or a list of devices: each group is sharded along its
-            batch axis over a mesh of them (padded with copies of its last
-            element to a multiple of their number; the copies are dropped).
+            device), ``"global"`` (every device of every process, after
+            ``jax.distributed.initialize()``; every process must call
+            ``fit_batch`` with the same problems) or a list of devices: each
+            group is sharded along its batch axis over a mesh of them
+            (padded with copies of its last element to a multiple of their
+            number; the copies are dropped).
         steps, optimizer, loss, restarts, progress, tol, window, chunk_size,
         **model_kwargs: as for :func:`fit`, the same for every problem.
 
@@ -168,11 +176,12 @@ def fit_batch(
         carry = _stack([elements[i]["carry"] for i in padded])
         keys = _stack([elements[i]["key"] for i in padded])
         args = _stack([elements[i]["args"] for i in padded])
+        sharding = None
         if mesh_devices:
             sharding = NamedSharding(
                 Mesh(np.asarray(mesh_devices), ("runs",)), PartitionSpec("runs")
             )
-            carry, keys, args = jax.device_put((carry, keys, args), sharding)
+            carry, keys, args = _put((carry, keys, args), sharding)
         B = len(padded)
         traces = np.full((B, steps), np.nan)
         done = np.zeros(B, np.int64)
@@ -180,10 +189,10 @@ def fit_batch(
         bar = tqdm(total=steps * size, desc=f"fit batch of {size}", disable=not progress)
         while active.any():
             counts = np.where(active, np.minimum(chunk, steps - done), 0)
-            idx = jnp.asarray(done[:, None] + np.arange(chunk)[None, :], jnp.int32)
+            idx = (done[:, None] + np.arange(chunk)[None, :]).astype(np.int32)
             mode = np.where(np.arange(chunk)[None, :] < counts[:, None], _STEP, _SKIP)
-            carry, losses = fn(carry, keys, (idx, jnp.asarray(mode, jnp.int32)), args)
-            losses = np.asarray(losses)
+            carry, losses = fn(carry, keys, _put((idx, mode.astype(np.int32)), sharding), args)
+            losses = _fetch(losses)
             for b in np.flatnonzero(active):
                 traces[b, done[b] : done[b] + counts[b]] = losses[b, : counts[b]]
             done += counts
@@ -196,10 +205,10 @@ def fit_batch(
         # One evaluation-only step scores every element's final iterate.
         mode = np.zeros((B, chunk), np.int32)
         mode[:, 0] = _EVAL
-        idx = jnp.asarray(np.repeat(done[:, None], chunk, 1), jnp.int32)
-        carry, _ = fn(carry, keys, (idx, jnp.asarray(mode)), args)
+        idx = np.repeat(done[:, None], chunk, 1).astype(np.int32)
+        carry, _ = fn(carry, keys, _put((idx, mode), sharding), args)
+        carry = _fetch(carry)
         seconds = time.perf_counter() - t0
-        carry = jax.device_get(carry)
         for b, i in enumerate(members):
             el = elements[i]
             final, count, params = _outcome(opt, _unstack(carry, b), el["constrain_fn"])
@@ -339,7 +348,38 @@ def _devices(devices: Sequence[Any] | str | None) -> list:
         return []
     if devices == "all":
         devices = jax.local_devices()
+    elif devices == "global":
+        devices = jax.devices()
+    elif isinstance(devices, str):
+        raise ValueError(f"devices must be None, 'all', 'global' or a list; got {devices!r}")
     devices = list(devices)
     if not devices:
         raise ValueError("devices is empty")
     return devices if len(devices) > 1 else []
+
+
+def _put(tree, sharding: NamedSharding | None):
+    """``tree`` (host arrays, batch axis first) on the mesh of ``sharding``
+    (``None``: left for the compiled program to place on the default device).
+
+    On a mesh that spans other processes each process supplies the slices of
+    its own devices, from the same host values every process holds.
+    """
+    if sharding is None:
+        return jax.tree.map(jnp.asarray, tree)
+    if sharding.is_fully_addressable:
+        return jax.device_put(tree, sharding)
+
+    def place(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree.map(place, tree)
+
+
+def _fetch(tree):
+    """Host (numpy) copies of ``tree``'s arrays, gathered from every process
+    when they span several."""
+    if all(getattr(x, "is_fully_addressable", True) for x in jax.tree.leaves(tree)):
+        return jax.device_get(tree)
+    return multihost_utils.process_allgather(tree, tiled=True)

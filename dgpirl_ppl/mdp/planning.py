@@ -117,7 +117,9 @@ def _convergence_check(what: str):
 
     @jax.custom_batching.custom_vmap
     def check(converged, iterations, residual):
-        jax.debug.callback(partial(_warn_unconverged, what), converged, iterations, residual)
+        jax.debug.callback(
+            partial(_warn_unconverged, what), converged, iterations, residual, partitioned=True
+        )
         return converged
 
     @check.def_vmap

@@ -92,6 +92,8 @@ def test_bad_batches_are_refused(world):
         fit_batch(dp.models.maxent, g, problems, steps=2, seeds=[0, 1])
     with pytest.raises(ValueError, match="steps must be a positive integer"):
         fit_batch(dp.models.maxent, g, problems, steps=0)
+    with pytest.raises(ValueError, match="'all', 'global' or a list"):
+        fit_batch(dp.models.maxent, g, problems, steps=2, devices="every")
 
 
 _SHARDED = textwrap.dedent(
