@@ -18,11 +18,14 @@ one-at-a-time ones to roundoff, which a long fit amplifies; see
 DESIGN-NOTES.md).
 
     python bench/sweep_speed.py [--size 16] [--seeds 8] [--demos 4,16,64]
-        [--steps N] [--devices all] [--sharded 2]
+        [--steps N] [--devices all] [--sharded 2] [--processes 2]
 
 ``--sharded N`` also runs the batched seeds in a process with N CPU devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=N``), every batch sharded
 over them, and prints its wall time and how far its EVDs are from one device's.
+``--processes N`` runs them in N processes of one CPU device each, joined by
+``jax.distributed`` on this machine (a global mesh, as hosts would be), every
+batch sharded over the N devices (``devices="global"``), likewise printed.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -79,9 +83,12 @@ def job(kind: str, size: int, seeds: int, counts: list[int], steps: int, devices
     return out
 
 
-def fresh(kind: str, args, seeds: int, counts: list[int], devices: int = 0) -> tuple[float, dict]:
+def fresh(
+    kind: str, args, seeds: int, counts: list[int], devices: int = 0, processes: int = 0
+) -> tuple[float, dict]:
     """Wall seconds of a fresh ``python`` running the job (imports and compilation
-    included, as a new user's sweep), and the job's own numbers."""
+    included, as a new user's sweep), and the job's own numbers; with
+    ``processes``, that many fresh processes joined into one (process 0's numbers)."""
     cmd = [
         sys.executable,
         __file__,
@@ -105,10 +112,23 @@ def fresh(kind: str, args, seeds: int, counts: list[int], devices: int = 0) -> t
         cmd += ["--devices", "all"]
     elif args.devices:
         cmd += ["--devices", args.devices]
+    if processes:
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # one device each
+        with socket.socket() as sock:
+            sock.bind(("localhost", 0))
+            port = sock.getsockname()[1]
+        cmd += ["--devices", "global", "--join", f"localhost:{port},{processes}"]
     t = time.perf_counter()
-    done = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env)
+    procs = [subprocess.Popen(cmd + ([] if not processes else ["--rank", str(i)]), env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(max(1, processes))]  # fmt: skip
+    outs = [p.communicate() for p in procs]
     wall = time.perf_counter() - t
-    return wall, {int(k): v for k, v in json.loads(done.stdout.strip().splitlines()[-1]).items()}
+    for p, (_, err) in zip(procs, outs, strict=True):
+        if p.returncode:
+            raise RuntimeError(f"{' '.join(cmd)} failed:\n{err[-3000:]}")
+    last = outs[0][0].strip().splitlines()[-1]
+    return wall, {int(k): v for k, v in json.loads(last).items()}
 
 
 def main() -> None:
@@ -124,12 +144,23 @@ def main() -> None:
         default=2,
         help="also run the batched seeds on this many CPU devices (0: skip)",
     )
+    ap.add_argument(
+        "--processes",
+        type=int,
+        default=2,
+        help="also run the batched seeds in this many joined processes (0: skip)",
+    )
     ap.add_argument("--job", choices=["one", "batch"], help=argparse.SUPPRESS)
+    ap.add_argument("--join", help=argparse.SUPPRESS)  # coordinator,processes of a job
+    ap.add_argument("--rank", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.steps is None:
         args.steps = recommended_steps("dgpirl")
     counts = [int(c) for c in args.demos.split(",")]
     if args.job:
+        if args.join:
+            address, processes = args.join.split(",")
+            jax.distributed.initialize(address, int(processes), args.rank)
         print(json.dumps(job(args.job, args.size, args.seeds, counts, args.steps, args.devices)))
         return
     print(header("float64"), f"| {len(jax.local_devices())} device(s) | each row a fresh process")
@@ -143,6 +174,12 @@ def main() -> None:
         diff = np.max(np.abs(np.subtract(rs[mid[0]]["evd"], r8[mid[0]]["evd"])))
         print(f"{mid[0]} demonstrations, {args.seeds} seeds batched over {args.sharded} CPU devices: "
               f"{ws:.1f} s; max |EVD difference| from 1 device {diff:.3g}")  # fmt: skip
+    if args.processes:
+        wp, rp = fresh("batch", args, args.seeds, mid, processes=args.processes)
+        diff = np.max(np.abs(np.subtract(rp[mid[0]]["evd"], r8[mid[0]]["evd"])))
+        print(f"{mid[0]} demonstrations, {args.seeds} seeds batched over {args.processes} "
+              f"processes of 1 CPU device (jax.distributed, one global mesh): {wp:.1f} s; "
+              f"max |EVD difference| from 1 device {diff:.3g}")  # fmt: skip
     w_one, r_one = fresh("one", args, args.seeds, counts)
     w_batch, r_batch = fresh("batch", args, args.seeds, counts)
     total = args.seeds * len(counts)

@@ -168,9 +168,7 @@ def fit_batch(
     for members in groups.values():
         t0 = time.perf_counter()
         first = elements[members[0]]
-        fn = _unbatched_lapack_calls(
-            _make_batched_chunk_fn(opt, loss, model, guide, model_kwargs, first["constrain_fn"])
-        )
+        fn = _make_batched_chunk_fn(opt, loss, model, guide, model_kwargs, first["constrain_fn"])
         size = len(members)
         padded = members + [members[-1]] * (-size % len(mesh_devices) if mesh_devices else 0)
         carry = _stack([elements[i]["carry"] for i in padded])
@@ -178,10 +176,11 @@ def fit_batch(
         args = _stack([elements[i]["args"] for i in padded])
         sharding = None
         if mesh_devices:
-            sharding = NamedSharding(
-                Mesh(np.asarray(mesh_devices), ("runs",)), PartitionSpec("runs")
-            )
+            mesh = Mesh(np.asarray(mesh_devices), ("runs",))
+            sharding = NamedSharding(mesh, PartitionSpec("runs"))
+            fn = _per_device(fn, mesh)
             carry, keys, args = _put((carry, keys, args), sharding)
+        fn = _unbatched_lapack_calls(fn)
         B = len(padded)
         traces = np.full((B, steps), np.nan)
         done = np.zeros(B, np.int64)
@@ -356,6 +355,23 @@ def _devices(devices: Sequence[Any] | str | None) -> list:
     if not devices:
         raise ValueError("devices is empty")
     return devices if len(devices) > 1 else []
+
+
+def _per_device(fn: Callable, mesh: Mesh) -> Callable:
+    """``fn`` (batched) run by every device of ``mesh`` on its own slice of the
+    batch, with no communication between devices.
+
+    Left to the SPMD partitioner, the batched program gathered every
+    element's LAPACK calls (a loop over the batch, see
+    :func:`lapack_unbatched`) onto every device, and its planner's loops,
+    whose trip count is the batch's slowest element's, agreed on that count
+    across devices at every iteration: 40 all-gathers and 100-odd
+    all-reduces a DGP-IRL step, across processes a network round trip each.
+    Under ``shard_map`` each device runs the one-device program on its
+    elements, and its loops stop when its own elements have converged.
+    """
+    spec = PartitionSpec("runs")
+    return jax.jit(jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False))
 
 
 def _put(tree, sharding: NamedSharding | None):
