@@ -11,6 +11,7 @@ figures and tables go to ``OUT/report/`` and the markdown table is printed.
     python bench/reproduce.py [--out reproduce] [--worlds objectworld,binaryworld,highway]
         [--methods maxent,gpirl,dgpirl,mmp,mwal,learch] [--demos 4,16,64] [--seeds 3]
         [--transfer 2] [--grid-size 16] [--highway-length 32] [--float32] [--one-at-a-time]
+        [--distributed [--coordinator HOST:PORT --num-processes N --process-id I]]
     python bench/reproduce.py --toy --out /tmp/reproduce-toy     # a minute: proves the plumbing
 
 The seeds of each method and demonstration count are fitted as one batch
@@ -18,6 +19,10 @@ The seeds of each method and demonstration count are fitted as one batch
 fits every setting on its own, as the record in REPRODUCTION.md was made.
 Both write the same rows (batched fits equal the single ones up to the
 roundoff of batched arithmetic, which a long DGP-IRL fit amplifies).
+``--distributed``, the same command on every process or host, shards each
+batch over the devices of all of them (``jax.distributed``, as
+``dgpirl-ppl sweep --distributed``); process 0 writes the results and the
+report.
 
 Wall time, measured on 2 idle CPU cores in float64 (2026-12-17, REPRODUCTION.md):
 the default run (162 settings) took 650 s batched and 624 s one at a time;
@@ -105,12 +110,27 @@ def main(argv=None) -> int:
     p.add_argument(
         "--one-at-a-time", action="store_true", help="fit every setting alone (default: batched)"
     )
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="one run over several processes or hosts (jax.distributed; the cluster's "
+        "settings, or the three flags below)",
+    )
+    p.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
+    p.add_argument("--num-processes", type=int)
+    p.add_argument("--process-id", type=int)
     args = p.parse_args(argv)
     bad = sorted(set(args.worlds) - set(WORLDS))
     if bad:
         p.error(f"--worlds: unknown {bad}; choose from {','.join(WORLDS)}")
+    if args.distributed and args.one_at_a_time:
+        p.error("--distributed shards batched fits: drop --one-at-a-time")
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
+    if args.distributed:
+        jax.distributed.initialize(coordinator_address=args.coordinator,
+                                   num_processes=args.num_processes, process_id=args.process_id)  # fmt: skip
+    lead = jax.process_index() == 0
 
     from dgpirl_ppl.experiments import aggregate, load_results, markdown_table, report, sweep
 
@@ -129,15 +149,16 @@ def main(argv=None) -> int:
         method_options = {m: {"steps": 10} for m in ("maxent", "gpirl", "dgpirl")}
         method_options.update({m: {"iterations": 5} for m in ("mmp", "mwal", "learch")})
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     results = out / "results.jsonl"
-    print(header("float32" if args.float32 else "float64"))
-    how = (
-        "one at a time"
-        if args.one_at_a_time
-        else f"batched over {len(jax.local_devices())} device(s)"
-    )
-    print(
+    say = print if lead else (lambda *_a, **_k: None)
+    say(header("float32" if args.float32 else "float64"))
+    if args.one_at_a_time:
+        how = "one at a time"
+    elif args.distributed:
+        how = f"batched over {jax.device_count()} device(s) of {jax.process_count()} process(es)"
+    else:
+        how = f"batched over {len(jax.local_devices())} device(s)"
+    say(
         f"# worlds {sizes}, methods {args.methods}, demos {args.demos}, {args.seeds} seeds, "
         f"{args.transfer} transfer worlds, length {length}, {how} -> {results}",
         flush=True,
@@ -158,9 +179,11 @@ def main(argv=None) -> int:
             method_options=method_options,
             progress=lambda s: print("#  ", s, flush=True),
             batch=not args.one_at_a_time,
-            devices=None if args.one_at_a_time else "all",
+            devices=None if args.one_at_a_time else ("global" if args.distributed else "all"),
         )
-        print(f"# {world}: {time.perf_counter() - t0:.0f} s", flush=True)
+        say(f"# {world}: {time.perf_counter() - t0:.0f} s", flush=True)
+    if not lead:
+        return 0
     written = report(results, out / "report")
     print(f"# report: {', '.join(sorted(written))} in {out / 'report'}")
     print(f"# total {time.perf_counter() - t_all:.0f} s")
