@@ -185,7 +185,8 @@ def fit_batch(
         traces = np.full((B, steps), np.nan)
         done = np.zeros(B, np.int64)
         active = np.ones(B, bool)
-        bar = tqdm(total=steps * size, desc=f"fit batch of {size}", disable=not progress)
+        quiet = not progress or jax.process_index() != 0  # across processes, process 0 reports
+        bar = tqdm(total=steps * size, desc=f"fit batch of {size}", disable=quiet)
         while active.any():
             counts = np.where(active, np.minimum(chunk, steps - done), 0)
             idx = (done[:, None] + np.arange(chunk)[None, :]).astype(np.int32)
