@@ -47,6 +47,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import header  # noqa: E402
 
+from dgpirl_ppl.cli._args import add_distributed, check_distributed, join_processes  # noqa: E402
+
 WORLDS = ("objectworld", "binaryworld", "highway")
 
 #: The paper's results (its figures, as docs/design.md reads them): training EVD and
@@ -110,26 +112,18 @@ def main(argv=None) -> int:
     p.add_argument(
         "--one-at-a-time", action="store_true", help="fit every setting alone (default: batched)"
     )
-    p.add_argument(
-        "--distributed",
-        action="store_true",
-        help="one run over several processes or hosts (jax.distributed; the cluster's "
-        "settings, or the three flags below)",
-    )
-    p.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
-    p.add_argument("--num-processes", type=int)
-    p.add_argument("--process-id", type=int)
+    add_distributed(p, "reproduction")
     args = p.parse_args(argv)
     bad = sorted(set(args.worlds) - set(WORLDS))
     if bad:
         p.error(f"--worlds: unknown {bad}; choose from {','.join(WORLDS)}")
-    if args.distributed and args.one_at_a_time:
-        p.error("--distributed shards batched fits: drop --one-at-a-time")
+    try:
+        check_distributed(args)
+    except ValueError as err:
+        p.error(str(err))
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
-    if args.distributed:
-        jax.distributed.initialize(coordinator_address=args.coordinator,
-                                   num_processes=args.num_processes, process_id=args.process_id)  # fmt: skip
+    join_processes(args)
     lead = jax.process_index() == 0
 
     from dgpirl_ppl.experiments import aggregate, load_results, markdown_table, report, sweep

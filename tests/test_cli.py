@@ -108,14 +108,17 @@ def test_sweep_streams_and_resumes(tmp_path, capsys):
 def test_a_distributed_sweep_over_two_processes_writes_the_one_process_rows(tmp_path, capsys):
     """Two processes of one CPU device each join one sweep; process 0 alone
     reads and writes its file, and process 1 (no file of its own: hosts that
-    share no file system) skips what process 0 had done already."""
-    argv = ["sweep", "--world", "objectworld", *TOY, "--methods", "maxent", "--demos", "3",
+    share no file system) skips what process 0 had done already. MaxEnt's
+    seeds are one batch sharded over both; MWAL, which is not batched, is
+    shared out, one setting a process at a time."""
+    argv = ["sweep", "--world", "objectworld", *TOY, "--methods", "maxent,mwal", "--demos", "3",
             "--seeds", "3", "--steps", "8"]  # fmt: skip
     assert main([*argv, "--one-at-a-time", "--out", str(tmp_path / "one.jsonl")]) == 0
     capsys.readouterr()
     one = [json.loads(line) for line in (tmp_path / "one.jsonl").read_text().splitlines()]
+    assert [(r["method"], r["seed"]) for r in one[:2]] == [("maxent", 0), ("mwal", 0)]
     (tmp_path / "p0").mkdir()
-    (tmp_path / "p0" / "rows.jsonl").write_text(json.dumps(one[0]) + "\n")  # seed 0 done
+    (tmp_path / "p0" / "rows.jsonl").write_text(json.dumps(one[0]) + "\n")  # MaxEnt seed 0 done
     with socket.socket() as sock:
         sock.bind(("localhost", 0))
         port = sock.getsockname()[1]
@@ -139,9 +142,15 @@ def test_a_distributed_sweep_over_two_processes_writes_the_one_process_rows(tmp_
     assert "sweep:" not in outs[1][0] and "EVD" not in outs[1][0]  # process 0 reports
     assert not (tmp_path / "p1").exists()
     rows = [json.loads(line) for line in (tmp_path / "p0" / "rows.jsonl").read_text().splitlines()]
-    assert [r["seed"] for r in rows] == [0, 1, 2]
-    assert [(r["batched"], r["devices"]) for r in rows] == [(1, 1), (2, 2), (2, 2)]
-    for a, b in zip(rows, one, strict=True):
+    # the batch first, then MWAL's rounds: seeds 0 and 1 at once, then seed 2
+    assert [(r["method"], r["seed"], r.get("process")) for r in rows] == [
+        ("maxent", 0, None), ("maxent", 1, None), ("maxent", 2, None),
+        ("mwal", 0, 0), ("mwal", 1, 1), ("mwal", 2, 0),
+    ]  # fmt: skip
+    assert [(r["batched"], r["devices"]) for r in rows[:3]] == [(1, 1), (2, 2), (2, 2)]
+    reference = {(r["method"], r["seed"]): r for r in one}
+    for a in rows:
+        b = reference[a["method"], a["seed"]]
         assert a["options"] == b["options"]
         np.testing.assert_allclose(a["evd_train"], b["evd_train"], rtol=1e-6, atol=1e-8)
         np.testing.assert_allclose(a["reward"], b["reward"], rtol=1e-6, atol=1e-8)

@@ -20,6 +20,7 @@ from ._args import (
     _methods,
     _part,
     _positive,
+    add_distributed,
 )
 from .commands import _demo, _fit, _latent, _report, _sweep
 from .commands import _setup as _setup  # the tests switch precision through it
@@ -89,22 +90,7 @@ def _parser() -> argparse.ArgumentParser:
         help="run only the seeds s with s %% N == I (part I of a sweep split over N hosts, "
         "each with its own --out; concatenate the files to report them together)",
     )
-    s.add_argument(
-        "--distributed",
-        action="store_true",
-        help="one sweep over the devices of several processes or hosts: every process "
-        "runs this same command; jax.distributed.initialize() joins them (from SLURM, "
-        "Open MPI, or --coordinator, --num-processes and --process-id), each batch is "
-        "sharded over every device of every process, and process 0 writes --out",
-    )
-    s.add_argument(
-        "--coordinator",
-        metavar="HOST:PORT",
-        help="with --distributed: process 0's address (default: the cluster's, or "
-        "$JAX_COORDINATOR_ADDRESS)",
-    )
-    s.add_argument("--num-processes", type=_positive, help="with --distributed: how many processes")
-    s.add_argument("--process-id", type=_count, help="with --distributed: this process's rank")
+    add_distributed(s, "sweep")
     s.add_argument(
         "--one-at-a-time",
         action="store_true",

@@ -170,3 +170,48 @@ def _add_fitting(p: argparse.ArgumentParser) -> None:
         help="iterations of the baselines mmp, mwal, learch",
     )
     _add_precision(p)
+
+
+def add_distributed(p: argparse.ArgumentParser, what: str) -> None:
+    """``--distributed`` and its three companions, for a command that runs ``what``
+    over several processes (the sweep command and ``bench/reproduce.py``)."""
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help=f"one {what} over the devices of several processes or hosts: every process "
+        "runs this same command; jax.distributed.initialize() joins them (from SLURM, "
+        "Open MPI, or --coordinator, --num-processes and --process-id), each batch is "
+        "sharded over every device of every process, and process 0 writes the results",
+    )
+    p.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        help="with --distributed: process 0's address (default: the cluster's, or "
+        "$JAX_COORDINATOR_ADDRESS)",
+    )
+    p.add_argument("--num-processes", type=_positive, help="with --distributed: how many processes")
+    p.add_argument("--process-id", type=_count, help="with --distributed: this process's rank")
+
+
+def check_distributed(args: argparse.Namespace) -> None:
+    """``--distributed``'s companions only with it, and it with neither ``--part``
+    nor ``--one-at-a-time`` (``ValueError`` naming the flag)."""
+    if not args.distributed:
+        for flag in ("coordinator", "num_processes", "process_id"):
+            if getattr(args, flag) is not None:
+                raise ValueError(f"--{flag.replace('_', '-')} is for --distributed runs")
+        return
+    if args.one_at_a_time:
+        raise ValueError("--distributed shards batched fits: drop --one-at-a-time")
+    if getattr(args, "part", (0, 1)) != (0, 1):
+        raise ValueError("--distributed runs one sweep over every process: drop --part")
+
+
+def join_processes(args: argparse.Namespace) -> None:
+    """``jax.distributed.initialize()`` with the flags of :func:`add_distributed`
+    (after :func:`check_distributed`), when ``--distributed`` is given."""
+    if args.distributed:
+        import jax
+
+        jax.distributed.initialize(coordinator_address=args.coordinator,
+                                   num_processes=args.num_processes, process_id=args.process_id)  # fmt: skip

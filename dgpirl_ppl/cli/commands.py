@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ._args import BASELINES, PROBABILISTIC
+from ._args import BASELINES, PROBABILISTIC, check_distributed, join_processes
 
 
 # -- shared helpers --------------------------------------------------------------------
@@ -243,15 +243,13 @@ def _sweep(args: argparse.Namespace) -> int:
     seeds = [s for s in range(args.seeds) if s % parts == part]
     if not seeds:
         raise ValueError(f"--part {part}/{parts}: no seed of 0..{args.seeds - 1} is in it")
-    _check_distributed(args)
+    check_distributed(args)
     _setup(args)
     import jax
 
     from ..experiments import aggregate, sweep
 
-    if args.distributed:
-        jax.distributed.initialize(coordinator_address=args.coordinator,
-                                   num_processes=args.num_processes, process_id=args.process_id)  # fmt: skip
+    join_processes(args)
     lead = jax.process_index() == 0
     say = print if lead else (lambda *_a, **_k: None)
     if args.one_at_a_time:
@@ -296,19 +294,6 @@ def _sweep(args: argparse.Namespace) -> int:
             f"{s['evd_train_std']:.2f}{tr}  ({s['runs']} seeds)"
         )
     return 1 if failed else 0
-
-
-def _check_distributed(args: argparse.Namespace) -> None:
-    """--distributed's companions only with it, and it with neither --part nor --one-at-a-time."""
-    if not args.distributed:
-        for flag in ("coordinator", "num_processes", "process_id"):
-            if getattr(args, flag) is not None:
-                raise ValueError(f"--{flag.replace('_', '-')} is for --distributed sweeps")
-        return
-    if args.one_at_a_time:
-        raise ValueError("--distributed shards batched fits: drop --one-at-a-time")
-    if args.part != (0, 1):
-        raise ValueError("--distributed runs one sweep over every process: drop --part")
 
 
 def _ranges(seeds: list[int]) -> str:

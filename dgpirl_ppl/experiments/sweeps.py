@@ -16,7 +16,8 @@ With ``devices="global"`` (after ``jax.distributed.initialize()``) every
 process runs the same sweep and each batch is sharded over the devices of
 all of them; process 0 alone reads and writes the file (its finished rows
 are sent to the others, so the hosts need not share a file system) and
-prints the progress.
+prints the progress. A setting that is not batched runs on one process, its
+row sent to the others.
 """
 
 from __future__ import annotations
@@ -143,8 +144,11 @@ def sweep(
             (``"all"``: every local device; ``"global"``: every device of
             every process, each process running this same call, process 0
             the only one that reads and writes ``path``; see
-            :func:`~dgpirl_ppl.inference.fit_batch`). Settings that are not
-            batched run on every process alike.
+            :func:`~dgpirl_ppl.inference.fit_batch`). With ``"global"``
+            the settings fitted alone (the methods ``run_method_batch``
+            cannot batch, or a single pending seed) are shared out: each
+            runs on one process, in rounds of one per process after the
+            batches, and its row gains ``process``, the one that fitted it.
 
     Returns:
         The rows of the requested settings (earlier and new), in sweep order:
@@ -193,19 +197,15 @@ def sweep(
     side = settings[0]["spec"]["size"] if settings else size
     worlds = _Worlds(world, side, transfer, length, world_options)
     groups = _groups(pending, settings) if batch else [[i] for i in pending]
-    for members in groups:
-        try:
-            results = _fit_group([settings[i] for i in members], worlds, devices)
-        except Exception as err:
-            if on_error == "raise":
-                raise
-            results = [err] * len(members)
+
+    def record(members: list[int], results: list) -> None:
         for i, result in zip(members, results, strict=True):
             s = settings[i]
-            if isinstance(result, Exception):
+            if isinstance(result, BaseException | str):
+                error = result if isinstance(result, str) else repr(result)
                 row = dict(s["spec"], method=s["label"], options=recorded_options(s["opts"]),
-                           error=repr(result))  # fmt: skip
-                say(f"{s['head']}: FAILED {result!r}")
+                           error=error)  # fmt: skip
+                say(f"{s['head']}: FAILED {error}")
             else:
                 row = result
                 done[s["key"]] = row
@@ -213,15 +213,64 @@ def sweep(
             if writer:
                 append_row(path, row)
             out[i] = row
+
+    # Across processes, a setting fitted alone runs on one process, not on
+    # all of them: rounds of one such setting per process, the rows sent to
+    # every process after each round (sorted so that a round's settings are
+    # alike in cost: one method and demonstration count, several seeds).
+    alone = [g[0] for g in groups if len(g) == 1] if many else []
+    for members in (g for g in groups if not (many and len(g) == 1)):
+        try:
+            results = _fit_group([settings[i] for i in members], worlds, devices)
+        except Exception as err:
+            if on_error == "raise":
+                raise
+            results = [err] * len(members)
+        record(members, results)
+    alone.sort(key=lambda i: (settings[i]["label"], settings[i]["n"], settings[i]["seed"]))
+    width = jax.process_count() if many else 1
+    for start in range(0, len(alone), width):
+        members = alone[start : start + width]
+        mine = members[jax.process_index()] if jax.process_index() < len(members) else None
+        result, error = None, None
+        if mine is not None:
+            try:
+                result = _fit_group([settings[mine]], worlds, None)[0]
+            except Exception as err:
+                result, error = repr(err), err
+        results = _rows_of_round(result, len(members))
+        record(members, results)
+        if on_error == "raise":
+            if error is not None:
+                raise error
+            failed = [r for r in results if isinstance(r, str)]
+            if failed:
+                raise RuntimeError(f"sweep: a setting failed on another process: {failed[0]}")
     return out
+
+
+def _rows_of_round(mine: dict | str | None, count: int) -> list[dict | str]:
+    """Every process's result of one round (a row with the process that fitted
+    it, or a failure's ``repr``), processes ``0..count-1`` in order, on every
+    process (a collective: all must call it)."""
+    if isinstance(mine, dict):
+        mine = dict(mine, process=jax.process_index())
+    return [_broadcast_json(mine, source=p) for p in range(count)]
 
 
 def _from_process_0(rows: list[dict]) -> list[dict]:
     """Process 0's ``rows``, on every process (a collective: all must call it)."""
-    data = np.frombuffer(json.dumps(rows, allow_nan=True).encode(), np.uint8)
-    size = int(multihost_utils.broadcast_one_to_all(np.int64(data.size)))
-    buffer = data if jax.process_index() == 0 else np.zeros(size, np.uint8)
-    return json.loads(np.asarray(multihost_utils.broadcast_one_to_all(buffer)).tobytes())
+    return _broadcast_json(rows, source=0)
+
+
+def _broadcast_json(obj: Any, source: int) -> Any:
+    """Process ``source``'s JSON-able ``obj``, on every process (a collective)."""
+    here = jax.process_index() == source
+    data = np.frombuffer(json.dumps(obj, allow_nan=True).encode(), np.uint8)
+    size = int(multihost_utils.broadcast_one_to_all(np.int64(data.size), is_source=here))
+    buffer = data if here else np.zeros(size, np.uint8)
+    sent = multihost_utils.broadcast_one_to_all(buffer, is_source=here)
+    return json.loads(np.asarray(sent).tobytes())
 
 
 def _groups(pending: list[int], settings: list[dict]) -> list[list[int]]:

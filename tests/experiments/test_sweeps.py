@@ -83,6 +83,51 @@ def test_devices_without_batch_is_refused(tmp_path):
         sweep(tmp_path / "r.jsonl", "objectworld", ["maxent"], [2], 1, devices="all", **TOY)
 
 
+@pytest.mark.parametrize("on_error", ["skip", "raise"])
+def test_settings_shared_out_across_processes_report_a_failure_elsewhere(
+    tmp_path, one_at_a_time, monkeypatch, on_error
+):
+    """Process 0 of two (simulated): MWAL's settings, which are not batched,
+    alternate between the processes; what process 1 sends is process 1's (here
+    a failure), and a failure elsewhere is an error row, or raises after the
+    round's rows are written."""
+    monkeypatch.setattr(sweeps.jax, "process_count", lambda: 2)
+    monkeypatch.setattr(sweeps.jax, "process_index", lambda: 0)
+    sent = []
+
+    def broadcast(obj, source):
+        sent.append((source, obj if source == 0 else None))
+        return obj if source == 0 else "RuntimeError('boom on process 1')"
+
+    monkeypatch.setattr(sweeps, "_broadcast_json", broadcast)
+    path = tmp_path / "rows.jsonl"
+    grid = dict(GRID, methods=["mwal"])
+    run = lambda: sweep(path, **grid, method_options=OPTIONS, progress=False, batch=True,  # noqa: E731
+                        devices="global", on_error=on_error, **TOY)  # fmt: skip
+    if on_error == "raise":
+        with pytest.raises(RuntimeError, match="failed on another process: .*boom on process 1"):
+            run()
+        rows = load_results(path)  # the first round's rows, then the error
+        assert [("error" in r, r.get("process")) for r in rows] == [(False, 0), (True, None)]
+        return
+    rows = run()
+    # MWAL's (N, seed) in rounds of two: (2, 0) here and (2, 1) on process 1, then N = 3
+    assert [(r["demos"], r["seed"], "error" in r) for r in load_results(path)] == [
+        (2, 0, False),
+        (2, 1, True),
+        (3, 0, False),
+        (3, 1, True),
+    ]
+    assert [s for s, _ in sent] == [0, 0, 1, 0, 1]  # the file's rows, then each round
+    reference = {row_key(r): r for r in one_at_a_time}
+    for r in rows:
+        if "error" in r:
+            assert r["seed"] == 1 and "boom on process 1" in r["error"]
+        else:
+            assert r["process"] == 0
+            np.testing.assert_allclose(r["evd_train"], reference[row_key(r)]["evd_train"])
+
+
 _SHARDED = textwrap.dedent(
     """
     import sys, jax
