@@ -169,8 +169,8 @@ def sweep(
     if writer:
         path.parent.mkdir(parents=True, exist_ok=True)
     rows = load_results(path) if writer and path.exists() else []
-    if many:
-        rows = _from_process_0(rows)
+    if many:  # every process resumes what process 0's file holds
+        rows = _broadcast_json(rows, source=0)
     done = {row_key(r): r for r in rows if "error" not in r}
 
     # Every setting in sweep order; the finished ones are taken from the file.
@@ -201,11 +201,10 @@ def sweep(
     def record(members: list[int], results: list) -> None:
         for i, result in zip(members, results, strict=True):
             s = settings[i]
-            if isinstance(result, BaseException | str):
-                error = result if isinstance(result, str) else repr(result)
+            if isinstance(result, str):  # a failure's repr
                 row = dict(s["spec"], method=s["label"], options=recorded_options(s["opts"]),
-                           error=error)  # fmt: skip
-                say(f"{s['head']}: FAILED {error}")
+                           error=result)  # fmt: skip
+                say(f"{s['head']}: FAILED {result}")
             else:
                 row = result
                 done[s["key"]] = row
@@ -225,10 +224,10 @@ def sweep(
         except Exception as err:
             if on_error == "raise":
                 raise
-            results = [err] * len(members)
+            results = [repr(err)] * len(members)
         record(members, results)
     alone.sort(key=lambda i: (settings[i]["label"], settings[i]["n"], settings[i]["seed"]))
-    width = jax.process_count() if many else 1
+    width = jax.process_count()
     for start in range(0, len(alone), width):
         members = alone[start : start + width]
         mine = members[jax.process_index()] if jax.process_index() < len(members) else None
@@ -256,11 +255,6 @@ def _rows_of_round(mine: dict | str | None, count: int) -> list[dict | str]:
     if isinstance(mine, dict):
         mine = dict(mine, process=jax.process_index())
     return [_broadcast_json(mine, source=p) for p in range(count)]
-
-
-def _from_process_0(rows: list[dict]) -> list[dict]:
-    """Process 0's ``rows``, on every process (a collective: all must call it)."""
-    return _broadcast_json(rows, source=0)
 
 
 def _broadcast_json(obj: Any, source: int) -> Any:
