@@ -47,7 +47,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import header  # noqa: E402
 
-from dgpirl_ppl.cli._args import add_distributed, check_distributed, join_processes  # noqa: E402
+from dgpirl_ppl.cli._args import (  # noqa: E402
+    add_batching,
+    add_distributed,
+    block_size,
+    check_distributed,
+    join_processes,
+)
 
 WORLDS = ("objectworld", "binaryworld", "highway")
 
@@ -109,9 +115,7 @@ def main(argv=None) -> int:
     p.add_argument("--highway-length", type=int, default=32, help="highway road length (32)")
     p.add_argument("--float32", action="store_true", help="keep JAX's float32 default")
     p.add_argument("--toy", action="store_true", help="tiny sizes and few steps (a smoke test)")
-    p.add_argument(
-        "--one-at-a-time", action="store_true", help="fit every setting alone (default: batched)"
-    )
+    add_batching(p)
     add_distributed(p, "reproduction")
     args = p.parse_args(argv)
     bad = sorted(set(args.worlds) - set(WORLDS))
@@ -119,6 +123,7 @@ def main(argv=None) -> int:
         p.error(f"--worlds: unknown {bad}; choose from {','.join(WORLDS)}")
     try:
         check_distributed(args)
+        args.block_size = block_size(args)
     except ValueError as err:
         p.error(str(err))
     if not args.float32:
@@ -174,6 +179,7 @@ def main(argv=None) -> int:
             progress=lambda s: print("#  ", s, flush=True),
             batch=not args.one_at_a_time,
             devices=None if args.one_at_a_time else ("global" if args.distributed else "all"),
+            block_size=args.block_size,
         )
         say(f"# {world}: {time.perf_counter() - t0:.0f} s", flush=True)
     if not lead:

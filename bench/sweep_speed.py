@@ -10,7 +10,8 @@ one run, on the same machine:
 * every setting one at a time (``run_method`` in a loop);
 * every setting batched (``run_method_batch``: one ``fit_batch`` per
   demonstration count, the inducing sets padded with inert points to one
-  size), optionally sharded over ``--devices``;
+  size, in blocks of at most ``--block-size`` fits), optionally spread over
+  ``--devices``;
 
 each in a fresh process (imports and compilation included, as a new user
 runs a sweep), and for each setting the training EVD both ways (batched fits agree with the
@@ -18,14 +19,17 @@ one-at-a-time ones to roundoff, which a long fit amplifies; see
 DESIGN-NOTES.md).
 
     python bench/sweep_speed.py [--size 16] [--seeds 8] [--demos 4,16,64]
-        [--steps N] [--devices all] [--sharded 2] [--processes 2]
+        [--steps N] [--block-size 8] [--devices all] [--sharded 2] [--processes 2]
 
 ``--sharded N`` also runs the batched seeds in a process with N CPU devices
-(``XLA_FLAGS=--xla_force_host_platform_device_count=N``), every batch sharded
-over them, and prints its wall time and how far its EVDs are from one device's.
-``--processes N`` runs them in N processes of one CPU device each, joined by
-``jax.distributed`` on this machine (a global mesh, as hosts would be), every
-batch sharded over the N devices (``devices="global"``), likewise printed.
+(``XLA_FLAGS=--xla_force_host_platform_device_count=N``), every batch's
+blocks dealt out over them, and prints its wall time and how far its EVDs
+are from one device's (at the same block size: not at all, unless something
+is wrong). ``--processes N`` runs them in N processes of one CPU device
+each, joined by ``jax.distributed`` on this machine (one set of devices, as
+hosts would be; ``devices="global"``), likewise printed. With the default
+block of 8, 8 seeds are one block and run on one device; ``--block-size 4``
+splits them in two.
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ from _common import header, recommended_steps  # noqa: E402
 
 import dgpirl_ppl as dp  # noqa: E402
 from dgpirl_ppl.experiments import protocol, run_method, run_method_batch  # noqa: E402
+from dgpirl_ppl.inference.batch import BLOCK_SIZE  # noqa: E402
 
 
 def problems(size: int, seeds: int, num_demos: int) -> list:
@@ -64,7 +69,8 @@ def evd(world, reward) -> float:
     return float(dp.expected_value_difference(world.mdp, world.reward, reward))
 
 
-def job(kind: str, size: int, seeds: int, counts: list[int], steps: int, devices) -> dict:
+def job(kind: str, size: int, seeds: int, counts: list[int], steps: int, devices,
+        block_size: int) -> dict:  # fmt: skip
     """One measured sweep, run in a fresh process: ``one`` (run_method in a loop)
     or ``batch`` (run_method_batch per demonstration count)."""
     out = {}
@@ -75,7 +81,8 @@ def job(kind: str, size: int, seeds: int, counts: list[int], steps: int, devices
             fits = [run_method("dgpirl", *p, seed=s, steps=steps) for s, (_, p) in enumerate(probs)]
         else:
             fits = run_method_batch("dgpirl", [p for _, p in probs], seeds=list(range(seeds)),
-                                    devices=devices, steps=steps)  # fmt: skip
+                                    devices=devices, block_size=block_size,
+                                    steps=steps)  # fmt: skip
         out[n] = dict(
             seconds=time.perf_counter() - t,
             evd=[evd(w, rm.reward) for (w, _), rm in zip(probs, fits, strict=True)],
@@ -102,6 +109,8 @@ def fresh(
         ",".join(map(str, counts)),
         "--steps",
         str(args.steps),
+        "--block-size",
+        str(args.block_size),
     ]
     env = None
     if devices:  # that many CPU devices, and every batch sharded over them
@@ -137,7 +146,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--demos", default="4,16,64")
     ap.add_argument("--steps", type=int, default=None, help="Adam steps (default: the recommended)")
-    ap.add_argument("--devices", default=None, help="'all' shards each batch over every device")
+    ap.add_argument("--block-size", type=int, default=BLOCK_SIZE, help="fits per compiled program")
+    ap.add_argument("--devices", default=None, help="'all': each batch's blocks over every device")
     ap.add_argument(
         "--sharded",
         type=int,
@@ -161,9 +171,11 @@ def main() -> None:
         if args.join:
             address, processes = args.join.split(",")
             jax.distributed.initialize(address, int(processes), args.rank)
-        print(json.dumps(job(args.job, args.size, args.seeds, counts, args.steps, args.devices)))
+        print(json.dumps(job(args.job, args.size, args.seeds, counts, args.steps, args.devices,
+                             args.block_size)))  # fmt: skip
         return
-    print(header("float64"), f"| {len(jax.local_devices())} device(s) | each row a fresh process")
+    print(header("float64"), f"| {len(jax.local_devices())} device(s) | each row a fresh process",
+          f"| blocks of {args.block_size}")  # fmt: skip
     mid = [counts[len(counts) // 2]]
     w1, _ = fresh("one", args, 1, mid)
     w8, r8 = fresh("batch", args, args.seeds, mid)

@@ -109,8 +109,8 @@ def test_a_distributed_sweep_over_two_processes_writes_the_one_process_rows(tmp_
     """Two processes of one CPU device each join one sweep; process 0 alone
     reads and writes its file, and process 1 (no file of its own: hosts that
     share no file system) skips what process 0 had done already. MaxEnt's
-    seeds are one batch sharded over both; MWAL, which is not batched, is
-    shared out, one setting a process at a time."""
+    seeds are one batch in blocks of one, a block on each process; MWAL,
+    which is not batched, is shared out, one setting a process at a time."""
     argv = ["sweep", "--world", "objectworld", *TOY, "--methods", "maxent,mwal", "--demos", "3",
             "--seeds", "3", "--steps", "8"]  # fmt: skip
     assert main([*argv, "--one-at-a-time", "--out", str(tmp_path / "one.jsonl")]) == 0
@@ -126,7 +126,8 @@ def test_a_distributed_sweep_over_two_processes_writes_the_one_process_rows(tmp_
     procs = [
         subprocess.Popen([sys.executable, "-m", "dgpirl_ppl.cli", *argv, "--distributed",
                           "--coordinator", f"localhost:{port}", "--num-processes", "2",
-                          "--process-id", str(i), "--out", str(tmp_path / f"p{i}" / "rows.jsonl")],
+                          "--process-id", str(i), "--block-size", "1",
+                          "--out", str(tmp_path / f"p{i}" / "rows.jsonl")],
                          env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for i in range(2)
     ]  # fmt: skip
@@ -173,6 +174,7 @@ def test_report_from_checked_in_results(tmp_path, capsys):
         (["fit", "--out", "x", "--method", "mmp", "--steps", "4"], "--steps"),
         (["fit", "--out", "x", "--world", "binaryworld", "--discrete"], "--discrete"),
         (["sweep", "--methods", "maxent,foo"], "--methods"),
+        (["sweep", "--one-at-a-time", "--block-size", "2"], "--block-size"),
         (["sweep", "--cars", "4"], "--cars"),
         (["sweep", "--part", "2/2"], "--part"),
         (["sweep", "--distributed", "--part", "1/2"], "--part"),

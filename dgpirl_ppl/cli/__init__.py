@@ -20,6 +20,7 @@ from ._args import (
     _methods,
     _part,
     _positive,
+    add_batching,
     add_distributed,
 )
 from .commands import _demo, _fit, _latent, _report, _sweep
@@ -91,12 +92,7 @@ def _parser() -> argparse.ArgumentParser:
         "each with its own --out; concatenate the files to report them together)",
     )
     add_distributed(s, "sweep")
-    s.add_argument(
-        "--one-at-a-time",
-        action="store_true",
-        help="fit every setting on its own (default: the seeds of a method and "
-        "demonstration count are fitted as one batch, sharded over every local device)",
-    )
+    add_batching(s)
     s.add_argument(
         "--keep-going",
         action="store_true",

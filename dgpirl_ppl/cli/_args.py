@@ -172,6 +172,35 @@ def _add_fitting(p: argparse.ArgumentParser) -> None:
     _add_precision(p)
 
 
+def add_batching(p: argparse.ArgumentParser) -> None:
+    """``--one-at-a-time`` and ``--block-size``, for a command that runs a sweep
+    (the sweep command and ``bench/reproduce.py``)."""
+    p.add_argument(
+        "--one-at-a-time",
+        action="store_true",
+        help="fit every setting on its own (default: the seeds of a method and "
+        "demonstration count are fitted as one batch, in blocks spread over every device)",
+    )
+    p.add_argument(
+        "--block-size",
+        type=_positive,
+        default=None,
+        help="the most fits one compiled program runs (default 8): a batch of more seeds "
+        "runs as several blocks, dealt out over the devices; the digits depend on it, "
+        "not on the number of devices",
+    )
+
+
+def block_size(args: argparse.Namespace) -> int:
+    """``--block-size``, or the library's default (``ValueError`` with
+    ``--one-at-a-time``, which batches nothing)."""
+    from ..inference.batch import BLOCK_SIZE
+
+    if args.block_size is not None and args.one_at_a_time:
+        raise ValueError("--block-size sizes batched fits: drop --one-at-a-time")
+    return BLOCK_SIZE if args.block_size is None else args.block_size
+
+
 def add_distributed(p: argparse.ArgumentParser, what: str) -> None:
     """``--distributed`` and its three companions, for a command that runs ``what``
     over several processes (the sweep command and ``bench/reproduce.py``)."""
@@ -180,8 +209,9 @@ def add_distributed(p: argparse.ArgumentParser, what: str) -> None:
         action="store_true",
         help=f"one {what} over the devices of several processes or hosts: every process "
         "runs this same command; jax.distributed.initialize() joins them (from SLURM, "
-        "Open MPI, or --coordinator, --num-processes and --process-id), each batch is "
-        "sharded over every device of every process, and process 0 writes the results",
+        "Open MPI, or --coordinator, --num-processes and --process-id), each batch's "
+        "blocks are spread over every device of every process, and process 0 writes "
+        "the results",
     )
     p.add_argument(
         "--coordinator",
@@ -202,7 +232,7 @@ def check_distributed(args: argparse.Namespace) -> None:
                 raise ValueError(f"--{flag.replace('_', '-')} is for --distributed runs")
         return
     if args.one_at_a_time:
-        raise ValueError("--distributed shards batched fits: drop --one-at-a-time")
+        raise ValueError("--distributed spreads batched fits: drop --one-at-a-time")
     if getattr(args, "part", (0, 1)) != (0, 1):
         raise ValueError("--distributed runs one sweep over every process: drop --part")
 

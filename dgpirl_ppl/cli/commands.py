@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ._args import BASELINES, PROBABILISTIC, check_distributed, join_processes
+from ._args import BASELINES, PROBABILISTIC, block_size, check_distributed, join_processes
 
 
 # -- shared helpers --------------------------------------------------------------------
@@ -244,6 +244,7 @@ def _sweep(args: argparse.Namespace) -> int:
     if not seeds:
         raise ValueError(f"--part {part}/{parts}: no seed of 0..{args.seeds - 1} is in it")
     check_distributed(args)
+    blocks = block_size(args)
     _setup(args)
     import jax
 
@@ -280,6 +281,7 @@ def _sweep(args: argparse.Namespace) -> int:
         on_error="skip" if args.keep_going else "raise",
         batch=not args.one_at_a_time,
         devices=None if args.one_at_a_time else ("global" if args.distributed else "all"),
+        block_size=blocks,
     )
     failed = sum("error" in r for r in rows)
     say(f"{len(rows)} rows in {args.out}" + (f" ({failed} failed)" if failed else ""))

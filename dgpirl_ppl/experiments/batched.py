@@ -9,7 +9,7 @@ from typing import Any
 
 from .. import baselines, models
 from ..inference import fit_batch
-from ..inference.batch import per_problem_seeds
+from ..inference.batch import BLOCK_SIZE, per_problem_seeds
 from ..models import deepgp
 from .methods import (
     RewardModel,
@@ -56,6 +56,7 @@ def run_method_batch(
     seeds: int | Sequence[int] = 0,
     *,
     devices: Sequence[Any] | str | None = None,
+    block_size: int = BLOCK_SIZE,
     **options: Any,
 ) -> list[RewardModel]:
     """:func:`~dgpirl_ppl.experiments.run_method` for every ``(features, mdp, demos)``.
@@ -75,8 +76,9 @@ def run_method_batch(
         problems: a sequence of ``(features, mdp, demos)``.
         seeds: one seed for all problems or one per problem (the fit's seed,
             as ``run_method(..., seed=)``).
-        devices: shard each group over these devices (``"all"``: every local
-            device); see :func:`~dgpirl_ppl.inference.fit_batch`.
+        devices, block_size: run each group in blocks of at most
+            ``block_size`` fits, spread over these devices (``"all"``: every
+            local device); see :func:`~dgpirl_ppl.inference.fit_batch`.
         **options: as for :func:`run_method`.
 
     Returns:
@@ -97,7 +99,8 @@ def run_method_batch(
         for kind in (False, True):
             idx = [i for i, k in enumerate(kinds) if k == kind]
             part = run_method_batch(method, [problems[i] for i in idx], [seeds[i] for i in idx],
-                                    devices=devices, **options)  # fmt: skip
+                                    devices=devices, block_size=block_size,
+                                    **options)  # fmt: skip
             for i, rm in zip(idx, part, strict=True):
                 out[i] = rm
         return out
@@ -118,7 +121,7 @@ def run_method_batch(
         plan.model, plan.guide, problems,
         steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss, seeds=seeds,
         restarts=plan.restarts, progress=plan.progress, tol=plan.tol, window=plan.window,
-        init_params=inits, devices=devices, **kwargs,
+        init_params=inits, devices=devices, block_size=block_size, **kwargs,
     )  # fmt: skip
     start_seconds = (time.perf_counter() - t0) - sum(r.seconds for r in results)
     out = []

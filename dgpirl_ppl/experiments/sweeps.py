@@ -6,15 +6,15 @@ already in the file.
 
 With ``batch=True`` the settings that differ only in their seed are fitted
 together: one :func:`~dgpirl_ppl.experiments.run_method_batch` per method
-and demonstration count (one compiled program for all its seeds, sharded
-over ``devices``), then every setting is scored and written as a
+and demonstration count (one compiled program for up to ``block_size``
+seeds, the blocks spread over ``devices``), then every setting is scored and written as a
 one-at-a-time sweep writes it, with ``batched`` (how many settings shared
 the fit) and ``devices`` in its row. A batch is written when it finishes, so
 an interruption loses the batch in progress, never a finished one.
 
 With ``devices="global"`` (after ``jax.distributed.initialize()``) every
-process runs the same sweep and each batch is sharded over the devices of
-all of them; process 0 alone reads and writes the file (its finished rows
+process runs the same sweep and each batch's blocks are spread over the
+devices of all of them; process 0 alone reads and writes the file (its finished rows
 are sent to the others, so the hosts need not share a file system) and
 prints the progress. A setting that is not batched runs on one process, its
 row sent to the others.
@@ -31,8 +31,8 @@ from typing import Any
 
 import jax
 import numpy as np
-from jax.experimental import multihost_utils
 
+from ..inference.batch import BLOCK_SIZE, broadcast_bytes
 from . import protocol
 from .batched import batchable, run_method_batch
 from .results import append_row, load_results, recorded_options, row_key
@@ -106,6 +106,7 @@ def sweep(
     on_error: str = "raise",
     batch: bool = False,
     devices: Sequence[Any] | str | None = None,
+    block_size: int = BLOCK_SIZE,
 ) -> list[dict[str, Any]]:
     """Run the protocol over methods x demonstration counts x seeds, resumably.
 
@@ -140,7 +141,7 @@ def sweep(
             amplifies; the roundoff depends on the batch, so a resumed
             batched sweep need not repeat an uninterrupted one's digits);
             ``seconds`` is a setting's share of its batch.
-        devices: with ``batch``, shard each batch over these devices
+        devices: with ``batch``, spread each batch's blocks over these devices
             (``"all"``: every local device; ``"global"``: every device of
             every process, each process running this same call, process 0
             the only one that reads and writes ``path``; see
@@ -149,6 +150,9 @@ def sweep(
             cannot batch, or a single pending seed) are shared out: each
             runs on one process, in rounds of one per process after the
             batches, and its row gains ``process``, the one that fitted it.
+        block_size: with ``batch``, the most fits one compiled program runs
+            (a batch of more seeds runs as several blocks). A batched fit's
+            roundoff depends on its block's size, not on ``devices``.
 
     Returns:
         The rows of the requested settings (earlier and new), in sweep order:
@@ -220,7 +224,7 @@ def sweep(
     alone = [g[0] for g in groups if len(g) == 1] if many else []
     for members in (g for g in groups if not (many and len(g) == 1)):
         try:
-            results = _fit_group([settings[i] for i in members], worlds, devices)
+            results = _fit_group([settings[i] for i in members], worlds, devices, block_size)
         except Exception as err:
             if on_error == "raise":
                 raise
@@ -234,7 +238,7 @@ def sweep(
         result, error = None, None
         if mine is not None:
             try:
-                result = _fit_group([settings[mine]], worlds, None)[0]
+                result = _fit_group([settings[mine]], worlds, None, block_size)[0]
             except Exception as err:
                 result, error = repr(err), err
         results = _rows_of_round(result, len(members))
@@ -259,12 +263,7 @@ def _rows_of_round(mine: dict | str | None, count: int) -> list[dict | str]:
 
 def _broadcast_json(obj: Any, source: int) -> Any:
     """Process ``source``'s JSON-able ``obj``, on every process (a collective)."""
-    here = jax.process_index() == source
-    data = np.frombuffer(json.dumps(obj, allow_nan=True).encode(), np.uint8)
-    size = int(multihost_utils.broadcast_one_to_all(np.int64(data.size), is_source=here))
-    buffer = data if here else np.zeros(size, np.uint8)
-    sent = multihost_utils.broadcast_one_to_all(buffer, is_source=here)
-    return json.loads(np.asarray(sent).tobytes())
+    return json.loads(broadcast_bytes(json.dumps(obj, allow_nan=True).encode(), source))
 
 
 def _groups(pending: list[int], settings: list[dict]) -> list[list[int]]:
@@ -280,7 +279,7 @@ def _groups(pending: list[int], settings: list[dict]) -> list[list[int]]:
     return list(groups.values())
 
 
-def _fit_group(group: list[dict], worlds: _Worlds, devices) -> list[dict]:
+def _fit_group(group: list[dict], worlds: _Worlds, devices, block_size: int) -> list[dict]:
     """The rows of a group of settings, fitted together when there are several."""
     first = group[0]
     if len(group) == 1:
@@ -295,7 +294,8 @@ def _fit_group(group: list[dict], worlds: _Worlds, devices) -> list[dict]:
         train = worlds.worlds(s["seed"])[0]
         problems.append((train.features, train.mdp, worlds.demos(s["seed"], s["n"])))
     fits = run_method_batch(first["method"], problems, seeds=[s["seed"] for s in group],
-                            devices=devices, **first["opts"])  # fmt: skip
+                            devices=devices, block_size=block_size,
+                            **first["opts"])  # fmt: skip
     share = (time.perf_counter() - t0) / len(group)
     rows = []
     for s, rm in zip(group, fits, strict=True):

@@ -8,7 +8,7 @@ of the batch: its parameters are initialised as :func:`fit` initialises them
 (the same keys, ``seed + r``), the elements whose parameters and arguments
 have the same shapes are stacked, and each such group runs as one
 ``jit(vmap(scan))`` of :func:`fit`'s safe steps -- compiled once for the
-group, however many problems it holds. Elements of other shapes (another
+group (and block size, and device), however many problems it holds. Elements of other shapes (another
 number of inducing states, of demonstrations) form their own groups rather
 than being refused.
 
@@ -17,19 +17,28 @@ bookkeeping and final evaluation, so a problem's :class:`FitResult` is the one
 :func:`fit` returns for it alone, up to floating-point roundoff of the batched
 computation (which a long non-convex fit may amplify; see DESIGN-NOTES.md).
 
-With several local devices (GPUs, or CPU devices from
-``XLA_FLAGS=--xla_force_host_platform_device_count=N``) ``devices=`` shards
-each group along its batch axis over a one-axis mesh ``("runs",)``. With
-``devices="global"``, after ``jax.distributed.initialize()``, the mesh holds
-every device of every process: each process runs the same program on the
-same problems (SPMD), holds its own devices' slices of a group, and gets
-every element's result back.
+A group larger than ``block_size`` (8) elements is cut into blocks, in
+order, and every block is its own compiled program: an element's
+floating-point result depends on the size of the block it ran in and on
+nothing else -- not on its partners, not on the devices. ``devices=`` spreads
+the blocks over several devices (GPUs, or CPU devices from
+``XLA_FLAGS=--xla_force_host_platform_device_count=N``): block ``j`` runs on
+device ``j mod D``, the devices side by side, each running the one-device
+program, so a sweep gives the same bits on one device or on many. With
+``devices="global"``, after ``jax.distributed.initialize()``, the devices are
+every process's: each process runs the blocks of its own devices (every
+process calls :func:`fit_batch` with the same problems) and receives the
+others' results.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
+import dataclasses
 import functools
+import io
+import threading
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -41,7 +50,6 @@ import numpy as np
 import numpyro
 from jax import lax
 from jax.experimental import multihost_utils
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
@@ -56,11 +64,17 @@ from .fit import (
     _result,
     _settings,
     _start,
+    positive_int,
 )
 from .optimizers import _adapter
 from .result import FitResult
 
 __all__ = ["fit_batch"]
+
+#: The most elements (problem, restart pairs) one compiled program runs: a
+#: larger group is cut into blocks of this size (DESIGN-NOTES.md, "What a
+#: batched element's bits depend on").
+BLOCK_SIZE = 8
 
 
 def _signature(tree) -> tuple:
@@ -95,6 +109,7 @@ def fit_batch(
     chunk_size: int | None = None,
     init_params: Sequence[Any] | None = None,
     devices: Sequence[Any] | str | None = None,
+    block_size: int = BLOCK_SIZE,
     **model_kwargs: Any,
 ) -> list[FitResult]:
     """:func:`~dgpirl_ppl.inference.fit` of every problem, batched.
@@ -113,18 +128,23 @@ def fit_batch(
         devices: ``None`` (the default device), ``"all"`` (every local
             device), ``"global"`` (every device of every process, after
             ``jax.distributed.initialize()``; every process must call
-            ``fit_batch`` with the same problems) or a list of devices: each
-            group is sharded along its batch axis over a mesh of them
-            (padded with copies of its last element to a multiple of their
-            number; the copies are dropped).
+            ``fit_batch`` with the same problems) or a list of devices: the
+            blocks are dealt out over them in turn and run side by side.
+        block_size: the most elements one compiled program runs; a group's
+            elements (its problems' restarts, problem by problem) are cut
+            into blocks of this size, the last holding the rest. The results
+            depend on it (roundoff, see DESIGN-NOTES.md) but not on
+            ``devices``: with more devices than blocks, a smaller block
+            keeps them all busy.
         steps, optimizer, loss, restarts, progress, tol, window, chunk_size,
         **model_kwargs: as for :func:`fit`, the same for every problem.
 
     Returns:
-        one :class:`FitResult` per problem, in order. Its ``seconds`` is the
-        wall time of its group divided by the group's problems;
-        ``info["batch"]`` holds the group's size, elements, devices and
-        seconds.
+        one :class:`FitResult` per problem, in order. Its ``seconds`` is its
+        elements' share of their blocks' wall time (compilation included);
+        ``info["batch"]`` holds its group's ``size`` (elements),
+        ``problems``, ``blocks``, ``block_size``, ``devices`` (that ran the
+        group's blocks) and ``seconds`` (its blocks' wall times added).
     """
     steps, restarts, window, chunk, loss = _settings(
         model, guide, steps, restarts, window, tol, chunk_size, loss
@@ -139,6 +159,7 @@ def fit_batch(
     inits = [_restart_inits(None if init_params is None else init_params[p], restarts)
              for p in range(n)]  # fmt: skip
     opt = _adapter(optimizer)
+    block_size = positive_int("block_size", block_size)
     mesh_devices = _devices(devices)
 
     # Initialise every element eagerly, as fit does, and group them by shape.
@@ -163,66 +184,55 @@ def fit_batch(
             sig = (_signature(carry), _signature(args))
             groups.setdefault(sig, []).append(len(elements) - 1)
 
+    # Cut every group into blocks of at most block_size elements, one compiled
+    # program per block size; block j runs on device j mod D, each device's
+    # blocks in order and the devices side by side.
+    blocks = []
+    for g, members in enumerate(groups.values()):
+        fn = _make_batched_chunk_fn(opt, loss, model, guide, model_kwargs,
+                                    elements[members[0]]["constrain_fn"])  # fmt: skip
+        for s in range(0, len(members), block_size):
+            blocks.append(_Block(group=g, members=members[s : s + block_size], fn=fn))
+    slots = mesh_devices or [None]
+    for j, block in enumerate(blocks):
+        block.device = slots[j % len(slots)]
+    me = jax.process_index()
+    local = [b for b in blocks if b.device is None or b.device.process_index == me]
+    quiet = not progress or me != 0  # across processes, process 0 reports
+    todo = sum(len(b.members) for b in local)
+    desc = f"fit {len(elements)} runs" + (f" in {len(blocks)} blocks" if len(blocks) > 1 else "")
+    bar = tqdm(total=steps * todo, desc=desc, disable=quiet)
+    try:
+        _run_blocks(local, elements, steps=steps, chunk=chunk, tol=tol, window=window, bar=bar)
+    finally:
+        bar.close()
+    if len(local) < len(blocks):  # the other processes' blocks, from their owners
+        for block in blocks:
+            _share(block, elements, steps)
+
     outcomes: dict[int, tuple] = {}
     group_info: dict[int, dict] = {}
-    for members in groups.values():
-        t0 = time.perf_counter()
-        first = elements[members[0]]
-        fn = _make_batched_chunk_fn(opt, loss, model, guide, model_kwargs, first["constrain_fn"])
-        size = len(members)
-        padded = members + [members[-1]] * (-size % len(mesh_devices) if mesh_devices else 0)
-        carry = _stack([elements[i]["carry"] for i in padded])
-        keys = _stack([elements[i]["key"] for i in padded])
-        args = _stack([elements[i]["args"] for i in padded])
-        sharding = None
-        if mesh_devices:
-            mesh = Mesh(np.asarray(mesh_devices), ("runs",))
-            sharding = NamedSharding(mesh, PartitionSpec("runs"))
-            fn = _per_device(fn, mesh)
-            carry, keys, args = _put((carry, keys, args), sharding)
-        fn = _unbatched_lapack_calls(fn)
-        B = len(padded)
-        traces = np.full((B, steps), np.nan)
-        done = np.zeros(B, np.int64)
-        active = np.ones(B, bool)
-        quiet = not progress or jax.process_index() != 0  # across processes, process 0 reports
-        bar = tqdm(total=steps * size, desc=f"fit batch of {size}", disable=quiet)
-        while active.any():
-            counts = np.where(active, np.minimum(chunk, steps - done), 0)
-            idx = (done[:, None] + np.arange(chunk)[None, :]).astype(np.int32)
-            mode = np.where(np.arange(chunk)[None, :] < counts[:, None], _STEP, _SKIP)
-            carry, losses = fn(carry, keys, _put((idx, mode.astype(np.int32)), sharding), args)
-            losses = _fetch(losses)
-            for b in np.flatnonzero(active):
-                traces[b, done[b] : done[b] + counts[b]] = losses[b, : counts[b]]
-            done += counts
-            bar.update(int(counts[:size].sum()))
-            for b in np.flatnonzero(active):
-                change = None if tol is None else _relative_change(traces[b, : done[b]], window)
-                if done[b] >= steps or (change is not None and change < tol):
-                    active[b] = False
-        bar.close()
-        # One evaluation-only step scores every element's final iterate.
-        mode = np.zeros((B, chunk), np.int32)
-        mode[:, 0] = _EVAL
-        idx = np.repeat(done[:, None], chunk, 1).astype(np.int32)
-        carry, _ = fn(carry, keys, _put((idx, mode), sharding), args)
-        carry = _fetch(carry)
-        seconds = time.perf_counter() - t0
-        for b, i in enumerate(members):
+    for block in blocks:
+        for b, i in enumerate(block.members):
             el = elements[i]
-            final, count, params = _outcome(opt, _unstack(carry, b), el["constrain_fn"])
-            outcomes[i] = (traces[b], int(done[b]), final, count, params)
-        problems_in_group = len({elements[i]["problem"] for i in members})
-        info = dict(size=size, problems=problems_in_group, seconds=seconds,
-                    devices=max(1, len(mesh_devices)))  # fmt: skip
+            final, count, params = _outcome(opt, _unstack(block.carry, b), el["constrain_fn"])
+            outcomes[i] = (block.traces[b], int(block.done[b]), final, count, params,
+                           block.seconds / len(block.members))  # fmt: skip
+    for g, members in enumerate(groups.values()):
+        mine = [b for b in blocks if b.group == g]
+        info = dict(size=len(members), problems=len({elements[i]["problem"] for i in members}),
+                    blocks=len(mine), block_size=block_size,
+                    devices=len({id(b.device) for b in mine}),
+                    seconds=sum(b.seconds for b in mine))  # fmt: skip
         for i in members:
-            group_info[i] = dict(info, seconds_per_problem=seconds / problems_in_group)
+            group_info[i] = info
 
     results = []
     for p in range(n):
         mine = [i for i, el in enumerate(elements) if el["problem"] == p]
-        traces, steps_run, finals, rejected, params = zip(*(outcomes[i] for i in mine), strict=True)
+        traces, steps_run, finals, rejected, params, seconds = zip(
+            *(outcomes[i] for i in mine), strict=True
+        )
         batch = group_info[mine[0]]
         info = _info(optimizer, loss, guide, model, opt, steps=steps, restarts=restarts, tol=tol,
                      window=window, chunk_size=chunk, init_params=inits[p][0] is not None,
@@ -236,7 +246,7 @@ def fit_batch(
                 list(params),
                 window,
                 tol,
-                batch["seconds_per_problem"],
+                sum(seconds),
                 seed=seeds[p],
                 info=info,
                 model=model,
@@ -246,20 +256,6 @@ def fit_batch(
             )  # fmt: skip
         )
     return results
-
-
-def _unbatched_lapack_calls(fn: Callable) -> Callable:
-    """``fn`` (jitted) traced under :func:`lapack_unbatched` on CPU (elsewhere
-    the batched solvers are the device's own, and ``fn`` is left alone)."""
-    if jax.default_backend() != "cpu":
-        return fn
-
-    @functools.wraps(fn)
-    def call(*args):
-        with lapack_unbatched():
-            return fn(*args)
-
-    return call
 
 
 #: The LAPACK-backed primitives whose batched form jaxlib 0.10 runs on XLA:CPU's
@@ -358,45 +354,140 @@ def _devices(devices: Sequence[Any] | str | None) -> list:
     return devices if len(devices) > 1 else []
 
 
-def _per_device(fn: Callable, mesh: Mesh) -> Callable:
-    """``fn`` (batched) run by every device of ``mesh`` on its own slice of the
-    batch, with no communication between devices.
+@dataclasses.dataclass(eq=False)
+class _Block:
+    """Elements of one group run as one compiled program on one device (``None``:
+    the default device), and, once run, their outcome (host arrays)."""
 
-    Left to the SPMD partitioner, the batched program gathered every
-    element's LAPACK calls (a loop over the batch, see
-    :func:`lapack_unbatched`) onto every device, and its planner's loops,
-    whose trip count is the batch's slowest element's, agreed on that count
-    across devices at every iteration: 40 all-gathers and 100-odd
-    all-reduces a DGP-IRL step, across processes a network round trip each.
-    Under ``shard_map`` each device runs the one-device program on its
-    elements, and its loops stop when its own elements have converged.
-    """
-    spec = PartitionSpec("runs")
-    return jax.jit(jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False))
+    group: int
+    members: list[int]
+    fn: Callable
+    device: Any = None
+    traces: np.ndarray | None = None  # (B, steps) losses, NaN after the last step run
+    done: np.ndarray | None = None  # (B,) steps run
+    carry: Any = None  # the batched carry after the final evaluation
+    seconds: float = 0.0
 
 
-def _put(tree, sharding: NamedSharding | None):
-    """``tree`` (host arrays, batch axis first) on the mesh of ``sharding``
-    (``None``: left for the compiled program to place on the default device).
-
-    On a mesh that spans other processes each process supplies the slices of
-    its own devices, from the same host values every process holds.
-    """
-    if sharding is None:
-        return jax.tree.map(jnp.asarray, tree)
-    if sharding.is_fully_addressable:
-        return jax.device_put(tree, sharding)
-
-    def place(x):
-        x = np.asarray(x)
-        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
-
-    return jax.tree.map(place, tree)
+#: Held while a program is traced: NumPyro's handler stack and
+#: :func:`lapack_unbatched`'s batching rules are process-wide.
+_TRACING = threading.Lock()
 
 
-def _fetch(tree):
-    """Host (numpy) copies of ``tree``'s arrays, gathered from every process
-    when they span several."""
-    if all(getattr(x, "is_fully_addressable", True) for x in jax.tree.leaves(tree)):
-        return jax.device_get(tree)
-    return multihost_utils.process_allgather(tree, tiled=True)
+def _run_blocks(blocks: list[_Block], elements, **loop) -> None:
+    """Run ``blocks``: each device's in order, the devices side by side (a
+    thread each; a failure stops the others at their next chunk)."""
+    queues: dict[int, list[_Block]] = {}
+    for block in blocks:
+        queues.setdefault(id(block.device), []).append(block)
+    stop = threading.Event()
+    programs: dict[tuple, Any] = {}
+
+    def work(queue):
+        try:
+            for block in queue:
+                _run_block(block, elements, programs, stop, **loop)
+        except BaseException:
+            stop.set()
+            raise
+
+    if len(queues) <= 1:
+        for queue in queues.values():
+            work(queue)
+        return
+    with concurrent.futures.ThreadPoolExecutor(len(queues)) as pool:
+        futures = [pool.submit(work, q) for q in queues.values()]
+        for f in futures:  # the first failure, once every thread has stopped
+            f.exception()
+        for f in futures:
+            f.result()
+
+
+def _run_block(block: _Block, elements, programs, stop, *, steps, chunk, tol, window, bar):
+    """:func:`fit`'s chunk loop for one block: every element keeps its own step
+    count and early stopping, then one evaluation-only step scores its final
+    iterate."""
+    t0 = time.perf_counter()
+    members = block.members
+    B = len(members)
+
+    def place(tree):  # uncommitted arrays go where the program was compiled: the default device
+        return tree if block.device is None else jax.device_put(tree, block.device)
+
+    carry, keys, args = place(tuple(_stack([elements[i][k] for i in members])
+                                    for k in ("carry", "key", "args")))  # fmt: skip
+    program = None
+    traces = np.full((B, steps), np.nan)
+    done = np.zeros(B, np.int64)
+    active = np.ones(B, bool)
+
+    def call(carry, idx, mode):
+        nonlocal program
+        plan = place((jnp.asarray(idx, np.int32), jnp.asarray(mode, np.int32)))
+        if program is None:
+            program = _program(block, programs, carry, keys, plan, args)
+        return program(carry, keys, plan, args)
+
+    while active.any():
+        if stop.is_set():
+            raise RuntimeError("fit_batch: stopped, another device's block failed")
+        counts = np.where(active, np.minimum(chunk, steps - done), 0)
+        idx = done[:, None] + np.arange(chunk)[None, :]
+        mode = np.where(np.arange(chunk)[None, :] < counts[:, None], _STEP, _SKIP)
+        carry, losses = call(carry, idx, mode)
+        losses = np.asarray(losses)
+        for b in np.flatnonzero(active):
+            traces[b, done[b] : done[b] + counts[b]] = losses[b, : counts[b]]
+        done += counts
+        bar.update(int(counts.sum()))
+        for b in np.flatnonzero(active):
+            change = None if tol is None else _relative_change(traces[b, : done[b]], window)
+            if done[b] >= steps or (change is not None and change < tol):
+                active[b] = False
+    mode = np.zeros((B, chunk), np.int32)
+    mode[:, 0] = _EVAL
+    carry, _ = call(carry, np.repeat(done[:, None], chunk, 1), mode)
+    block.traces, block.done, block.carry = traces, done, jax.device_get(carry)
+    block.seconds = time.perf_counter() - t0
+
+
+def _program(block: _Block, programs: dict, *example):
+    """The block's compiled program for its size and device (compiled once per
+    group, size and device; traced under :func:`lapack_unbatched` on CPU)."""
+    key = (block.group, len(block.members), id(block.device))
+    if key not in programs:
+        cpu = (block.device.platform if block.device is not None
+               else jax.default_backend()) == "cpu"  # fmt: skip
+        with _TRACING, lapack_unbatched() if cpu else contextlib.nullcontext():
+            lowered = block.fn.trace(*example).lower()
+        programs[key] = lowered.compile()
+    return programs[key]
+
+
+def _share(block: _Block, elements, steps: int) -> None:
+    """``block``'s outcome, sent by the process that ran it to every other (a
+    collective: every process calls it for every block, in the same order)."""
+    source = block.device.process_index
+    carry = _stack([elements[i]["carry"] for i in block.members])
+    leaves, treedef = jax.tree.flatten(carry)
+    here = source == jax.process_index()
+    data = b""
+    if here:
+        buffer = io.BytesIO()
+        np.savez(buffer, block.traces, block.done, np.float64(block.seconds),
+                 *jax.tree.leaves(block.carry))  # fmt: skip
+        data = buffer.getvalue()
+    got = np.load(io.BytesIO(broadcast_bytes(data, source)))
+    arrays = [got[f"arr_{k}"] for k in range(3 + len(leaves))]
+    block.traces, block.done, block.seconds = arrays[0], arrays[1], float(arrays[2])
+    block.carry = jax.tree.unflatten(treedef, arrays[3:])
+
+
+def broadcast_bytes(data: bytes, source: int) -> bytes:
+    """Process ``source``'s ``data`` on every process (a collective: all call it;
+    the others' ``data`` is ignored)."""
+    here = jax.process_index() == source
+    mine = np.frombuffer(data, np.uint8) if here else np.zeros(0, np.uint8)
+    size = int(multihost_utils.broadcast_one_to_all(np.int32(mine.size), is_source=here))
+    buffer = mine if here else np.zeros(size, np.uint8)
+    return np.asarray(multihost_utils.broadcast_one_to_all(buffer, is_source=here)).tobytes()

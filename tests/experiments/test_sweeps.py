@@ -135,19 +135,19 @@ _SHARDED = textwrap.dedent(
     from dgpirl_ppl.experiments import sweep
     assert len(jax.local_devices()) == 2, jax.local_devices()
     kw = dict(size=5, transfer=1, length=4, method_options={"maxent": {"steps": 8}},
-              progress=False, batch=True)
+              progress=False, batch=True, block_size=2)
     two = sweep(sys.argv[1] + "/two.jsonl", "objectworld", ["maxent"], [3], 3, devices="all", **kw)
     one = sweep(sys.argv[1] + "/one.jsonl", "objectworld", ["maxent"], [3], 3, **kw)
     assert [r["devices"] for r in two] == [2, 2, 2] and [r["devices"] for r in one] == [1, 1, 1]
     assert [r["batched"] for r in two] == [3, 3, 3]
-    for a, b in zip(two, one):
-        assert abs(a["evd_train"] - b["evd_train"]) <= 1e-8 * (1 + abs(b["evd_train"]))
+    for a, b in zip(two, one):  # each block ran the one-device program: the same bits
+        assert a["evd_train"] == b["evd_train"] and a["reward"] == b["reward"]
     print("ok")
     """
 )
 
 
-def test_a_sweep_sharded_over_two_cpu_devices_writes_the_same_evds(tmp_path):
+def test_a_sweep_on_two_cpu_devices_writes_the_one_device_rows(tmp_path):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     out = subprocess.run([sys.executable, "-c", _SHARDED, str(tmp_path)], env=env,
                          capture_output=True, text=True, timeout=600)  # fmt: skip

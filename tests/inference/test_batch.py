@@ -94,6 +94,25 @@ def test_bad_batches_are_refused(world):
         fit_batch(dp.models.maxent, g, problems, steps=0)
     with pytest.raises(ValueError, match="'all', 'global' or a list"):
         fit_batch(dp.models.maxent, g, problems, steps=2, devices="every")
+    with pytest.raises(ValueError, match="block_size must be a positive integer"):
+        fit_batch(dp.models.maxent, g, problems, steps=2, block_size=0)
+
+
+def test_a_group_larger_than_a_block_runs_as_several_programs(world):
+    """Five problems in blocks of two: three programs (of two sizes), the same
+    fits as one block of five up to roundoff, each problem's seconds its share."""
+    problems = _problems(world, [4] * 5)
+    opts = dict(steps=15, optimizer=optax.adam(0.05), progress=False, seeds=list(range(5)))
+    g = AutoDelta(dp.models.maxent)
+    cut = fit_batch(dp.models.maxent, g, problems, block_size=2, **opts)
+    whole = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, **opts)
+    assert cut[0].info["batch"] | {"seconds": 0} == dict(
+        size=5, problems=5, blocks=3, block_size=2, devices=1, seconds=0
+    )
+    assert whole[0].info["batch"]["blocks"] == 1
+    for a, b in zip(cut, whole, strict=True):
+        assert_allclose(a.params["w_auto_loc"], b.params["w_auto_loc"], rtol=1e-10, atol=1e-12)
+    assert_allclose(sum(r.seconds for r in cut), cut[0].info["batch"]["seconds"], rtol=1e-9)
 
 
 _SHARDED = textwrap.dedent(
@@ -102,25 +121,32 @@ _SHARDED = textwrap.dedent(
     jax.config.update("jax_enable_x64", True)
     import numpy as np, optax
     import dgpirl_ppl as dp
-    from numpyro.infer.autoguide import AutoDelta
-    from dgpirl_ppl.inference import fit_batch
+    from dgpirl_ppl.inference import PaperBound, PaperGuide, fit_batch
     assert len(jax.local_devices()) == 2, jax.local_devices()
     w = dp.worlds.objectworld(size=6, seed=3)
-    problems = [(w.features, w.mdp, w.sample_demonstrations(jax.random.PRNGKey(i), num=4,
+    problems = [(w.features, w.mdp, w.sample_demonstrations(jax.random.PRNGKey(i), num=6,
                  length=6)) for i in range(3)]
-    opts = dict(steps=20, optimizer=optax.adam(0.05), progress=False, seeds=[0, 1, 2])
-    g = AutoDelta(dp.models.maxent)
-    two = fit_batch(dp.models.maxent, g, problems, devices="all", **opts)
-    one = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, **opts)
-    assert [r.info["batch"]["devices"] for r in two] == [2, 2, 2]
-    for a, b in zip(two, one):
-        np.testing.assert_allclose(a.params["w_auto_loc"], b.params["w_auto_loc"], rtol=1e-10, atol=1e-12)
+    kw = dict(layers=(2,), input_connected=True, inducing=np.arange(0, 36, 2))
+    opts = dict(steps=30, optimizer=optax.adam(0.05), loss=PaperBound(), progress=False,
+                seeds=[0, 1, 2], block_size=2, **kw)
+    fits = {d: fit_batch(dp.models.dgpirl, PaperGuide(dp.models.dgpirl), problems, devices=d,
+                         **opts) for d in (None, "all")}
+    assert [r.info["batch"]["devices"] for r in fits["all"]] == [2, 2, 2]
+    assert [r.info["batch"]["blocks"] for r in fits[None]] == [2, 2, 2]
+    for a, b in zip(fits["all"], fits[None]):
+        for site in a.params:
+            np.testing.assert_array_equal(a.params[site], b.params[site])
+        np.testing.assert_array_equal(a.losses, b.losses)
     print("ok")
     """
 )
 
 
-def test_a_batch_sharded_over_two_cpu_devices_gives_the_same_fits():
+def test_blocks_on_two_cpu_devices_give_the_one_device_bits():
+    """DGP-IRL, three problems in blocks of two: the block on the second device
+    runs the one-device program, so every parameter and loss is the one-device
+    run's to the bit (a DGP-IRL fit amplifies any roundoff, so this is what
+    makes a sweep's EVDs independent of the device count)."""
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     out = subprocess.run([sys.executable, "-c", _SHARDED], env=env, capture_output=True,
                          text=True, timeout=600)  # fmt: skip
