@@ -109,14 +109,17 @@ def test_a_distributed_sweep_over_two_processes_writes_the_one_process_rows(tmp_
     """Two processes of one CPU device each join one sweep; process 0 alone
     reads and writes its file, and process 1 (no file of its own: hosts that
     share no file system) skips what process 0 had done already. MaxEnt's
-    seeds are one batch in blocks of one, a block on each process; MWAL,
-    which is not batched, is shared out, one setting a process at a time."""
-    argv = ["sweep", "--world", "objectworld", *TOY, "--methods", "maxent,mwal", "--demos", "3",
+    seeds are a batch per demonstration count, in blocks of two dealt out
+    over the processes: with 3 demonstrations one block, on process 0 (process
+    1 waits for it), with 5 two blocks, one a process. MWAL, which is not
+    batched, is shared out, one setting a process at a time."""
+    argv = ["sweep", "--world", "objectworld", *TOY, "--methods", "maxent,mwal", "--demos", "3,5",
             "--seeds", "3", "--steps", "8"]  # fmt: skip
     assert main([*argv, "--one-at-a-time", "--out", str(tmp_path / "one.jsonl")]) == 0
     capsys.readouterr()
     one = [json.loads(line) for line in (tmp_path / "one.jsonl").read_text().splitlines()]
     assert [(r["method"], r["seed"]) for r in one[:2]] == [("maxent", 0), ("mwal", 0)]
+    assert one[0]["demos"] == 3
     (tmp_path / "p0").mkdir()
     (tmp_path / "p0" / "rows.jsonl").write_text(json.dumps(one[0]) + "\n")  # MaxEnt seed 0 done
     with socket.socket() as sock:
@@ -126,7 +129,7 @@ def test_a_distributed_sweep_over_two_processes_writes_the_one_process_rows(tmp_
     procs = [
         subprocess.Popen([sys.executable, "-m", "dgpirl_ppl.cli", *argv, "--distributed",
                           "--coordinator", f"localhost:{port}", "--num-processes", "2",
-                          "--process-id", str(i), "--block-size", "1",
+                          "--process-id", str(i), "--block-size", "2",
                           "--out", str(tmp_path / f"p{i}" / "rows.jsonl")],
                          env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for i in range(2)
@@ -139,19 +142,24 @@ def test_a_distributed_sweep_over_two_processes_writes_the_one_process_rows(tmp_
     for p, (_, err) in zip(procs, outs, strict=True):
         assert p.returncode == 0, err[-3000:]
     assert "seeds batched over 2 cpu device(s) of 2 process(es)" in outs[0][0]
-    assert outs[0][0].count("done already") == 1 and outs[0][0].count("a batch of 2 on 2") == 2
+    assert outs[0][0].count("done already") == 1 and outs[0][0].count("a batch of 2 on 1") == 2
+    assert outs[0][0].count("a batch of 3 on 2") == 3
     assert "sweep:" not in outs[1][0] and "EVD" not in outs[1][0]  # process 0 reports
     assert not (tmp_path / "p1").exists()
     rows = [json.loads(line) for line in (tmp_path / "p0" / "rows.jsonl").read_text().splitlines()]
-    # the batch first, then MWAL's rounds: seeds 0 and 1 at once, then seed 2
-    assert [(r["method"], r["seed"], r.get("process")) for r in rows] == [
-        ("maxent", 0, None), ("maxent", 1, None), ("maxent", 2, None),
-        ("mwal", 0, 0), ("mwal", 1, 1), ("mwal", 2, 0),
+    # the batches first (in order of their first pending seed), then MWAL's
+    # rounds of two, by demonstration count and seed
+    assert [(r["method"], r["demos"], r["seed"], r.get("process")) for r in rows] == [
+        ("maxent", 3, 0, None), ("maxent", 5, 0, None), ("maxent", 5, 1, None),
+        ("maxent", 5, 2, None), ("maxent", 3, 1, None), ("maxent", 3, 2, None),
+        ("mwal", 3, 0, 0), ("mwal", 3, 1, 1), ("mwal", 3, 2, 0),
+        ("mwal", 5, 0, 1), ("mwal", 5, 1, 0), ("mwal", 5, 2, 1),
     ]  # fmt: skip
-    assert [(r["batched"], r["devices"]) for r in rows[:3]] == [(1, 1), (2, 2), (2, 2)]
-    reference = {(r["method"], r["seed"]): r for r in one}
+    batches = [(r["batched"], r["devices"]) for r in rows[:6]]
+    assert batches == [(1, 1), (3, 2), (3, 2), (3, 2), (2, 1), (2, 1)]
+    reference = {(r["method"], r["demos"], r["seed"]): r for r in one}
     for a in rows:
-        b = reference[a["method"], a["seed"]]
+        b = reference[a["method"], a["demos"], a["seed"]]
         assert a["options"] == b["options"]
         np.testing.assert_allclose(a["evd_train"], b["evd_train"], rtol=1e-6, atol=1e-8)
         np.testing.assert_allclose(a["reward"], b["reward"], rtol=1e-6, atol=1e-8)

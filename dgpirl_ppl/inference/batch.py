@@ -38,6 +38,7 @@ import contextlib
 import dataclasses
 import functools
 import io
+import itertools
 import threading
 import time
 import warnings
@@ -49,7 +50,6 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro
 from jax import lax
-from jax.experimental import multihost_utils
 from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
@@ -206,8 +206,8 @@ def fit_batch(
         _run_blocks(local, elements, steps=steps, chunk=chunk, tol=tol, window=window, bar=bar)
     finally:
         bar.close()
-    if len(local) < len(blocks):  # the other processes' blocks, from their owners
-        for block in blocks:
+    if len({d.process_index for d in slots if d is not None}) > 1:  # the same on every process
+        for block in blocks:  # each block's outcome from the process that ran it
             _share(block, elements, steps)
 
     outcomes: dict[int, tuple] = {}
@@ -483,11 +483,28 @@ def _share(block: _Block, elements, steps: int) -> None:
     block.carry = jax.tree.unflatten(treedef, arrays[3:])
 
 
+#: How long a process waits for another's :func:`broadcast_bytes` (a day: a
+#: process waits while the others fit their blocks).
+_WAIT_MS = 24 * 3600 * 1000
+_BROADCASTS = itertools.count()
+
+
 def broadcast_bytes(data: bytes, source: int) -> bytes:
-    """Process ``source``'s ``data`` on every process (a collective: all call it;
-    the others' ``data`` is ignored)."""
-    here = jax.process_index() == source
-    mine = np.frombuffer(data, np.uint8) if here else np.zeros(0, np.uint8)
-    size = int(multihost_utils.broadcast_one_to_all(np.int32(mine.size), is_source=here))
-    buffer = mine if here else np.zeros(size, np.uint8)
-    return np.asarray(multihost_utils.broadcast_one_to_all(buffer, is_source=here)).tobytes()
+    """Process ``source``'s ``data`` on every process (every process calls it,
+    in the same order; the others' ``data`` is ignored).
+
+    Sent through the key-value store of ``jax.distributed``'s coordination
+    service, not a device collective: a collective's context (Gloo's on CPU)
+    gives up after 30 s, and a process may wait longer than that while
+    another fits its blocks.
+    """
+    key = f"dgpirl_ppl/broadcast/{next(_BROADCASTS)}"
+    if jax.process_count() == 1:
+        return data
+    from jax._src import distributed
+
+    client = distributed.global_state.client
+    if jax.process_index() == source:
+        client.key_value_set_bytes(key, data)
+        return data
+    return client.blocking_key_value_get_bytes(key, _WAIT_MS)
