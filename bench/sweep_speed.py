@@ -190,7 +190,7 @@ def main() -> None:
         wp, rp = fresh("batch", args, args.seeds, mid, processes=args.processes)
         diff = np.max(np.abs(np.subtract(rp[mid[0]]["evd"], r8[mid[0]]["evd"])))
         print(f"{mid[0]} demonstrations, {args.seeds} seeds batched over {args.processes} "
-              f"processes of 1 CPU device (jax.distributed, one global mesh): {wp:.1f} s; "
+              f"processes of 1 CPU device (jax.distributed): {wp:.1f} s; "
               f"max |EVD difference| from 1 device {diff:.3g}")  # fmt: skip
     w_one, r_one = fresh("one", args, args.seeds, counts)
     w_batch, r_batch = fresh("batch", args, args.seeds, counts)
