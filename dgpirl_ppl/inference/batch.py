@@ -8,9 +8,9 @@ of the batch: its parameters are initialised as :func:`fit` initialises them
 (the same keys, ``seed + r``), the elements whose parameters and arguments
 have the same shapes are stacked, and each such group runs as one
 ``jit(vmap(scan))`` of :func:`fit`'s safe steps -- compiled once for the
-group (and block size, and device), however many problems it holds. Elements of other shapes (another
-number of inducing states, of demonstrations) form their own groups rather
-than being refused.
+group (per block size and device), however many problems it holds.
+Elements of other shapes (another number of inducing states, of
+demonstrations) form their own groups rather than being refused.
 
 Each element keeps its own step count, early stopping (``tol``), rejection
 bookkeeping and final evaluation, so a problem's :class:`FitResult` is the one
@@ -208,7 +208,7 @@ def fit_batch(
         bar.close()
     if len({d.process_index for d in slots if d is not None}) > 1:  # the same on every process
         for block in blocks:  # each block's outcome from the process that ran it
-            _share(block, elements, steps)
+            _share(block, elements)
 
     outcomes: dict[int, tuple] = {}
     group_info: dict[int, dict] = {}
@@ -369,6 +369,10 @@ class _Block:
     seconds: float = 0.0
 
 
+class _Stopped(RuntimeError):
+    """A block stopped because another device's failed."""
+
+
 #: Held while a program is traced: NumPyro's handler stack and
 #: :func:`lapack_unbatched`'s batching rules are process-wide.
 _TRACING = threading.Lock()
@@ -397,10 +401,14 @@ def _run_blocks(blocks: list[_Block], elements, **loop) -> None:
         return
     with concurrent.futures.ThreadPoolExecutor(len(queues)) as pool:
         futures = [pool.submit(work, q) for q in queues.values()]
-        for f in futures:  # the first failure, once every thread has stopped
-            f.exception()
-        for f in futures:
-            f.result()
+        try:
+            errors = [f.exception() for f in futures]  # once every thread has stopped
+        except BaseException:  # e.g. KeyboardInterrupt: the threads stop at their next chunk
+            stop.set()
+            raise
+    errors = [e for e in errors if e is not None]
+    if errors:  # the failure itself, not another thread's _Stopped
+        raise next((e for e in errors if not isinstance(e, _Stopped)), errors[0])
 
 
 def _run_block(block: _Block, elements, programs, stop, *, steps, chunk, tol, window, bar):
@@ -430,7 +438,7 @@ def _run_block(block: _Block, elements, programs, stop, *, steps, chunk, tol, wi
 
     while active.any():
         if stop.is_set():
-            raise RuntimeError("fit_batch: stopped, another device's block failed")
+            raise _Stopped("fit_batch: stopped, another device's block failed")
         counts = np.where(active, np.minimum(chunk, steps - done), 0)
         idx = done[:, None] + np.arange(chunk)[None, :]
         mode = np.where(np.arange(chunk)[None, :] < counts[:, None], _STEP, _SKIP)
@@ -464,12 +472,11 @@ def _program(block: _Block, programs: dict, *example):
     return programs[key]
 
 
-def _share(block: _Block, elements, steps: int) -> None:
-    """``block``'s outcome, sent by the process that ran it to every other (a
-    collective: every process calls it for every block, in the same order)."""
+def _share(block: _Block, elements) -> None:
+    """``block``'s outcome, sent by the process that ran it to every other
+    (every process calls it for every block, in the same order)."""
     source = block.device.process_index
-    carry = _stack([elements[i]["carry"] for i in block.members])
-    leaves, treedef = jax.tree.flatten(carry)
+    treedef = jax.tree.structure(elements[block.members[0]]["carry"])
     here = source == jax.process_index()
     data = b""
     if here:
@@ -478,7 +485,7 @@ def _share(block: _Block, elements, steps: int) -> None:
                  *jax.tree.leaves(block.carry))  # fmt: skip
         data = buffer.getvalue()
     got = np.load(io.BytesIO(broadcast_bytes(data, source)))
-    arrays = [got[f"arr_{k}"] for k in range(3 + len(leaves))]
+    arrays = [got[f"arr_{k}"] for k in range(3 + treedef.num_leaves)]
     block.traces, block.done, block.seconds = arrays[0], arrays[1], float(arrays[2])
     block.carry = jax.tree.unflatten(treedef, arrays[3:])
 

@@ -137,6 +137,21 @@ _SHARDED = textwrap.dedent(
         for site in a.params:
             np.testing.assert_array_equal(a.params[site], b.params[site])
         np.testing.assert_array_equal(a.losses, b.losses)
+    # a block failing on device 1 stops device 0's at its next chunk, and the
+    # failure itself is what fit_batch raises
+    from dgpirl_ppl.inference import batch
+    run = batch._run_block
+    def failing(block, *args, **kw):
+        if block.device.id == 1:
+            raise ValueError("boom on device 1")
+        return run(block, *args, **kw)
+    batch._run_block = failing
+    try:
+        fit_batch(dp.models.dgpirl, PaperGuide(dp.models.dgpirl), problems, devices="all", **opts)
+    except ValueError as err:
+        assert "boom on device 1" in str(err)
+    else:
+        raise AssertionError("no failure")
     print("ok")
     """
 )
@@ -146,7 +161,8 @@ def test_blocks_on_two_cpu_devices_give_the_one_device_bits():
     """DGP-IRL, three problems in blocks of two: the block on the second device
     runs the one-device program, so every parameter and loss is the one-device
     run's to the bit (a DGP-IRL fit amplifies any roundoff, so this is what
-    makes a sweep's EVDs independent of the device count)."""
+    makes a sweep's EVDs independent of the device count); a failure on one
+    device is raised as itself."""
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     out = subprocess.run([sys.executable, "-c", _SHARDED], env=env, capture_output=True,
                          text=True, timeout=600)  # fmt: skip
