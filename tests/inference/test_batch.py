@@ -115,6 +115,21 @@ def test_a_group_larger_than_a_block_runs_as_several_programs(world):
     assert_allclose(sum(r.seconds for r in cut), cut[0].info["batch"]["seconds"], rtol=1e-9)
 
 
+def test_a_problems_restarts_may_straddle_two_blocks(world):
+    """Two problems of three restarts in blocks of two: problem 0's third
+    restart shares a block with problem 1's first; each problem still gets its
+    own three restarts and the best of them, as in one block of six."""
+    problems = _problems(world, [4, 4])
+    opts = dict(steps=10, optimizer=optax.adam(0.05), progress=False, seeds=[0, 5], restarts=3)
+    cut = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, block_size=2, **opts)
+    whole = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, **opts)
+    assert cut[0].info["batch"]["blocks"] == 3 and whole[0].info["batch"]["blocks"] == 1
+    for a, b in zip(cut, whole, strict=True):
+        assert a.best_restart == b.best_restart
+        assert_allclose(a.final_losses, b.final_losses, rtol=1e-10)
+        assert_allclose(a.losses, b.losses, rtol=1e-10)
+
+
 _SHARDED = textwrap.dedent(
     """
     import jax
