@@ -154,9 +154,10 @@ def main(argv=None) -> int:
     if args.one_at_a_time:
         how = "one at a time"
     elif args.distributed:
-        how = f"batched over {jax.device_count()} device(s) of {jax.process_count()} process(es)"
+        how = (f"batched in blocks of {args.block_size} over {jax.device_count()} device(s) of "
+               f"{jax.process_count()} process(es)")  # fmt: skip
     else:
-        how = f"batched over {len(jax.local_devices())} device(s)"
+        how = f"batched in blocks of {args.block_size} over {len(jax.local_devices())} device(s)"
     say(
         f"# worlds {sizes}, methods {args.methods}, demos {args.demos}, {args.seeds} seeds, "
         f"{args.transfer} transfer worlds, length {length}, {how} -> {results}",

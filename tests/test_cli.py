@@ -92,7 +92,7 @@ def test_sweep_streams_and_resumes(tmp_path, capsys):
             "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     text = capsys.readouterr().out
-    assert "seeds batched over 1 cpu device(s)" in text
+    assert "seeds batched in blocks of 8 over 1 cpu device(s)" in text
     assert text.count("(a batch of 2 on 1 device(s))") == 4  # maxent's seeds, by N
     assert len(out.read_text().splitlines()) == 8
     assert main([*argv, "--one-at-a-time"]) == 0  # the same rows: nothing to redo
@@ -141,7 +141,7 @@ def test_a_distributed_sweep_over_two_processes_writes_the_one_process_rows(tmp_
             p.kill()
     for p, (_, err) in zip(procs, outs, strict=True):
         assert p.returncode == 0, err[-3000:]
-    assert "seeds batched over 2 cpu device(s) of 2 process(es)" in outs[0][0]
+    assert "seeds batched in blocks of 2 over 2 cpu device(s) of 2 process(es)" in outs[0][0]
     assert outs[0][0].count("done already") == 1 and outs[0][0].count("a batch of 2 on 1") == 2
     assert outs[0][0].count("a batch of 3 on 2") == 3
     assert "sweep:" not in outs[1][0] and "EVD" not in outs[1][0]  # process 0 reports

@@ -256,10 +256,11 @@ def _sweep(args: argparse.Namespace) -> int:
     if args.one_at_a_time:
         how = "one at a time"
     elif args.distributed:
-        how = (f"seeds batched over {jax.device_count()} {jax.default_backend()} device(s) of "
-               f"{jax.process_count()} process(es)")  # fmt: skip
+        how = (f"seeds batched in blocks of {blocks} over {jax.device_count()} "
+               f"{jax.default_backend()} device(s) of {jax.process_count()} process(es)")  # fmt: skip
     else:
-        how = f"seeds batched over {len(jax.local_devices())} {jax.default_backend()} device(s)"
+        how = (f"seeds batched in blocks of {blocks} over {len(jax.local_devices())} "
+               f"{jax.default_backend()} device(s)")  # fmt: skip
     say(
         f"sweep: {', '.join(args.methods)} on {_describe_world(args.world, args.size or 32, wopts)}; "
         f"demos {args.demos}, seeds {_ranges(seeds)}, {args.transfer} transfer worlds, {how} "
