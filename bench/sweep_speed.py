@@ -113,7 +113,7 @@ def fresh(
         str(args.block_size),
     ]
     env = None
-    if devices:  # that many CPU devices, and every batch sharded over them
+    if devices:  # that many CPU devices, and every batch's blocks dealt out over them
         flags = (
             f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
         )

@@ -161,7 +161,7 @@ def sweep(
     if on_error not in ("raise", "skip"):
         raise ValueError(f"on_error must be 'raise' or 'skip'; got {on_error!r}")
     if devices is not None and not batch:
-        raise ValueError("devices= shards batched fits: pass batch=True as well")
+        raise ValueError("devices= spreads batched fits: pass batch=True as well")
     many = isinstance(devices, str) and devices == "global" and jax.process_count() > 1
     writer = not many or jax.process_index() == 0
     say = (print if progress is True else progress) if progress and writer else (lambda _m: None)
