@@ -33,6 +33,7 @@ import jax
 import numpy as np
 
 from ..inference.batch import BLOCK_SIZE, broadcast_bytes
+from ..inference.fit import positive_int
 from . import protocol
 from .batched import batchable, run_method_batch
 from .results import append_row, load_results, recorded_options, row_key
@@ -162,6 +163,9 @@ def sweep(
         raise ValueError(f"on_error must be 'raise' or 'skip'; got {on_error!r}")
     if devices is not None and not batch:
         raise ValueError("devices= spreads batched fits: pass batch=True as well")
+    block_size = positive_int("block_size", block_size)
+    if block_size != BLOCK_SIZE and not batch:
+        raise ValueError("block_size= sizes batched fits: pass batch=True as well")
     many = isinstance(devices, str) and devices == "global" and jax.process_count() > 1
     writer = not many or jax.process_index() == 0
     say = (print if progress is True else progress) if progress and writer else (lambda _m: None)

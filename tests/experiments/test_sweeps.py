@@ -78,9 +78,15 @@ def test_a_batched_sweep_resumes_a_one_at_a_time_one(tmp_path, one_at_a_time, mo
     assert [r["batched"] for r in rows if r["method"] == "maxent" and r["demos"] == 3] == [2, 2]
 
 
-def test_devices_without_batch_is_refused(tmp_path):
-    with pytest.raises(ValueError, match="batch=True"):
-        sweep(tmp_path / "r.jsonl", "objectworld", ["maxent"], [2], 1, devices="all", **TOY)
+def test_devices_or_block_size_without_batch_is_refused(tmp_path):
+    args = (tmp_path / "r.jsonl", "objectworld", ["maxent"], [2], 1)
+    with pytest.raises(ValueError, match="devices= spreads batched fits"):
+        sweep(*args, devices="all", **TOY)
+    with pytest.raises(ValueError, match="block_size= sizes batched fits"):
+        sweep(*args, block_size=2, **TOY)
+    with pytest.raises(ValueError, match="block_size must be a positive integer"):
+        sweep(*args, batch=True, block_size=0, **TOY)
+    assert not (tmp_path / "r.jsonl").exists()
 
 
 @pytest.mark.parametrize("on_error", ["skip", "raise"])
