@@ -7,16 +7,16 @@ already in the file.
 With ``batch=True`` the settings that differ only in their seed are fitted
 together: one :func:`~dgpirl_ppl.experiments.run_method_batch` per method
 and demonstration count (one compiled program for up to ``block_size``
-seeds, the blocks spread over ``devices``), then every setting is scored and written as a
-one-at-a-time sweep writes it, with ``batched`` (how many settings shared
+seeds, the blocks spread over ``devices``), then every setting is scored
+and written as a one-at-a-time sweep writes it, with ``batched`` (how many settings shared
 the fit) and ``devices`` in its row. A batch is written when it finishes, so
 an interruption loses the batch in progress, never a finished one.
 
 With ``devices="global"`` (after ``jax.distributed.initialize()``) every
 process runs the same sweep and each batch's blocks are spread over the
-devices of all of them; process 0 alone reads and writes the file (its finished rows
-are sent to the others, so the hosts need not share a file system) and
-prints the progress. A setting that is not batched runs on one process, its
+devices of all of them; process 0 alone reads and writes the file (its
+finished rows are sent to the others, so the hosts need not share a file
+system) and prints the progress. A setting that is not batched runs on one process, its
 row sent to the others.
 """
 
@@ -259,14 +259,15 @@ def sweep(
 def _rows_of_round(mine: dict | str | None, count: int) -> list[dict | str]:
     """Every process's result of one round (a row with the process that fitted
     it, or a failure's ``repr``), processes ``0..count-1`` in order, on every
-    process (a collective: all must call it)."""
+    process (every process calls it, in the same order)."""
     if isinstance(mine, dict):
         mine = dict(mine, process=jax.process_index())
     return [_broadcast_json(mine, source=p) for p in range(count)]
 
 
 def _broadcast_json(obj: Any, source: int) -> Any:
-    """Process ``source``'s JSON-able ``obj``, on every process (a collective)."""
+    """Process ``source``'s JSON-able ``obj``, on every process (every process
+    calls it, in the same order; see :func:`broadcast_bytes`)."""
     return json.loads(broadcast_bytes(json.dumps(obj, allow_nan=True).encode(), source))
 
 
