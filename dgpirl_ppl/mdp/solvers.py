@@ -168,7 +168,9 @@ def _anderson_iterate(
         dF = s.dF.at[slot].set(jnp.where(ok, fy - s.fx, s.dF[slot]))
         x, fx = jnp.where(ok, s.y, s.x), jnp.where(ok, fy, s.fx)
         g = jnp.where(ok, g_y, g_x)
-        row, rhs = jnp.sum(dG * d_g, axis=1), jnp.sum(dG * g, axis=1)  # (m,) each
+        # Matrix-vector products, not sum(dG * d, axis=1): XLA:CPU hands those
+        # reductions to YNNPACK at 20-75 us a call, half of a 32x32 iteration.
+        row, rhs = dG @ d_g, dG @ g  # (m,) each
         row = jnp.where(ok, row, s.gram[slot])
         gram = s.gram.at[slot].set(row).at[:, slot].set(row)
         # The mixed candidate: fx minus the differences of step values, with
