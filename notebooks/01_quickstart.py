@@ -258,9 +258,10 @@ dp.plotting.plot_rewards(world, learned, ncols=4)
 # its EVD stays high. The GP models represent it; DGP-IRL learns a latent
 # representation D in which the reward is simple (notebook 05 shows this on binary
 # world). Here both GP models fit the training world well, DGP-IRL slightly better
-# than GPIRL (1.91 against 2.11 training EVD). Transfer is where one run says
-# little: the EVD printed above moves by an order of magnitude from one fresh world
-# to the next, so a mean over three worlds does not rank the two GP models. The
+# than GPIRL (1.89 against 2.11 training EVD). Transfer is where one run says
+# little: the EVD printed above moves by a factor of six from one fresh world to
+# the next (2.66 to 16.25), so although DGP-IRL's mean over the three is below
+# GPIRL's (10.86 against 19.78), three worlds do not rank the two GP models. The
 # protocol with restarts, several demonstration counts and fresh worlds per restart
 # is `dgpirl-ppl sweep`; `REPRODUCTION.md` has its numbers, and every method beside
 # the original MATLAB code on the original's own 32×32 runs.

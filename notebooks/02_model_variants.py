@@ -388,17 +388,18 @@ dp.plotting.plot_rewards(world, {k: standardise(v) for k, v in rewards.items()},
 # one latent layer already has what it needs, and extra width or depth mostly adds
 # parameters. Read the held-out log-likelihood and the EVDs, not the objective. In
 # the stored run the recommended setting explains the held-out demonstrations best
-# (−0.98 per step; the wider, deeper and input-connected-wide variants −1.01 to
-# −1.03); the deeper stack has the lowest training EVD (1.4 against 1.7-3.2),
-# within what one seed can tell apart; learning the kernel hyperparameters fits
-# the demonstrations worse (−1.17) at 1.9 times the cost. The Matérn latent layer,
-# fitted with the paper's family, explains the held-out demonstrations less well
-# than the recommended squared exponential (−1.10 against −0.98; training EVD 2.1
-# against 1.9) and has the highest transfer EVD of the DGP-IRL variants (33.1;
-# the learned SE kernel has the lowest, 20.7). This transfer world is hard for
-# every variant (EVD 21-33; it is the first of the quickstart's transfer worlds,
-# where a constant reward averages 42 and DGP-IRL ranges from 2 to 22 over the
-# three), so one world and one seed do not rank the kernels; `dgpirl-ppl sweep`
-# runs the protocol over restarts and worlds. `dgpirl` offers only the ARD SE
-# family; another kernel means writing the model from the blocks, as above, and
-# keeps `PaperGuide` and `PaperBound`.
+# (−0.99 per step; the wider, deeper and input-connected-wide variants −1.02 to
+# −1.05); the deeper stack has the lowest training EVD (1.4 against 1.7-3.1 for
+# the other DGP-IRL variants), within what one seed can tell apart; learning the
+# kernel hyperparameters fits the demonstrations worse (−1.18) at 2.1 times the
+# cost. The Matérn latent layer, fitted with the paper's family, explains the
+# held-out demonstrations less well than the recommended squared exponential
+# (−1.075 against −0.992; training EVD 2.5 against 1.9) but has the lowest
+# transfer EVD of all (10.6; the deeper stack has the highest of the DGP-IRL
+# variants, 28.2). This transfer world is the first of the quickstart's three and
+# the hardest of them for the recommended fit (16.3 against 2.7 and 13.7; a
+# constant reward averages 42 over the three), and the models here spread from
+# 10.6 to 37.1 on it, so one world and one seed do not rank the kernels;
+# `dgpirl-ppl sweep` runs the protocol over restarts and worlds. `dgpirl` offers
+# only the ARD SE family; another kernel means writing the model from the blocks,
+# as above, and keeps `PaperGuide` and `PaperBound`.

@@ -226,15 +226,15 @@ dp.inference.identified_diagnostics(nuts, mdp).round(3)
 
 # %% [markdown]
 # The centred reward and the soft policy pass the usual thresholds (R-hat at most
-# 1.01, bulk ESS at least 100 per chain): R-hat 1.007 and 1.008, bulk ESS 824
-# and 812 of 2,000 draws, no divergences, trees of median depth 5 (37 leapfrog
+# 1.01, bulk ESS at least 100 per chain): R-hat 1.006 for both, bulk ESS 1,170
+# and 1,102 of 2,000 draws, no divergences, trees of median depth 6 (47 leapfrog
 # steps per draw on average). The reward itself, whose level only the prior
-# informs, mixes more slowly: R-hat 1.035, over the threshold, and bulk ESS 188,
+# informs, mixes more slowly: R-hat 1.017, over the threshold, and bulk ESS 346,
 # short of 400, so its level carries a larger Monte-Carlo error than the rest;
 # longer chains would settle it. The comparisons below lean on the posterior mean and the centred
 # reward. (Notebook 04 runs the same sampler at its own fit: there the centred
 # reward and the soft policy pass, and the reward's level passes too, with R-hat
-# 1.007 and bulk ESS 700.)
+# 1.007 and bulk ESS 521.)
 
 # %% [markdown]
 # ## Side by side
@@ -268,22 +268,23 @@ pd.DataFrame(rows).set_index("scheme").round(3)
 
 # %% [markdown]
 # Read out: Laplace (over every latent) and NUTS give the best posterior-mean
-# rewards (EVD 0.39 and 0.37); the paper's guide and the fast posterior, whose mean
-# is the reward at the paper fit's mode, reach 1.31, and AutoNormal 1.40. So NUTS at
+# rewards (EVD 0.39 and 0.37); the paper's guide and the fast posterior (a Laplace
+# approximation a few Newton steps from the paper fit's point) both reach 1.31,
+# and AutoNormal 1.40. So NUTS at
 # the paper fit's hyperparameters finds a better posterior-mean reward than the
-# fit's own point. The fast posterior costs 10 s on top of the 11 s fit, NUTS 221 s.
+# fit's own point. The fast posterior costs 13 s on top of the 12 s fit, NUTS 275 s.
 # Laplace's MAP fit ran to its 1000-step limit without meeting its stopping
 # tolerance (`converged=False` above), so its mode, and the curvature it takes
 # there, are approximate. The standard deviations of the centred reward, averaged
-# over states: 0 for the paper's guide, 0.42 for AutoNormal, 1.08 for Laplace, 0.70
+# over states: 0 for the paper's guide, 0.42 for AutoNormal, 1.04 for Laplace, 0.74
 # for the fast posterior and 0.60 for NUTS. On the reward itself every family is
-# wider (1.19 for NUTS), the reward's level being left to the prior.
+# wider (1.18 for NUTS), the reward's level being left to the prior.
 
 # %% [markdown]
 # Posterior means on one colour scale (top) and standard deviations of the centred
 # reward on another (bottom): zero everywhere for the paper's point-mass reward,
-# about 70% of NUTS's for mean-field AutoNormal, nearly twice NUTS's for Laplace
-# over every latent, and about a sixth above NUTS's for the fast posterior.
+# about 70% of NUTS's for mean-field AutoNormal, about 1.7 times NUTS's for Laplace
+# over every latent, and about a fifth above NUTS's for the fast posterior.
 
 # %%
 means = {name: draws.mean(0) for name, (draws, _) in results.items()}
@@ -307,8 +308,9 @@ plt.show()
 
 # %% [markdown]
 # Reading the comparison: points on the diagonal agree with NUTS. The means of
-# Laplace, the paper's guide and the fast posterior lie close to each other along
-# a steeper line than the diagonal (more extreme rewards than NUTS's mean);
+# Laplace, the paper's guide and the fast posterior lie along steeper lines than
+# the diagonal (more extreme rewards than NUTS's mean), the fast posterior's
+# shifted above the paper's and Laplace's nearest the diagonal at the top;
 # AutoNormal's fall below it for the most rewarding states, a shrunken reward. On
 # the right, the fast posterior lies closest to the diagonal, above it in most
 # states (wider than NUTS); Laplace is wider still, and both rise with NUTS's

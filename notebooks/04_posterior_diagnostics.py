@@ -160,17 +160,17 @@ print(f"step size per chain: {stats['step_size'].mean('draw').values.round(4).to
 
 # %% [markdown]
 # On what the demonstrations identify, **these chains have converged** by the
-# thresholds above: R-hat is at most 1.004 over every state of the centred reward
-# and every action of the soft policy, whose smallest bulk ESS are 1,382 and 1,386
-# of 2,000 draws (tail ESS at least 1,489). The reward itself, whose level only the
+# thresholds above: R-hat is at most 1.005 over every state of the centred reward
+# and every action of the soft policy, whose smallest bulk ESS are 1,299 and 1,437
+# of 2,000 draws (tail ESS at least 1,391). The reward itself, whose level only the
 # prior informs, mixes more slowly but passes too: R-hat 1.007 with a bulk ESS of
-# 700. The weakly identified latents lag, as expected: V, B and D reach R-hat 1.06
-# with a bulk ESS of 63, f 1.032 and 185; they are not reported on. There are no
-# divergences, trees of depth 5.9 on average (at most 7, under the cap of 10) and
-# step sizes of 0.082 to 0.101. Started from a uniform draw with a diagonal mass
-# matrix instead, the same sampler took trees of depth 8 (255 leapfrog steps) on
-# every draw and had not converged after 2 × 300 draws (R-hat 1.025 on the reward;
-# `DESIGN-NOTES.md` has the comparison).
+# 521. The weakly identified latents lag, as expected: V, B and D reach R-hat 1.026
+# with a bulk ESS of 127 to 131, f 1.024 and 159; they are not reported on. There
+# are no divergences, trees of depth 6.0 on average (at most 6, under the cap of
+# 10) and step sizes of 0.076 to 0.093. Started from a uniform draw with a
+# diagonal mass matrix instead, the same sampler took trees of depth 8 (255
+# leapfrog steps) on every draw and had not converged after 2 × 300 draws (R-hat
+# 1.025 on the reward; `DESIGN-NOTES.md` has the comparison).
 
 # %% [markdown]
 # Trace plots (left: the per-chain marginal densities, right: the draws in order)
@@ -211,7 +211,7 @@ k = loo.pareto_k.values
 # A demonstration is influential when it is the only evidence about the states it
 # visits. Its *novelty* is the fraction of its steps spent in states that no other
 # demonstration visits; influential demonstrations tend to be novel ones (the
-# correlation is printed below; with a dozen trajectories it is noisy). The map
+# correlation is printed below; with 16 trajectories it is noisy). The map
 # draws the three demonstrations with the largest k over the posterior-mean reward.
 
 # %%
@@ -239,10 +239,11 @@ ax.figure
 
 # %% [markdown]
 # (Squares mark the start states; the paths are offset slightly so that they do not
-# hide each other.) Here two of the 16 demonstrations have k above 0.7: number 15
-# (k 0.87), half of whose steps are in states that no other demonstration visits,
-# and number 8 (k 0.85), three quarters; the next, number 7 (k 0.69), has no such
-# step; over all 16 the rank correlation of k and novelty is 0.36.
+# hide each other.) Here one of the 16 demonstrations has k above 0.7: number 15
+# (k 0.78), half of whose steps are in states that no other demonstration visits;
+# the next, number 1 (k 0.69), has a quarter, and number 7 (k 0.61) none, while
+# number 8, with three quarters, has k 0.43; over all 16 the rank correlation of
+# k and novelty is 0.43.
 #
 # ## Posterior predictive demonstrations
 #
@@ -345,11 +346,11 @@ pd.DataFrame(
 ).round(2)  # fmt: skip
 
 # %% [markdown]
-# The fast posterior took 7 s beyond the fit (4 Newton steps, no direction of
-# non-positive curvature), NUTS 289 s, 41 times as long. State by state its
+# The fast posterior took 9 s beyond the fit (5 Newton steps, no direction of
+# non-positive curvature), NUTS 316 s, 36 times as long. State by state its
 # standard deviation of the centred reward rises with NUTS's, but it is wider in
-# most states: a median of 0.73 against 0.65, and up to 1.27 where NUTS has 0.78.
-# On the reward itself the gap is larger (median 1.46 against 1.21): the Gaussian
+# most states: a median of 0.72 against 0.67, and up to 1.27 where NUTS has 0.79.
+# On the reward itself the gap is larger (median 1.46 against 1.19): the Gaussian
 # leaves the reward's level, which only the prior informs, wider than NUTS does.
 # Wider errs on the side of caution; the calibration below measures it against the
 # truth.
@@ -424,14 +425,15 @@ dp.plotting.plot_calibration(
 
 # %% [markdown]
 # Points below the diagonal are over-confident intervals, above it too wide ones.
-# NUTS's chains on the simulated world pass their diagnostics (R-hat at most 1.004,
-# bulk ESS at least 519 on the reward, the centred reward and the soft policy, no
+# NUTS's chains on the simulated world pass their diagnostics (R-hat at most 1.006,
+# bulk ESS at least 629 on the reward, the centred reward and the soft policy, no
 # divergences), and on this one world its intervals cover more than their share at
 # every level (0.72 at 50%, 0.94 at 70%, every state at 90%). That is not a sign of
 # unconverged chains: calibration is a property of the average over worlds drawn
 # from the prior, and the 36 states of one world share one reward draw, so one
 # world's coverage scatters widely. The fast posterior, averaged over 12 worlds,
-# covers 0.42 ± 0.10 at 50% and 0.89 ± 0.05 at 90% (± one standard error): below
-# the diagonal at every level, but within one standard error of it at each. With
-# 12 worlds that is all it can show; `bench/calibration.py` measures both over 20
-# worlds, with the variational families beside them.
+# covers 0.44 ± 0.10 at 50% and 0.89 ± 0.05 at 90% (± one standard error): below
+# the diagonal at every level, but within about one standard error of it at each
+# (at 10%, 0.07 ± 0.03). With 12 worlds that is all it can show;
+# `bench/calibration.py` measures both over 20 worlds, with the variational
+# families beside them.

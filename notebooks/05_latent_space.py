@@ -147,7 +147,7 @@ dp.plotting.plot_latent(
 # "this is a +5 state", and the reward GP on top reads the reward off it.
 #
 # Coloured by the blue count instead, D̃ is not a function of the count: only the
-# count-4 states (the +5 ones) have a place of their own (D̃₁ ≈ −0.25 in the box
+# count-4 states (the +5 ones) have a place of their own (D̃₁ ≈ −0.27 in the box
 # plot), the count-5 states sit a little above 0, and the other counts overlap
 # around 0.
 
@@ -246,7 +246,7 @@ rows = {
 pd.DataFrame.from_dict(rows, orient="index", columns=["training EVD", "transfer EVD"]).round(2)
 
 # %% [markdown]
-# DGP-IRL is the better of the two here, a little on the training world (EVD 1.50
+# DGP-IRL is the better of the two here, a little on the training world (EVD 1.53
 # against GPIRL's 1.79) and clearly on the fresh worlds (7.0 against 9.3, where a
 # constant reward scores about 29). Why the latent layer helps: D̃ = K_XW K_WW⁻¹ ṽ
 # is itself a GP of X, trained through the IRL likelihood, so it is free to bend
@@ -259,4 +259,4 @@ pd.DataFrame.from_dict(rows, orient="index", columns=["training EVD", "transfer 
 # `bench/reproduce.py` (REPRODUCTION.md, binary world 16×16 with 64
 # demonstrations), where `run_method("dgpirl")` fits binary features with the
 # authors' `layers=(6,)` and the reward GP on D alone, DGP-IRL's mean training EVD
-# is 1.51 against GPIRL's 1.79 and its transfer 6.1 against 7.6.
+# is 1.44 against GPIRL's 1.79 and its transfer 6.0 against 7.6.
