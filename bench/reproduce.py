@@ -50,9 +50,11 @@ from _common import header  # noqa: E402
 from dgpirl_ppl.cli._args import (  # noqa: E402
     add_batching,
     add_distributed,
+    batching,
     block_size,
     check_distributed,
     join_processes,
+    lead_print,
 )
 
 WORLDS = ("objectworld", "binaryworld", "highway")
@@ -149,15 +151,9 @@ def main(argv=None) -> int:
         method_options.update({m: {"iterations": 5} for m in ("mmp", "mwal", "learch")})
     out = Path(args.out)
     results = out / "results.jsonl"
-    say = print if lead else (lambda *_a, **_k: None)
+    say = lead_print()
     say(header("float32" if args.float32 else "float64"))
-    if args.one_at_a_time:
-        how = "one at a time"
-    elif args.distributed:
-        how = (f"batched in blocks of {args.block_size} over {jax.device_count()} device(s) of "
-               f"{jax.process_count()} process(es)")  # fmt: skip
-    else:
-        how = f"batched in blocks of {args.block_size} over {len(jax.local_devices())} device(s)"
+    how = batching(args, args.block_size)
     say(
         f"# worlds {sizes}, methods {args.methods}, demos {args.demos}, {args.seeds} seeds, "
         f"{args.transfer} transfer worlds, length {length}, {how} -> {results}",

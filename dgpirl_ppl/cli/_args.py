@@ -201,6 +201,28 @@ def block_size(args: argparse.Namespace) -> int:
     return BLOCK_SIZE if args.block_size is None else args.block_size
 
 
+def batching(args: argparse.Namespace, blocks: int) -> str:
+    """How a sweep fits its settings, for its first line: ``one at a time``, or
+    ``batched in blocks of N over D <backend> device(s)`` (``of P process(es)``
+    with ``--distributed``, whose devices are every process's)."""
+    if args.one_at_a_time:
+        return "one at a time"
+    import jax
+
+    if args.distributed:
+        where = f"{jax.device_count()} {jax.default_backend()} device(s) of {jax.process_count()} process(es)"
+    else:
+        where = f"{len(jax.local_devices())} {jax.default_backend()} device(s)"
+    return f"batched in blocks of {blocks} over {where}"
+
+
+def lead_print():
+    """``print`` on process 0, a no-op on the others (a run's lines once, not once a process)."""
+    import jax
+
+    return print if jax.process_index() == 0 else (lambda *_a, **_k: None)
+
+
 def add_distributed(p: argparse.ArgumentParser, what: str) -> None:
     """``--distributed`` and its three companions, for a command that runs ``what``
     over several processes (the sweep command and ``bench/reproduce.py``)."""

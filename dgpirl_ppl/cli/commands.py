@@ -8,7 +8,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ._args import BASELINES, PROBABILISTIC, block_size, check_distributed, join_processes
+from ._args import (
+    BASELINES,
+    PROBABILISTIC,
+    batching,
+    block_size,
+    check_distributed,
+    join_processes,
+    lead_print,
+)
 
 
 # -- shared helpers --------------------------------------------------------------------
@@ -246,21 +254,11 @@ def _sweep(args: argparse.Namespace) -> int:
     check_distributed(args)
     blocks = block_size(args)
     _setup(args)
-    import jax
-
     from ..experiments import aggregate, sweep
 
     join_processes(args)
-    lead = jax.process_index() == 0
-    say = print if lead else (lambda *_a, **_k: None)
-    if args.one_at_a_time:
-        how = "one at a time"
-    elif args.distributed:
-        how = (f"seeds batched in blocks of {blocks} over {jax.device_count()} "
-               f"{jax.default_backend()} device(s) of {jax.process_count()} process(es)")  # fmt: skip
-    else:
-        how = (f"seeds batched in blocks of {blocks} over {len(jax.local_devices())} "
-               f"{jax.default_backend()} device(s)")  # fmt: skip
+    say = lead_print()
+    how = ("" if args.one_at_a_time else "seeds ") + batching(args, blocks)
     say(
         f"sweep: {', '.join(args.methods)} on {_describe_world(args.world, args.size or 32, wopts)}; "
         f"demos {args.demos}, seeds {_ranges(seeds)}, {args.transfer} transfer worlds, {how} "
