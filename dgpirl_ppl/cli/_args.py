@@ -209,10 +209,10 @@ def batching(args: argparse.Namespace, blocks: int) -> str:
         return "one at a time"
     import jax
 
+    count = jax.device_count() if args.distributed else len(jax.local_devices())
+    where = f"{count} {jax.default_backend()} device(s)"
     if args.distributed:
-        where = f"{jax.device_count()} {jax.default_backend()} device(s) of {jax.process_count()} process(es)"
-    else:
-        where = f"{len(jax.local_devices())} {jax.default_backend()} device(s)"
+        where += f" of {jax.process_count()} process(es)"
     return f"batched in blocks of {blocks} over {where}"
 
 
