@@ -114,9 +114,11 @@ class MaxEntIRL(Distribution):
     trajectory's ``sum_t Q(s_t, a_t) - V(s_t)`` -- the MaxEnt-IRL likelihood,
     which conditions on the visited states (dynamics terms do not depend on
     the reward). ``sample`` rolls the soft policy through the MDP's stochastic
-    transitions from ``start``. The soft solve happens once, when the
-    distribution is built, however many trajectories are scored; place it in a
-    plate over demonstrations to get per-demonstration log-likelihoods::
+    transitions from ``start``. The soft solve happens when the distribution
+    is first scored or sampled (building it costs nothing, so tracing a model
+    to find its parameters plans nothing), once however many trajectories are
+    scored; place it in a plate over demonstrations to get per-demonstration
+    log-likelihoods::
 
         with numpyro.plate("demonstrations", N):
             numpyro.sample("demos", MaxEntIRL(mdp, reward, length=T), obs=pairs)
@@ -130,8 +132,8 @@ class MaxEntIRL(Distribution):
         validate_args: NumPyro's argument validation flag.
     """
 
-    pytree_data_fields = ("log_policy", "policy", "start", "mdp")
-    pytree_aux_fields = ("length",)
+    pytree_data_fields = ("reward", "start", "mdp")
+    pytree_aux_fields = ("length", "tol", "max_iter")
 
     def __init__(
         self,
@@ -148,13 +150,38 @@ class MaxEntIRL(Distribution):
         if isinstance(length, bool) or int(length) != length or length < 1:
             raise ValueError(f"length must be a positive integer; got {length}")
         reward = check_reward(mdp, reward)
-        sol = soft_value_iteration(mdp, reward, tol=tol, max_iter=max_iter)
+        if tol is not None and not float(tol) > 0:
+            raise ValueError(f"tol must be positive; got {tol}")
+        if max_iter is not None and int(max_iter) < 1:
+            raise ValueError(f"max_iter must be >= 1; got {max_iter}")
         self.mdp = mdp
+        self.reward = reward
         self.length = int(length)
-        self.log_policy = sol.log_policy
-        self.policy = sol.policy
+        self.tol, self.max_iter = tol, max_iter
         self.start = check_start(mdp, start, reward.dtype)
+        self._solution = None
         super().__init__(batch_shape=(), event_shape=(self.length, 2), validate_args=validate_args)
+
+    def _solve(self):
+        """The reward's soft solution, solved on first use (kept when it is concrete:
+        one solved inside a trace stays there, so no tracer outlives it)."""
+        sol = self.__dict__.get("_solution")  # absent after a pytree round trip
+        if sol is not None:
+            return sol
+        sol = soft_value_iteration(self.mdp, self.reward, tol=self.tol, max_iter=self.max_iter)
+        if not isinstance(sol.log_policy, jax.core.Tracer):
+            self._solution = sol
+        return sol
+
+    @property
+    def log_policy(self) -> jax.Array:
+        """(S, A) the soft policy's log action probabilities."""
+        return self._solve().log_policy
+
+    @property
+    def policy(self) -> jax.Array:
+        """(S, A) the soft policy's action probabilities."""
+        return self._solve().policy
 
     @constraints.dependent_property(is_discrete=True, event_dim=2)
     def support(self):

@@ -110,3 +110,41 @@ def test_bad_input(world):
         dp.maxent_log_likelihood(mdp, r, dp.Demonstrations([[12]], [[0]]))
     with pytest.raises(ValueError, match=r"value must have shape \(\.\.\., T, 2\)"):
         dp.MaxEntIRL(mdp, r, length=2).log_prob(jnp.zeros((3, 2, 3), int))
+    with pytest.raises(ValueError, match="tol must be positive"):
+        dp.MaxEntIRL(mdp, r, length=2, tol=0.0)
+    with pytest.raises(ValueError, match="max_iter must be >= 1"):
+        dp.MaxEntIRL(mdp, r, length=2, max_iter=0)
+
+
+def test_distribution_solves_on_first_use(world, monkeypatch):
+    """Building the distribution plans nothing (tracing a model for its parameters
+    stays cheap); the first score solves once, and a solve inside ``jit`` is not
+    kept on the object (no tracer outlives the trace)."""
+    from dgpirl_ppl import likelihood
+
+    mdp, r, _, demos = world
+    expected = dp.maxent_log_likelihood(mdp, r, demos, tol=1e-10)
+    calls = []
+    solve = likelihood.soft_value_iteration
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return solve(*args, **kwargs)
+
+    monkeypatch.setattr(likelihood, "soft_value_iteration", counting)
+    d = dp.MaxEntIRL(mdp, r, length=5, tol=1e-10)
+    assert calls == []
+    pairs = demos.as_array()
+    inside = jax.jit(lambda x: d.log_prob(x).sum())(pairs)
+    assert len(calls) == 1
+    assert_allclose(inside, expected, rtol=1e-12)
+    assert_allclose(d.log_prob(pairs).sum(), expected, rtol=1e-12)  # eager: a concrete solve
+    d.sample(jax.random.PRNGKey(0), (2,))
+    assert len(calls) == 2  # the eager solve was kept for the sample
+    # A pytree round trip (vmap, jit arguments) keeps the reward and the options.
+    leaves, tree = jax.tree_util.tree_flatten(d)
+    again = jax.tree_util.tree_unflatten(tree, leaves)
+    assert again.tol == 1e-10 and again.length == 5
+    assert_allclose(again.log_prob(pairs).sum(), expected, rtol=1e-12)
+    batched = jax.vmap(lambda rr: dp.MaxEntIRL(mdp, rr, length=5).log_prob(pairs).sum())
+    assert_allclose(batched(jnp.stack([r, 2 * r]))[0], expected, rtol=1e-7)

@@ -57,6 +57,7 @@ from tqdm.auto import tqdm
 
 from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
 from ._steps import _EVAL, _SKIP, _STEP, _make_chunk_fn
+from .bound import _AtPointValues
 from .optimizers import _adapter, _describe
 from .result import FitResult
 
@@ -298,7 +299,10 @@ def _start(svi, init_key, model_args, init, model_kwargs):
     """One restart's initial parameters (unconstrained, as SVI's optimiser holds
     them) and the names of those declared ``frozen=True``."""
     frozen_names = _FrozenNames()
-    with frozen_names:
+    # The guide's sites at their point values where they have them (q(V)'s
+    # mean, a point mass's value), not draws: the parameters' initial values
+    # are what init is for, and drawing would compile a sampler eagerly.
+    with frozen_names, _AtPointValues():
         state0 = svi.init(init_key, *model_args, init_params=init, **model_kwargs)
     if state0.mutable_state is not None:
         raise NotImplementedError("fit does not support models or guides with mutable sites")

@@ -42,7 +42,7 @@ from .. import gp
 from ..distributions import GPConditional, InducingGaussian, LayerConditional
 from ..models import deepgp as dgp
 from ..models.structure import LatentLayer, Structure, structure_of
-from .bound import point_value
+from .bound import _AtPointValues, point_value
 
 __all__ = ["PaperGuide", "COVARIANCES"]
 
@@ -243,7 +243,9 @@ class PaperGuide:
         """
         if not args:
             raise TypeError("PaperGuide.median needs the model's arguments (features, mdp, ...)")
-        tr = trace(seed(substitute(self, data=params), 0)).get_trace(*args, **kwargs)
+        # At the point values, not draws: nothing is sampled (nor a sampler compiled).
+        point = _AtPointValues(substitute(self, data=params))
+        tr = trace(seed(point, 0)).get_trace(*args, **kwargs)
         return {name: point_value(site) for name, site in tr.items() if site["type"] == "sample"}
 
 

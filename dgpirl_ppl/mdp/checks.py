@@ -40,7 +40,9 @@ def check_reward(mdp: TabularMDP, reward: Any, name: str = "reward") -> jax.Arra
         raise ValueError(
             f"{name} must have shape (S,) = ({S},) or (S, A) = ({S}, {A}); got {reward.shape}"
         )
-    if not is_tracer(reward) and not bool(jnp.all(jnp.isfinite(reward))):
+    # numpy, not jnp: no program compiled for the check, and a concrete reward
+    # met inside a trace (a distribution solved on first use) is checked too.
+    if not is_tracer(reward) and not np.all(np.isfinite(np.asarray(reward))):
         raise ValueError(f"{name} contains non-finite values")
     return reward
 

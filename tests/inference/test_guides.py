@@ -9,11 +9,12 @@ import numpy as np
 import optax
 import pytest
 from numpy.testing import assert_array_equal
-from numpyro.handlers import seed, trace
+from numpyro.handlers import seed, substitute, trace
 
 import dgpirl_ppl as dp
 from dgpirl_ppl.experiments import run_method
 from dgpirl_ppl.inference import PaperBound, PaperGuide, fit
+from dgpirl_ppl.inference.bound import point_value
 
 OPTIONS = dict(layers=(2,), input_connected=True)
 
@@ -82,3 +83,32 @@ def test_restarts_explore_and_the_best_bound_wins(problem):
     rm = run_method("dgpirl", *args, steps=30, restarts=2)
     assert rm.fit.final_losses.shape == (2,) and rm.fit.final_losses[0] != rm.fit.final_losses[1]
     assert rm.fit.info["batch"]["size"] == 2 and rm.fit.best_restart == np.argmin(rm.fit.scores)
+
+
+def test_point_values_and_fit_starts_draw_nothing(problem, monkeypatch):
+    """``median`` and ``fit``'s initialisation take the guide's sites at their point
+    values: no draw from q(V) or q(B) (nor a sampler compiled), the same values."""
+    from dgpirl_ppl.distributions import InducingGaussian, LayerConditional
+
+    world, demos = problem
+    guide = PaperGuide(dp.models.dgpirl)
+    args = (world.features, world.mdp, demos)
+    starts = guide.starts(jax.random.PRNGKey(0), *args, num=1, **OPTIONS)[0]
+    # What median gave before: the point values read off a trace with draws.
+    tr = trace(seed(substitute(guide, data=starts), 0)).get_trace(*args, **OPTIONS)
+    drawn = {n: point_value(s) for n, s in tr.items() if s["type"] == "sample"}
+
+    def refuse(self, *a, **k):
+        raise AssertionError(f"{type(self).__name__} was sampled")
+
+    monkeypatch.setattr(InducingGaussian, "sample", refuse)
+    monkeypatch.setattr(LayerConditional, "sample", refuse)
+    point = guide.median(starts, *args, **OPTIONS)
+    assert point.keys() == drawn.keys()
+    for name in point:
+        assert_array_equal(point[name], drawn[name])
+    result = fit(
+        dp.models.dgpirl, guide, *args, steps=2, optimizer=optax.adam(0.05),
+        loss=PaperBound(), init_params=starts, progress=False, **OPTIONS,
+    )  # fmt: skip
+    assert np.isfinite(result.final_losses).all()
