@@ -24,7 +24,7 @@ import numpyro
 from numpyro.distributions import Distribution, constraints
 
 from .mdp import Demonstrations, TabularMDP, soft_value_iteration
-from .mdp.checks import check_mdp, check_reward, check_start
+from .mdp.checks import check_mdp, check_reward, check_start, solver_options
 from .mdp.demos import rollout
 
 __all__ = ["MaxEntIRL", "maxent_irl_factor", "maxent_log_likelihood", "as_demonstrations"]
@@ -150,16 +150,12 @@ class MaxEntIRL(Distribution):
         if isinstance(length, bool) or int(length) != length or length < 1:
             raise ValueError(f"length must be a positive integer; got {length}")
         reward = check_reward(mdp, reward)
-        if tol is not None and not float(tol) > 0:
-            raise ValueError(f"tol must be positive; got {tol}")
-        if max_iter is not None and int(max_iter) < 1:
-            raise ValueError(f"max_iter must be >= 1; got {max_iter}")
+        # The planner's defaults and checks, now: a bad option fails when built.
+        self.tol, self.max_iter = solver_options(tol, max_iter, reward.dtype, mdp.discount)
         self.mdp = mdp
         self.reward = reward
         self.length = int(length)
-        self.tol, self.max_iter = tol, max_iter
         self.start = check_start(mdp, start, reward.dtype)
-        self._solution = None
         super().__init__(batch_shape=(), event_shape=(self.length, 2), validate_args=validate_args)
 
     def _solve(self):

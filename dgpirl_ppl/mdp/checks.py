@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .solvers import default_tol
 from .tabular import TabularMDP
 
 
@@ -81,3 +82,17 @@ def check_start(mdp: TabularMDP, start: Any, dtype) -> jax.Array:
         if not np.all(np.isfinite(p)) or p.min() < 0 or abs(p.sum() - 1) > 1e-5:
             raise ValueError("start must be a probability distribution over states")
     return start
+
+
+def solver_options(tol: Any, max_iter: Any, dtype, discount: float) -> tuple[float, int]:
+    """A planner's ``(tol, max_iter)``: the defaults filled in (:func:`default_tol` of
+    ``dtype``; enough iterations for plain value iteration at ``discount`` to
+    reach 1e-14 relative), both checked."""
+    tol = default_tol(dtype) if tol is None else float(tol)
+    if not tol > 0:
+        raise ValueError(f"tol must be positive; got {tol}")
+    if max_iter is None:
+        max_iter = int(np.ceil(np.log(1e-14) / np.log(max(discount, 1e-3)))) + 100
+    if int(max_iter) < 1:
+        raise ValueError(f"max_iter must be >= 1; got {max_iter}")
+    return tol, int(max_iter)

@@ -31,9 +31,16 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .checks import check_mdp, check_policy, check_reward, check_start, is_tracer
+from .checks import (
+    check_mdp,
+    check_policy,
+    check_reward,
+    check_start,
+    is_tracer,
+    solver_options,
+)
 from .soft import policy_operator, pull, push, soft_values
-from .solvers import contraction_solve, default_tol
+from .solvers import contraction_solve
 from .tabular import TabularMDP
 
 __all__ = [
@@ -82,18 +89,6 @@ class Solution(NamedTuple):
     def action(self) -> jax.Array:
         """(S,) the most probable action per state (first index on ties)."""
         return jnp.argmax(self.log_policy, axis=-1)
-
-
-def _solver_options(tol, max_iter, dtype, discount):
-    tol = default_tol(dtype) if tol is None else float(tol)
-    if not tol > 0:
-        raise ValueError(f"tol must be positive; got {tol}")
-    if max_iter is None:
-        # Enough for plain value iteration from zero to reach 1e-12 relative.
-        max_iter = int(np.ceil(np.log(1e-14) / np.log(max(discount, 1e-3)))) + 100
-    if int(max_iter) < 1:
-        raise ValueError(f"max_iter must be >= 1; got {max_iter}")
-    return tol, int(max_iter)
 
 
 def _report(sol: Solution, what: str) -> None:
@@ -261,7 +256,7 @@ def soft_value_iteration(
     """
     check_mdp(mdp)
     reward = check_reward(mdp, reward)
-    tol, max_iter = _solver_options(tol, max_iter, reward.dtype, mdp.discount)
+    tol, max_iter = solver_options(tol, max_iter, reward.dtype, mdp.discount)
     v0 = (
         jnp.zeros(mdp.num_states, reward.dtype) if init is None else jnp.asarray(init, reward.dtype)
     )
@@ -304,7 +299,7 @@ def value_iteration(
     check_mdp(mdp)
     reward = check_reward(mdp, reward)
     wide = jnp.finfo(reward.dtype).bits > 32
-    tol, max_iter = _solver_options(
+    tol, max_iter = solver_options(
         tol if tol is not None else (1e-10 if wide else 1e-5), max_iter, reward.dtype, mdp.discount
     )
     tie_tol = (1e-9 if wide else 1e-5) if tie_tol is None else float(tie_tol)
@@ -338,7 +333,7 @@ def policy_value(
     reward = check_reward(mdp, reward)
     policy = check_policy(mdp, policy).astype(reward.dtype)
     wide = jnp.finfo(reward.dtype).bits > 32
-    tol, max_iter = _solver_options(
+    tol, max_iter = solver_options(
         tol if tol is not None else (1e-12 if wide else 1e-6), max_iter, reward.dtype, mdp.discount
     )
     v, info = _policy_value(mdp, policy, reward, tol, max_iter)
@@ -378,7 +373,7 @@ def occupancy(
     policy = policy.astype(dtype)
     start = check_start(mdp, start, dtype)
     wide = jnp.finfo(dtype).bits > 32
-    tol, max_iter = _solver_options(
+    tol, max_iter = solver_options(
         tol if tol is not None else (1e-12 if wide else 1e-6), max_iter, dtype, mdp.discount
     )
     d, info = _occupancy(mdp, policy, start, tol, max_iter)
