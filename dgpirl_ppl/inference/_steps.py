@@ -16,12 +16,40 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 #: Step modes: padding of the last chunk, an optimisation step, an evaluation only.
 _SKIP, _STEP, _EVAL = 0, 1, 2
 #: The smallest step scale (2**-64): halving stops there.
 _MIN_SCALE = 2.0**-64
+
+
+@jax.jit
+def _split_seed(seed: jax.Array) -> tuple[jax.Array, jax.Array]:
+    init_key, run_key = jax.random.split(jax.random.PRNGKey(seed))
+    return init_key, run_key
+
+
+def _restart_keys(seed: int) -> tuple[jax.Array, jax.Array]:
+    """``(init_key, run_key)`` of the restart with this seed: ``jax.random.split``
+    of ``PRNGKey(seed)``, as one compiled program (eagerly it is three) where
+    the seed fits in int32 (a traced seed's type without x64)."""
+    if -(2**31) <= seed < 2**31:
+        return _split_seed(seed)
+    init_key, run_key = jax.random.split(jax.random.PRNGKey(seed))
+    return init_key, run_key
+
+
+def _chunk_inputs(start: int, live: int, chunk: int, mode: int = _STEP) -> tuple:
+    """The chunk's ``(idx, mode)``: (chunk,) int32 numpy arrays, step indices from
+    ``start`` and ``mode`` for the first ``live`` steps, the rest padding.
+
+    Host-side bookkeeping in numpy: as ``jnp`` operations, each would compile a
+    program of its own on a process's first fit (six of them, about 0.3 s).
+    """
+    idx = np.arange(start, start + chunk, dtype=np.int32)
+    return idx, np.where(np.arange(chunk) < live, mode, _SKIP).astype(np.int32)
 
 
 def _all_finite(tree) -> jax.Array:

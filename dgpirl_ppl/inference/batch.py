@@ -54,7 +54,7 @@ from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
 from ._starts import _first_same, _restart_inits, _same_start_message
-from ._steps import _EVAL, _SKIP, _STEP, _make_batched_chunk_fn
+from ._steps import _EVAL, _SKIP, _STEP, _make_batched_chunk_fn, _restart_keys
 from .fit import (
     _fresh,
     _info,
@@ -167,7 +167,7 @@ def fit_batch(
     for p, args in enumerate(problems):
         starts = []
         for r in range(restarts):
-            init_key, run_key = jax.random.split(jax.random.PRNGKey(seeds[p] + r))
+            init_key, run_key = _restart_keys(int(seeds[p]) + r)
             g = _fresh(guide) if (p, r) != (0, 0) and hasattr(guide, "prototype_trace") else guide
             svi = SVI(model, g, numpyro.optim.SGD(1.0), loss)
             start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)

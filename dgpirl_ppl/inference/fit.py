@@ -56,7 +56,7 @@ from numpyro.primitives import Messenger
 from tqdm.auto import tqdm
 
 from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
-from ._steps import _EVAL, _SKIP, _STEP, _make_chunk_fn
+from ._steps import _EVAL, _chunk_inputs, _make_chunk_fn, _restart_keys
 from .bound import _AtPointValues
 from .optimizers import _adapter, _describe
 from .result import FitResult
@@ -193,7 +193,7 @@ def fit(
     warned_same = False
     traces, finals, rejected, steps_run, results = [], [], [], [], []
     for r in range(restarts):
-        init_key, run_key = jax.random.split(jax.random.PRNGKey(int(seed) + r))
+        init_key, run_key = _restart_keys(int(seed) + r)
         if r > 0 and hasattr(guide, "prototype_trace"):
             svi = SVI(model, _fresh(guide), numpyro.optim.SGD(1.0), loss)
         start, frozen = _start(svi, init_key, model_args, inits[r], model_kwargs)
@@ -217,9 +217,7 @@ def fit(
         bar = tqdm(total=steps, desc=f"fit {r + 1}/{restarts}", disable=not progress, leave=True)
         while done < steps and not stop:
             n = min(chunk, steps - done)
-            idx = jnp.arange(done, done + chunk, dtype=jnp.int32)
-            mode = jnp.where(jnp.arange(chunk) < n, _STEP, _SKIP).astype(jnp.int32)
-            carry, chunk_losses = chunk_fn(carry, run_key, (idx, mode))
+            carry, chunk_losses = chunk_fn(carry, run_key, _chunk_inputs(done, n, chunk))
             trace[done : done + n] = np.asarray(chunk_losses)[:n]
             done += n
             bar.update(n)
@@ -231,8 +229,7 @@ def fit(
                 stop = change is not None and change < tol
         bar.close()
         # One evaluation-only step scores the final iterate (accepting it if finite).
-        mode = jnp.zeros(chunk, jnp.int32).at[0].set(_EVAL)
-        carry, _ = chunk_fn(carry, run_key, (jnp.full(chunk, done, jnp.int32), mode))
+        carry, _ = chunk_fn(carry, run_key, _chunk_inputs(done, 1, chunk, _EVAL))
         traces.append(trace)
         steps_run.append(done)
         final, count, params = _outcome(opt, carry, constrain_fn)

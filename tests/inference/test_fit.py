@@ -487,3 +487,16 @@ def test_weight_decay_leaves_frozen_constants_unchanged():
     # The trained parameters did move (weight decay included).
     assert not np.allclose(res.params["Z"], init["Z"])
     assert not np.allclose(res.params["paper_f_loc"], init["paper_f_loc"])
+
+
+@pytest.mark.parametrize("seed", [0, 7, -3, 2**31 - 1, 2**31 + 5, -(2**31) - 1, 2**40])
+def test_restart_keys_are_the_documented_split(seed):
+    # fit documents restart r's keys as jax.random.split(PRNGKey(seed + r));
+    # they are computed by one compiled program where the seed fits in int32,
+    # eagerly beyond (a traced seed is int32 without x64).
+    from dgpirl_ppl.inference._steps import _restart_keys
+
+    expected = jax.random.split(jax.random.PRNGKey(seed))
+    got = _restart_keys(seed)
+    np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(expected[0]))
+    np.testing.assert_array_equal(np.asarray(got[1]), np.asarray(expected[1]))
