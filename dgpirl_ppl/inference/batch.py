@@ -55,6 +55,7 @@ from tqdm.auto import tqdm
 
 from ._starts import _first_same, _restart_inits, _same_start_message
 from ._steps import _EVAL, _SKIP, _STEP, _make_batched_chunk_fn, _restart_keys
+from ._threads import with_blas_threads
 from .fit import (
     _fresh,
     _info,
@@ -93,6 +94,7 @@ def _unstack(tree, b: int) -> Any:
     return jax.tree.map(lambda x: x[b], tree)
 
 
+@with_blas_threads
 def fit_batch(
     model: Callable,
     guide: Callable,

@@ -57,6 +57,7 @@ from tqdm.auto import tqdm
 
 from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
 from ._steps import _EVAL, _chunk_inputs, _make_chunk_fn, _restart_keys
+from ._threads import with_blas_threads
 from .bound import _AtPointValues
 from .optimizers import _adapter, _describe
 from .result import FitResult
@@ -111,6 +112,7 @@ def _score(trace: np.ndarray, final: float, window: int) -> float:
 
 
 # -- fit -------------------------------------------------------------------------
+@with_blas_threads
 def fit(
     model: Callable,
     guide: Callable,

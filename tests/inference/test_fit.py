@@ -500,3 +500,33 @@ def test_restart_keys_are_the_documented_split(seed):
     got = _restart_keys(seed)
     np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(expected[0]))
     np.testing.assert_array_equal(np.asarray(got[1]), np.asarray(expected[1]))
+
+
+@pytest.mark.parametrize("setting", [1, None])
+def test_fits_run_with_one_blas_thread(monkeypatch, setting):
+    # fit and fit_batch set BLAS's threads to BLAS_THREADS while they run (the
+    # compiled steps included, seen here from a callback inside them) and put
+    # them back afterwards; None leaves them alone.
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from dgpirl_ppl.inference import _threads
+
+    def blas_threads():
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+    jnp.linalg.cholesky(jnp.eye(2)).block_until_ready()  # jaxlib's LAPACK loaded
+    if not blas_threads():
+        pytest.skip("no BLAS library that threadpoolctl controls")
+    monkeypatch.setattr(_threads, "BLAS_THREADS", setting)
+    seen = []
+
+    def model():
+        x = numpyro.sample("x", dist.Normal(0.0, 1.0))
+        jax.debug.callback(lambda _: seen.append(blas_threads()), x)
+
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        fit(model, AutoDelta(model), steps=2, progress=False)
+        dp.inference.fit_batch(model, AutoDelta(model), [()], steps=2, progress=False)
+        assert blas_threads() == before
+    assert seen and all(s == ({1} if setting == 1 else before) for s in seen)

@@ -1,0 +1,50 @@
+"""One BLAS thread while a fit's compiled steps run.
+
+XLA:CPU runs a compiled program on its own pool of threads, one per core,
+and splits large loops across them. The factorisations and triangular
+solves inside a fit's step (the reward GP's Cholesky factor and its
+derivative, the optimal q(V) covariance) are LAPACK calls that jaxlib makes
+through SciPy's OpenBLAS, whose own pool of threads then competes with XLA's
+for the same cores: on 2 cores an 86 x 86 triangular solve with 86
+right-hand sides took 0.1 ms alone and about 1.2 ms more beside an XLA loop
+split over both threads, and a 128x128 DGP-IRL step (86 inducing states)
+took 46-49 ms with one OpenBLAS thread against 64-67 ms with two (three
+alternating pairs of fresh processes; DESIGN-NOTES.md, "One BLAS thread
+during fits"). The factors met in fits are small, so one BLAS thread loses
+nothing, and the results are the same to the bit.
+
+:func:`fit` and :func:`fit_batch` run under :func:`blas_threads`, which sets
+every loaded BLAS library's thread count (threadpoolctl) to
+:data:`BLAS_THREADS` for the call and puts it back afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+from collections.abc import Callable
+from typing import Any
+
+from threadpoolctl import threadpool_limits
+
+#: BLAS threads while :func:`~dgpirl_ppl.inference.fit` and
+#: :func:`~dgpirl_ppl.inference.fit_batch` run; ``None`` leaves them as they are.
+BLAS_THREADS: int | None = 1
+
+
+def blas_threads() -> contextlib.AbstractContextManager:
+    """A context in which BLAS libraries use :data:`BLAS_THREADS` threads."""
+    if BLAS_THREADS is None:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=BLAS_THREADS, user_api="blas")
+
+
+def with_blas_threads(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn`` run under :func:`blas_threads`."""
+
+    @functools.wraps(fn)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        with blas_threads():
+            return fn(*args, **kwargs)
+
+    return run
