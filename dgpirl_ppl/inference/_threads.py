@@ -15,7 +15,8 @@ nothing, and the results are the same to the bit.
 
 :func:`fit` and :func:`fit_batch` run under :func:`blas_threads`, which sets
 every loaded BLAS library's thread count (threadpoolctl) to
-:data:`BLAS_THREADS` for the call and puts it back afterwards.
+:data:`BLAS_THREADS` for the call and puts it back afterwards;
+:func:`set_blas_threads` changes the count, or (``None``) leaves BLAS alone.
 """
 
 from __future__ import annotations
@@ -30,6 +31,19 @@ from threadpoolctl import threadpool_limits
 #: BLAS threads while :func:`~dgpirl_ppl.inference.fit` and
 #: :func:`~dgpirl_ppl.inference.fit_batch` run; ``None`` leaves them as they are.
 BLAS_THREADS: int | None = 1
+
+
+def set_blas_threads(threads: int | None) -> None:
+    """BLAS threads while :func:`~dgpirl_ppl.inference.fit` and
+    :func:`~dgpirl_ppl.inference.fit_batch` run (default 1); ``None`` leaves
+    BLAS's own setting alone (e.g. for inducing sets of thousands of points
+    on a machine with many cores)."""
+    global BLAS_THREADS
+    if threads is not None and (
+        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+    ):
+        raise ValueError(f"threads must be a positive integer or None; got {threads!r}")
+    BLAS_THREADS = threads
 
 
 def blas_threads() -> contextlib.AbstractContextManager:

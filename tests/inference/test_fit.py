@@ -517,7 +517,8 @@ def test_fits_run_with_one_blas_thread(monkeypatch, setting):
     jnp.linalg.cholesky(jnp.eye(2)).block_until_ready()  # jaxlib's LAPACK loaded
     if not blas_threads():
         pytest.skip("no BLAS library that threadpoolctl controls")
-    monkeypatch.setattr(_threads, "BLAS_THREADS", setting)
+    monkeypatch.setattr(_threads, "BLAS_THREADS", _threads.BLAS_THREADS)  # restored after
+    dp.inference.set_blas_threads(setting)
     seen = []
 
     def model():
@@ -530,3 +531,9 @@ def test_fits_run_with_one_blas_thread(monkeypatch, setting):
         dp.inference.fit_batch(model, AutoDelta(model), [()], steps=2, progress=False)
         assert blas_threads() == before
     assert seen and all(s == ({1} if setting == 1 else before) for s in seen)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "1"])
+def test_set_blas_threads_refuses_bad_counts(bad):
+    with pytest.raises(ValueError, match="threads must be a positive integer or None"):
+        dp.inference.set_blas_threads(bad)
