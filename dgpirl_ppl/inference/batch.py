@@ -178,7 +178,7 @@ def fit_batch(
                 warned_same = True
                 where = f"problem {p}: " if n > 1 else ""
                 warnings.warn(where + _same_start_message(r, same, guide, inits[p]), UserWarning,
-                              stacklevel=2)  # fmt: skip
+                              stacklevel=3)  # fit_batch's caller (past the wrapper)  # fmt: skip
             starts.append(start)
             carry = _initial_carry(opt, start, frozen)
             elements.append(dict(problem=p, restart=r, carry=carry, key=run_key, args=args,

@@ -211,7 +211,8 @@ def fit(
             same = _first_same(start, starts)
             if same is not None and not warned_same:
                 warned_same = True
-                warnings.warn(_same_start_message(r, same, guide, inits), UserWarning, stacklevel=2)
+                # stacklevel 3: fit's caller, past the BLAS-threads wrapper
+                warnings.warn(_same_start_message(r, same, guide, inits), UserWarning, stacklevel=3)
             starts.append(start)
         carry = _initial_carry(opt, start, frozen)
         trace = np.full(steps, np.nan)
@@ -358,7 +359,7 @@ def _result(
                 "loss, gradient or update (its parameters were kept at the last finite point); "
                 "the learning rate may be too large",
                 RuntimeWarning,
-                stacklevel=3,
+                stacklevel=4,  # the caller of fit or fit_batch (past their BLAS wrapper)
             )
     params = {k: np.asarray(v) for k, v in results[best].items()}
     return FitResult(

@@ -537,3 +537,21 @@ def test_fits_run_with_one_blas_thread(monkeypatch, setting):
 def test_set_blas_threads_refuses_bad_counts(bad):
     with pytest.raises(ValueError, match="threads must be a positive integer or None"):
         dp.inference.set_blas_threads(bad)
+
+
+def test_fit_warnings_point_at_the_caller():
+    # fit and fit_batch run inside the BLAS-threads wrapper: their warnings
+    # still name the line that called them.
+    def model():
+        x = numpyro.sample("x", dist.Normal(0.0, 1.0))
+        numpyro.factor("cliff", jnp.where(x > 3.0, jnp.nan, 0.0))
+
+    same = [{"x_auto_loc": 0.5}, {"x_auto_loc": 0.5}]
+    kw = dict(steps=4, progress=False, optimizer=optax.adam(1e6), restarts=2)
+    with pytest.warns(Warning) as rec:
+        fit(model, AutoDelta(model), init_params=same, **kw)
+        dp.inference.fit_batch(model, AutoDelta(model), [()], init_params=[same], **kw)
+    kinds = {(w.category, w.filename) for w in rec}
+    assert (UserWarning, __file__) in kinds  # the restarts start at one point
+    assert (RuntimeWarning, __file__) in kinds  # rejected steps
+    assert {w.filename for w in rec} == {__file__}
