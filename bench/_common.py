@@ -12,15 +12,30 @@ import numpy as np
 
 
 def header(dtype: str) -> str:
-    """One line: date, machine, versions, dtype."""
+    """One line: date, machine (the CPU's model where Linux names it), versions,
+    dtype, and the BLAS threads fits run with."""
     import numpyro
 
-    cpu = platform.processor() or platform.machine()
+    from dgpirl_ppl.inference import _threads
+
+    cpu = _cpu_model() or platform.processor() or platform.machine()
     return (
         f"# {datetime.datetime.now():%Y-%m-%d %H:%M} | {platform.node()} {cpu}, "
         f"{os.cpu_count()} cores, {jax.devices()[0].platform} | python {platform.python_version()}, "
-        f"jax {jax.__version__}, numpyro {numpyro.__version__} | dtype {dtype}"
+        f"jax {jax.__version__}, numpyro {numpyro.__version__} | dtype {dtype} | "
+        f"BLAS threads in fits {_threads.BLAS_THREADS or 'as set'}"
     )
+
+
+def _cpu_model() -> str | None:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
 
 
 def median_ms(fn, *args, repeats: int = 7, min_time: float = 0.3) -> float:
