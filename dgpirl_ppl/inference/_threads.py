@@ -10,8 +10,10 @@ right-hand sides took 0.1 ms alone and about 1.2 ms more beside an XLA loop
 split over both threads, and a 128x128 DGP-IRL step (86 inducing states)
 took 46-49 ms with one OpenBLAS thread against 64-67 ms with two (three
 alternating pairs of fresh processes; DESIGN-NOTES.md, "One BLAS thread
-during fits"). The factors met in fits are small, so one BLAS thread loses
-nothing, and the results are the same to the bit.
+during fits"). One thread loses nothing there: alone, a Cholesky factor's
+value and gradient took as long with one OpenBLAS thread as with two on 2
+cores, from 86 x 86 (0.28 against 0.36-0.38 ms) to 1024 x 1024 (121-127
+against 117-127 ms). The fits' results are the same to the bit.
 
 :func:`fit` and :func:`fit_batch` run under :func:`blas_threads`, which sets
 every loaded BLAS library's thread count (threadpoolctl) to
