@@ -5,15 +5,11 @@ and splits large loops across them. The factorisations and triangular
 solves inside a fit's step (the reward GP's Cholesky factor and its
 derivative, the optimal q(V) covariance) are LAPACK calls that jaxlib makes
 through SciPy's OpenBLAS, whose own pool of threads then competes with XLA's
-for the same cores: on 2 cores an 86 x 86 triangular solve with 86
-right-hand sides took 0.1 ms alone and about 1.2 ms more beside an XLA loop
-split over both threads, and a 128x128 DGP-IRL step (86 inducing states)
-took 46-49 ms with one OpenBLAS thread against 64-67 ms with two (three
-alternating pairs of fresh processes; DESIGN-NOTES.md, "One BLAS thread
-during fits"). One thread loses nothing there: alone, a Cholesky factor's
-value and gradient took as long with one OpenBLAS thread as with two on 2
-cores, from 86 x 86 (0.28 against 0.36-0.38 ms) to 1024 x 1024 (121-127
-against 117-127 ms). The fits' results are the same to the bit.
+for the same cores: on 2 cores a 128x128 DGP-IRL step took about 28% less
+time with one OpenBLAS thread than with two, while one thread is no slower
+for a Cholesky factor alone, up to 1024 x 1024, and the fits are the same
+to the bit (the measurements: DESIGN-NOTES.md, "One BLAS thread during
+fits").
 
 :func:`fit` and :func:`fit_batch` run under :func:`blas_threads`, which sets
 every loaded BLAS library's thread count (threadpoolctl) to
