@@ -55,10 +55,12 @@ from numpyro.infer import SVI, Trace_ELBO
 from numpyro.primitives import Messenger
 from tqdm.auto import tqdm
 
+from ._compiled import compiled
 from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
 from ._steps import _EVAL, _chunk_inputs, _make_chunk_fn, _restart_keys
 from ._threads import with_blas_threads
 from .bound import _AtPointValues
+from .guides import PaperGuide
 from .optimizers import _adapter, _describe
 from .result import FitResult
 
@@ -297,16 +299,38 @@ def _info(optimizer, loss, guide, model, opt, **settings) -> dict:
 
 def _start(svi, init_key, model_args, init, model_kwargs):
     """One restart's initial parameters (unconstrained, as SVI's optimiser holds
-    them) and the names of those declared ``frozen=True``."""
+    them) and the names of those declared ``frozen=True``.
+
+    With a :class:`~dgpirl_ppl.inference.PaperGuide`, ``SVI.init`` runs as one
+    compiled program (:mod:`._compiled`): only the parameters' initial values
+    are wanted, so XLA drops the rest of the model (the likelihood's planner,
+    the layers' moments). The values are those of the eager run to the bit.
+    Every other guide, and a model that cannot be traced, is initialised
+    eagerly: an AutoGuide keeps the prototype trace it records, which must
+    hold arrays, not tracers.
+    """
     frozen_names = _FrozenNames()
-    # The guide's sites at their point values where they have them (q(V)'s
-    # mean, a point mass's value), not draws: the parameters' initial values
-    # are what init is for, and drawing would compile a sampler eagerly.
-    with frozen_names, _AtPointValues():
-        state0 = svi.init(init_key, *model_args, init_params=init, **model_kwargs)
-    if state0.mutable_state is not None:
-        raise NotImplementedError("fit does not support models or guides with mutable sites")
-    return _strong(svi.optim.get_params(state0.optim_state)), frozen_names.names
+
+    def initial():
+        frozen_names.names.clear()
+        # The guide's sites at their point values where they have them (q(V)'s
+        # mean, a point mass's value), not draws: the parameters' initial values
+        # are what init is for, and drawing would compile a sampler eagerly.
+        with frozen_names, _AtPointValues():
+            state0 = svi.init(init_key, *model_args, init_params=init, **model_kwargs)
+        if state0.mutable_state is not None:
+            raise NotImplementedError("fit does not support models or guides with mutable sites")
+        return svi.optim.get_params(state0.optim_state)
+
+    params = None
+    if isinstance(svi.guide, PaperGuide):
+        # init sets svi.constrain_fn while it runs: a constraint built from a
+        # traced value would hold that tracer; using it raises, and compiled
+        # answers None.
+        params = compiled(initial, check=lambda params: svi.constrain_fn(params))
+    if params is None:
+        params = initial()
+    return _strong(params), set(frozen_names.names)
 
 
 def _initial_carry(opt, start: Mapping, frozen_names: set) -> dict:

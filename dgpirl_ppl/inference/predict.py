@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+import functools
+import weakref
 from typing import Any
 
 import jax
@@ -10,6 +13,7 @@ from numpyro.primitives import Messenger
 
 from ..models.common import check_features
 from ..models.structure import structure_of
+from ._compiled import NEEDS_CONCRETE
 from .guides import PaperGuide
 
 __all__ = ["predict_reward", "point_values", "global_latents"]
@@ -129,6 +133,23 @@ def predict_reward(
         check_features(features, mdp)
         if sites.predicts_without_mdp:
             mdp = None  # nothing to simulate: the reward is all we want
+
+    if isinstance(guide, PaperGuide) and mdp is None:
+        # PaperGuide's prediction as one compiled program, kept for the guide's
+        # later calls with these options (a fit's transfer worlds of one shape
+        # reuse it); an AutoGuide's median reads its prototype trace, and a
+        # user's model may need the MDP, so those run eagerly.
+        compiled_reward = _compiled_reward(model, guide, sites, kwargs)
+        if compiled_reward is not None:
+            try:
+                return compiled_reward(params, jax.numpy.asarray(features))
+            except NEEDS_CONCRETE:  # e.g. numpy checks of the features: eager from now on
+                _COMPILED[guide][_key(model, kwargs)] = None
+    return _reward(model, guide, sites, mdp, kwargs, params, features)
+
+
+def _reward(model, guide, sites, mdp, kwargs, params, features) -> jax.Array:
+    """The reward site of ``model`` run at the guide's point values."""
     values = point_values(guide, params, features, mdp, None, **kwargs)
     run = at_point(model, params, values, sites.state_plate)
     with block():
@@ -139,3 +160,30 @@ def predict_reward(
             f"(numpyro.deterministic({sites.reward!r}, r))"
         )
     return tr[sites.reward]["value"]
+
+
+#: Each PaperGuide's compiled predictors (``jax.jit`` of :func:`_reward`), one per
+#: model and options; ``None`` where the model could not be traced.
+_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _key(model, kwargs):
+    return (model, tuple(sorted(kwargs.items())))
+
+
+def _compiled_reward(model, guide, sites, kwargs):
+    """The compiled predictor of ``guide`` with ``model`` and these options (None:
+    run eagerly, for options that cannot be hashed or a model that could not be
+    traced). It closes over a copy of the guide, so that the cache does not keep
+    the guide alive."""
+    try:
+        key = _key(model, kwargs)
+        hash(key)
+    except TypeError:
+        return None
+    per_guide = _COMPILED.setdefault(guide, {})
+    if key not in per_guide:
+        per_guide[key] = jax.jit(
+            functools.partial(_reward, model, copy.copy(guide), sites, None, dict(kwargs))
+        )
+    return per_guide[key]

@@ -555,3 +555,65 @@ def test_fit_warnings_point_at_the_caller():
     assert (UserWarning, __file__) in kinds  # the restarts start at one point
     assert (RuntimeWarning, __file__) in kinds  # rejected steps
     assert {w.filename for w in rec} == {__file__}
+
+
+def _eager_start(model, guide, X, mdp, demos):
+    """SVI.init run as NumPyro runs it, eagerly: the reference of the compiled start."""
+    from numpyro.infer import SVI
+
+    from dgpirl_ppl.inference import PaperBound
+    from dgpirl_ppl.inference.bound import _AtPointValues
+
+    svi = SVI(model, guide, numpyro.optim.SGD(1.0), PaperBound())
+    with _AtPointValues():
+        state = svi.init(jax.random.PRNGKey(3), X, mdp, demos)
+    return svi.optim.get_params(state.optim_state)  # unconstrained, as fit's optimiser holds them
+
+
+def _fit_start(model, guide, X, mdp, demos):
+    from numpyro.infer import SVI
+
+    from dgpirl_ppl.inference import PaperBound
+    from dgpirl_ppl.inference.fit import _start
+
+    svi = SVI(model, guide, numpyro.optim.SGD(1.0), PaperBound())
+    params, frozen = _start(svi, jax.random.PRNGKey(3), (X, mdp, demos), None, {})
+    return svi, params, frozen
+
+
+def _needs_concrete_values(features, mdp, demos=None, **options):
+    # A parameter initialised by host code on a computed value: traced, float()
+    # raises ConcretizationTypeError.
+    numpyro.param("extra", lambda _key: float(jnp.max(jnp.asarray(features))))
+    return dp.models.dgpirl(features, mdp, demos, **options)
+
+
+def _traced_support(features, mdp, demos=None, **options):
+    # A parameter whose support is computed from the data: traced, the support's
+    # bound is a tracer that init leaves in SVI's constrain_fn.
+    top = jnp.max(jnp.asarray(features)) + 1.0
+    numpyro.param("extra", 0.5, constraint=dist.constraints.interval(0.0, top))
+    return dp.models.dgpirl(features, mdp, demos, **options)
+
+
+_needs_concrete_values.structure = dp.models.dgpirl.structure
+_traced_support.structure = dp.models.dgpirl.structure
+
+
+@pytest.mark.parametrize("model", [dp.models.dgpirl, _needs_concrete_values, _traced_support],
+                         ids=["dgpirl", "python-branch", "traced-support"])  # fmt: skip
+def test_start_is_numpyros_init(model):
+    """fit initialises a PaperGuide inside jax.jit, where XLA drops the planner; the
+    parameters are the eager SVI.init's to the bit, and a model that cannot be
+    traced at initialisation is initialised eagerly instead."""
+    from dgpirl_ppl.inference import PaperGuide
+
+    X, mdp, demos = irl_problem()
+    expected = _eager_start(model, PaperGuide(model), X, mdp, demos)
+    svi, got, frozen = _fit_start(model, PaperGuide(model), X, mdp, demos)
+    assert sorted(got) == sorted(expected)
+    for k in expected:
+        np.testing.assert_array_equal(got[k], expected[k], err_msg=k)
+        assert got[k].dtype == jnp.result_type(expected[k]), k  # strong types: one chunk program
+    assert "W" in frozen and "lambda_default" in frozen
+    svi.constrain_fn(got)  # holds arrays, not tracers

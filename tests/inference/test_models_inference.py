@@ -200,3 +200,47 @@ def test_an_explicit_inducing_set_transfers_to_a_smaller_world(setting, model):
     r = predict_reward(fit, small.features, small.mdp)
     assert r.shape == (16,) and np.all(np.isfinite(r))
     assert_allclose(predict_reward(fit, w.features, w.mdp), predict_reward(fit, w.features))
+
+
+def _counting(calls, concrete=False):
+    """dgpirl, recording whether each run saw traced features; with ``concrete``,
+    a numpy check of the features (concrete in a fit, where the data are
+    constants of the program; traced in a compiled prediction)."""
+
+    def model(features, mdp, demos=None, **options):
+        calls.append(isinstance(features, jax.core.Tracer))
+        if concrete and not np.all(np.isfinite(np.asarray(features))):
+            raise ValueError("features must be finite")
+        return dp.models.dgpirl(features, mdp, demos, **options)
+
+    model.structure = dp.models.dgpirl.structure
+    return model
+
+
+@pytest.mark.parametrize("concrete", [False, True], ids=["traced", "needs-concrete"])
+def test_paper_guide_prediction_is_compiled_once_per_shape(setting, concrete, monkeypatch):
+    """PaperGuide's prediction runs as one compiled program per guide and shape
+    (a second transfer world of the same size runs no Python), equal to the
+    eager prediction to roundoff; a model that cannot be traced runs eagerly."""
+    import dgpirl_ppl.inference.predict as predict
+
+    w, demos = setting
+    calls = []
+    model = _counting(calls, concrete)
+    guide = PaperGuide(model)
+    res = _run(model, guide, PaperBound(), w, demos, steps=5)
+    fit = _Fit(res.params, model, guide)
+    worlds = [w, dp.worlds.objectworld(size=7, seed=11), dp.worlds.objectworld(size=7, seed=12)]
+    calls.clear()
+    got, counts = [], []
+    for world in worlds:
+        got.append(np.asarray(predict_reward(fit, world.features, world.mdp)))
+        counts.append(len(calls))
+    monkeypatch.setattr(predict, "_compiled_reward", lambda *a: None)
+    for world, r in zip(worlds, got, strict=True):
+        assert_allclose(r, predict_reward(fit, world.features, world.mdp), rtol=1e-12, atol=1e-14)
+    if concrete:
+        assert calls.count(True) == 1  # one trace tried, then eager from then on
+    else:
+        assert all(calls[: counts[-1]])  # traced
+        assert counts[1] > counts[0] and counts[2] == counts[1]  # the same shape: no retrace
