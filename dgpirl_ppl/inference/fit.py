@@ -90,6 +90,23 @@ class _FrozenNames(Messenger):
             self.names.add(msg["name"])
 
 
+class _EagerInits(Messenger):
+    """Computes each parameter's lazy initial value eagerly, even inside ``jit``
+    (``jax.ensure_compile_time_eval``; what depends on a traced value, e.g. a
+    key split inside ``jit``, is traced as before). NumPyro passes a lazy
+    ``init`` as the site's ``fn`` with no ``args``."""
+
+    def process_message(self, msg):
+        if msg["type"] == "param" and not msg["args"]:  # a lazy init (numpyro.param's fn)
+            init = msg["fn"]
+
+            def eager(*args, **kwargs):
+                with jax.ensure_compile_time_eval():
+                    return init(*args, **kwargs)
+
+            msg["fn"] = eager
+
+
 def positive_int(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ValueError(f"{name} must be a positive integer; got {value!r}")
@@ -301,13 +318,18 @@ def _start(svi, init_key, model_args, init, model_kwargs):
     """One restart's initial parameters (unconstrained, as SVI's optimiser holds
     them) and the names of those declared ``frozen=True``.
 
-    With a :class:`~dgpirl_ppl.inference.PaperGuide`, ``SVI.init`` runs as one
-    compiled program (:mod:`._compiled`): only the parameters' initial values
-    are wanted, so XLA drops the rest of the model (the likelihood's planner,
-    the layers' moments). The values are those of the eager run to the bit.
-    Every other guide, and a model that cannot be traced, is initialised
-    eagerly: an AutoGuide keeps the prototype trace it records, which must
-    hold arrays, not tracers.
+    With a :class:`~dgpirl_ppl.inference.PaperGuide`, ``SVI.init`` is traced
+    and compiled (:mod:`._compiled`): only the parameters' initial values are
+    wanted, so XLA drops the rest of the model (the likelihood's planner, the
+    layers' moments). The initial values themselves (the parameters' lazy
+    initialisers: data-driven kernel defaults, inducing inputs, the guide's
+    starting locations) are still computed eagerly inside the trace
+    (``_EagerInits``): compiled, their inputs would be constants that XLA
+    folds with other roundoff (a kernel variance's last bit on object world
+    32×32), and every fit would move. So the values are those of the eager
+    run to the bit. Every other guide, and a model that cannot be traced, is
+    initialised eagerly: an AutoGuide keeps the prototype trace it records,
+    which must hold arrays, not tracers.
     """
     frozen_names = _FrozenNames()
 
@@ -316,7 +338,7 @@ def _start(svi, init_key, model_args, init, model_kwargs):
         # The guide's sites at their point values where they have them (q(V)'s
         # mean, a point mass's value), not draws: the parameters' initial values
         # are what init is for, and drawing would compile a sampler eagerly.
-        with frozen_names, _AtPointValues():
+        with frozen_names, _AtPointValues(), _EagerInits():
             state0 = svi.init(init_key, *model_args, init_params=init, **model_kwargs)
         if state0.mutable_state is not None:
             raise NotImplementedError("fit does not support models or guides with mutable sites")

@@ -600,15 +600,27 @@ _needs_concrete_values.structure = dp.models.dgpirl.structure
 _traced_support.structure = dp.models.dgpirl.structure
 
 
-@pytest.mark.parametrize("model", [dp.models.dgpirl, _needs_concrete_values, _traced_support],
-                         ids=["dgpirl", "python-branch", "traced-support"])  # fmt: skip
-def test_start_is_numpyros_init(model):
+@functools.cache
+def objectworld_problem():
+    """Object world 32x32 with 16 demonstrations: compiled, its kernel variance's
+    default would be folded at compile time and differ in the last bit."""
+    w = dp.worlds.objectworld(size=32, seed=1)
+    return w.features, w.mdp, w.sample_demonstrations(jax.random.PRNGKey(1), num=16, length=8)
+
+
+@pytest.mark.parametrize(
+    "model, problem",
+    [(dp.models.dgpirl, irl_problem), (dp.models.dgpirl, objectworld_problem),
+     (_needs_concrete_values, irl_problem), (_traced_support, irl_problem)],
+    ids=["dgpirl", "dgpirl-objectworld32", "host-init", "traced-support"],
+)  # fmt: skip
+def test_start_is_numpyros_init(model, problem):
     """fit initialises a PaperGuide inside jax.jit, where XLA drops the planner; the
     parameters are the eager SVI.init's to the bit, and a model that cannot be
     traced at initialisation is initialised eagerly instead."""
     from dgpirl_ppl.inference import PaperGuide
 
-    X, mdp, demos = irl_problem()
+    X, mdp, demos = problem()
     expected = _eager_start(model, PaperGuide(model), X, mdp, demos)
     svi, got, frozen = _fit_start(model, PaperGuide(model), X, mdp, demos)
     assert sorted(got) == sorted(expected)
