@@ -1,19 +1,20 @@
-"""Running a model and guide once inside ``jax.jit`` instead of eagerly.
+"""Running a model and guide inside ``jax.jit`` instead of eagerly.
 
 Run eagerly, as NumPyro's ``SVI.init`` and a plain trace run them, every
 operation of a model and guide is a small XLA program compiled on first use
-for its shapes: 2-3 s of compilations for a DGP-IRL fit's initialisation and
-1.4-2 s for its reward prediction, paid again for every new shape (another
-inducing set, another world). Traced once and compiled as one program, only
-what the caller returns is computed -- XLA drops the rest (the likelihood's
-planner, when only the parameters' initial values are wanted) -- and the
-compilation takes 0.1-0.3 s (DESIGN-NOTES.md, "Initialisation and prediction
-compiled").
+for its shapes: 1.2-3 s of compilations for each new DGP-IRL problem's
+initialisation (another inducing set is another shape). Traced once and
+compiled as one program, only what the caller returns is computed -- XLA
+drops the rest (the likelihood's planner, when only the parameters' initial
+values are wanted) -- and the compilation takes 0.2-0.6 s (DESIGN-NOTES.md,
+"Initialisation and prediction compiled"). ``fit``'s start uses
+:func:`compiled`; ``predict_reward`` keeps its own compiled programs, one per
+guide, and catches :data:`NEEDS_CONCRETE` itself.
 
-A program that needs concrete values while it runs (a Python ``if`` on an
-array, ``np.asarray`` of a computed value, a parameter's support computed
-from the data) cannot be traced; :func:`compiled` then returns ``None`` and
-the caller runs it eagerly, as NumPyro would.
+A program that needs concrete values while it runs (host code on a computed
+value, ``np.asarray`` of a traced one, a parameter's support computed from
+the data) cannot be traced; :func:`compiled` then returns ``None`` and the
+caller runs it eagerly, as NumPyro would.
 """
 
 from __future__ import annotations
