@@ -164,7 +164,7 @@ def fit_batch(
     block_size = positive_int("block_size", block_size)
     mesh_devices = _devices(devices)
 
-    # Initialise every element eagerly, as fit does, and group them by shape.
+    # Initialise every element as fit does (fit._start), and group them by shape.
     elements, groups, warned_same = [], {}, False
     for p, args in enumerate(problems):
         starts = []
