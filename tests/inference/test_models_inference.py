@@ -244,3 +244,20 @@ def test_paper_guide_prediction_is_compiled_once_per_shape(setting, concrete, mo
     else:
         assert all(calls[: counts[-1]])  # traced
         assert counts[1] > counts[0] and counts[2] == counts[1]  # the same shape: no retrace
+
+
+def test_compiled_predictions_do_not_keep_the_guide_alive(setting):
+    import gc
+    import weakref
+
+    import dgpirl_ppl.inference.predict as predict
+
+    w, demos = setting
+    model, guide = dp.models.dgpirl, PaperGuide(dp.models.dgpirl)
+    res = _run(model, guide, PaperBound(), w, demos, steps=2)
+    predict_reward(_Fit(res.params, model, guide), w.features, w.mdp)
+    assert guide in predict._COMPILED
+    alive = weakref.ref(guide)
+    del guide
+    gc.collect()
+    assert alive() is None  # the cache holds the guide weakly, and its program a copy
