@@ -110,11 +110,17 @@ def _convergence_check(what: str):
     round trip each (an eighth of a batched 16x16 DGP-IRL step for 8 fits).
     """
 
-    @jax.custom_batching.custom_vmap
-    def check(converged, iterations, residual):
+    def report(converged, iterations, residual):
         jax.debug.callback(
             partial(_warn_unconverged, what), converged, iterations, residual, partitioned=True
         )
+
+    @jax.custom_batching.custom_vmap
+    def check(converged, iterations, residual):
+        # Only an unconverged solve calls back: a host round trip every step
+        # was a fifth or more of a 16x16 DGP-IRL step (DESIGN-NOTES.md,
+        # "A convergence report only when there is one").
+        lax.cond(jnp.all(converged), lambda *_: None, report, converged, iterations, residual)
         return converged
 
     @check.def_vmap
