@@ -101,6 +101,13 @@ def predict_reward(
     sites, and the state-indexed sites (B, D) at their conditional means under
     the model -- the same plug-in estimate.
 
+    With a PaperGuide (and a model that predicts without the MDP) the
+    prediction is one compiled program, kept for the guide and these options,
+    so that every later world of the same shape (a fit's transfer worlds)
+    reuses it; its values are the eager run's up to roundoff (last bits). A
+    model that needs concrete values (e.g. numpy checks of its features) is
+    run eagerly instead.
+
     Args:
         fit_or_params: a fit result (with ``params``, ``model``, ``guide`` and
             the training ``model_kwargs``) or a params dict (then pass
