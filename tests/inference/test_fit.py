@@ -582,9 +582,10 @@ def _fit_start(model, guide, X, mdp, demos):
 
 
 def _needs_concrete_values(features, mdp, demos=None, **options):
-    # A parameter initialised by host code on a computed value: traced, float()
-    # raises ConcretizationTypeError.
-    numpyro.param("extra", lambda _key: float(jnp.max(jnp.asarray(features))))
+    # A parameter initialised by host code on its key: inside jit the key is
+    # split from a traced one, so float() raises ConcretizationTypeError (the
+    # data-only initialisers run eagerly there and would not).
+    numpyro.param("extra", lambda key: float(jax.random.uniform(key)))
     return dp.models.dgpirl(features, mdp, demos, **options)
 
 
