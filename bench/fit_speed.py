@@ -7,8 +7,11 @@ Each size runs in a fresh process, so the seconds include compilation and
 start-up as a user's first fit does. Beside them: one MaxEnt log-likelihood
 value and gradient on that world (the planner a DGP-IRL step calls once), in
 milliseconds, and that times the steps taken, as a share of the fit.
+``--warm-start both`` (the default) fits every size twice, cold and with
+``warm_start=True`` (each step's planner starting from the previous step's
+solution), one after the other, each in its own process.
 
-    python bench/fit_speed.py [--sizes 16,32,64,128] [--steps N]
+    python bench/fit_speed.py [--sizes 16,32,64,128] [--steps N] [--warm-start both|off|on]
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ jax.config.update("jax_enable_x64", True)
 from _common import header, median_ms, recommended_steps  # noqa: E402
 
 
-def job(size: int, steps: int) -> dict:
+def job(size: int, steps: int, warm: bool) -> dict:
     """One fit (timed from before the world is built) and the planner's value+grad."""
     import numpy as np
 
@@ -38,7 +41,8 @@ def job(size: int, steps: int) -> dict:
     t0 = time.perf_counter()
     world = dp.worlds.objectworld(size=size, seed=0)
     demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=16, length=8)
-    rm = run_method("dgpirl", world.features, world.mdp, demos, seed=0, steps=steps)
+    rm = run_method("dgpirl", world.features, world.mdp, demos, seed=0, steps=steps,
+                    warm_start=warm)  # fmt: skip
     seconds = time.perf_counter() - t0
     evd = float(dp.expected_value_difference(world.mdp, world.reward, rm.reward))
     reward = jax.numpy.asarray(np.random.default_rng(0).normal(size=world.mdp.num_states))
@@ -52,29 +56,35 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="16,32,64,128")
     p.add_argument("--steps", type=int, default=None, help="Adam steps (default: the recommended)")
+    p.add_argument("--warm-start", default="both", choices=["both", "off", "on"])
     p.add_argument("--job", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--warm", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.steps is None:
         args.steps = recommended_steps("dgpirl")
     if args.job is not None:
-        print(json.dumps(job(args.job, args.steps)))
+        print(json.dumps(job(args.job, args.steps, args.warm)))
         return 0
     print(header("float64"))
     print(
         "# object world, 16 demonstrations of length 8, DGP-IRL recommended; a fresh process each"
     )
-    print("| grid | S | wall s (fresh process) | fit s | steps | EVD | planner value+grad ms "
-          "| planner x steps / fit |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|")
+    print("| grid | S | warm start | wall s (fresh process) | fit s | steps | EVD "
+          "| planner value+grad ms | planner x steps / fit |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
+    warms = {"both": [False, True], "off": [False], "on": [True]}[args.warm_start]
     for n in [int(v) for v in args.sizes.split(",")]:
-        t = time.perf_counter()
-        out = subprocess.run([sys.executable, __file__, "--job", str(n), "--steps", str(args.steps)],
-                             capture_output=True, text=True, check=True)  # fmt: skip
-        wall = time.perf_counter() - t
-        r = json.loads(out.stdout.strip().splitlines()[-1])
-        share = r["planner_ms"] * r["steps"] / 1e3 / r["fit_seconds"]
-        print(f"| {n}x{n} | {n * n} | {wall:.1f} | {r['fit_seconds']:.1f} | {r['steps']} | "
-              f"{r['evd']:.2f} | {r['planner_ms']:.2f} | {share:.0%} |", flush=True)  # fmt: skip
+        for warm in warms:
+            t = time.perf_counter()
+            cmd = [sys.executable, __file__, "--job", str(n), "--steps", str(args.steps)]
+            out = subprocess.run(cmd + (["--warm"] if warm else []), capture_output=True,
+                                 text=True, check=True)  # fmt: skip
+            wall = time.perf_counter() - t
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            share = r["planner_ms"] * r["steps"] / 1e3 / r["fit_seconds"]
+            print(f"| {n}x{n} | {n * n} | {'yes' if warm else 'no'} | {wall:.1f} | "
+                  f"{r['fit_seconds']:.1f} | {r['steps']} | {r['evd']:.2f} | {r['planner_ms']:.2f} "
+                  f"| {share:.0%} |", flush=True)  # fmt: skip
     return 0
 
 

@@ -132,7 +132,16 @@ GUIDES: dict[str, Callable] = {
 
 #: SVI settings and what the toolkit's GPIRL scheme calls them.
 _GPIRL_SCHEME = {"steps": "max_iter", "restarts": "initial_rewards", "tol": "tol"}
-_SVI_ONLY = ("lr", "guide", "loss", "optimizer", "window", "init_params", "restart_jitter")
+_SVI_ONLY = (
+    "lr",
+    "guide",
+    "loss",
+    "optimizer",
+    "window",
+    "init_params",
+    "restart_jitter",
+    "warm_start",
+)
 #: Random starts of the recommended GPIRL: twice the toolkit's 5. On the original
 #: code's runs (``bench/vs_original.py``) 10 starts reached the original's EVD on
 #: object world 32x32 with 64 demonstrations (1.40 / 2.35) where 5 stopped in a
@@ -305,7 +314,8 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
     starts = _restart_starts(plan, seed, features, mdp, demos)
     settings = dict(steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss,
                     restarts=plan.restarts, progress=plan.progress, tol=plan.tol,
-                    window=plan.window, **plan.model_kwargs)  # fmt: skip
+                    window=plan.window, warm_start=plan.warm_start,
+                    **plan.model_kwargs)  # fmt: skip
     if plan.restarts > 1:
         # the restarts as one batched program (those whose shapes agree)
         result = fit_batch(plan.model, plan.guide, [(features, mdp, demos)], seeds=seed,
@@ -323,6 +333,8 @@ def _reward_model(plan, result, features, mdp, t0) -> RewardModel:
     seconds = time.perf_counter() - t0
     options = dict(plan.model_kwargs, steps=plan.steps, lr=plan.lr, restarts=plan.restarts,
                    guide=type(plan.guide).__name__)  # fmt: skip
+    if plan.warm_start:
+        options["warm_start"] = True
     return RewardModel(plan.name, reward, seconds, fit=result, options=options)
 
 
@@ -344,6 +356,7 @@ class _Plan:
     progress: bool
     init_params: Any
     model_kwargs: dict
+    warm_start: bool = False
 
 
 def _svi_plan(method, options, features=None) -> _Plan:
@@ -386,8 +399,11 @@ def _svi_plan(method, options, features=None) -> _Plan:
     window = int(settings.pop("window", 20))
     progress = bool(settings.pop("progress", False))
     init_params = settings.pop("init_params", None)
+    warm_start = settings.pop("warm_start", False)
+    if not isinstance(warm_start, bool | np.bool_):
+        raise TypeError(f"warm_start must be True or False; got {warm_start!r}")
     return _Plan(name, model, guide, loss, optimizer, steps, lr, restarts, jitter, tol, window,
-                 progress, init_params, settings)  # fmt: skip
+                 progress, init_params, settings, bool(warm_start))  # fmt: skip
 
 
 def _restart_starts(plan: _Plan, seed: int, features, mdp, demos):

@@ -6,8 +6,10 @@ steps, shared by every chunk and every restart of a call;
 problems (:func:`~dgpirl_ppl.inference.fit_batch`). Its carry is a dict
 of the current point ``cur`` and the last ``good`` one (optimiser states, see
 :mod:`.optimizers`), ``good_loss``, ``has_good``, the step ``scale`` and the
-``rejected`` count, and the ``frozen`` parameters (stored constants, passed
-through untouched and outside the optimiser state); each step's mode is
+``rejected`` count, the ``frozen`` parameters (stored constants, passed
+through untouched and outside the optimiser state) and the ``starts`` of the
+loss's soft solves (the last finite step's solutions under ``warm_start``,
+else empty); each step's mode is
 :data:`_SKIP`, :data:`_STEP` or :data:`_EVAL`, the skipped steps (padding)
 after the live ones.
 """
@@ -18,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+
+from dgpirl_ppl.mdp.planning import warm_starts
 
 #: Step modes: padding of the last chunk, an optimisation step, an evaluation only.
 _SKIP, _STEP, _EVAL = 0, 1, 2
@@ -61,6 +65,32 @@ def _select(pred, a, b):
     return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
 
 
+def _warm_starts(opt, loss, model, guide, args, kwargs, constrain_fn, start, key) -> tuple:
+    """Zero starts for the soft solves the loss runs at ``start`` (unconstrained
+    parameters), found by tracing it once: the carry's ``starts`` under
+    ``warm_start=True``. Zero is the cold start, so the first step is the cold
+    one (but for the last bits: a carried zero is not a constant XLA can fold)."""
+    with warm_starts() as solved:
+        jax.eval_shape(lambda p: loss.loss(key, constrain_fn(p), model, guide, *args, **kwargs),
+                       start)  # fmt: skip
+    if not solved:
+        raise ValueError("warm_start=True: the loss runs no soft value iteration to warm-start")
+    return tuple(jnp.zeros(v.shape, v.dtype) for v in solved)
+
+
+def _check_solved(solved, starts) -> tuple:
+    """The solutions a warm-started loss collected, checked against its starts."""
+    got = [(tuple(v.shape), v.dtype) for v in solved]
+    want = [(tuple(v.shape), v.dtype) for v in starts]
+    if got != want:
+        raise ValueError(
+            "fit(warm_start=True): the loss ran soft solves of shapes "
+            f"{got} where its first evaluation ran {want}; a loss must run the same "
+            "solves at every step (use warm_start=False)"
+        )
+    return tuple(solved)
+
+
 def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
     """A jitted ``(carry, key, (idx, mode)) -> (carry, losses)`` scan over one chunk
     of the problem ``args`` (closed over; see :func:`_make_scan`)."""
@@ -94,13 +124,21 @@ def _make_scan(opt, loss, model, guide, kwargs, constrain_fn):
     """
 
     def run(base_key, carry, idx, mode, args):
+        starts = carry["starts"]
+
         def loss_at(key, uparams, frozen):
             params = constrain_fn({**uparams, **frozen})
-            return loss.loss(key, params, model, guide, *args, **kwargs)
+            if not starts:
+                return loss.loss(key, params, model, guide, *args, **kwargs)
+            with warm_starts(starts) as solved:
+                value = loss.loss(key, params, model, guide, *args, **kwargs)
+            return value, _check_solved(solved, starts)
 
         key = base_key if opt.linesearch else jax.random.fold_in(base_key, idx)
         cur, good, scale = carry["cur"], carry["good"], carry["scale"]
-        value, grads, new = opt.step(lambda p: loss_at(key, p, carry["frozen"]), cur, scale)
+        value, grads, new, solved = opt.step(
+            lambda p: loss_at(key, p, carry["frozen"]), cur, scale, has_aux=bool(starts)
+        )
         value = value.astype(carry["good_loss"].dtype)
         ok = jnp.isfinite(value) & (_all_finite(grads) if grads is not None else True)
         step = mode == _STEP
@@ -125,6 +163,8 @@ def _make_scan(opt, loss, model, guide, kwargs, constrain_fn):
                 jnp.where(step, jnp.maximum(scale / 2, _MIN_SCALE), scale),
             ),
             "rejected": carry["rejected"] + (step & ~accepted).astype(jnp.int32),
+            # The next step's solves start from this one's, where it was finite.
+            "starts": _select(ok, solved, starts) if starts else starts,
         }
         nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
         return out, jnp.where(ok & (new_ok | ~step), value, nan)

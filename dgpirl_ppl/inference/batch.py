@@ -54,7 +54,7 @@ from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
 from ._starts import _first_same, _restart_inits, _same_start_message
-from ._steps import _EVAL, _SKIP, _STEP, _make_batched_chunk_fn, _restart_keys
+from ._steps import _EVAL, _SKIP, _STEP, _make_batched_chunk_fn, _restart_keys, _warm_starts
 from ._threads import with_blas_threads
 from .fit import (
     _fresh,
@@ -112,6 +112,7 @@ def fit_batch(
     init_params: Sequence[Any] | None = None,
     devices: Sequence[Any] | str | None = None,
     block_size: int = BLOCK_SIZE,
+    warm_start: bool = False,
     **model_kwargs: Any,
 ) -> list[FitResult]:
     """:func:`~dgpirl_ppl.inference.fit` of every problem, batched.
@@ -139,7 +140,7 @@ def fit_batch(
             ``devices``: with more devices than blocks, a smaller block
             keeps them all busy.
         steps, optimizer, loss, restarts, progress, tol, window, chunk_size,
-        **model_kwargs: as for :func:`fit`, the same for every problem.
+        warm_start, **model_kwargs: as for :func:`fit`, the same for every problem.
 
     Returns:
         one :class:`FitResult` per problem, in order. Its ``seconds`` is its
@@ -165,7 +166,7 @@ def fit_batch(
     mesh_devices = _devices(devices)
 
     # Initialise every element as fit does (fit._start), and group them by shape.
-    elements, groups, warned_same = [], {}, False
+    elements, groups, warned_same, solve_shapes = [], {}, False, {}
     for p, args in enumerate(problems):
         starts = []
         for r in range(restarts):
@@ -180,7 +181,14 @@ def fit_batch(
                 warnings.warn(where + _same_start_message(r, same, guide, inits[p]), UserWarning,
                               stacklevel=3)  # fit_batch's caller (past the wrapper)  # fmt: skip
             starts.append(start)
-            carry = _initial_carry(opt, start, frozen)
+            solves = ()
+            if warm_start:  # traced once per shape of parameters and problem
+                shape = (_signature(start), _signature(args))
+                if shape not in solve_shapes:
+                    solve_shapes[shape] = _warm_starts(opt, loss, model, g, args, model_kwargs,
+                                                       svi.constrain_fn, start, run_key)  # fmt: skip
+                solves = solve_shapes[shape]
+            carry = _initial_carry(opt, start, frozen, solves)
             elements.append(dict(problem=p, restart=r, carry=carry, key=run_key, args=args,
                                  constrain_fn=svi.constrain_fn))  # fmt: skip
             sig = (_signature(carry), _signature(args))
@@ -238,7 +246,7 @@ def fit_batch(
         batch = group_info[mine[0]]
         info = _info(optimizer, loss, guide, model, opt, steps=steps, restarts=restarts, tol=tol,
                      window=window, chunk_size=chunk, init_params=inits[p][0] is not None,
-                     batch=batch)  # fmt: skip
+                     warm_start=bool(warm_start), batch=batch)  # fmt: skip
         results.append(
             _result(
                 list(traces),

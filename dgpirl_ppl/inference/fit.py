@@ -57,7 +57,7 @@ from tqdm.auto import tqdm
 
 from ._compiled import compiled
 from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
-from ._steps import _EVAL, _chunk_inputs, _make_chunk_fn, _restart_keys
+from ._steps import _EVAL, _chunk_inputs, _make_chunk_fn, _restart_keys, _warm_starts
 from ._threads import with_blas_threads
 from .bound import _AtPointValues
 from .guides import PaperGuide
@@ -149,6 +149,7 @@ def fit(
     | FitResult
     | Sequence[Mapping[str, Any] | FitResult]
     | None = None,
+    warm_start: bool = False,
     **model_kwargs: Any,
 ) -> FitResult:
     """Fit ``guide`` to ``model`` by SVI, with restarts, early stopping and safe steps.
@@ -191,6 +192,15 @@ def fit(
             restarts, so every restart's parameters must have the same names,
             shapes and dtypes (``ValueError`` otherwise). Optimiser state
             (e.g. Adam's moments) is not saved and restarts afresh.
+        warm_start: start each step's soft value iterations (the likelihood's
+            planner) from the previous step's solutions, carried in the fit's
+            state (:func:`~dgpirl_ppl.mdp.planning.warm_starts`): about a
+            third fewer planner iterations on a DGP-IRL fit. The solutions
+            are the same fixed points to the planner's tolerance, so a fit
+            differs from the cold-started one in roundoff only (which a
+            non-convex fit can amplify, as any roundoff). Needs an optimiser
+            without a line search and a loss that runs the same solves at
+            every step (``ValueError`` otherwise).
         **model_kwargs: keyword arguments of model and guide.
 
     Returns:
@@ -233,7 +243,10 @@ def fit(
                 # stacklevel 3: fit's caller, past the BLAS-threads wrapper
                 warnings.warn(_same_start_message(r, same, guide, inits), UserWarning, stacklevel=3)
             starts.append(start)
-        carry = _initial_carry(opt, start, frozen)
+        if r == 0 and warm_start:
+            solves = _warm_starts(opt, loss, model, guide, model_args, model_kwargs,
+                                  constrain_fn, start, run_key)  # fmt: skip
+        carry = _initial_carry(opt, start, frozen, solves if warm_start else ())
         trace = np.full(steps, np.nan)
         done, stop = 0, False
         bar = tqdm(total=steps, desc=f"fit {r + 1}/{restarts}", disable=not progress, leave=True)
@@ -259,7 +272,8 @@ def fit(
         rejected.append(count)
         results.append(params)
     info = _info(optimizer, loss, guide, model, opt, steps=steps, restarts=restarts, tol=tol,
-                 window=window, chunk_size=chunk, init_params=inits[0] is not None)  # fmt: skip
+                 window=window, chunk_size=chunk, init_params=inits[0] is not None,
+                 warm_start=bool(warm_start))  # fmt: skip
     return _result(
         traces, steps_run, finals, rejected, results, window, tol, time.perf_counter() - t0,
         seed=seed, info=info, model=model, guide=guide, model_args=model_args,
@@ -355,12 +369,18 @@ def _start(svi, init_key, model_args, init, model_kwargs):
     return _strong(params), set(frozen_names.names)
 
 
-def _initial_carry(opt, start: Mapping, frozen_names: set) -> dict:
-    """The chunk function's carry at a restart's start (see :mod:`._steps`)."""
+def _initial_carry(opt, start: Mapping, frozen_names: set, starts: tuple = ()) -> dict:
+    """The chunk function's carry at a restart's start (see :mod:`._steps`);
+    ``starts`` the soft solves' warm starts (empty: none)."""
     # Constants that are stored but never trained (frozen_param) stay out of
     # the optimiser: no weight decay or momentum can move them.
     frozen = {k: v for k, v in start.items() if k in frozen_names}
     cur = _strong(opt.init({k: v for k, v in start.items() if k not in frozen}))
+    if starts and opt.linesearch:  # known once the optimiser is initialised
+        raise ValueError(
+            "warm_start=True needs an optimiser without a line search (the line search "
+            "evaluates the loss again inside its own loop); use warm_start=False"
+        )
     return {
         "frozen": frozen,
         "cur": cur,
@@ -369,6 +389,7 @@ def _initial_carry(opt, start: Mapping, frozen_names: set) -> dict:
         "has_good": jnp.array(False),
         "scale": jnp.ones((), jnp.result_type(float)),
         "rejected": jnp.array(0, jnp.int32),
+        "starts": tuple(starts),
     }
 
 

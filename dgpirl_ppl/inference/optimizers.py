@@ -1,7 +1,8 @@
 """Optimiser adapters: optax and NumPyro optimisers behind one interface for ``fit``.
 
-Each adapter has ``init(params)``, ``params(state)``, ``step(f, state, scale)``
-(value, grads or None, the state after an update scaled by ``scale``),
+Each adapter has ``init(params)``, ``params(state)``, ``step(f, state, scale,
+has_aux=False)`` (value, grads or None, the state after an update scaled by
+``scale``, and f's auxiliary output when ``f`` returns ``(value, aux)``),
 ``moved(state, params)`` (the state carried to other parameters, for
 backtracking), ``after_bad_update(state)`` (the state to retry from after an
 update that made the parameters non-finite) and ``linesearch`` (whether the
@@ -60,17 +61,22 @@ class _Optax:
         stale = jnp.where(pred, jnp.full_like(value, jnp.inf), value)
         return optax.tree.set(opt_state, value=stale)
 
-    def step(self, f, state, scale):
+    def step(self, f, state, scale, has_aux=False):
         params, opt_state = state
+        aux = None
         if self.linesearch:
+            if has_aux:  # the line search evaluates f again, inside its own loop
+                raise ValueError("a line-search optimiser takes no auxiliary outputs")
             value, grads = optax.value_and_grad_from_state(f)(params, state=opt_state)
+        elif has_aux:
+            (value, aux), grads = jax.value_and_grad(f, has_aux=True)(params)
         else:
             value, grads = jax.value_and_grad(f)(params)
         updates, opt_state = self.tx.update(
             grads, opt_state, params, value=value, grad=grads, value_fn=f
         )
         new = optax.apply_updates(params, _scaled(updates, scale))
-        return value, grads, (new, self._forget_value(opt_state, scale != 1))
+        return value, grads, (new, self._forget_value(opt_state, scale != 1)), aux
 
     def moved(self, state, params):
         return params, self._forget_value(state[1])
@@ -106,12 +112,14 @@ class _NumPyro:
     def moved(self, state, params):
         return state[0], self.optim.init(params)[1]
 
-    def step(self, f, state, scale):
-        (value, _), new = self.optim.eval_and_update(lambda p: (f(p), None), state)
+    def step(self, f, state, scale, has_aux=False):
+        (value, aux), new = self.optim.eval_and_update(
+            f if has_aux else lambda p: (f(p), None), state
+        )
         old_p, new_p = self.params(state), self.params(new)
         shrunk = jax.tree.map(lambda a, b: a + scale.astype(a.dtype) * (b - a), old_p, new_p)
         new = lax.cond(scale == 1, lambda: new, lambda: self.moved(new, shrunk))
-        return value, None, new
+        return value, None, new, aux
 
     @staticmethod
     def after_bad_update(state):

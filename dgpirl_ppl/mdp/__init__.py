@@ -12,6 +12,7 @@ from .planning import (
     policy_value,
     soft_value_iteration,
     value_iteration,
+    warm_starts,
 )
 from .tabular import TabularMDP
 
@@ -31,4 +32,5 @@ __all__ = [
     "policy_value",
     "soft_value_iteration",
     "value_iteration",
+    "warm_starts",
 ]

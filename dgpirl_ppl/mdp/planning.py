@@ -21,7 +21,9 @@ hits ``max_iter`` first is flagged (``Solution.converged``) and reported with a
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import threading
 import warnings
 from functools import partial
 from typing import Any, NamedTuple
@@ -51,6 +53,7 @@ __all__ = [
     "policy_value",
     "occupancy",
     "state_action_reward",
+    "warm_starts",
 ]
 
 #: Anderson memory used by the soft solves (0 turns acceleration off).
@@ -232,6 +235,60 @@ def _occupancy(mdp, policy, start, tol, max_iter):
 
 
 # ---------------------------------------------------------------------------
+# warm starts
+
+
+class _WarmStarts:
+    """An active :func:`warm_starts` block: the starts it hands out and the
+    solutions it has collected, in call order."""
+
+    def __init__(self, starts):
+        self.starts = () if starts is None else tuple(starts)
+        self.solved: list[jax.Array] = []
+
+    def start(self, num_states: int, dtype) -> jax.Array | None:
+        i = len(self.solved)
+        if i < len(self.starts):
+            v0 = self.starts[i]
+            if v0.shape == (num_states,) and v0.dtype == dtype:
+                return v0
+        return None
+
+
+_ACTIVE = threading.local()
+
+
+@contextlib.contextmanager
+def warm_starts(starts: Any = None):
+    """Warm-start the soft solves run inside the block, and collect their solutions.
+
+    Within the block (in this thread), the ``i``-th call of
+    :func:`soft_value_iteration` without an ``init`` starts from ``starts[i]``
+    when its shape (S,) and dtype match that call's (otherwise from zero), and
+    its solution's V (without derivative) is appended to the list the block
+    yields. ``fit(..., warm_start=True)`` wraps each step's loss in such a block,
+    so that each step's solves start from the previous step's solutions.
+
+    A warm start changes only where the iteration starts: the solution is the
+    same fixed point to the solve's tolerance, and its derivative (the implicit
+    one) does not depend on the start.
+
+    Args:
+        starts: a sequence of (S,) arrays, or None (every solve starts from zero).
+
+    Yields:
+        the list of solved V's, (S,) each, in call order.
+    """
+    block = _WarmStarts(starts)
+    outer = getattr(_ACTIVE, "block", None)
+    _ACTIVE.block = block
+    try:
+        yield block.solved
+    finally:
+        _ACTIVE.block = outer
+
+
+# ---------------------------------------------------------------------------
 # public API
 
 
@@ -255,6 +312,8 @@ def soft_value_iteration(
         max_iter: iteration cap (default: enough for plain iteration to reach
             1e-14 relative accuracy).
         init: (S,) starting values (a warm start; gradients do not flow through it).
+            Without one, the start is zero, or inside a :func:`warm_starts`
+            block the block's.
 
     Returns:
         :class:`Solution` with ``q`` (S, A), ``v`` (S,), ``log_policy`` (S, A),
@@ -263,6 +322,9 @@ def soft_value_iteration(
     check_mdp(mdp)
     reward = check_reward(mdp, reward)
     tol, max_iter = solver_options(tol, max_iter, reward.dtype, mdp.discount)
+    block = getattr(_ACTIVE, "block", None)
+    if init is None and block is not None:
+        init = block.start(mdp.num_states, reward.dtype)
     v0 = (
         jnp.zeros(mdp.num_states, reward.dtype) if init is None else jnp.asarray(init, reward.dtype)
     )
@@ -270,6 +332,8 @@ def soft_value_iteration(
         raise ValueError(f"init must have shape (S,) = ({mdp.num_states},); got {v0.shape}")
     sol = _soft_vi(mdp, reward, lax.stop_gradient(v0), tol, max_iter)
     _report(sol, "soft_value_iteration")
+    if block is not None:
+        block.solved.append(lax.stop_gradient(sol.v))
     return sol
 
 

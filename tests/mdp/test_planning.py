@@ -12,6 +12,7 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 import dgpirl_ppl as dp
+from dgpirl_ppl.mdp import planning
 
 from . import reference as ref
 
@@ -238,3 +239,62 @@ def test_bad_arguments():
         dp.occupancy(mdp, np.full((144, 5), 0.2), start=np.ones(144))
     with pytest.raises(ValueError, match=r"start must have shape"):
         dp.occupancy(mdp, np.full((144, 5), 0.2), start=np.ones(3) / 3)
+
+
+def _warm_problem():
+    succ, probs = ref.random_mdp(2512, 25, 5, 5)
+    mdp = dp.TabularMDP(succ, probs, 0.9)
+    reward = np.random.default_rng(3).normal(size=25)
+    return mdp, ref.dense(succ, probs), reward
+
+
+def test_warm_starts_hand_out_starts_and_collect_solutions():
+    """Inside a block the i-th solve starts from starts[i] and its V is collected;
+    the answer is the same fixed point (brute force), in fewer iterations."""
+    mdp, P, reward = _warm_problem()
+    _, v_true, _ = ref.soft_vi(P, reward, 0.9)
+    cold = dp.soft_value_iteration(mdp, reward, tol=1e-12)
+    nearby = dp.soft_value_iteration(mdp, 1.05 * reward, tol=1e-12).v
+    with planning.warm_starts([nearby, jnp.zeros(7)]) as solved:
+        warm = dp.soft_value_iteration(mdp, reward, tol=1e-12)
+        second = dp.soft_value_iteration(mdp, reward, tol=1e-12)  # wrong shape: from zero
+        given = dp.soft_value_iteration(mdp, reward, tol=1e-12, init=v_true)  # init wins
+    assert_allclose(warm.v, v_true, atol=1e-10)
+    assert 0 < int(warm.iterations) < int(cold.iterations)
+    assert int(second.iterations) == int(cold.iterations)
+    assert_array_equal(second.v, cold.v)
+    assert int(given.iterations) <= 2
+    assert len(solved) == 3
+    for got, sol in zip(solved, (warm, second, given), strict=True):
+        assert_array_equal(got, sol.v)
+    # Outside a block the solves start from zero again; blocks nest.
+    assert_array_equal(dp.soft_value_iteration(mdp, reward, tol=1e-12).v, cold.v)
+    with planning.warm_starts() as outer:
+        with planning.warm_starts([nearby]) as inner:
+            dp.soft_value_iteration(mdp, reward, tol=1e-12)
+        dp.soft_value_iteration(mdp, reward, tol=1e-12)
+    assert len(inner) == 1 and len(outer) == 1
+
+
+def test_warm_started_solutions_carry_no_derivative():
+    """The collected V is a constant to autodiff, and the gradient through the solve
+    is the implicit one whatever the start (finite differences of the cold solve)."""
+    mdp, _, reward = _warm_problem()
+    start = dp.soft_value_iteration(mdp, 0.9 * reward).v
+
+    def loss(r):
+        with planning.warm_starts([start]) as solved:
+            v = dp.soft_value_iteration(mdp, r, tol=1e-12).v
+        return jnp.sum(v**2) + jnp.sum(solved[0]), solved[0]
+
+    (value, kept), grad = jax.value_and_grad(loss, has_aux=True)(jnp.asarray(reward))
+    cold = jax.grad(lambda r: jnp.sum(dp.soft_value_iteration(mdp, r, tol=1e-12).v ** 2))
+    assert_allclose(grad, cold(jnp.asarray(reward)), rtol=1e-8)
+    e = np.zeros(25)
+    e[4] = 1e-6
+    fd = (
+        jnp.sum(dp.soft_value_iteration(mdp, reward + e, tol=1e-13).v ** 2)
+        - jnp.sum(dp.soft_value_iteration(mdp, reward - e, tol=1e-13).v ** 2)
+    ) / 2e-6
+    assert_allclose(grad[4], fd, rtol=1e-6)
+    assert_allclose(kept, dp.soft_value_iteration(mdp, reward, tol=1e-12).v, atol=1e-10)

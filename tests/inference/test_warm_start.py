@@ -1,0 +1,140 @@
+"""fit(warm_start=True): each step's soft solves start from the previous step's."""
+
+from __future__ import annotations
+
+import importlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+import optax
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+from numpyro.infer import SVI, Trace_ELBO
+from numpyro.infer.autoguide import AutoDelta
+
+import dgpirl_ppl as dp
+from dgpirl_ppl.experiments import run_method, run_method_batch
+from dgpirl_ppl.inference import fit, fit_batch
+from dgpirl_ppl.inference._steps import _chunk_inputs, _make_chunk_fn, _warm_starts
+from dgpirl_ppl.inference.optimizers import _adapter
+
+fit_module = importlib.import_module("dgpirl_ppl.inference.fit")
+
+
+@pytest.fixture(scope="module")
+def world():
+    return dp.worlds.objectworld(size=6, seed=3)
+
+
+@pytest.fixture(scope="module")
+def demos(world):
+    return world.sample_demonstrations(jax.random.PRNGKey(0), num=6, length=6)
+
+
+OPTS = dict(steps=40, optimizer=optax.adam(0.05), progress=False)
+
+
+def _maxent_fit(world, demos, **kw):
+    model = dp.models.maxent
+    return fit(model, AutoDelta(model), world.features, world.mdp, demos, **{**OPTS, **kw})
+
+
+def test_a_warm_started_fit_is_the_cold_fit_to_the_planners_tolerance(world, demos):
+    """The first step starts from zero, as a cold fit does (a carried zero, not a
+    constant XLA may fold: the same loss but for the last bits); later steps differ
+    by the planner's tolerance, and MaxEnt's MAP is unique, so the fits agree to far
+    better than a fit's own accuracy."""
+    cold = _maxent_fit(world, demos)
+    warm = _maxent_fit(world, demos, warm_start=True)
+    assert warm.info["warm_start"] and not cold.info["warm_start"]
+    assert_allclose(warm.losses[0, 0], cold.losses[0, 0], rtol=1e-13)
+    assert not np.array_equal(warm.losses, cold.losses)  # the later solves did start elsewhere
+    # Each V is within tol / (1 - discount) = 1e-7 of the fixed point: the loss's
+    # 36 demonstrated steps (Q - V each) move by at most 7.2e-6.
+    assert_allclose(warm.losses, cold.losses, rtol=0, atol=7.2e-6)
+    assert_allclose(warm.params["w_auto_loc"], cold.params["w_auto_loc"], rtol=1e-7, atol=1e-9)
+
+
+def test_each_step_starts_from_the_last_good_points_solution(world, demos):
+    """The carry's start after a chunk is V at the last good point (the one the
+    step evaluated), and starting there saves most of the next solve."""
+    model, guide = dp.models.maxent, AutoDelta(dp.models.maxent)
+    args = (world.features, world.mdp, demos)
+    opt, loss = _adapter(optax.adam(0.05)), Trace_ELBO()
+    svi = SVI(model, guide, numpyro.optim.SGD(1.0), loss)
+    init_key, run_key = jax.random.split(jax.random.PRNGKey(0))
+    start, frozen = fit_module._start(svi, init_key, args, None, {})
+    starts = _warm_starts(opt, loss, model, guide, args, {}, svi.constrain_fn, start, run_key)
+    assert len(starts) == 1 and starts[0].shape == (world.mdp.num_states,)
+    assert not np.any(starts[0])  # zero: the cold start
+    carry = fit_module._initial_carry(opt, start, frozen, starts)
+    chunk = _make_chunk_fn(opt, loss, model, guide, args, {}, svi.constrain_fn)
+    carry, _ = chunk(carry, run_key, _chunk_inputs(0, 30, 30))
+    w_good = opt.params(carry["good"])["w_auto_loc"]
+    w_cur = opt.params(carry["cur"])["w_auto_loc"]
+    at_good = dp.soft_value_iteration(world.mdp, world.features @ w_good, tol=1e-12)
+    assert_allclose(carry["starts"][0], at_good.v, atol=1e-6)
+    again = dp.soft_value_iteration(world.mdp, world.features @ w_good, init=carry["starts"][0])
+    assert int(again.iterations) <= 2 < int(at_good.iterations)
+    next_reward = world.features @ w_cur
+    cold = dp.soft_value_iteration(world.mdp, next_reward)
+    warm = dp.soft_value_iteration(world.mdp, next_reward, init=carry["starts"][0])
+    assert int(warm.iterations) < int(cold.iterations)
+
+
+def test_a_numpyro_optimiser_warm_starts_too(world, demos):
+    cold = _maxent_fit(world, demos, optimizer=numpyro.optim.Adam(0.05))
+    warm = _maxent_fit(world, demos, optimizer=numpyro.optim.Adam(0.05), warm_start=True)
+    assert_allclose(warm.losses[0, 0], cold.losses[0, 0], rtol=1e-13)
+    assert_allclose(warm.params["w_auto_loc"], cold.params["w_auto_loc"], rtol=1e-7, atol=1e-9)
+
+
+def test_a_warm_started_batch_is_the_one_at_a_time_fits(world):
+    """fit_batch carries every element's starts: the same fits as fit, problem by
+    problem (the batch solves each element to its own tolerance)."""
+    problems = [
+        (world.features, world.mdp, world.sample_demonstrations(jax.random.PRNGKey(i), 6, 6))
+        for i in range(3)
+    ]
+    model = dp.models.maxent
+    batch = fit_batch(model, AutoDelta(model), problems, seeds=[0, 1, 2], warm_start=True,
+                      **OPTS)  # fmt: skip
+    for args, s, res in zip(problems, [0, 1, 2], batch, strict=True):
+        one = fit(model, AutoDelta(model), *args, seed=s, warm_start=True, **OPTS)
+        assert res.info["warm_start"]
+        assert_allclose(res.params["w_auto_loc"], one.params["w_auto_loc"], rtol=1e-10, atol=1e-12)
+        assert_allclose(res.best_losses, one.best_losses, rtol=1e-10)
+
+
+def test_run_method_passes_warm_start_to_dgpirls_fit(world, demos):
+    """The paper's bound and guide, warm-started: the first bound is the cold fit's
+    and the fit the cold one to the planner's tolerance; the option is recorded,
+    and run_method_batch takes it too."""
+    kw = dict(steps=15, inducing=np.arange(0, 36, 2))
+    cold = run_method("dgpirl", world.features, world.mdp, demos, **kw)
+    warm = run_method("dgpirl", world.features, world.mdp, demos, warm_start=True, **kw)
+    assert warm.options["warm_start"] and "warm_start" not in cold.options
+    assert_allclose(warm.fit.losses[0, 0], cold.fit.losses[0, 0], rtol=1e-13)
+    assert_allclose(warm.fit.losses, cold.fit.losses, rtol=1e-8)
+    assert_allclose(warm.reward, cold.reward, rtol=1e-6, atol=1e-8)
+    (batched,) = run_method_batch("dgpirl", [(world.features, world.mdp, demos)],
+                                  warm_start=True, **kw)  # fmt: skip
+    assert batched.fit.info["warm_start"]
+    assert_array_equal(batched.fit.losses[0, :1], warm.fit.losses[0, :1])
+
+
+def _gauss(y):
+    mu = numpyro.sample("mu", dist.Normal(0.0, 10.0))
+    numpyro.sample("y", dist.Normal(mu, 1.0), obs=y)
+
+
+def test_warm_start_is_refused_where_it_cannot_work(world, demos):
+    with pytest.raises(ValueError, match="line search"):
+        _maxent_fit(world, demos, optimizer=optax.lbfgs(), warm_start=True)
+    with pytest.raises(ValueError, match="runs no soft value iteration"):
+        fit(_gauss, AutoDelta(_gauss), jnp.ones(3), steps=2, progress=False, warm_start=True)
+    with pytest.raises(TypeError, match="warm_start must be True or False"):
+        run_method("maxent", world.features, world.mdp, demos, steps=2, warm_start="yes")
