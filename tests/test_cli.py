@@ -105,6 +105,20 @@ def test_sweep_streams_and_resumes(tmp_path, capsys):
     assert "seeds 1," in text and text.count("done already") == 4
 
 
+def test_a_warm_started_sweep_records_its_option(tmp_path, capsys):
+    """--warm-start reaches the SVI methods' fits and is part of the rows' settings
+    (gpirl, fitted by the toolkit's scheme, and the baselines run as before)."""
+    out = tmp_path / "rows.jsonl"
+    argv = ["sweep", "--world", "objectworld", *TOY, "--methods", "maxent,mwal",
+            "--demos", "2", "--seeds", "1", "--iterations", "3", "--steps", "5",
+            "--warm-start", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    rows = {r["method"]: r for r in map(json.loads, out.read_text().splitlines())}
+    assert rows["maxent"]["options"]["warm_start"] is True
+    assert "warm_start" not in rows["mwal"]["options"]
+    assert all(np.isfinite(r["evd_train"]) for r in rows.values())
+
+
 def test_a_distributed_sweep_over_two_processes_writes_the_one_process_rows(tmp_path, capsys):
     """Two processes of one CPU device each join one sweep; process 0 alone
     reads and writes its file, and process 1 (no file of its own: hosts that
@@ -180,6 +194,8 @@ def test_report_from_checked_in_results(tmp_path, capsys):
         (["fit", "--out", "x", "--demos", "0"], "--demos"),
         (["fit", "--out", "x", "--method", "maxent", "--layers", "4"], "--layers"),
         (["fit", "--out", "x", "--method", "mmp", "--steps", "4"], "--steps"),
+        (["fit", "--out", "x", "--method", "mwal", "--warm-start"], "--warm-start"),
+        (["fit", "--out", "x", "--method", "gpirl", "--warm-start"], "--warm-start"),
         (["fit", "--out", "x", "--world", "binaryworld", "--discrete"], "--discrete"),
         (["sweep", "--methods", "maxent,foo"], "--methods"),
         (["sweep", "--one-at-a-time", "--block-size", "2"], "--block-size"),

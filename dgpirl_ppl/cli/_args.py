@@ -169,6 +169,12 @@ def _add_fitting(p: argparse.ArgumentParser) -> None:
         default=None,
         help="iterations of the baselines mmp, mwal, learch",
     )
+    p.add_argument(
+        "--warm-start",
+        action="store_true",
+        help="start each SVI step's planner from the previous step's solution "
+        "(maxent, dgpirl; faster on large worlds, the same fit up to roundoff)",
+    )
     _add_precision(p)
 
 
