@@ -9,16 +9,25 @@ accelerated fixed point, its derivative one hand-written linear solve) against
   ``mce_irl``: soft value iteration with an (S, A, S) transition array to
   the same tolerance, then the gradient from the discounted occupancy of the
   soft policy, iterated to the same tolerance (grids up to ``--dense-max``
-  states; the array takes 40 S^2 bytes in float64).
+  states; the array takes 40 S^2 bytes in float64), and
+* where the ``imitation`` package is installed (``pip install imitation``,
+  which brings PyTorch), imitation's own MCE IRL planning step,
+  ``imitation.algorithms.mce_irl.mce_occupancy_measures`` (its soft Bellman
+  recursion ``mce_partition_fh`` and the occupancy it gives the gradient,
+  ``MCEIRL._train_step``), on the same (S, A, S) array. It is finite-horizon:
+  its horizon is the number of plain iterations the dense step's soft value
+  iteration took to the tolerance, so that both do the same count of
+  Bellman backups (``--imitation off`` skips it).
 
     python bench/planning.py [--sizes 32,64,128,256] [--dtype both|float32|float64]
-        [--dense-max 4096]
+        [--dense-max 4096] [--imitation auto|off]
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import types
 from pathlib import Path
 
 import jax
@@ -64,12 +73,14 @@ def dense_mce_step(T, gamma, reward, states, actions, tol):
     """
     S = T.shape[0]
     v = np.zeros(S)
+    iterations = 0
     while True:  # soft value iteration
         q = reward[:, None] + gamma * (T @ v)
         m = q.max(1, keepdims=True)
         new = (m + np.log(np.exp(q - m).sum(1, keepdims=True)))[:, 0]
         done = np.max(np.abs(new - v)) < tol
         v = new
+        iterations += 1
         if done:
             break
     q = reward[:, None] + gamma * (T @ v)
@@ -84,7 +95,21 @@ def dense_mce_step(T, gamma, reward, states, actions, tol):
         x = new
         if done:
             break
-    return value, np.bincount(states, minlength=S) + x
+    return value, np.bincount(states, minlength=S) + x, iterations
+
+
+def imitation_step(T, gamma, reward, horizon):
+    """imitation's own MCE IRL planning step (``mce_occupancy_measures``, which
+    runs ``mce_partition_fh``) on the dense array ``T``, or None when imitation is
+    not installed. Its functions read only these attributes of the environment."""
+    try:
+        from imitation.algorithms.mce_irl import mce_occupancy_measures
+    except ImportError:
+        return None
+    S, A = T.shape[:2]
+    env = types.SimpleNamespace(horizon=horizon, state_dim=S, action_dim=A, transition_matrix=T,
+                                reward_matrix=reward, initial_state_dist=np.full(S, 1.0 / S))  # fmt: skip
+    return lambda: mce_occupancy_measures(env, reward=reward, discount=gamma)
 
 
 def main(argv=None):
@@ -93,6 +118,8 @@ def main(argv=None):
     p.add_argument("--dtype", default="both", choices=["both", "float32", "float64"])
     p.add_argument("--demos", type=int, default=64)
     p.add_argument("--dense-max", type=int, default=4096, help="largest S for dense numpy")
+    p.add_argument("--imitation", default="auto", choices=["auto", "off"],
+                   help="time imitation's mce_occupancy_measures where it is installed")  # fmt: skip
     args = p.parse_args(argv)
     dtypes = ["float64", "float32"] if args.dtype == "both" else [args.dtype]
     print(header("/".join(dtypes)))
@@ -110,10 +137,13 @@ def main(argv=None):
         "naive/ours",
         "dense numpy ms",
         "dense/ours",
+        "imitation ms",
+        "imitation/ours",
         "ours ns/(S*A*K)",
     )
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
+    rows = []
     for n in [int(s) for s in args.sizes.split(",")]:
         succ, probs = grid_transitions(n, 0.7)
         mdp = dp.TabularMDP(succ, probs, 0.9)
@@ -124,10 +154,21 @@ def main(argv=None):
             jax.random.PRNGKey(0), mdp, policy, num=args.demos, length=8
         )
         for dtype in dtypes:
-            print(row(n, mdp, demos, dtype, rng, args.dense_max), flush=True)
+            rows.append(row(n, mdp, demos, dtype, rng, args.dense_max, args.imitation == "auto"))
+            print(f"# {n}x{n} {dtype} timed", file=sys.stderr, flush=True)
+    # imitation's steps last: importing it (PyTorch) and its multi-threaded numpy
+    # products slowed the planner timed after them in one process (53 against 28 ms
+    # at 128x128).
+    for cells in rows:
+        step, t_ours = cells.pop("step"), cells.pop("t_ours")
+        if step is not None:
+            t_im = median_ms(step, repeats=3)
+            cells["imitation"] = f"{t_im:.1f} | {t_im / t_ours:.0f}x"
+        print("| " + " | ".join(cells.values()) + " |", flush=True)
 
 
-def row(n, mdp, demos, dtype, rng, dense_max):
+def row(n, mdp, demos, dtype, rng, dense_max, imitation) -> dict:
+    """One row's cells (imitation's step still to time: a callable or None)."""
     dt = jnp.dtype(dtype)
     m = jax.tree_util.tree_map(
         lambda x: x.astype(dt) if jnp.issubdtype(x.dtype, jnp.floating) else x, mdp
@@ -150,7 +191,7 @@ def row(n, mdp, demos, dtype, rng, dense_max):
     iters = int(dp.soft_value_iteration(m, reward, tol=tol).iterations)
     t_ours = median_ms(ours, reward)
     t_naive = median_ms(naive, reward)
-    dense = "— | —"
+    dense, step = "— | —", None
     if dtype == "float64" and mdp.num_states <= dense_max:
         T = np.zeros((mdp.num_states, mdp.num_actions, mdp.num_states))
         np.add.at(
@@ -161,17 +202,25 @@ def row(n, mdp, demos, dtype, rng, dense_max):
         )  # fmt: skip
         s, a = np.asarray(demos.states).ravel(), np.asarray(demos.actions).ravel()
         r = np.asarray(reward, np.float64)
-        l3, g3 = dense_mce_step(T, mdp.discount, r, s, a, tol)
-        assert np.isclose(l1, l3, rtol=1e-6) and np.allclose(g1, g3, atol=1e-4), (
+        l3, g3, plain = dense_mce_step(T, mdp.discount, r, s, a, tol)
+        # Each solve's error is at most tol / (1 - discount) = 10 tol relative to its
+        # size: the two gradients may differ by twice that.
+        scale = 20 * tol * max(1.0, float(np.max(np.abs(g3))))
+        assert np.isclose(l1, l3, rtol=1e-6) and np.allclose(g1, g3, atol=scale), (
             "ours and dense numpy disagree"
         )
         t_dense = median_ms(lambda: dense_mce_step(T, mdp.discount, r, s, a, tol), repeats=3)
         dense = f"{t_dense:.1f} | {t_dense / t_ours:.0f}x"
+        step = imitation_step(T, mdp.discount, r, plain) if imitation else None
     sak = mdp.num_states * mdp.num_actions * mdp.num_successors
-    return (
-        f"| {n}x{n} | {n * n} | {dtype} | {tol:g} | {iters} | {t_ours:.2f} | {t_naive:.2f} | "
-        f"{t_naive / t_ours:.1f}x | {dense} | {1e6 * t_ours / sak:.1f} |"
-    )
+    return {
+        "head": f"{n}x{n} | {n * n} | {dtype} | {tol:g} | {iters} | {t_ours:.2f} | "
+        f"{t_naive:.2f} | {t_naive / t_ours:.1f}x | {dense}",
+        "imitation": "— | —",
+        "tail": f"{1e6 * t_ours / sak:.1f}",
+        "step": step,
+        "t_ours": t_ours,
+    }
 
 
 if __name__ == "__main__":
