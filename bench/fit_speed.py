@@ -7,9 +7,11 @@ Each size runs in a fresh process, so the seconds include compilation and
 start-up as a user's first fit does. Beside them: one MaxEnt log-likelihood
 value and gradient on that world (the planner a DGP-IRL step calls once), in
 milliseconds, and that times the steps taken, as a share of the fit.
-``--warm-start both`` (the default) fits every size twice, cold and with
-``warm_start=True`` (each step's planner starting from the previous step's
-solution), one after the other, each in its own process.
+``--warm-start both`` (the default) fits every size twice, cold
+(``warm_start=False``) and warm (``warm_start=True``: each step's planner
+starting from the previous step's solution), one after the other, each in
+its own process. The recommended setting, ``"auto"``, is the cold fit below
+4,096 states and the warm one from there (64x64 and 128x128 here).
 
     python bench/fit_speed.py [--sizes 16,32,64,128] [--steps N] [--warm-start both|off|on]
 """

@@ -106,12 +106,12 @@ def test_sweep_streams_and_resumes(tmp_path, capsys):
 
 
 def test_a_warm_started_sweep_records_its_option(tmp_path, capsys):
-    """--warm-start reaches the SVI methods' fits and is part of the rows' settings
-    (gpirl, fitted by the toolkit's scheme, and the baselines run as before)."""
+    """--warm-start on reaches the SVI methods' fits and is part of the rows' settings
+    (the baselines run as before)."""
     out = tmp_path / "rows.jsonl"
     argv = ["sweep", "--world", "objectworld", *TOY, "--methods", "maxent,mwal",
             "--demos", "2", "--seeds", "1", "--iterations", "3", "--steps", "5",
-            "--warm-start", "--out", str(out)]  # fmt: skip
+            "--warm-start", "on", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     rows = {r["method"]: r for r in map(json.loads, out.read_text().splitlines())}
     assert rows["maxent"]["options"]["warm_start"] is True
@@ -194,8 +194,9 @@ def test_report_from_checked_in_results(tmp_path, capsys):
         (["fit", "--out", "x", "--demos", "0"], "--demos"),
         (["fit", "--out", "x", "--method", "maxent", "--layers", "4"], "--layers"),
         (["fit", "--out", "x", "--method", "mmp", "--steps", "4"], "--steps"),
-        (["fit", "--out", "x", "--method", "mwal", "--warm-start"], "--warm-start"),
-        (["fit", "--out", "x", "--method", "gpirl", "--warm-start"], "--warm-start"),
+        (["fit", "--out", "x", "--method", "mwal", "--warm-start", "on"], "--warm-start"),
+        (["fit", "--out", "x", "--method", "gpirl", "--warm-start", "off"], "--warm-start"),
+        (["fit", "--out", "x", "--warm-start", "yes"], "--warm-start"),
         (["fit", "--out", "x", "--world", "binaryworld", "--discrete"], "--discrete"),
         (["sweep", "--methods", "maxent,foo"], "--methods"),
         (["sweep", "--one-at-a-time", "--block-size", "2"], "--block-size"),

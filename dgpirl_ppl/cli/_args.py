@@ -171,9 +171,10 @@ def _add_fitting(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--warm-start",
-        action="store_true",
-        help="start each SVI step's planner from the previous step's solution "
-        "(maxent, dgpirl; faster on large worlds, the same fit up to roundoff)",
+        choices=["auto", "on", "off"],
+        default=None,
+        help="start each SVI step's planner from the previous step's solution (the same "
+        "fit up to roundoff; default auto: from 4,096 states, where it is faster)",
     )
     _add_precision(p)
 

@@ -57,17 +57,17 @@ def _method_options(method: str, args: argparse.Namespace, strict: bool) -> dict
             opts["layers"] = args.layers
         elif args.layers is not None and strict:
             raise ValueError(f"--layers: only dgpirl has latent layers, not {method}")
-        if args.warm_start:
-            opts["warm_start"] = True
+        if args.warm_start is not None:
+            opts["warm_start"] = {"auto": "auto", "on": True, "off": False}[args.warm_start]
     elif args.iterations is not None:
         opts["iterations"] = args.iterations
     if strict and method in BASELINES:
         for flag in ("steps", "lr", "guide", "layers"):
             if getattr(args, flag) is not None:
                 raise ValueError(f"--{flag}: the baseline {method} takes --iterations instead")
-        if args.warm_start:
+        if args.warm_start is not None:
             raise ValueError(f"--warm-start: the baseline {method} is not fitted by SVI")
-    if strict and method == "gpirl" and args.warm_start:
+    if strict and method == "gpirl" and args.warm_start is not None:
         raise ValueError("--warm-start: gpirl runs the toolkit's L-BFGS scheme, not SVI steps")
     if strict and method in PROBABILISTIC and args.iterations is not None:
         raise ValueError(f"--iterations: {method} is fitted by SVI; use --steps")

@@ -65,17 +65,61 @@ def _select(pred, a, b):
     return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
 
 
-def _warm_starts(opt, loss, model, guide, args, kwargs, constrain_fn, start, key) -> tuple:
+#: ``warm_start="auto"`` warm-starts the soft solves of at least this many states:
+#: from 64x64 on a DGP-IRL step is mostly the planner, and warm starts took 6-14%
+#: off a 128x128 fit; below, the saving was within the noise, and cold fits keep
+#: every record of the small worlds to the bit (DESIGN-NOTES.md, "Warm starts").
+WARM_START_STATES = 4096
+
+
+def _warm_start_mode(value) -> bool | str:
+    """``warm_start`` checked: True, False or ``"auto"``."""
+    if isinstance(value, str) and value == "auto":
+        return "auto"
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    raise TypeError(f"warm_start must be True, False or 'auto'; got {value!r}")
+
+
+def _warm_starts(loss, model, guide, args, kwargs, constrain_fn, start, key, mode) -> tuple:
     """Zero starts for the soft solves the loss runs at ``start`` (unconstrained
-    parameters), found by tracing it once: the carry's ``starts`` under
-    ``warm_start=True``. Zero is the cold start, so the first step is the cold
-    one (but for the last bits: a carried zero is not a constant XLA can fold)."""
+    parameters), found by tracing it once: the carry's ``starts``. Zero is the
+    cold start, so the first step is the cold one (but for the last bits: a
+    carried zero is not a constant XLA can fold).
+
+    ``mode`` True: the solves must be warm-startable (``ValueError``
+    otherwise); ``"auto"``: those of at least :data:`WARM_START_STATES` states,
+    where they can be (else no starts); False: none.
+    """
+    if not mode:
+        return ()
+    strict = mode is True
+
+    def traced(p):
+        value = loss.loss(key, constrain_fn(p), model, guide, *args, **kwargs)
+        # Combined with the loss, a solution that leaked out of the loss's own
+        # transformation raises here, as it would in the step.
+        return value, tuple(v + (0 * value).astype(v.dtype) for v in solved)
+
     with warm_starts() as solved:
-        jax.eval_shape(lambda p: loss.loss(key, constrain_fn(p), model, guide, *args, **kwargs),
-                       start)  # fmt: skip
-    if not solved:
-        raise ValueError("warm_start=True: the loss runs no soft value iteration to warm-start")
-    return tuple(jnp.zeros(v.shape, v.dtype) for v in solved)
+        try:
+            _, (_, found) = jax.make_jaxpr(traced, return_shape=True)(start)
+        except jax.errors.UnexpectedTracerError:
+            # a solve inside the loss's own transformation (vectorised particles)
+            if strict:
+                raise ValueError(
+                    "warm_start=True: the loss runs its soft solves inside a transformation "
+                    "of its own (e.g. vectorised particles), whose solutions cannot be "
+                    "carried; use warm_start=False"
+                ) from None
+            return ()
+    if not found:
+        if strict:
+            raise ValueError("warm_start=True: the loss runs no soft value iteration to warm-start")
+        return ()
+    if mode == "auto" and min(v.shape[0] for v in found) < WARM_START_STATES:
+        return ()
+    return tuple(jnp.zeros(v.shape, v.dtype) for v in found)
 
 
 def _check_solved(solved, starts) -> tuple:

@@ -54,7 +54,15 @@ from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
 from ._starts import _first_same, _restart_inits, _same_start_message
-from ._steps import _EVAL, _SKIP, _STEP, _make_batched_chunk_fn, _restart_keys, _warm_starts
+from ._steps import (
+    _EVAL,
+    _SKIP,
+    _STEP,
+    _make_batched_chunk_fn,
+    _restart_keys,
+    _warm_start_mode,
+    _warm_starts,
+)
 from ._threads import with_blas_threads
 from .fit import (
     _fresh,
@@ -112,7 +120,7 @@ def fit_batch(
     init_params: Sequence[Any] | None = None,
     devices: Sequence[Any] | str | None = None,
     block_size: int = BLOCK_SIZE,
-    warm_start: bool = False,
+    warm_start: bool | str = "auto",
     **model_kwargs: Any,
 ) -> list[FitResult]:
     """:func:`~dgpirl_ppl.inference.fit` of every problem, batched.
@@ -162,6 +170,7 @@ def fit_batch(
     inits = [_restart_inits(None if init_params is None else init_params[p], restarts)
              for p in range(n)]  # fmt: skip
     opt = _adapter(optimizer)
+    warm_start = _warm_start_mode(warm_start)
     block_size = positive_int("block_size", block_size)
     mesh_devices = _devices(devices)
 
@@ -181,14 +190,12 @@ def fit_batch(
                 warnings.warn(where + _same_start_message(r, same, guide, inits[p]), UserWarning,
                               stacklevel=3)  # fit_batch's caller (past the wrapper)  # fmt: skip
             starts.append(start)
-            solves = ()
-            if warm_start:  # traced once per shape of parameters and problem
-                shape = (_signature(start), _signature(args))
-                if shape not in solve_shapes:
-                    solve_shapes[shape] = _warm_starts(opt, loss, model, g, args, model_kwargs,
-                                                       svi.constrain_fn, start, run_key)  # fmt: skip
-                solves = solve_shapes[shape]
-            carry = _initial_carry(opt, start, frozen, solves)
+            shape = (_signature(start), _signature(args))  # traced once per shape
+            if shape not in solve_shapes:
+                solve_shapes[shape] = _warm_starts(loss, model, g, args, model_kwargs,
+                                                   svi.constrain_fn, start, run_key, warm_start)  # fmt: skip
+            carry = _initial_carry(opt, start, frozen, solve_shapes[shape],
+                                   strict=warm_start is True)  # fmt: skip
             elements.append(dict(problem=p, restart=r, carry=carry, key=run_key, args=args,
                                  constrain_fn=svi.constrain_fn))  # fmt: skip
             sig = (_signature(carry), _signature(args))
@@ -246,7 +253,8 @@ def fit_batch(
         batch = group_info[mine[0]]
         info = _info(optimizer, loss, guide, model, opt, steps=steps, restarts=restarts, tol=tol,
                      window=window, chunk_size=chunk, init_params=inits[p][0] is not None,
-                     warm_start=bool(warm_start), batch=batch)  # fmt: skip
+                     warm_start=bool(elements[mine[0]]["carry"]["starts"]),
+                     batch=batch)  # fmt: skip
         results.append(
             _result(
                 list(traces),

@@ -57,7 +57,14 @@ from tqdm.auto import tqdm
 
 from ._compiled import compiled
 from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
-from ._steps import _EVAL, _chunk_inputs, _make_chunk_fn, _restart_keys, _warm_starts
+from ._steps import (
+    _EVAL,
+    _chunk_inputs,
+    _make_chunk_fn,
+    _restart_keys,
+    _warm_start_mode,
+    _warm_starts,
+)
 from ._threads import with_blas_threads
 from .bound import _AtPointValues
 from .guides import PaperGuide
@@ -149,7 +156,7 @@ def fit(
     | FitResult
     | Sequence[Mapping[str, Any] | FitResult]
     | None = None,
-    warm_start: bool = False,
+    warm_start: bool | str = "auto",
     **model_kwargs: Any,
 ) -> FitResult:
     """Fit ``guide`` to ``model`` by SVI, with restarts, early stopping and safe steps.
@@ -195,12 +202,16 @@ def fit(
         warm_start: start each step's soft value iterations (the likelihood's
             planner) from the previous step's solutions, carried in the fit's
             state (:func:`~dgpirl_ppl.mdp.planning.warm_starts`): about a
-            third fewer planner iterations on a DGP-IRL fit. The solutions
+            third fewer forward iterations on a DGP-IRL fit. The solutions
             are the same fixed points to the planner's tolerance, so a fit
             differs from the cold-started one in roundoff only (which a
-            non-convex fit can amplify, as any roundoff). Needs an optimiser
-            without a line search and a loss that runs the same solves at
-            every step (``ValueError`` otherwise).
+            non-convex fit can amplify, as any roundoff). ``True`` needs an
+            optimiser without a line search and a loss that runs the same
+            solves at every step, outside any transformation of its own
+            (``ValueError`` otherwise); ``"auto"`` (the default) warm-starts
+            where that holds and every solve has at least
+            ``WARM_START_STATES`` (4,096) states, and is cold otherwise;
+            ``False`` never. ``info["warm_start"]`` says what was done.
         **model_kwargs: keyword arguments of model and guide.
 
     Returns:
@@ -217,6 +228,7 @@ def fit(
     )
     inits = _restart_inits(init_params, restarts)
     opt = _adapter(optimizer)
+    warm_start = _warm_start_mode(warm_start)
 
     t0 = time.perf_counter()
     svi = SVI(model, guide, numpyro.optim.SGD(1.0), loss)
@@ -243,10 +255,11 @@ def fit(
                 # stacklevel 3: fit's caller, past the BLAS-threads wrapper
                 warnings.warn(_same_start_message(r, same, guide, inits), UserWarning, stacklevel=3)
             starts.append(start)
-        if r == 0 and warm_start:
-            solves = _warm_starts(opt, loss, model, guide, model_args, model_kwargs,
-                                  constrain_fn, start, run_key)  # fmt: skip
-        carry = _initial_carry(opt, start, frozen, solves if warm_start else ())
+        if r == 0:
+            solves = _warm_starts(loss, model, guide, model_args, model_kwargs, constrain_fn,
+                                  start, run_key, warm_start)  # fmt: skip
+        carry = _initial_carry(opt, start, frozen, solves, strict=warm_start is True)
+        warmed = bool(carry["starts"])
         trace = np.full(steps, np.nan)
         done, stop = 0, False
         bar = tqdm(total=steps, desc=f"fit {r + 1}/{restarts}", disable=not progress, leave=True)
@@ -273,7 +286,7 @@ def fit(
         results.append(params)
     info = _info(optimizer, loss, guide, model, opt, steps=steps, restarts=restarts, tol=tol,
                  window=window, chunk_size=chunk, init_params=inits[0] is not None,
-                 warm_start=bool(warm_start))  # fmt: skip
+                 warm_start=warmed)  # fmt: skip
     return _result(
         traces, steps_run, finals, rejected, results, window, tol, time.perf_counter() - t0,
         seed=seed, info=info, model=model, guide=guide, model_args=model_args,
@@ -369,18 +382,23 @@ def _start(svi, init_key, model_args, init, model_kwargs):
     return _strong(params), set(frozen_names.names)
 
 
-def _initial_carry(opt, start: Mapping, frozen_names: set, starts: tuple = ()) -> dict:
+def _initial_carry(
+    opt, start: Mapping, frozen_names: set, starts: tuple = (), strict: bool = True
+) -> dict:
     """The chunk function's carry at a restart's start (see :mod:`._steps`);
-    ``starts`` the soft solves' warm starts (empty: none)."""
+    ``starts`` the soft solves' warm starts (empty: none), dropped under a line
+    search (an error if ``strict``)."""
     # Constants that are stored but never trained (frozen_param) stay out of
     # the optimiser: no weight decay or momentum can move them.
     frozen = {k: v for k, v in start.items() if k in frozen_names}
     cur = _strong(opt.init({k: v for k, v in start.items() if k not in frozen}))
     if starts and opt.linesearch:  # known once the optimiser is initialised
-        raise ValueError(
-            "warm_start=True needs an optimiser without a line search (the line search "
-            "evaluates the loss again inside its own loop); use warm_start=False"
-        )
+        if strict:
+            raise ValueError(
+                "warm_start=True needs an optimiser without a line search (the line search "
+                "evaluates the loss again inside its own loop); use warm_start=False"
+            )
+        starts = ()
     return {
         "frozen": frozen,
         "cur": cur,

@@ -1,4 +1,4 @@
-"""fit(warm_start=True): each step's soft solves start from the previous step's."""
+"""fit(warm_start=...): each step's soft solves start from the previous step's."""
 
 from __future__ import annotations
 
@@ -13,11 +13,11 @@ import optax
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 from numpyro.infer import SVI, Trace_ELBO
-from numpyro.infer.autoguide import AutoDelta
+from numpyro.infer.autoguide import AutoDelta, AutoNormal
 
 import dgpirl_ppl as dp
 from dgpirl_ppl.experiments import run_method, run_method_batch
-from dgpirl_ppl.inference import fit, fit_batch
+from dgpirl_ppl.inference import _steps, fit, fit_batch
 from dgpirl_ppl.inference._steps import _chunk_inputs, _make_chunk_fn, _warm_starts
 from dgpirl_ppl.inference.optimizers import _adapter
 
@@ -47,7 +47,7 @@ def test_a_warm_started_fit_is_the_cold_fit_to_the_planners_tolerance(world, dem
     constant XLA may fold: the same loss but for the last bits); later steps differ
     by the planner's tolerance, and MaxEnt's MAP is unique, so the fits agree to far
     better than a fit's own accuracy."""
-    cold = _maxent_fit(world, demos)
+    cold = _maxent_fit(world, demos, warm_start=False)
     warm = _maxent_fit(world, demos, warm_start=True)
     assert warm.info["warm_start"] and not cold.info["warm_start"]
     assert_allclose(warm.losses[0, 0], cold.losses[0, 0], rtol=1e-13)
@@ -67,7 +67,7 @@ def test_each_step_starts_from_the_last_good_points_solution(world, demos):
     svi = SVI(model, guide, numpyro.optim.SGD(1.0), loss)
     init_key, run_key = jax.random.split(jax.random.PRNGKey(0))
     start, frozen = fit_module._start(svi, init_key, args, None, {})
-    starts = _warm_starts(opt, loss, model, guide, args, {}, svi.constrain_fn, start, run_key)
+    starts = _warm_starts(loss, model, guide, args, {}, svi.constrain_fn, start, run_key, True)
     assert len(starts) == 1 and starts[0].shape == (world.mdp.num_states,)
     assert not np.any(starts[0])  # zero: the cold start
     carry = fit_module._initial_carry(opt, start, frozen, starts)
@@ -86,7 +86,7 @@ def test_each_step_starts_from_the_last_good_points_solution(world, demos):
 
 
 def test_a_numpyro_optimiser_warm_starts_too(world, demos):
-    cold = _maxent_fit(world, demos, optimizer=numpyro.optim.Adam(0.05))
+    cold = _maxent_fit(world, demos, optimizer=numpyro.optim.Adam(0.05), warm_start=False)
     warm = _maxent_fit(world, demos, optimizer=numpyro.optim.Adam(0.05), warm_start=True)
     assert_allclose(warm.losses[0, 0], cold.losses[0, 0], rtol=1e-13)
     assert_allclose(warm.params["w_auto_loc"], cold.params["w_auto_loc"], rtol=1e-7, atol=1e-9)
@@ -111,12 +111,13 @@ def test_a_warm_started_batch_is_the_one_at_a_time_fits(world):
 
 def test_run_method_passes_warm_start_to_dgpirls_fit(world, demos):
     """The paper's bound and guide, warm-started: the first bound is the cold fit's
-    and the fit the cold one to the planner's tolerance; the option is recorded,
-    and run_method_batch takes it too."""
+    and the fit the cold one to the planner's tolerance; the option is recorded
+    where the caller chose it, and run_method_batch takes it too."""
     kw = dict(steps=15, inducing=np.arange(0, 36, 2))
     cold = run_method("dgpirl", world.features, world.mdp, demos, **kw)
     warm = run_method("dgpirl", world.features, world.mdp, demos, warm_start=True, **kw)
-    assert warm.options["warm_start"] and "warm_start" not in cold.options
+    assert warm.options["warm_start"] is True and "warm_start" not in cold.options
+    assert warm.fit.info["warm_start"] and not cold.fit.info["warm_start"]  # "auto": 36 states
     assert_allclose(warm.fit.losses[0, 0], cold.fit.losses[0, 0], rtol=1e-13)
     assert_allclose(warm.fit.losses, cold.fit.losses, rtol=1e-8)
     assert_allclose(warm.reward, cold.reward, rtol=1e-6, atol=1e-8)
@@ -124,6 +125,32 @@ def test_run_method_passes_warm_start_to_dgpirls_fit(world, demos):
                                   warm_start=True, **kw)  # fmt: skip
     assert batched.fit.info["warm_start"]
     assert_array_equal(batched.fit.losses[0, :1], warm.fit.losses[0, :1])
+
+
+def test_auto_warm_starts_large_solves_where_it_can(world, demos, monkeypatch):
+    """The default, "auto": cold below WARM_START_STATES states (so small fits are
+    the cold ones to the bit), warm from there on; cold, without an error, where a
+    warm start cannot work (a line search, vectorised particles)."""
+    model = dp.models.maxent
+    auto = _maxent_fit(world, demos)
+    cold = _maxent_fit(world, demos, warm_start=False)
+    assert not auto.info["warm_start"]
+    assert_array_equal(auto.losses, cold.losses)
+    monkeypatch.setattr(_steps, "WARM_START_STATES", world.mdp.num_states)
+    auto = _maxent_fit(world, demos)
+    warm = _maxent_fit(world, demos, warm_start=True)
+    assert auto.info["warm_start"]
+    assert_array_equal(auto.losses, warm.losses)
+    lbfgs = _maxent_fit(world, demos, optimizer=optax.lbfgs(), steps=3)
+    assert not lbfgs.info["warm_start"]
+    particles = dict(loss=Trace_ELBO(num_particles=2), steps=3)
+    vectorised = fit(
+        model, AutoNormal(model), world.features, world.mdp, demos, **{**OPTS, **particles}
+    )
+    assert not vectorised.info["warm_start"]
+    with pytest.raises(ValueError, match="inside a transformation of its own"):
+        fit(model, AutoNormal(model), world.features, world.mdp, demos, warm_start=True,
+            **{**OPTS, **particles})  # fmt: skip
 
 
 def _gauss(y):
@@ -136,5 +163,7 @@ def test_warm_start_is_refused_where_it_cannot_work(world, demos):
         _maxent_fit(world, demos, optimizer=optax.lbfgs(), warm_start=True)
     with pytest.raises(ValueError, match="runs no soft value iteration"):
         fit(_gauss, AutoDelta(_gauss), jnp.ones(3), steps=2, progress=False, warm_start=True)
-    with pytest.raises(TypeError, match="warm_start must be True or False"):
+    with pytest.raises(TypeError, match="warm_start must be True, False or 'auto'"):
         run_method("maxent", world.features, world.mdp, demos, steps=2, warm_start="yes")
+    with pytest.raises(TypeError, match="warm_start must be True, False or 'auto'"):
+        _maxent_fit(world, demos, warm_start=1)
