@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -43,11 +43,20 @@ from .fit import FitResult
 from .mcmc import LaplaceResult, MCMCResult
 from .posterior import call_arguments, model_sites, sample_posterior
 
-with warnings.catch_warnings():  # ArviZ 0.23 announces its 1.0 refactor on import
-    warnings.simplefilter("ignore", FutureWarning)
-    import arviz as az
+if TYPE_CHECKING:
+    import arviz
 
 __all__ = ["identified_diagnostics", "to_inference_data"]
+
+
+def _arviz():
+    """ArviZ, imported on first use: it takes about 1.7 s, a third of importing
+    ``dgpirl_ppl.inference``, and only these converters need it."""
+    with warnings.catch_warnings():  # ArviZ 0.23 announces its 1.0 refactor on import
+        warnings.simplefilter("ignore", FutureWarning)
+        import arviz
+
+    return arviz
 
 
 def _split_args(args: tuple, kwargs: Mapping[str, Any]) -> tuple[Any, Any, Any]:
@@ -115,7 +124,7 @@ def to_inference_data(
     model_kwargs: dict[str, Any] | None = None,
     group_by_chain: bool = True,
     dims: Mapping[str, list[str]] | None = None,
-) -> az.InferenceData:
+) -> arviz.InferenceData:
     """Convert an inference result into an ArviZ ``InferenceData``.
 
     Args:
@@ -140,6 +149,7 @@ def to_inference_data(
     Returns:
         ``arviz.InferenceData`` with the groups described in the module docstring.
     """
+    az = _arviz()
     stats: dict[str, np.ndarray] = {}
     params = None  # fitted param sites (SVI/Laplace) to substitute into the model
     if isinstance(result, MCMCResult):
@@ -283,6 +293,8 @@ def identified_diagnostics(result: MCMCResult, mdp: Any = None, reward: str = "r
         action), by ArviZ's rank-normalised split R-hat and ESS.
     """
     import pandas as pd  # ArviZ's dependency
+
+    az = _arviz()
 
     if not isinstance(result, MCMCResult):
         raise TypeError(f"result must be an MCMCResult; got {type(result).__name__}")
