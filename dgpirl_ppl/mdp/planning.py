@@ -266,8 +266,10 @@ def warm_starts(starts: Any = None):
     :func:`soft_value_iteration` without an ``init`` starts from ``starts[i]``
     when its shape (S,) and dtype match that call's (otherwise from zero), and
     its solution's V (without derivative) is appended to the list the block
-    yields. ``fit(..., warm_start=True)`` wraps each step's loss in such a block,
-    so that each step's solves start from the previous step's solutions.
+    yields. A warm-started fit (``fit(..., warm_start=True)``, or the default
+    ``"auto"`` where every solve has at least 4,096 states) wraps each step's
+    loss in such a block, so that each step's solves start from the previous
+    step's solutions.
 
     A warm start changes only where the iteration starts: the solution is the
     same fixed point to the solve's tolerance, and its derivative (the implicit
