@@ -333,8 +333,8 @@ def _reward_model(plan, result, features, mdp, t0) -> RewardModel:
     seconds = time.perf_counter() - t0
     options = dict(plan.model_kwargs, steps=plan.steps, lr=plan.lr, restarts=plan.restarts,
                    guide=type(plan.guide).__name__)  # fmt: skip
-    if plan.warm_start != "auto":  # recorded where the caller chose
-        options["warm_start"] = plan.warm_start
+    if not isinstance(plan.warm_start, str):  # recorded where the caller chose (fit checked it)
+        options["warm_start"] = bool(plan.warm_start)
     return RewardModel(plan.name, reward, seconds, fit=result, options=options)
 
 
@@ -399,10 +399,7 @@ def _svi_plan(method, options, features=None) -> _Plan:
     window = int(settings.pop("window", 20))
     progress = bool(settings.pop("progress", False))
     init_params = settings.pop("init_params", None)
-    warm_start = settings.pop("warm_start", "auto")
-    if not (isinstance(warm_start, bool | np.bool_) or warm_start == "auto"):
-        raise TypeError(f"warm_start must be True, False or 'auto'; got {warm_start!r}")
-    warm_start = warm_start if warm_start == "auto" else bool(warm_start)
+    warm_start = settings.pop("warm_start", "auto")  # checked by fit
     return _Plan(name, model, guide, loss, optimizer, steps, lr, restarts, jitter, tol, window,
                  progress, init_params, settings, warm_start)  # fmt: skip
 

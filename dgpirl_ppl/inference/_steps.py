@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from dgpirl_ppl.mdp import TabularMDP
 from dgpirl_ppl.mdp.planning import warm_starts
 
 #: Step modes: padding of the last chunk, an optimisation step, an evaluation only.
@@ -81,19 +82,35 @@ def _warm_start_mode(value) -> bool | str:
     raise TypeError(f"warm_start must be True, False or 'auto'; got {value!r}")
 
 
-def _warm_starts(loss, model, guide, args, kwargs, constrain_fn, start, key, mode) -> tuple:
+def _large_mdp(tree) -> bool:
+    """Whether ``tree`` (a model's arguments) holds an MDP of at least
+    :data:`WARM_START_STATES` states."""
+    leaves = jax.tree.leaves(tree, is_leaf=lambda x: isinstance(x, TabularMDP))
+    return any(isinstance(x, TabularMDP) and x.num_states >= WARM_START_STATES for x in leaves)
+
+
+def _warm_starts(opt, loss, model, guide, args, kwargs, constrain_fn, start, key, mode) -> tuple:
     """Zero starts for the soft solves the loss runs at ``start`` (unconstrained
     parameters), found by tracing it once: the carry's ``starts``. Zero is the
     cold start, so the first step is the cold one (but for the last bits: a
-    carried zero is not a constant XLA can fold).
+    carried zero is not a constant XLA can fold). ``opt`` must be initialised
+    (its ``linesearch`` known).
 
     ``mode`` True: the solves must be warm-startable (``ValueError``
     otherwise); ``"auto"``: those of at least :data:`WARM_START_STATES` states,
-    where they can be (else no starts); False: none.
+    where they can be (else no starts; without such an MDP among the
+    arguments, the loss is not traced at all); False: none.
     """
-    if not mode:
+    if not mode or (mode == "auto" and not _large_mdp((args, kwargs))):
         return ()
     strict = mode is True
+    if opt.linesearch:
+        if strict:
+            raise ValueError(
+                "warm_start=True needs an optimiser without a line search (the line search "
+                "evaluates the loss again inside its own loop); use warm_start=False"
+            )
+        return ()
 
     def traced(p):
         value = loss.loss(key, constrain_fn(p), model, guide, *args, **kwargs)

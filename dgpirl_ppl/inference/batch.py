@@ -190,12 +190,12 @@ def fit_batch(
                 warnings.warn(where + _same_start_message(r, same, guide, inits[p]), UserWarning,
                               stacklevel=3)  # fit_batch's caller (past the wrapper)  # fmt: skip
             starts.append(start)
+            carry = _initial_carry(opt, start, frozen)
             shape = (_signature(start), _signature(args))  # traced once per shape
             if shape not in solve_shapes:
-                solve_shapes[shape] = _warm_starts(loss, model, g, args, model_kwargs,
+                solve_shapes[shape] = _warm_starts(opt, loss, model, g, args, model_kwargs,
                                                    svi.constrain_fn, start, run_key, warm_start)  # fmt: skip
-            carry = _initial_carry(opt, start, frozen, solve_shapes[shape],
-                                   strict=warm_start is True)  # fmt: skip
+            carry["starts"] = solve_shapes[shape]
             elements.append(dict(problem=p, restart=r, carry=carry, key=run_key, args=args,
                                  constrain_fn=svi.constrain_fn))  # fmt: skip
             sig = (_signature(carry), _signature(args))

@@ -209,8 +209,9 @@ def fit(
             optimiser without a line search and a loss that runs the same
             solves at every step, outside any transformation of its own
             (``ValueError`` otherwise); ``"auto"`` (the default) warm-starts
-            where that holds and every solve has at least
-            ``WARM_START_STATES`` (4,096) states, and is cold otherwise;
+            where that holds, an argument is an MDP of at least
+            ``WARM_START_STATES`` (4,096) states and so is every solve, and
+            is cold otherwise;
             ``False`` never. ``info["warm_start"]`` says what was done.
         **model_kwargs: keyword arguments of model and guide.
 
@@ -255,11 +256,11 @@ def fit(
                 # stacklevel 3: fit's caller, past the BLAS-threads wrapper
                 warnings.warn(_same_start_message(r, same, guide, inits), UserWarning, stacklevel=3)
             starts.append(start)
-        if r == 0:
-            solves = _warm_starts(loss, model, guide, model_args, model_kwargs, constrain_fn,
-                                  start, run_key, warm_start)  # fmt: skip
-        carry = _initial_carry(opt, start, frozen, solves, strict=warm_start is True)
-        warmed = bool(carry["starts"])
+        carry = _initial_carry(opt, start, frozen)
+        if r == 0:  # after the optimiser's init, which tells whether it line-searches
+            solves = _warm_starts(opt, loss, model, guide, model_args, model_kwargs,
+                                  constrain_fn, start, run_key, warm_start)  # fmt: skip
+        carry["starts"] = solves
         trace = np.full(steps, np.nan)
         done, stop = 0, False
         bar = tqdm(total=steps, desc=f"fit {r + 1}/{restarts}", disable=not progress, leave=True)
@@ -286,7 +287,7 @@ def fit(
         results.append(params)
     info = _info(optimizer, loss, guide, model, opt, steps=steps, restarts=restarts, tol=tol,
                  window=window, chunk_size=chunk, init_params=inits[0] is not None,
-                 warm_start=warmed)  # fmt: skip
+                 warm_start=bool(solves))  # fmt: skip
     return _result(
         traces, steps_run, finals, rejected, results, window, tol, time.perf_counter() - t0,
         seed=seed, info=info, model=model, guide=guide, model_args=model_args,
@@ -382,23 +383,13 @@ def _start(svi, init_key, model_args, init, model_kwargs):
     return _strong(params), set(frozen_names.names)
 
 
-def _initial_carry(
-    opt, start: Mapping, frozen_names: set, starts: tuple = (), strict: bool = True
-) -> dict:
+def _initial_carry(opt, start: Mapping, frozen_names: set, starts: tuple = ()) -> dict:
     """The chunk function's carry at a restart's start (see :mod:`._steps`);
-    ``starts`` the soft solves' warm starts (empty: none), dropped under a line
-    search (an error if ``strict``)."""
+    ``starts`` the soft solves' warm starts (empty: none)."""
     # Constants that are stored but never trained (frozen_param) stay out of
     # the optimiser: no weight decay or momentum can move them.
     frozen = {k: v for k, v in start.items() if k in frozen_names}
     cur = _strong(opt.init({k: v for k, v in start.items() if k not in frozen}))
-    if starts and opt.linesearch:  # known once the optimiser is initialised
-        if strict:
-            raise ValueError(
-                "warm_start=True needs an optimiser without a line search (the line search "
-                "evaluates the loss again inside its own loop); use warm_start=False"
-            )
-        starts = ()
     return {
         "frozen": frozen,
         "cur": cur,

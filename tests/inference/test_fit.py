@@ -266,10 +266,8 @@ def test_init_params_per_restart():
     starts = [{"x_auto_loc": -2.5}, {"x_auto_loc": np.float64(2.5)}, {"x_auto_loc": -1.0}]
     loss = CountingELBO()
     res = fit(bimodal_model, guide, steps=200, restarts=3, init_params=starts, loss=loss,
-              progress=False, warm_start=False)  # fmt: skip
-    # Traced once: the three restarts share one compilation (warm_start="auto", the
-    # default, traces the loss once more to find the soft solves it would warm-start).
-    assert loss.calls == 1
+              progress=False)  # fmt: skip
+    assert loss.calls == 1  # traced once: the three restarts share one compilation
     # Each restart started where it was told (the first losses differ) and
     # went to its nearest mode; the +2 mode is the better one.
     assert len(set(res.losses[:, 0].tolist())) == 3

@@ -67,10 +67,12 @@ def test_each_step_starts_from_the_last_good_points_solution(world, demos):
     svi = SVI(model, guide, numpyro.optim.SGD(1.0), loss)
     init_key, run_key = jax.random.split(jax.random.PRNGKey(0))
     start, frozen = fit_module._start(svi, init_key, args, None, {})
-    starts = _warm_starts(loss, model, guide, args, {}, svi.constrain_fn, start, run_key, True)
+    carry = fit_module._initial_carry(opt, start, frozen)
+    starts = _warm_starts(opt, loss, model, guide, args, {}, svi.constrain_fn, start, run_key,
+                          True)  # fmt: skip
     assert len(starts) == 1 and starts[0].shape == (world.mdp.num_states,)
     assert not np.any(starts[0])  # zero: the cold start
-    carry = fit_module._initial_carry(opt, start, frozen, starts)
+    carry["starts"] = starts
     chunk = _make_chunk_fn(opt, loss, model, guide, args, {}, svi.constrain_fn)
     carry, _ = chunk(carry, run_key, _chunk_inputs(0, 30, 30))
     w_good = opt.params(carry["good"])["w_auto_loc"]
