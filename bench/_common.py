@@ -16,14 +16,14 @@ def header(dtype: str) -> str:
     dtype, and the BLAS threads fits run with."""
     import numpyro
 
-    from dgpirl_ppl.inference import _threads
+    from dgpirl_ppl.inference import get_blas_threads
 
     cpu = _cpu_model() or platform.processor() or platform.machine()
     return (
         f"# {datetime.datetime.now():%Y-%m-%d %H:%M} | {platform.node()} {cpu}, "
         f"{os.cpu_count()} cores, {jax.devices()[0].platform} | python {platform.python_version()}, "
         f"jax {jax.__version__}, numpyro {numpyro.__version__} | dtype {dtype} | "
-        f"BLAS threads in fits {_threads.BLAS_THREADS or 'as set'}"
+        f"BLAS threads in fits {get_blas_threads() or 'as set'}"
     )
 
 

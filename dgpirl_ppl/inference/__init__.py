@@ -11,14 +11,14 @@
   or draws) on the training world or a new one.
 * :func:`laplace_posterior`, :func:`nuts_posterior`, :func:`posterior_rewards`:
   a posterior over rewards at a fit (Laplace in seconds, or NUTS), and its draws.
-* :func:`set_blas_threads`: BLAS's threads during fits (default 1).
+* :func:`set_blas_threads` / :func:`get_blas_threads`: BLAS's threads during fits (default 1).
 * :func:`to_inference_data`: ArviZ; :func:`identified_diagnostics`: R-hat and ESS
   of the reward, the centred reward and the soft policy.
 """
 
 from __future__ import annotations
 
-from ._threads import set_blas_threads
+from ._threads import get_blas_threads, set_blas_threads
 from .arviz_io import identified_diagnostics, to_inference_data
 from .batch import fit_batch
 from .bound import PaperBound, bound_terms
@@ -53,6 +53,7 @@ __all__ = [
     "predict_reward",
     "run_nuts",
     "sample_posterior",
+    "get_blas_threads",
     "set_blas_threads",
     "to_inference_data",
 ]

@@ -14,7 +14,8 @@ fits").
 :func:`fit` and :func:`fit_batch` run under :func:`blas_threads`, which sets
 every loaded BLAS library's thread count (threadpoolctl) to
 :data:`BLAS_THREADS` for the call and puts it back afterwards;
-:func:`set_blas_threads` changes the count, or (``None``) leaves BLAS alone.
+:func:`set_blas_threads` changes the count, or (``None``) leaves BLAS alone;
+:func:`get_blas_threads` reads it.
 """
 
 from __future__ import annotations
@@ -42,6 +43,12 @@ def set_blas_threads(threads: int | None) -> None:
     ):
         raise ValueError(f"threads must be a positive integer or None; got {threads!r}")
     BLAS_THREADS = threads
+
+
+def get_blas_threads() -> int | None:
+    """The BLAS thread count fits run with (:func:`set_blas_threads`; ``None``:
+    BLAS's own setting is left alone)."""
+    return BLAS_THREADS
 
 
 def blas_threads() -> contextlib.AbstractContextManager:

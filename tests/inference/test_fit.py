@@ -519,6 +519,7 @@ def test_fits_run_with_one_blas_thread(monkeypatch, setting):
         pytest.skip("no BLAS library that threadpoolctl controls")
     monkeypatch.setattr(_threads, "BLAS_THREADS", _threads.BLAS_THREADS)  # restored after
     dp.inference.set_blas_threads(setting)
+    assert dp.inference.get_blas_threads() == setting
     seen = []
 
     def model():
