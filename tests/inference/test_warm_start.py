@@ -126,7 +126,8 @@ def test_run_method_passes_warm_start_to_dgpirls_fit(world, demos):
     (batched,) = run_method_batch("dgpirl", [(world.features, world.mdp, demos)],
                                   warm_start=True, **kw)  # fmt: skip
     assert batched.fit.info["warm_start"]
-    assert_array_equal(batched.fit.losses[0, :1], warm.fit.losses[0, :1])
+    # a batched program is another compiled program: equal to its last bits or so
+    assert_allclose(batched.fit.losses[0, :1], warm.fit.losses[0, :1], rtol=1e-13)
 
 
 def test_auto_warm_starts_large_solves_where_it_can(world, demos, monkeypatch):
