@@ -73,6 +73,9 @@ def candidates():
         "adam500_lin": dict(steps=500, optimizer=optax.adam(optax.linear_schedule(0.05, 0.0, 500))),
         "lbfgs300": dict(steps=300, optimizer=optax.lbfgs(), window=1),
         "lbfgs300_r4": dict(steps=300, optimizer=optax.lbfgs(), window=1, restarts=4),
+        "lbfgs500": dict(steps=500, optimizer=optax.lbfgs(), window=1),
+        # minFunc's memory (the toolkit's and the DGP-IRL authors' L-BFGS: 100 corrections)
+        "lbfgs500_m100": dict(steps=500, optimizer=optax.lbfgs(memory_size=100), window=1),
         # The fixed kernels' inverse squared lengthscales, factor / range^2
         # (default 10): the reward GP's (rls) and the latent layers' (lls).
         **{
