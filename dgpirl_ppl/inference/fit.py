@@ -211,7 +211,8 @@ def fit(
             (``ValueError`` otherwise); ``"auto"`` (the default) warm-starts
             where that holds, an argument is an MDP of at least
             ``WARM_START_STATES`` (4,096) states and so is every solve, and
-            is cold otherwise;
+            is cold otherwise (so a model that builds its MDP inside,
+            from arguments that are not one, is fitted cold: pass ``True``);
             ``False`` never. ``info["warm_start"]`` says what was done.
         **model_kwargs: keyword arguments of model and guide.
 
