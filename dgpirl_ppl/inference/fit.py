@@ -384,9 +384,10 @@ def _start(svi, init_key, model_args, init, model_kwargs):
     return _strong(params), set(frozen_names.names)
 
 
-def _initial_carry(opt, start: Mapping, frozen_names: set, starts: tuple = ()) -> dict:
-    """The chunk function's carry at a restart's start (see :mod:`._steps`);
-    ``starts`` the soft solves' warm starts (empty: none)."""
+def _initial_carry(opt, start: Mapping, frozen_names: set) -> dict:
+    """The chunk function's carry at a restart's start (see :mod:`._steps`), with
+    no warm starts: the caller sets ``starts`` (:func:`._steps._warm_starts`,
+    which needs the optimiser initialised here)."""
     # Constants that are stored but never trained (frozen_param) stay out of
     # the optimiser: no weight decay or momentum can move them.
     frozen = {k: v for k, v in start.items() if k in frozen_names}
@@ -399,7 +400,7 @@ def _initial_carry(opt, start: Mapping, frozen_names: set, starts: tuple = ()) -
         "has_good": jnp.array(False),
         "scale": jnp.ones((), jnp.result_type(float)),
         "rejected": jnp.array(0, jnp.int32),
-        "starts": tuple(starts),
+        "starts": (),
     }
 
 
