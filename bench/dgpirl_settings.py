@@ -58,6 +58,10 @@ def candidates():
         "adam500_w4_noic": dict(steps=500, lr=0.05, layers=(4,), input_connected=False),
         "adam500_noic": dict(steps=500, lr=0.05, input_connected=False),
         "adam150": dict(steps=150, lr=0.05),
+        # the planner (and its derivative's solve) to 1e-6 instead of 1e-8
+        "adam500_tol6": dict(steps=500, lr=0.05, planner_tol=1e-6),
+        # ... and to 1e-10: what a perturbation of the solves alone moves
+        "adam500_tol10": dict(steps=500, lr=0.05, planner_tol=1e-10),
         "adam500_lr01": dict(steps=500, lr=0.01),
         "adam500_lr02": dict(steps=500, lr=0.02),
         "adam500_lam10": dict(steps=500, lr=0.05, lambda_factor=10.0),

@@ -90,6 +90,7 @@ class DGPConfig:
     seed: int
     num_demos: int | None
     length: int | None
+    planner_tol: float | None = None
 
     @property
     def init_features(self) -> np.ndarray:
@@ -185,6 +186,7 @@ def configure(
     seed: int = 0,
     num_demos: int | None = None,
     length: int | None = None,
+    planner_tol: float | None = None,
 ) -> DGPConfig:
     """Validate :func:`dgpirl`'s arguments (eagerly, before any compilation)."""
     X = check_features(features, mdp)
@@ -205,12 +207,16 @@ def configure(
     ):
         if not factor > 0:
             raise ValueError(f"{name} must be positive; got {factor}")
+    if planner_tol is not None and (
+        isinstance(planner_tol, bool) or not np.isfinite(planner_tol) or not planner_tol > 0
+    ):
+        raise ValueError(f"planner_tol must be a positive number or None; got {planner_tol!r}")
     return DGPConfig(
         X, concrete(features), mdp, demos, layers, num_inducing, inducing,
         None if inducing_size is None else int(inducing_size), bool(input_connected),
         bool(learn_kernel), bool(learn_lambda), bool(noise), float(lambda_factor),
         float(latent_lengthscale_factor), float(reward_lengthscale_factor), int(seed),
-        num_demos, length,
+        num_demos, length, None if planner_tol is None else float(planner_tol),
     )  # fmt: skip
 
 
@@ -311,6 +317,10 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
             input-connected); default 10.
         seed: seed of the random parts of the initialisation.
         num_demos, length: trajectory count and length when simulating.
+        planner_tol: the soft value iteration's tolerance on ``max|V_{k+1} - V_k|``, also
+            of its derivative's linear solve (relative to the right-hand side);
+            default :func:`~dgpirl_ppl.mdp.soft_value_iteration`'s (1e-8 in
+            float64, 1e-5 in float32).
     """
     cfg = configure(features, mdp, demos, **options)
     sites = structure(cfg.layers)
@@ -326,7 +336,7 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
         )
     Z, kernel = reward_hyperparameters(cfg)
     r = reward_gp(reward_inputs(cfg, h), Z, kernel, site=sites.reward_inducing, reward=sites.reward)
-    observe_demonstrations(mdp, r, cfg.demos, cfg.num_demos, cfg.length)
+    observe_demonstrations(mdp, r, cfg.demos, cfg.num_demos, cfg.length, tol=cfg.planner_tol)
 
 
 # The sites by role, for PaperGuide, PaperBound, run_nuts and predict_reward.
