@@ -53,6 +53,8 @@ from jax import lax
 from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
+from dgpirl_ppl.mdp import TabularMDP
+
 from ._starts import _first_same, _restart_inits, _same_start_message
 from ._steps import (
     _EVAL,
@@ -90,6 +92,38 @@ def _signature(tree) -> tuple:
     """What must agree for two elements to share one compiled program."""
     leaves, treedef = jax.tree.flatten(tree)
     return treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves)
+
+
+def _is_mdp(x) -> bool:
+    return isinstance(x, TabularMDP)
+
+
+def _one_index_depth(problems: list[tuple]) -> list[tuple]:
+    """The problems, with the predecessor index dropped from the MDPs of every
+    size whose MDPs do not all have one of the same depth (or all none).
+
+    An MDP's index (:func:`~dgpirl_ppl.mdp.tabular.predecessor_index`) is a
+    leaf whose shape follows its largest in-degree: where that differs between
+    MDPs of one size, problems that share a program without the index would
+    not share one with it. Without the index the transposed maps scatter,
+    which gives the same bits (:func:`~dgpirl_ppl.mdp.soft.push`).
+    """
+    depths: dict[int, set] = {}
+    for args in problems:
+        for m in jax.tree.leaves(args, is_leaf=_is_mdp):
+            if _is_mdp(m):
+                shape = None if m.predecessors is None else tuple(np.shape(m.predecessors))
+                depths.setdefault(m.num_states, set()).add(shape)
+    mixed = {S for S, shapes in depths.items() if len(shapes) > 1}
+    if not mixed:
+        return problems
+
+    def drop(x):
+        if not (_is_mdp(x) and x.num_states in mixed):
+            return x
+        return TabularMDP.tree_unflatten((x.discount, x.shared_successors), (x.successors, x.probs))
+
+    return [jax.tree.map(drop, args, is_leaf=_is_mdp) for args in problems]
 
 
 def _stack(trees: Sequence) -> Any:
@@ -163,6 +197,7 @@ def fit_batch(
     problems = [tuple(p) for p in problems]
     if not problems:
         raise ValueError("problems is empty: give at least one tuple of model arguments")
+    problems = _one_index_depth(problems)
     n = len(problems)
     seeds = per_problem_seeds(seeds, n)
     if init_params is not None and len(init_params) != n:

@@ -13,8 +13,9 @@ one linear solve through ``lax.custom_linear_solve`` whose transposed system
 (reverse mode) is the occupancy recursion ``x = b + gamma P_pi^T x``. So
 ``jax.grad``, ``jax.jvp`` and ``jax.hessian`` work, memory does not grow with
 the iterations, and each adjoint iteration is one gather-multiply-add (forward)
-or one scatter-add (reverse) over the (state, successor) pairs with the
-policy's weights computed once -- not the transposed linearisation of the
+or one scatter-add (reverse; written as gathers with the MDP's predecessor
+index, :func:`push`) over the (state, successor) pairs with the policy's
+weights computed once -- not the transposed linearisation of the
 log-sum-exp that differentiating the fixed point through ``lax.custom_root``
 repeats every iteration.
 
@@ -54,12 +55,15 @@ class Layout(NamedTuple):
         succ: (K, S) successors shared by every action, or (A, K, S).
         shared: whether ``succ`` is shared (static).
         unrolled: whether the sums over actions and successors are unrolled (static).
+        pred: (D, S) the MDP's :func:`~dgpirl_ppl.mdp.tabular.predecessor_index`
+            into ``succ`` flattened, or None (then :func:`push` scatters).
     """
 
     probs: jax.Array
     succ: jax.Array
     shared: bool
     unrolled: bool
+    pred: jax.Array | None = None
 
 
 def layout(mdp: TabularMDP, dtype: Any) -> Layout:
@@ -70,7 +74,8 @@ def layout(mdp: TabularMDP, dtype: Any) -> Layout:
         succ = mdp.successors[:, 0, :].T
     else:
         succ = jnp.transpose(mdp.successors, (1, 2, 0))
-    return Layout(probs, succ, bool(mdp.shared_successors), A * K <= UNROLL_MAX)
+    unrolled = A * K <= UNROLL_MAX
+    return Layout(probs, succ, bool(mdp.shared_successors), unrolled, mdp.predecessors)
 
 
 def _next_values(lay: Layout, v: jax.Array):
@@ -148,10 +153,20 @@ def pull(lay: Layout, w: jax.Array, x: jax.Array) -> jax.Array:
 
 
 def push(lay: Layout, w: jax.Array, y: jax.Array) -> jax.Array:
-    """``(P_pi^T y)(s') = sum over the pairs leading to s' of w * y(source)``, (S,)."""
+    """``(P_pi^T y)(s') = sum over the pairs leading to s' of w * y(source)``, (S,).
+
+    With the layout's predecessor index, ``D`` gathers of the contributions
+    summed in the scatter's order (the same bits as ``segment_sum``, at a
+    third to a half of its time on grid worlds of 4,096 states and more);
+    without it, the scatter.
+    """
     S = y.shape[0]
-    contrib = w * y  # broadcast over the leading pair axes
-    return jax.ops.segment_sum(contrib.reshape(-1), lay.succ.reshape(-1), S)
+    contrib = (w * y).reshape(-1)  # broadcast over the leading pair axes
+    if lay.pred is None:
+        return jax.ops.segment_sum(contrib, lay.succ.reshape(-1), S)
+    padded = jnp.concatenate([contrib, jnp.zeros((1,), contrib.dtype)])
+    rows = padded[lay.pred]  # (D, S)
+    return functools.reduce(jnp.add, [rows[d] for d in range(rows.shape[0])])
 
 
 def _policy_solve(lay, w, b, gamma, tol, max_iter, memory):
@@ -172,7 +187,7 @@ def _policy_solve(lay, w, b, gamma, tol, max_iter, memory):
 
     def transpose_solve(_vm, rhs):
         # The system transposed (reverse mode): the occupancy recursion, with
-        # the transposed map written by hand (one scatter-add), not JAX's
+        # the transposed map written by hand (push), not JAX's
         # transpose of ``pull``; both solve the same system.
         return iterate(lambda y: gamma * push(lay, w, y), rhs)
 
@@ -195,8 +210,8 @@ def soft_values(
     shared = bool(mdp.shared_successors)
 
     @jax.custom_jvp
-    def solve(r_sa, probs, succ, v0, tol):
-        lay = layout(_with(mdp, succ, probs, shared), r_sa.dtype)
+    def solve(r_sa, probs, succ, pred, v0, tol):
+        lay = layout(_with(mdp, succ, probs, shared, pred), r_sa.dtype)
         r_t = r_sa.T
 
         def step(v):
@@ -208,13 +223,13 @@ def soft_values(
 
     @solve.defjvp
     def solve_jvp(primals, tangents):
-        r_sa, probs, succ, v0, tol = primals
+        r_sa, probs, succ, pred, v0, tol = primals
         dr, dprobs = tangents[0], tangents[1]
         v, flags = solve(*primals)
-        lay = layout(_with(mdp, succ, probs, shared), r_sa.dtype)
+        lay = layout(_with(mdp, succ, probs, shared, pred), r_sa.dtype)
         _, pi = _log_sum_exp(lay, _q_values(lay, r_sa.T, v, gamma))
         # d step = sum_a pi (dr + gamma dP v) at fixed v; then dV = (I - gamma P_pi)^-1 d step.
-        dlay = layout(_with(mdp, succ, dprobs, shared), r_sa.dtype)
+        dlay = layout(_with(mdp, succ, dprobs, shared, pred), r_sa.dtype)
         dnext, dr_t = _next_values(dlay, v), dr.T
         if lay.unrolled:
             b = functools.reduce(
@@ -225,11 +240,18 @@ def soft_values(
         dv = _policy_solve(lay, _weights(lay, pi), b, gamma, tol, max_iter, memory)
         return (v, flags), (dv, jnp.zeros_like(flags))
 
-    v, flags = solve(r_sa, mdp.probs.astype(r_sa.dtype), mdp.successors, lax.stop_gradient(v0), tol)
+    v, flags = solve(
+        r_sa,
+        mdp.probs.astype(r_sa.dtype),
+        mdp.successors,
+        mdp.predecessors,
+        lax.stop_gradient(v0),
+        tol,
+    )
     flags = lax.stop_gradient(flags)
     return v, SolveInfo(flags[0].astype(jnp.int32), flags[1], flags[2] > 0.5)
 
 
-def _with(mdp: TabularMDP, successors, probs, shared: bool) -> TabularMDP:
+def _with(mdp: TabularMDP, successors, probs, shared: bool, pred) -> TabularMDP:
     """``mdp`` with these arrays (and the successor-sharing flag kept)."""
-    return TabularMDP.tree_unflatten((mdp.discount, shared), (successors, probs))
+    return TabularMDP.tree_unflatten((mdp.discount, shared), (successors, probs, pred))

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["TabularMDP", "PROB_ATOL"]
+__all__ = ["TabularMDP", "PROB_ATOL", "predecessor_index"]
 
 #: Rows of ``probs`` must sum to one within this absolute tolerance.
 PROB_ATOL = 1e-6
@@ -36,6 +36,10 @@ class TabularMDP:
             within :data:`PROB_ATOL`.
         discount: the discount factor, in [0, 1).
 
+    Built from concrete arrays, it also holds ``predecessors``
+    (:func:`predecessor_index`), with which the planners' transposed maps
+    gather instead of scatter; ``None`` when built from traced arrays.
+
     The MDP is a JAX pytree: it passes through ``jit`` and ``vmap`` (the
     discount is static, the arrays are leaves). Inputs are validated eagerly on
     construction; a ``ValueError`` names the argument at fault.
@@ -57,15 +61,25 @@ class TabularMDP:
         self.shared_successors = not is_tracer(successors) and bool(
             np.all(np.asarray(successors) == np.asarray(successors)[:, :1, :])
         )
+        self.predecessors = (
+            None
+            if is_tracer(successors)
+            else predecessor_index(np.asarray(successors), self.shared_successors)
+        )
 
     # -- pytree protocol ---------------------------------------------------
     def tree_flatten(self):
-        return (self.successors, self.probs), (self.discount, self.shared_successors)
+        children = (self.successors, self.probs, self.predecessors)
+        return children, (self.discount, self.shared_successors)
 
     @classmethod
     def tree_unflatten(cls, aux, children):
+        """From ``(discount, shared_successors)`` and ``(successors, probs[,
+        predecessors])``; without the predecessor index (None) the transposed
+        maps scatter."""
         obj = object.__new__(cls)
-        obj.successors, obj.probs = children
+        obj.successors, obj.probs, *rest = children
+        obj.predecessors = rest[0] if rest else None
         obj.discount, obj.shared_successors = aux
         return obj
 
@@ -154,6 +168,54 @@ class TabularMDP:
             f"TabularMDP(num_states={self.num_states}, num_actions={self.num_actions}, "
             f"num_successors={self.num_successors}, discount={self.discount})"
         )
+
+
+#: :func:`predecessor_index` gives up (returns None) on MDPs where some state has
+#: more than this many times the mean number of (pair, successor) entries leading
+#: to it: its padded index would be mostly padding, and the scatter (about 3x a
+#: gather's time per entry on the 128x128 grid) cheaper.
+PREDECESSOR_PAD_MAX = 3.0
+
+
+def predecessor_index(
+    successors: np.ndarray, shared: bool, pad_max: float = PREDECESSOR_PAD_MAX
+) -> np.ndarray | None:
+    """Where each state's incoming (pair, successor) entries lie, for a gather.
+
+    The planners lay transitions out action-major (:mod:`.soft`): an array of
+    weights over the entries ``(k, s)`` (shared successors, flattened from
+    (K, S)) or ``(a, k, s)`` (from (A, K, S)), each leading to one successor.
+    ``P_pi^T y`` sums, for every state ``t``, the entries that lead to ``t``;
+    a scatter-add (``segment_sum``) does it serially, which on the 128x128
+    grid took twice a backup's gather. With this index it is ``D`` gathers:
+    row ``d`` holds, for every state ``t``, the flat position of the ``d``-th
+    entry leading to ``t`` in increasing position -- the order the scatter
+    adds them in, so the sums agree to the bit -- or the number of entries
+    (one past the end, a zero) where ``t`` has fewer than ``d + 1``.
+
+    Args:
+        successors: (S, A, K) integer array.
+        shared: whether every action lists the same successors (then only
+            action 0's are laid out).
+        pad_max: give up where ``D`` exceeds this many times the mean.
+
+    Returns:
+        (D, S) int32, ``D`` the largest number of entries leading to one
+        state; or None where ``D`` exceeds ``pad_max`` times their mean
+        (e.g. an absorbing hub that every state reaches).
+    """
+    S = successors.shape[0]
+    laid = successors[:, 0, :].T if shared else np.transpose(successors, (1, 2, 0))
+    flat = np.asarray(laid, np.int64).reshape(-1)
+    counts = np.bincount(flat, minlength=S)
+    depth = int(counts.max())
+    if depth > pad_max * max(1.0, flat.size / S):
+        return None
+    order = np.argsort(flat, kind="stable")  # by successor, then by position
+    rank = np.arange(flat.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    index = np.full((depth, S), flat.size, np.int32)
+    index[rank, flat[order]] = order
+    return index
 
 
 def _validate(successors: Any, probs: Any, discount: Any):

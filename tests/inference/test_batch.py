@@ -70,6 +70,30 @@ def test_dgpirl_batch_with_restarts_is_the_one_at_a_time_fits(world):
         assert abs(_evd(world, res) - _evd(world, one)) < 1e-6
 
 
+def test_mdps_of_one_size_with_unequal_predecessor_indices_share_a_group(world):
+    """Two MDPs of 36 states whose predecessor indices differ in depth run as one
+    group, their transposed maps scattering, and give the one-at-a-time fits'
+    results (which gather) up to the batched program's roundoff."""
+    from dgpirl_ppl.inference.batch import _one_index_depth
+
+    succ = np.asarray(world.mdp.successors).copy()
+    succ[1:3, :, 1] = 0  # two more entries lead to state 0: a deeper index
+    deep = dp.TabularMDP(succ, world.mdp.probs, world.mdp.discount)
+    assert deep.predecessors.shape[0] > world.mdp.predecessors.shape[0]
+    demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=4, length=6)
+    problems = [(world.features, world.mdp, demos), (world.features, deep, demos)]
+    stripped = _one_index_depth(problems)
+    assert all(args[1].predecessors is None for args in stripped)
+    assert _one_index_depth(problems[:1])[0][1] is world.mdp  # one depth: kept
+    opts = dict(steps=30, optimizer=optax.adam(0.05), progress=False)
+    batch = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, seeds=[0, 1],
+                      **opts)  # fmt: skip
+    assert [r.info["batch"]["problems"] for r in batch] == [2, 2]
+    for args, s, res in zip(problems, [0, 1], batch, strict=True):
+        one = fit(dp.models.maxent, AutoDelta(dp.models.maxent), *args, seed=s, **opts)
+        assert_allclose(res.best_losses, one.best_losses, rtol=1e-10)
+
+
 def test_restarts_from_one_start_warn_as_fit_warns(world):
     """A batch's restarts that start from the same values repeat one run under a
     deterministic loss: fit_batch warns as fit does, and so run_method does."""

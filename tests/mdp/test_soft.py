@@ -10,6 +10,7 @@ from numpy.testing import assert_allclose
 
 import dgpirl_ppl as dp
 from dgpirl_ppl.mdp import soft
+from dgpirl_ppl.mdp.tabular import predecessor_index
 
 from . import reference as ref
 
@@ -92,6 +93,62 @@ def test_policy_push_is_the_transpose_of_pull(problem):
     y = jnp.asarray(np.random.default_rng(7).normal(size=10))
     (transposed,) = jax.linear_transpose(lambda x: soft.pull(lay, w, x), y)(y)
     assert_allclose(soft.push(lay, w, y), transposed, atol=1e-14)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+@pytest.mark.parametrize("kind", ["shared", "general", "unreachable", "grid"])
+def test_gathered_push_is_the_scatter_to_the_bit(kind, dtype):
+    """With the predecessor index, push gathers and sums in the scatter's order:
+    the same bits as ``segment_sum``, jitted and vmapped, on MDPs with repeated
+    successors, states no pair leads to, and the 32x32 grid."""
+    if kind == "grid":
+        mdp = dp.worlds.objectworld(size=32, seed=0).mdp
+    else:
+        succ, probs = ref.random_mdp(12, 40, 4, 3)
+        succ[:, :, 2] = succ[:, :, 1]  # repeated successors
+        if kind == "shared":
+            succ = np.broadcast_to(succ[:, :1], succ.shape).copy()
+        if kind == "unreachable":
+            succ[succ == 7] = 8  # no pair leads to state 7
+        mdp = dp.TabularMDP(succ, probs, GAMMA)
+        if mdp.predecessors is None:  # a random MDP's in-degrees may spread past the guard
+            index = predecessor_index(np.asarray(succ), mdp.shared_successors, np.inf)
+            mdp = dp.TabularMDP.tree_unflatten(
+                (mdp.discount, mdp.shared_successors), (mdp.successors, mdp.probs, index)
+            )
+    assert mdp.predecessors is not None
+    S, A = mdp.num_states, mdp.num_actions
+    rng = np.random.default_rng(13)
+    policy = jax.nn.softmax(jnp.asarray(rng.normal(size=(2, S, A)), dtype), axis=-1)
+    ys = jnp.asarray(rng.normal(size=(2, S)), dtype)
+
+    def both(policy, y, pred):
+        lay, w = soft.policy_operator(mdp, policy)
+        return soft.push(lay, w, y), soft.push(lay._replace(pred=pred), w, y)
+
+    gathered, scattered = jax.jit(jax.vmap(lambda p, y: both(p, y, None)[::-1]))(policy, ys)
+    np.testing.assert_array_equal(np.asarray(gathered), np.asarray(scattered))
+    assert gathered.dtype == dtype
+    P = np.asarray(mdp.to_dense())
+    dense = np.einsum("sa,sat,s->t", np.asarray(policy[0], np.float64), P, np.asarray(ys[0]))
+    tol = 1e-12 if dtype == jnp.float64 else 1e-4
+    assert_allclose(np.asarray(gathered[0]), dense, atol=tol * np.abs(dense).max())
+
+
+def test_predecessor_index():
+    """Row d holds each state's (d+1)-th incoming entry in increasing position,
+    one past the end where it has fewer; None for an absorbing hub."""
+    succ = np.array([[[1, 1]], [[0, 2]], [[2, 2]]])  # (S=3, A=1, K=2): entries (k, s)
+    index = predecessor_index(succ, shared=True)
+    # the flat entries k*S + s lead to [1, 0, 2, 1, 2, 2]: state 0 from entry 1,
+    # state 1 from entries 0 and 3, state 2 from 2, 4 and 5
+    np.testing.assert_array_equal(index, [[1, 0, 2], [6, 3, 4], [6, 6, 5]])
+    hub = np.zeros((50, 2, 1), int)  # every pair leads to state 0
+    assert predecessor_index(hub, shared=False) is None
+    assert dp.TabularMDP(hub, np.ones((50, 2, 1)), 0.9).predecessors is None
+    mdp = dp.TabularMDP(hub, np.ones((50, 2, 1)), 0.9)  # the scatter then
+    lay, w = soft.policy_operator(mdp, jnp.full((50, 2), 0.5))
+    assert_allclose(soft.push(lay, w, jnp.ones(50)), np.r_[50.0, np.zeros(49)], rtol=1e-12)
 
 
 def test_float32_derivative_on_a_large_grid():

@@ -27,7 +27,7 @@ def test_pytree_through_jit_and_vmap():
     succ, probs = random_mdp(1, S=5, A=2, K=3)
     mdp = dp.TabularMDP(succ, probs, discount=0.9)
     leaves, treedef = jax.tree_util.tree_flatten(mdp)
-    assert len(leaves) == 2
+    assert len(leaves) == 3  # successors, probs and the predecessor index
     back = jax.tree_util.tree_unflatten(treedef, leaves)
     assert back.discount == 0.9 and back.num_states == 5
 
