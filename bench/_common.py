@@ -50,6 +50,21 @@ def median_ms(fn, *args, repeats: int = 7, min_time: float = 0.3) -> float:
     return 1e3 * float(np.median(times))
 
 
+def alternating_ms(fns, *args, repeats: int = 15) -> list[float]:
+    """Median wall milliseconds of each ``fn(*args)`` (blocked), the functions
+    called in turn ``repeats`` times after one warm-up call each: a comparison
+    that a machine's drift over the run affects alike."""
+    for fn in fns:
+        jax.block_until_ready(fn(*args))
+    times = [[] for _ in fns]
+    for _ in range(repeats):
+        for fn, ts in zip(fns, times, strict=True):
+            t = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            ts.append(time.perf_counter() - t)
+    return [1e3 * float(np.median(ts)) for ts in times]
+
+
 def recommended_steps(method: str = "dgpirl") -> int:
     """The optimisation steps ``run_method(method)`` takes by default."""
     from dgpirl_ppl.experiments import METHODS

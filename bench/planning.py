@@ -10,6 +10,9 @@ accelerated fixed point, its derivative one hand-written linear solve) against
   the same tolerance, then the gradient from the discounted occupancy of the
   soft policy, iterated to the same tolerance (grids up to ``--dense-max``
   states; the array takes 40 S^2 bytes in float64), and
+* the same solve with the MDP's predecessor index dropped, so that the
+  derivative's transposed map scatters (``segment_sum``) instead of
+  gathering: the same bits, timed alternately with ours ("scatter ms"), and
 * where the ``imitation`` package is installed (``pip install imitation``,
   which brings PyTorch), imitation's own MCE IRL planning step,
   ``imitation.algorithms.mce_irl.mce_occupancy_measures`` (its soft Bellman
@@ -37,7 +40,7 @@ jax.config.update("jax_enable_x64", True)  # float64 rows need it; float32 rows 
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import header, median_ms  # noqa: E402
+from _common import alternating_ms, header, median_ms  # noqa: E402
 
 import dgpirl_ppl as dp  # noqa: E402
 from dgpirl_ppl.mdp import planning  # noqa: E402
@@ -133,6 +136,7 @@ def main(argv=None):
         "tol",
         "iters",
         "ours ms",
+        "scatter ms",
         "naive ms",
         "naive/ours",
         "dense numpy ms",
@@ -182,14 +186,24 @@ def row(n, mdp, demos, dtype, rng, dense_max, imitation) -> dict:
     def naive_ll(r):
         return naive_log_likelihood(m, r, demos.states, demos.actions)
 
+    scattering = dp.TabularMDP.tree_unflatten(
+        (m.discount, m.shared_successors), (m.successors, m.probs)
+    )  # no predecessor index
+
+    def scatter_ll(r):
+        return dp.maxent_log_likelihood(scattering, r, demos, tol=tol)
+
     ours = jax.jit(jax.value_and_grad(ours_ll))
+    scatter = jax.jit(jax.value_and_grad(scatter_ll))
     naive = jax.jit(jax.value_and_grad(naive_ll))
     (l1, g1), (l2, g2) = ours(reward), naive(reward)
     assert np.allclose(l1, l2, rtol=1e-3) and np.allclose(g1, g2, atol=1e-2), (
         "ours and naive disagree"
     )
+    l0, g0 = scatter(reward)
+    assert float(l0) == float(l1) and bool(jnp.all(g0 == g1)), "gather and scatter differ"
     iters = int(dp.soft_value_iteration(m, reward, tol=tol).iterations)
-    t_ours = median_ms(ours, reward)
+    t_ours, t_scatter = alternating_ms([ours, scatter], reward)
     t_naive = median_ms(naive, reward)
     dense, step = "— | —", None
     if dtype == "float64" and mdp.num_states <= dense_max:
@@ -215,7 +229,7 @@ def row(n, mdp, demos, dtype, rng, dense_max, imitation) -> dict:
     sak = mdp.num_states * mdp.num_actions * mdp.num_successors
     return {
         "head": f"{n}x{n} | {n * n} | {dtype} | {tol:g} | {iters} | {t_ours:.2f} | "
-        f"{t_naive:.2f} | {t_naive / t_ours:.1f}x | {dense}",
+        f"{t_scatter:.2f} | {t_naive:.2f} | {t_naive / t_ours:.1f}x | {dense}",
         "imitation": "— | —",
         "tail": f"{1e6 * t_ours / sak:.1f}",
         "step": step,
