@@ -57,6 +57,7 @@ from .common import (
     frozen_param,
     lognormal_site,
     observe_demonstrations,
+    planner_options,
     se_kernel,
 )
 from .setup import check_layers, check_num_inducing, choose_inducing, latent_init
@@ -207,16 +208,13 @@ def configure(
     ):
         if not factor > 0:
             raise ValueError(f"{name} must be positive; got {factor}")
-    if planner_tol is not None and (
-        isinstance(planner_tol, bool) or not np.isfinite(planner_tol) or not planner_tol > 0
-    ):
-        raise ValueError(f"planner_tol must be a positive number or None; got {planner_tol!r}")
+    solver = planner_options(planner_tol)
     return DGPConfig(
         X, concrete(features), mdp, demos, layers, num_inducing, inducing,
         None if inducing_size is None else int(inducing_size), bool(input_connected),
         bool(learn_kernel), bool(learn_lambda), bool(noise), float(lambda_factor),
         float(latent_lengthscale_factor), float(reward_lengthscale_factor), int(seed),
-        num_demos, length, None if planner_tol is None else float(planner_tol),
+        num_demos, length, solver.get("tol"),
     )  # fmt: skip
 
 
@@ -336,7 +334,9 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
         )
     Z, kernel = reward_hyperparameters(cfg)
     r = reward_gp(reward_inputs(cfg, h), Z, kernel, site=sites.reward_inducing, reward=sites.reward)
-    observe_demonstrations(mdp, r, cfg.demos, cfg.num_demos, cfg.length, tol=cfg.planner_tol)
+    observe_demonstrations(
+        mdp, r, cfg.demos, cfg.num_demos, cfg.length, **planner_options(cfg.planner_tol)
+    )
 
 
 # The sites by role, for PaperGuide, PaperBound, run_nuts and predict_reward.

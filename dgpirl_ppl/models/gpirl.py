@@ -34,6 +34,7 @@ from .common import (
     concrete,
     frozen_param,
     observe_demonstrations,
+    planner_options,
     se_kernel,
 )
 from .setup import check_num_inducing, choose_inducing
@@ -181,6 +182,7 @@ def gpirl(
     X_np = concrete(features)
     demos = check_demos(demos, mdp)
     num_inducing = check_num_inducing(num_inducing, inducing, X.shape[0])
+    solver = planner_options(planner_tol)
 
     def init_np():
         if X_np is None:
@@ -192,7 +194,6 @@ def gpirl(
         return jnp.asarray(init_np()[idx], X.dtype)
 
     Xu = frozen_param("Xu", init_inputs)
-    solver = {} if planner_tol is None else {"tol": float(planner_tol)}
     if hyperparameters == "toolkit":
         r = _toolkit_reward(
             X, Xu, learn_kernel, sparsity_prior, noise, ard_init, rbf_init, noise_var

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpyro
 import numpyro.distributions as dist
 
-from .common import check_demos, check_features, observe_demonstrations
+from .common import check_demos, check_features, observe_demonstrations, planner_options
 from .structure import Structure
 
 __all__ = ["maxent"]
@@ -26,6 +26,7 @@ def maxent(
     bias: bool = False,
     num_demos: int | None = None,
     length: int | None = None,
+    planner_tol: float | None = None,
 ) -> None:
     """Linear-reward MaxEnt IRL: ``r = X w (+ b)``, ``w_f ~ Normal(0, s)`` or ``Laplace(0, s)``.
 
@@ -44,6 +45,8 @@ def maxent(
         prior_scale: s, the prior's scale.
         bias: include the offset ``b``.
         num_demos, length: trajectory count and length when simulating.
+        planner_tol: tolerance of the soft value iteration in the likelihood
+            (default: the planner's, 1e-8 in float64).
     """
     X = check_features(features, mdp)
     demos = check_demos(demos, mdp)
@@ -51,6 +54,7 @@ def maxent(
         raise ValueError(f"prior must be one of {_PRIORS}; got {prior!r}")
     if not prior_scale > 0:
         raise ValueError(f"prior_scale must be positive; got {prior_scale}")
+    solver = planner_options(planner_tol)
     base = dist.Normal if prior == "normal" else dist.Laplace
     zero = jnp.zeros((), X.dtype)
     w = numpyro.sample("w", base(zero, prior_scale).expand([X.shape[1]]).to_event(1))
@@ -58,7 +62,7 @@ def maxent(
     if bias:
         r = r + numpyro.sample("b", base(zero, prior_scale))
     numpyro.deterministic("reward", r)
-    observe_demonstrations(mdp, r, demos, num_demos, length)
+    observe_demonstrations(mdp, r, demos, num_demos, length, **solver)
 
 
 # With mdp=None the program is the reward alone (predict_reward uses this).

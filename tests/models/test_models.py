@@ -151,20 +151,22 @@ def test_dgpirl_lengthscale_factors(world):
             dp.models.dgpirl(w.features, w.mdp, demos, **{name: 0.0})
 
 
-def test_dgpirl_planner_tol(world):
+@pytest.mark.parametrize("model", ["maxent", "gpirl", "dgpirl"])
+def test_planner_tol(world, model):
     """``planner_tol`` reaches the demonstrations' soft solve: the site's likelihood
     is the one solved at that tolerance (the default's when None)."""
     w, demos = world
-    default = _trace(dp.models.dgpirl, w.features, w.mdp, demos)["demos"]["fn"].base_dist
-    loose = _trace(dp.models.dgpirl, w.features, w.mdp, demos, planner_tol=1e-3)["demos"]["fn"]
+    fn = getattr(dp.models, model)
+    default = _trace(fn, w.features, w.mdp, demos)["demos"]["fn"].base_dist
+    loose = _trace(fn, w.features, w.mdp, demos, planner_tol=1e-3)["demos"]["fn"]
     loose = loose.base_dist  # the plate's expansion
     r = loose.reward
     assert default.tol == (1e-8 if r.dtype == np.float64 else 1e-5) and loose.tol == 1e-3
-    got = [fn.log_prob(demos.as_array()).sum() for fn in (default, loose)]
-    for value, fn in zip(got, (default, loose), strict=True):
-        want = dp.maxent_log_likelihood(w.mdp, r, demos, tol=fn.tol)
+    got = [d.log_prob(demos.as_array()).sum() for d in (default, loose)]
+    for value, d in zip(got, (default, loose), strict=True):
+        want = dp.maxent_log_likelihood(w.mdp, r, demos, tol=d.tol)
         np.testing.assert_allclose(value, want, rtol=1e-12)
     assert abs(float(got[0] - got[1])) > 1e-6  # the loose solve stopped earlier
     for bad in (0.0, -1e-6, float("nan"), True):
         with pytest.raises(ValueError, match="planner_tol must be a positive number"):
-            dp.models.dgpirl(w.features, w.mdp, demos, planner_tol=bad)
+            fn(w.features, w.mdp, demos, planner_tol=bad)
