@@ -61,11 +61,12 @@ class TabularMDP:
         self.shared_successors = not is_tracer(successors) and bool(
             np.all(np.asarray(successors) == np.asarray(successors)[:, :1, :])
         )
-        self.predecessors = (
+        index = (
             None
             if is_tracer(successors)
             else predecessor_index(np.asarray(successors), self.shared_successors)
         )
+        self.predecessors = None if index is None else jnp.asarray(index)
 
     # -- pytree protocol ---------------------------------------------------
     def tree_flatten(self):
@@ -187,7 +188,8 @@ def predecessor_index(
     (K, S)) or ``(a, k, s)`` (from (A, K, S)), each leading to one successor.
     ``P_pi^T y`` sums, for every state ``t``, the entries that lead to ``t``;
     a scatter-add (``segment_sum``) does it serially, which on the 128x128
-    grid took twice a backup's gather. With this index it is ``D`` gathers:
+    grid took two to three times the forward map's gather over the same
+    entries. With this index it is ``D`` gathers:
     row ``d`` holds, for every state ``t``, the flat position of the ``d``-th
     entry leading to ``t`` in increasing position -- the order the scatter
     adds them in, so the sums agree to the bit -- or the number of entries
