@@ -78,15 +78,14 @@ def check_demos(demos: Any, mdp: TabularMDP | None) -> Demonstrations | None:
     return demos
 
 
-def planner_options(planner_tol: Any) -> dict[str, float]:
-    """The likelihood's solver options from a model's ``planner_tol``: ``{}``
-    (the planner's default tolerance) for None, else ``{"tol": planner_tol}``,
-    checked to be a positive number."""
+def check_planner_tol(planner_tol: Any) -> float | None:
+    """A model's ``planner_tol`` checked: None (the planner's default tolerance,
+    which :class:`MaxEntIRL` takes as ``tol=None``) or a positive number."""
     if planner_tol is None:
-        return {}
+        return None
     if isinstance(planner_tol, bool) or not np.isfinite(planner_tol) or not planner_tol > 0:
         raise ValueError(f"planner_tol must be a positive number or None; got {planner_tol!r}")
-    return {"tol": float(planner_tol)}
+    return float(planner_tol)
 
 
 def observe_demonstrations(

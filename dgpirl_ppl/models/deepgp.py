@@ -53,11 +53,11 @@ from .blocks import latent_layer, reward_gp
 from .common import (
     check_demos,
     check_features,
+    check_planner_tol,
     concrete,
     frozen_param,
     lognormal_site,
     observe_demonstrations,
-    planner_options,
     se_kernel,
 )
 from .setup import check_layers, check_num_inducing, choose_inducing, latent_init
@@ -208,13 +208,12 @@ def configure(
     ):
         if not factor > 0:
             raise ValueError(f"{name} must be positive; got {factor}")
-    solver = planner_options(planner_tol)
     return DGPConfig(
         X, concrete(features), mdp, demos, layers, num_inducing, inducing,
         None if inducing_size is None else int(inducing_size), bool(input_connected),
         bool(learn_kernel), bool(learn_lambda), bool(noise), float(lambda_factor),
         float(latent_lengthscale_factor), float(reward_lengthscale_factor), int(seed),
-        num_demos, length, solver.get("tol"),
+        num_demos, length, check_planner_tol(planner_tol),
     )  # fmt: skip
 
 
@@ -334,9 +333,7 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
         )
     Z, kernel = reward_hyperparameters(cfg)
     r = reward_gp(reward_inputs(cfg, h), Z, kernel, site=sites.reward_inducing, reward=sites.reward)
-    observe_demonstrations(
-        mdp, r, cfg.demos, cfg.num_demos, cfg.length, **planner_options(cfg.planner_tol)
-    )
+    observe_demonstrations(mdp, r, cfg.demos, cfg.num_demos, cfg.length, tol=cfg.planner_tol)
 
 
 # The sites by role, for PaperGuide, PaperBound, run_nuts and predict_reward.

@@ -31,10 +31,10 @@ from .. import gp
 from .common import (
     check_demos,
     check_features,
+    check_planner_tol,
     concrete,
     frozen_param,
     observe_demonstrations,
-    planner_options,
     se_kernel,
 )
 from .setup import check_num_inducing, choose_inducing
@@ -182,7 +182,7 @@ def gpirl(
     X_np = concrete(features)
     demos = check_demos(demos, mdp)
     num_inducing = check_num_inducing(num_inducing, inducing, X.shape[0])
-    solver = planner_options(planner_tol)
+    planner_tol = check_planner_tol(planner_tol)
 
     def init_np():
         if X_np is None:
@@ -201,7 +201,7 @@ def gpirl(
     else:
         r = _data_reward(X, Xu, init_np, learn_kernel, sparsity_prior, noise)
     numpyro.deterministic("reward", r)
-    observe_demonstrations(mdp, r, demos, num_demos, length, **solver)
+    observe_demonstrations(mdp, r, demos, num_demos, length, tol=planner_tol)
 
 
 def _check_positive(name: str, value: Any, allow_zero: bool = False) -> float:

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpyro
 import numpyro.distributions as dist
 
-from .common import check_demos, check_features, observe_demonstrations, planner_options
+from .common import check_demos, check_features, check_planner_tol, observe_demonstrations
 from .structure import Structure
 
 __all__ = ["maxent"]
@@ -54,7 +54,7 @@ def maxent(
         raise ValueError(f"prior must be one of {_PRIORS}; got {prior!r}")
     if not prior_scale > 0:
         raise ValueError(f"prior_scale must be positive; got {prior_scale}")
-    solver = planner_options(planner_tol)
+    planner_tol = check_planner_tol(planner_tol)
     base = dist.Normal if prior == "normal" else dist.Laplace
     zero = jnp.zeros((), X.dtype)
     w = numpyro.sample("w", base(zero, prior_scale).expand([X.shape[1]]).to_event(1))
@@ -62,7 +62,7 @@ def maxent(
     if bias:
         r = r + numpyro.sample("b", base(zero, prior_scale))
     numpyro.deterministic("reward", r)
-    observe_demonstrations(mdp, r, demos, num_demos, length, **solver)
+    observe_demonstrations(mdp, r, demos, num_demos, length, tol=planner_tol)
 
 
 # With mdp=None the program is the reward alone (predict_reward uses this).
