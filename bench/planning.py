@@ -186,9 +186,7 @@ def row(n, mdp, demos, dtype, rng, dense_max, imitation) -> dict:
     def naive_ll(r):
         return naive_log_likelihood(m, r, demos.states, demos.actions)
 
-    scattering = dp.TabularMDP.tree_unflatten(
-        (m.discount, m.shared_successors), (m.successors, m.probs)
-    )  # no predecessor index
+    scattering = m.without_predecessors()
 
     def scatter_ll(r):
         return dp.maxent_log_likelihood(scattering, r, demos, tol=tol)

@@ -119,9 +119,7 @@ def _one_index_depth(problems: list[tuple]) -> list[tuple]:
         return problems
 
     def drop(x):
-        if not (_is_mdp(x) and x.num_states in mixed):
-            return x
-        return TabularMDP.tree_unflatten((x.discount, x.shared_successors), (x.successors, x.probs))
+        return x.without_predecessors() if _is_mdp(x) and x.num_states in mixed else x
 
     return [jax.tree.map(drop, args, is_leaf=_is_mdp) for args in problems]
 

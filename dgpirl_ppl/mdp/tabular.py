@@ -158,6 +158,12 @@ class TabularMDP:
     def num_successors(self) -> int:
         return int(self.successors.shape[-1])
 
+    def without_predecessors(self) -> TabularMDP:
+        """The same MDP without its predecessor index: its transposed maps
+        scatter (the same bits, :func:`~dgpirl_ppl.mdp.soft.push`)."""
+        children = (self.successors, self.probs)
+        return type(self).tree_unflatten((self.discount, self.shared_successors), children)
+
     def to_dense(self) -> jax.Array:
         """The (S, A, S) dense transition tensor (for small MDPs and tests)."""
         S = self.num_states

@@ -122,11 +122,11 @@ def test_gathered_push_is_the_scatter_to_the_bit(kind, dtype):
     policy = jax.nn.softmax(jnp.asarray(rng.normal(size=(2, S, A)), dtype), axis=-1)
     ys = jnp.asarray(rng.normal(size=(2, S)), dtype)
 
-    def both(policy, y, pred):
+    def both(policy, y):
         lay, w = soft.policy_operator(mdp, policy)
-        return soft.push(lay, w, y), soft.push(lay._replace(pred=pred), w, y)
+        return soft.push(lay, w, y), soft.push(lay._replace(pred=None), w, y)
 
-    gathered, scattered = jax.jit(jax.vmap(lambda p, y: both(p, y, None)[::-1]))(policy, ys)
+    gathered, scattered = jax.jit(jax.vmap(both))(policy, ys)
     np.testing.assert_array_equal(np.asarray(gathered), np.asarray(scattered))
     assert gathered.dtype == dtype
     P = np.asarray(mdp.to_dense())

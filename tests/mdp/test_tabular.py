@@ -30,6 +30,8 @@ def test_pytree_through_jit_and_vmap():
     assert len(leaves) == 3  # successors, probs and the predecessor index
     back = jax.tree_util.tree_unflatten(treedef, leaves)
     assert back.discount == 0.9 and back.num_states == 5
+    bare = mdp.without_predecessors()
+    assert bare.predecessors is None and bare.successors is mdp.successors
 
     @jax.jit
     def total(m):
