@@ -24,12 +24,12 @@ batch over the devices of all of them (``jax.distributed``, as
 ``dgpirl-ppl sweep --distributed``); process 0 writes the results and the
 report.
 
-Wall time, measured on 2 idle CPU cores in float64 (2026-12-17, REPRODUCTION.md):
-the default run (162 settings) took 650 s batched and 624 s one at a time;
-object world 32x32 (``--worlds objectworld --grid-size 32``, 54 settings)
-296 s one at a time. Mean seconds per fit on the 16x16 worlds: DGP-IRL
-4.9-9.1 and GPIRL 2.2-10.2, on highway 7.7-19.2 and 3.3-25.6, on object
-world 32x32 7.4-18.0 and 3.2-26.7; the other methods under 6. More
+Wall time, measured on 2 idle CPU cores in float64 (2026-12-18, the record in
+REPRODUCTION.md): the default run (162 settings) took 758 s one at a time and
+636 s batched; object world 32x32 (``--worlds objectworld --grid-size 32``, 54
+settings) 372 s one at a time. Mean seconds per fit on the 16x16 worlds:
+DGP-IRL 6.3-13.5 and GPIRL 3.0-14.4, on highway 8.8-19.5 and 4.0-25.3, on
+object world 32x32 9.8-23.3 and 4.4-29.3; the other methods under 9. More
 demonstrations cost more (more inducing states). ``--worlds`` and ``--seeds`` split the
 run; finished rows are never redone.
 """
