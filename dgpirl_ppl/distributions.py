@@ -82,6 +82,7 @@ class InducingGaussian(MultivariateNormal):
     Args:
         loc: (m, K) the rows' means.
         scale_tril: (K, K) shared or (m, K, K) per-row lower Cholesky factors.
+        validate_args: NumPyro's argument validation flag.
     """
 
     def __init__(self, loc: jax.Array, scale_tril: jax.Array, *, validate_args=None):
@@ -138,6 +139,7 @@ class GPConditional(Normal):
         scale: (S, 1) or (S, m) the conditional standard deviations
             (``sqrt(Sigma_B + eps)``).
         A: (S, K) ``K_XW K_WW^-1``, or None.
+        validate_args: NumPyro's argument validation flag.
     """
 
     pytree_data_fields = ("A",)
@@ -167,6 +169,7 @@ class LayerConditional(Normal):
         scale: (S, m) or (S, 1) the conditional standard deviations.
         marginal_mean: (S, m) ``E_q[B]``.
         marginal_variance: (S, m) ``Var_q[B]``.
+        validate_args: NumPyro's argument validation flag.
     """
 
     arg_constraints = {

@@ -223,6 +223,11 @@ def laplace_posterior(
         floor: the precision's eigenvalues are replaced by their absolute
             values, raised to at least ``floor`` x the largest (a saddle or a
             flat direction stays finite).
+        predictive: how a draw of the Gaussian sites becomes a reward:
+            ``"linear"`` (default, :class:`LinearizedReward`: the reward
+            linearised at the mode), ``"mean"`` (the model, its per-state
+            sites at their conditional means) or ``"sample"`` (the model,
+            its per-state sites drawn from p(B | V, X) and p(D | B)).
 
     Returns:
         A :class:`~dgpirl_ppl.inference.FitResult` whose ``guide`` is the

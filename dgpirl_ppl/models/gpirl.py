@@ -11,8 +11,9 @@ Two parameterisations of the kernel hyperparameters:
   IRL toolkit (``GPIRL/gpirlopt.m`` at the defaults of
   ``gpirldefaultparams.m``). The latent sites live in the toolkit's
   optimisation space (u, log Lambda, log beta) with a flat base measure, so
-  the MAP objective of ``AutoDelta`` -- and :func:`~dgpirl_ppl.inference.
-  gpirl_scheme.fit_gpirl`, the toolkit's restart scheme -- is ``gpirlopt``.
+  the MAP objective of ``AutoDelta`` -- and
+  :func:`~dgpirl_ppl.inference.gpirl_scheme.fit_gpirl`, the toolkit's restart
+  scheme -- is ``gpirlopt``.
 * ``hyperparameters="data"``: the data-driven variant (kernel defaults from
   the feature ranges, log-normal priors, jitter).
 """
@@ -62,6 +63,7 @@ class Flat(dist.ImproperUniform):
     Args:
         reference: array of the site's shape.
         event_dim: how many trailing dimensions of ``reference`` are the event.
+        validate_args: NumPyro's argument validation flag.
     """
 
     pytree_data_fields = ("reference",)
