@@ -31,7 +31,14 @@ __all__ = ["MaxEntIRL", "maxent_irl_factor", "maxent_log_likelihood", "as_demons
 
 
 def as_demonstrations(demos: Any, mdp: TabularMDP, name: str = "demos") -> Demonstrations:
-    """Accept :class:`Demonstrations` or an (N, T, 2) array; check it against ``mdp``."""
+    """Accept :class:`Demonstrations` or an (N, T, 2) array; check it against ``mdp``.
+
+    Args:
+        demos: :class:`Demonstrations`, or an (N, T, 2) integer array of
+            (state, action) pairs with -1 marking padding.
+        mdp: the MDP the states and actions must lie in.
+        name: the argument's name in error messages.
+    """
     if isinstance(demos, Demonstrations):
         return demos.validate(mdp, name)
     if isinstance(demos, jax.core.Tracer):
@@ -210,6 +217,11 @@ def maxent_irl_factor(
     A thin wrapper over ``numpyro.factor(name, maxent_log_likelihood(...))``;
     use :class:`MaxEntIRL` in a plate instead when per-demonstration
     log-likelihoods (LOO) or simulation (``Predictive``) are wanted.
+
+    Args:
+        name: the factor's site name.
+        mdp, reward, demos, **solver_options: as for
+            :func:`maxent_log_likelihood` (``tol``, ``max_iter``).
 
     Returns:
         The log-likelihood that was added.

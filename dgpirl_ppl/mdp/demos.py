@@ -137,7 +137,12 @@ class Demonstrations:
 
 
 def state_action_counts(demos: Demonstrations, num_states: int, num_actions: int) -> jax.Array:
-    """(S, A) visit counts of the valid demonstrated steps."""
+    """(S, A) visit counts of the valid demonstrated steps.
+
+    Args:
+        demos: the demonstrations.
+        num_states, num_actions: S and A.
+    """
     w = demos.mask.astype(jnp.result_type(float))
     flat = demos.states * num_actions + demos.actions
     counts = jax.ops.segment_sum(w.reshape(-1), flat.reshape(-1), num_states * num_actions)

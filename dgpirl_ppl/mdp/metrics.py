@@ -35,6 +35,15 @@ def policy_return(mdp: TabularMDP, policy: Any, reward: Any, start: Any = None) 
 
     Equals ``sum_s D_pi(s) sum_a pi(a|s) r(s, a)`` with ``D_pi`` the discounted
     occupancy, which is how the toolkit writes it.
+
+    Args:
+        mdp: the MDP.
+        policy: (S, A) action probabilities.
+        reward: (S,) or (S, A) array.
+        start: (S,) start distribution (default uniform).
+
+    Returns:
+        () float array.
     """
     reward = check_reward(mdp, reward)
     v = policy_value(mdp, policy, reward)
@@ -54,7 +63,15 @@ def value_score(
     planner: str = "standard",
     start: Any = None,
 ) -> ValueScore:
-    """EVD with both values; see :func:`expected_value_difference`."""
+    """The EVD with both values it is the difference of.
+
+    Args:
+        mdp, true_reward, learned_reward, planner, start: as for
+            :func:`expected_value_difference`.
+
+    Returns:
+        :class:`ValueScore` of () float arrays ``(evd, learned, optimal)``.
+    """
     check_mdp(mdp)
     if planner not in _PLANNERS:
         raise ValueError(f"planner must be one of {_PLANNERS}; got {planner!r}")
