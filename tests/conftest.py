@@ -16,9 +16,9 @@ same reason XLA compiles without its fusion emitters and LLVM optimisation
 keeps XLA's defaults): on 2 cores that halves the suite's time.
 
 With ``pytest -n`` (pytest-xdist; the README's command uses a worker per
-core, at most four) the tests known to take longest -- the notebook runs, then those marked
-``heavy`` -- are handed out first, so no worker is left with one of them at
-the end.
+core, at most four) the tests known to take longest -- the notebook runs,
+then those marked ``heavy`` -- are handed out first, so no worker is left
+with one of them at the end.
 """
 
 from __future__ import annotations

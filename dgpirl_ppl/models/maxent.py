@@ -46,7 +46,7 @@ def maxent(
         bias: include the offset ``b``.
         num_demos, length: trajectory count and length when simulating.
         planner_tol: tolerance of the soft value iteration in the likelihood
-            (default: the planner's, 1e-8 in float64).
+            (default: the planner's, 1e-8 in float64, 1e-5 in float32).
     """
     X = check_features(features, mdp)
     demos = check_demos(demos, mdp)

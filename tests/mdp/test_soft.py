@@ -145,8 +145,8 @@ def test_predecessor_index():
     np.testing.assert_array_equal(index, [[1, 0, 2], [6, 3, 4], [6, 6, 5]])
     hub = np.zeros((50, 2, 1), int)  # every pair leads to state 0
     assert predecessor_index(hub, shared=False) is None
-    assert dp.TabularMDP(hub, np.ones((50, 2, 1)), 0.9).predecessors is None
-    mdp = dp.TabularMDP(hub, np.ones((50, 2, 1)), 0.9)  # the scatter then
+    mdp = dp.TabularMDP(hub, np.ones((50, 2, 1)), 0.9)
+    assert mdp.predecessors is None  # the scatter then
     lay, w = soft.policy_operator(mdp, jnp.full((50, 2), 0.5))
     assert_allclose(soft.push(lay, w, jnp.ones(50)), np.r_[50.0, np.zeros(49)], rtol=1e-12)
 
