@@ -50,11 +50,13 @@ from _common import header  # noqa: E402
 from dgpirl_ppl.cli._args import (  # noqa: E402
     add_batching,
     add_distributed,
+    batch_devices,
     batching,
-    block_size,
+    check_batching,
     check_distributed,
     join_processes,
     lead_print,
+    resolve_batching,
 )
 
 WORLDS = ("objectworld", "binaryworld", "highway")
@@ -125,12 +127,13 @@ def main(argv=None) -> int:
         p.error(f"--worlds: unknown {bad}; choose from {','.join(WORLDS)}")
     try:
         check_distributed(args)
-        args.block_size = block_size(args)
+        check_batching(args)
     except ValueError as err:
         p.error(str(err))
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
     join_processes(args)
+    resolve_batching(args)
     lead = jax.process_index() == 0
 
     from dgpirl_ppl.experiments import aggregate, load_results, markdown_table, report, sweep
@@ -153,7 +156,7 @@ def main(argv=None) -> int:
     results = out / "results.jsonl"
     say = lead_print()
     say(header("float32" if args.float32 else "float64"))
-    how = batching(args, args.block_size)
+    how = batching(args)
     say(
         f"# worlds {sizes}, methods {args.methods}, demos {args.demos}, {args.seeds} seeds, "
         f"{args.transfer} transfer worlds, length {length}, {how} -> {results}",
@@ -175,8 +178,9 @@ def main(argv=None) -> int:
             method_options=method_options,
             progress=lambda s: print("#  ", s, flush=True),
             batch=not args.one_at_a_time,
-            devices=None if args.one_at_a_time else ("global" if args.distributed else "all"),
+            devices=None if args.one_at_a_time else batch_devices(args),
             block_size=args.block_size,
+            lanes=args.lanes,
         )
         say(f"# {world}: {time.perf_counter() - t0:.0f} s", flush=True)
     if not lead:

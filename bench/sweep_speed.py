@@ -10,8 +10,8 @@ one run, on the same machine:
 * every setting one at a time (``run_method`` in a loop);
 * every setting batched (``run_method_batch``: one ``fit_batch`` per
   demonstration count, the inducing sets padded with inert points to one
-  size, in blocks of at most ``--block-size`` fits), optionally spread over
-  ``--devices``;
+  size, in blocks of at most ``--block-size`` fits, ``--lanes`` of them side
+  by side on a device), optionally spread over ``--devices``;
 
 each in a fresh process (imports and compilation included, as a new user
 runs a sweep), and for each setting the training EVD both ways (batched fits agree with the
@@ -19,7 +19,8 @@ one-at-a-time ones to roundoff, which a long fit amplifies; see
 DESIGN-NOTES.md).
 
     python bench/sweep_speed.py [--size 16] [--seeds 8] [--demos 4,16,64]
-        [--steps N] [--block-size 8] [--devices all] [--sharded 2] [--processes 2]
+        [--steps N] [--block-size B] [--lanes L] [--devices all] [--sharded 2]
+        [--processes 2]
 
 ``--sharded N`` also runs the batched seeds in a process with N CPU devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=N``), every batch's
@@ -27,9 +28,11 @@ blocks dealt out over them, and prints its wall time and how far its EVDs
 are from one device's (at the same block size: not at all, unless something
 is wrong). ``--processes N`` runs them in N processes of one CPU device
 each, joined by ``jax.distributed`` on this machine (one set of devices, as
-hosts would be; ``devices="global"``), likewise printed. With the default
-block of 8, 8 seeds are one block and run on one device; ``--block-size 4``
-splits them in two.
+hosts would be; ``devices="global"``), likewise printed. The block size
+and lanes default to the library's (on CPU blocks of 4, one lane a core
+shared out over the devices): 8 seeds are two blocks, side by side on one
+device's two lanes, or one a device over two devices; ``--block-size 8``
+makes them one block on one core.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ from _common import header, recommended_steps  # noqa: E402
 
 import dgpirl_ppl as dp  # noqa: E402
 from dgpirl_ppl.experiments import protocol, run_method, run_method_batch  # noqa: E402
-from dgpirl_ppl.inference.batch import BLOCK_SIZE  # noqa: E402
+from dgpirl_ppl.inference.batch import default_block_size  # noqa: E402
 
 
 def problems(size: int, seeds: int, num_demos: int) -> list:
@@ -70,7 +73,7 @@ def evd(world, reward) -> float:
 
 
 def job(kind: str, size: int, seeds: int, counts: list[int], steps: int, devices,
-        block_size: int) -> dict:  # fmt: skip
+        block_size: int | None, lanes: int | None) -> dict:  # fmt: skip
     """One measured sweep, run in a fresh process: ``one`` (run_method in a loop)
     or ``batch`` (run_method_batch per demonstration count)."""
     out = {}
@@ -81,7 +84,7 @@ def job(kind: str, size: int, seeds: int, counts: list[int], steps: int, devices
             fits = [run_method("dgpirl", *p, seed=s, steps=steps) for s, (_, p) in enumerate(probs)]
         else:
             fits = run_method_batch("dgpirl", [p for _, p in probs], seeds=list(range(seeds)),
-                                    devices=devices, block_size=block_size,
+                                    devices=devices, block_size=block_size, lanes=lanes,
                                     steps=steps)  # fmt: skip
         out[n] = dict(
             seconds=time.perf_counter() - t,
@@ -109,9 +112,10 @@ def fresh(
         ",".join(map(str, counts)),
         "--steps",
         str(args.steps),
-        "--block-size",
-        str(args.block_size),
     ]
+    for flag, value in (("--block-size", args.block_size), ("--lanes", args.lanes)):
+        if value is not None:
+            cmd += [flag, str(value)]
     env = None
     if devices:  # that many CPU devices, and every batch's blocks dealt out over them
         flags = (
@@ -146,7 +150,18 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--demos", default="4,16,64")
     ap.add_argument("--steps", type=int, default=None, help="Adam steps (default: the recommended)")
-    ap.add_argument("--block-size", type=int, default=BLOCK_SIZE, help="fits per compiled program")
+    ap.add_argument(
+        "--block-size",
+        type=int,
+        default=None,
+        help="fits per compiled program (default: the library's, 4 on CPU)",
+    )
+    ap.add_argument(
+        "--lanes",
+        type=int,
+        default=None,
+        help="blocks a device runs side by side (default: one a core)",
+    )
     ap.add_argument("--devices", default=None, help="'all': each batch's blocks over every device")
     ap.add_argument(
         "--sharded",
@@ -172,10 +187,11 @@ def main() -> None:
             address, processes = args.join.split(",")
             jax.distributed.initialize(address, int(processes), args.rank)
         print(json.dumps(job(args.job, args.size, args.seeds, counts, args.steps, args.devices,
-                             args.block_size)))  # fmt: skip
+                             args.block_size, args.lanes)))  # fmt: skip
         return
     print(header("float64"), f"| {len(jax.local_devices())} device(s) | each row a fresh process",
-          f"| blocks of {args.block_size}")  # fmt: skip
+          f"| blocks of {args.block_size or default_block_size()}"
+          + (f", {args.lanes} lane(s)" if args.lanes else ""))  # fmt: skip
     mid = [counts[len(counts) // 2]]
     w1, _ = fresh("one", args, 1, mid)
     w8, r8 = fresh("batch", args, args.seeds, mid)

@@ -92,7 +92,7 @@ def test_sweep_streams_and_resumes(tmp_path, capsys):
             "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     text = capsys.readouterr().out
-    assert "seeds batched in blocks of 8 over 1 cpu device(s)" in text
+    assert "seeds batched in blocks of 4 over 1 cpu device(s)" in text
     assert text.count("(a batch of 2 on 1 device(s))") == 4  # maxent's seeds, by N
     assert len(out.read_text().splitlines()) == 8
     assert main([*argv, "--one-at-a-time"]) == 0  # the same rows: nothing to redo
@@ -200,6 +200,7 @@ def test_report_from_checked_in_results(tmp_path, capsys):
         (["fit", "--out", "x", "--world", "binaryworld", "--discrete"], "--discrete"),
         (["sweep", "--methods", "maxent,foo"], "--methods"),
         (["sweep", "--one-at-a-time", "--block-size", "2"], "--block-size"),
+        (["sweep", "--one-at-a-time", "--lanes", "2"], "--lanes"),
         (["sweep", "--cars", "4"], "--cars"),
         (["sweep", "--part", "2/2"], "--part"),
         (["sweep", "--distributed", "--part", "1/2"], "--part"),

@@ -180,7 +180,7 @@ def _add_fitting(p: argparse.ArgumentParser) -> None:
 
 
 def add_batching(p: argparse.ArgumentParser) -> None:
-    """``--one-at-a-time`` and ``--block-size``, for a command that runs a sweep
+    """``--one-at-a-time``, ``--block-size`` and ``--lanes``, for a command that runs a sweep
     (the sweep command and ``bench/reproduce.py``)."""
     p.add_argument(
         "--one-at-a-time",
@@ -192,26 +192,53 @@ def add_batching(p: argparse.ArgumentParser) -> None:
         "--block-size",
         type=_positive,
         default=None,
-        help="the most fits one compiled program runs (default 8): a batch of more seeds "
-        "runs as several blocks, dealt out over the devices; the digits depend on it, "
-        "not on the number of devices",
+        help="the most fits one compiled program runs (default 4 on CPU devices, 8 on "
+        "accelerators): a batch of more seeds runs as several blocks, dealt out over the "
+        "devices; the digits depend on it, not on the number of devices or lanes",
+    )
+    p.add_argument(
+        "--lanes",
+        type=_positive,
+        default=None,
+        help="blocks one device runs side by side, a thread each (default: one per core "
+        "on CPU devices, shared out over them; 1 on accelerators); only the time depends on it",
     )
 
 
-def block_size(args: argparse.Namespace) -> int:
-    """``--block-size``, or the library's default (``ValueError`` with
+def check_batching(args: argparse.Namespace) -> None:
+    """``--block-size`` and ``--lanes`` only for batched fits (``ValueError`` with
     ``--one-at-a-time``, which batches nothing)."""
-    from ..inference.batch import BLOCK_SIZE
+    for flag in ("block_size", "lanes"):
+        if getattr(args, flag, None) is not None and args.one_at_a_time:
+            option = "--" + flag.replace("_", "-")
+            what = "sizes" if flag == "block_size" else "runs"
+            raise ValueError(f"{option} {what} batched fits: drop --one-at-a-time")
 
-    if args.block_size is not None and args.one_at_a_time:
-        raise ValueError("--block-size sizes batched fits: drop --one-at-a-time")
-    return BLOCK_SIZE if args.block_size is None else args.block_size
+
+def batch_devices(args: argparse.Namespace) -> str:
+    """The devices a sweep's batches are spread over (``fit_batch``'s ``devices``)."""
+    return "global" if args.distributed else "all"
 
 
-def batching(args: argparse.Namespace, blocks: int) -> str:
+def resolve_batching(args: argparse.Namespace) -> None:
+    """Fill in ``--block-size`` and ``--lanes`` from the library's defaults for the
+    sweep's devices (after ``jax.distributed.initialize()``, which must come
+    before the backend starts)."""
+    if args.one_at_a_time:
+        return
+    from ..inference.batch import default_block_size, default_lanes
+
+    if args.block_size is None:
+        args.block_size = default_block_size(batch_devices(args))
+    if args.lanes is None:
+        args.lanes = default_lanes(batch_devices(args))
+
+
+def batching(args: argparse.Namespace) -> str:
     """How a sweep fits its settings, for its first line: ``one at a time``, or
     ``batched in blocks of N over D <backend> device(s)`` (``of P process(es)``
-    with ``--distributed``, whose devices are every process's)."""
+    with ``--distributed``, whose devices are every process's), ``, L side by
+    side on each`` where a device runs several (after :func:`resolve_batching`)."""
     if args.one_at_a_time:
         return "one at a time"
     import jax
@@ -220,7 +247,8 @@ def batching(args: argparse.Namespace, blocks: int) -> str:
     where = f"{count} {jax.default_backend()} device(s)"
     if args.distributed:
         where += f" of {jax.process_count()} process(es)"
-    return f"batched in blocks of {blocks} over {where}"
+    side = f", {args.lanes} side by side on each" if args.lanes > 1 else ""
+    return f"batched in blocks of {args.block_size} over {where}{side}"
 
 
 def lead_print():

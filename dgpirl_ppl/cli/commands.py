@@ -11,11 +11,13 @@ from typing import Any
 from ._args import (
     BASELINES,
     PROBABILISTIC,
+    batch_devices,
     batching,
-    block_size,
+    check_batching,
     check_distributed,
     join_processes,
     lead_print,
+    resolve_batching,
 )
 
 
@@ -259,13 +261,14 @@ def _sweep(args: argparse.Namespace) -> int:
     if not seeds:
         raise ValueError(f"--part {part}/{parts}: no seed of 0..{args.seeds - 1} is in it")
     check_distributed(args)
-    blocks = block_size(args)
+    check_batching(args)
     _setup(args)
     from ..experiments import aggregate, sweep
 
     join_processes(args)
+    resolve_batching(args)
     say = lead_print()
-    how = ("" if args.one_at_a_time else "seeds ") + batching(args, blocks)
+    how = ("" if args.one_at_a_time else "seeds ") + batching(args)
     say(
         f"sweep: {', '.join(args.methods)} on {_describe_world(args.world, args.size or 32, wopts)}; "
         f"demos {args.demos}, seeds {_ranges(seeds)}, {args.transfer} transfer worlds, {how} "
@@ -286,8 +289,9 @@ def _sweep(args: argparse.Namespace) -> int:
         progress=lambda line: print(line, flush=True),
         on_error="skip" if args.keep_going else "raise",
         batch=not args.one_at_a_time,
-        devices=None if args.one_at_a_time else ("global" if args.distributed else "all"),
-        block_size=blocks,
+        devices=None if args.one_at_a_time else batch_devices(args),
+        block_size=args.block_size,
+        lanes=args.lanes,
     )
     failed = sum("error" in r for r in rows)
     say(f"{len(rows)} rows in {args.out}" + (f" ({failed} failed)" if failed else ""))

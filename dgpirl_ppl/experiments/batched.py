@@ -9,7 +9,7 @@ from typing import Any
 
 from .. import baselines, models
 from ..inference import fit_batch
-from ..inference.batch import BLOCK_SIZE, per_problem_seeds
+from ..inference.batch import per_problem_seeds
 from ..models import deepgp
 from .methods import (
     RewardModel,
@@ -56,7 +56,8 @@ def run_method_batch(
     seeds: int | Sequence[int] = 0,
     *,
     devices: Sequence[Any] | str | None = None,
-    block_size: int = BLOCK_SIZE,
+    block_size: int | None = None,
+    lanes: int | None = None,
     **options: Any,
 ) -> list[RewardModel]:
     """:func:`~dgpirl_ppl.experiments.run_method` for every ``(features, mdp, demos)``.
@@ -76,9 +77,10 @@ def run_method_batch(
         problems: a sequence of ``(features, mdp, demos)``.
         seeds: one seed for all problems or one per problem (the fit's seed,
             as ``run_method(..., seed=)``).
-        devices, block_size: run each group in blocks of at most
+        devices, block_size, lanes: run each group in blocks of at most
             ``block_size`` fits, spread over these devices (``"all"``: every
-            local device); see :func:`~dgpirl_ppl.inference.fit_batch`.
+            local device), ``lanes`` of them side by side on each; see
+            :func:`~dgpirl_ppl.inference.fit_batch`.
         **options: as for :func:`run_method`.
 
     Returns:
@@ -99,7 +101,7 @@ def run_method_batch(
         for kind in (False, True):
             idx = [i for i, k in enumerate(kinds) if k == kind]
             part = run_method_batch(method, [problems[i] for i in idx], [seeds[i] for i in idx],
-                                    devices=devices, block_size=block_size,
+                                    devices=devices, block_size=block_size, lanes=lanes,
                                     **options)  # fmt: skip
             for i, rm in zip(idx, part, strict=True):
                 out[i] = rm
@@ -122,7 +124,7 @@ def run_method_batch(
         steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss, seeds=seeds,
         restarts=plan.restarts, progress=plan.progress, tol=plan.tol, window=plan.window,
         warm_start=plan.warm_start,
-        init_params=inits, devices=devices, block_size=block_size, **kwargs,
+        init_params=inits, devices=devices, block_size=block_size, lanes=lanes, **kwargs,
     )  # fmt: skip
     start_seconds = (time.perf_counter() - t0) - sum(r.seconds for r in results)
     out = []

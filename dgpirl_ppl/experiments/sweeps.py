@@ -32,7 +32,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from ..inference.batch import BLOCK_SIZE, broadcast_bytes
+from ..inference.batch import broadcast_bytes
 from ..inference.fit import positive_int
 from . import protocol
 from .batched import batchable, run_method_batch
@@ -107,7 +107,8 @@ def sweep(
     on_error: str = "raise",
     batch: bool = False,
     devices: Sequence[Any] | str | None = None,
-    block_size: int = BLOCK_SIZE,
+    block_size: int | None = None,
+    lanes: int | None = None,
 ) -> list[dict[str, Any]]:
     """Run the protocol over methods x demonstration counts x seeds, resumably.
 
@@ -152,8 +153,12 @@ def sweep(
             runs on one process, in rounds of one per process after the
             batches, and its row gains ``process``, the one that fitted it.
         block_size: with ``batch``, the most fits one compiled program runs
-            (a batch of more seeds runs as several blocks). A batched fit's
-            roundoff depends on its block's size, not on ``devices``.
+            (a batch of more seeds runs as several blocks; ``None``: 4 on CPU
+            devices, 8 on accelerators). A batched fit's roundoff depends on
+            its block's size, not on ``devices`` or ``lanes``.
+        lanes: with ``batch``, how many blocks one device runs side by side
+            (``None``: one per core on CPU devices, 1 on accelerators; see
+            :func:`~dgpirl_ppl.inference.fit_batch`).
 
     Returns:
         The rows of the requested settings (earlier and new), in sweep order:
@@ -163,9 +168,13 @@ def sweep(
         raise ValueError(f"on_error must be 'raise' or 'skip'; got {on_error!r}")
     if devices is not None and not batch:
         raise ValueError("devices= spreads batched fits: pass batch=True as well")
-    block_size = positive_int("block_size", block_size)
-    if block_size != BLOCK_SIZE and not batch:
-        raise ValueError("block_size= sizes batched fits: pass batch=True as well")
+    if block_size is not None:
+        block_size = positive_int("block_size", block_size)
+    if lanes is not None:
+        lanes = positive_int("lanes", lanes)
+    if (block_size is not None or lanes is not None) and not batch:
+        which = "block_size= sizes" if block_size is not None else "lanes= runs"
+        raise ValueError(f"{which} batched fits: pass batch=True as well")
     many = isinstance(devices, str) and devices == "global" and jax.process_count() > 1
     writer = not many or jax.process_index() == 0
     say = (print if progress is True else progress) if progress and writer else (lambda _m: None)
@@ -228,7 +237,8 @@ def sweep(
     alone = [g[0] for g in groups if len(g) == 1] if many else []
     for members in (g for g in groups if not (many and len(g) == 1)):
         try:
-            results = _fit_group([settings[i] for i in members], worlds, devices, block_size)
+            results = _fit_group([settings[i] for i in members], worlds, devices, block_size,
+                                 lanes)  # fmt: skip
         except Exception as err:
             if on_error == "raise":
                 raise
@@ -242,7 +252,7 @@ def sweep(
         result, error = None, None
         if mine is not None:
             try:
-                result = _fit_group([settings[mine]], worlds, None, block_size)[0]
+                result = _fit_group([settings[mine]], worlds, None, block_size, lanes)[0]
             except Exception as err:
                 result, error = repr(err), err
         results = _rows_of_round(result, len(members))
@@ -284,7 +294,8 @@ def _groups(pending: list[int], settings: list[dict]) -> list[list[int]]:
     return list(groups.values())
 
 
-def _fit_group(group: list[dict], worlds: _Worlds, devices, block_size: int) -> list[dict]:
+def _fit_group(group: list[dict], worlds: _Worlds, devices, block_size: int | None,
+               lanes: int | None) -> list[dict]:  # fmt: skip
     """The rows of a group of settings, fitted together when there are several."""
     first = group[0]
     if len(group) == 1:
@@ -299,7 +310,7 @@ def _fit_group(group: list[dict], worlds: _Worlds, devices, block_size: int) -> 
         train = worlds.worlds(s["seed"])[0]
         problems.append((train.features, train.mdp, worlds.demos(s["seed"], s["n"])))
     fits = run_method_batch(first["method"], problems, seeds=[s["seed"] for s in group],
-                            devices=devices, block_size=block_size,
+                            devices=devices, block_size=block_size, lanes=lanes,
                             **first["opts"])  # fmt: skip
     share = (time.perf_counter() - t0) / len(group)
     rows = []

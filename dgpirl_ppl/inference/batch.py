@@ -17,14 +17,18 @@ bookkeeping and final evaluation, so a problem's :class:`FitResult` is the one
 :func:`fit` returns for it alone, up to floating-point roundoff of the batched
 computation (which a long non-convex fit may amplify; see DESIGN-NOTES.md).
 
-A group larger than ``block_size`` (8) elements is cut into blocks, in
-order, and every block is its own compiled program: an element's
-floating-point result depends on the size of the block it ran in and on
-nothing else -- not on its partners, not on the devices. ``devices=`` spreads
-the blocks over several devices (GPUs, or CPU devices from
-``XLA_FLAGS=--xla_force_host_platform_device_count=N``): block ``j`` runs on
-device ``j mod D``, the devices side by side, each running the one-device
-program, so a sweep gives the same bits on one device or on many. With
+A group larger than ``block_size`` elements (4 on CPU devices, 8 on
+accelerators) is cut into blocks, in order, and every block is its own
+compiled program: an element's floating-point result depends on the size of
+the block it ran in and on nothing else -- not on its partners, not on the
+devices. ``devices=`` spreads the blocks over several devices (GPUs, or CPU
+devices from ``XLA_FLAGS=--xla_force_host_platform_device_count=N``): block
+``j`` runs on device ``j mod D``, the devices side by side, each running the
+one-device program, so a sweep gives the same bits on one device or on many.
+On a CPU device several blocks run side by side as well (``lanes``, by
+default one per core), each on a thread of its own, all calling the device's
+one compiled program: a small fit's steps use one core, so two blocks of 4
+on two cores take little more than one. With
 ``devices="global"``, after ``jax.distributed.initialize()``, the devices are
 every process's: each process runs the blocks of its own devices (every
 process calls :func:`fit_batch` with the same problems) and receives the
@@ -39,6 +43,7 @@ import dataclasses
 import functools
 import io
 import itertools
+import os
 import threading
 import time
 import warnings
@@ -80,12 +85,17 @@ from .fit import (
 from .optimizers import _adapter
 from .result import FitResult
 
-__all__ = ["fit_batch"]
+__all__ = ["default_block_size", "default_lanes", "fit_batch"]
 
-#: The most elements (problem, restart pairs) one compiled program runs: a
-#: larger group is cut into blocks of this size (DESIGN-NOTES.md, "What a
-#: batched element's bits depend on").
+#: The most elements (problem, restart pairs) one compiled program runs on an
+#: accelerator: a larger group is cut into blocks of this size (DESIGN-NOTES.md,
+#: "What a batched element's bits depend on").
 BLOCK_SIZE = 8
+
+#: The same on CPU devices, where blocks run side by side, one a core
+#: (``lanes``): two blocks of 4 use two cores where one block of 8 uses one
+#: (DESIGN-NOTES.md, "Blocks side by side on one CPU device").
+CPU_BLOCK_SIZE = 4
 
 
 def _signature(tree) -> tuple:
@@ -151,7 +161,8 @@ def fit_batch(
     chunk_size: int | None = None,
     init_params: Sequence[Any] | None = None,
     devices: Sequence[Any] | str | None = None,
-    block_size: int = BLOCK_SIZE,
+    block_size: int | None = None,
+    lanes: int | None = None,
     warm_start: bool | str = "auto",
     **model_kwargs: Any,
 ) -> list[FitResult]:
@@ -175,10 +186,16 @@ def fit_batch(
             blocks are dealt out over them in turn and run side by side.
         block_size: the most elements one compiled program runs; a group's
             elements (its problems' restarts, problem by problem) are cut
-            into blocks of this size, the last holding the rest. The results
-            depend on it (roundoff, see DESIGN-NOTES.md) but not on
-            ``devices``: with more devices than blocks, a smaller block
-            keeps them all busy.
+            into blocks of this size, the last holding the rest (``None``:
+            :func:`default_block_size`, 4 on CPU devices, 8 on
+            accelerators). The results depend on it (roundoff, see
+            DESIGN-NOTES.md) but not on ``devices`` or ``lanes``: with more
+            devices or lanes than blocks, a smaller block keeps them all busy.
+        lanes: how many of its blocks a device runs side by side, each on a
+            thread of its own, calling the device's one compiled program
+            (``None``: :func:`default_lanes`, one per core on CPU devices,
+            shared out over the devices; 1 on accelerators, whose programs
+            queue on one stream). Only the wall time depends on it.
         steps, optimizer, loss, restarts, progress, tol, window, chunk_size,
         warm_start, **model_kwargs: as for :func:`fit`, the same for every problem.
 
@@ -187,7 +204,9 @@ def fit_batch(
         elements' share of their blocks' wall time (compilation included);
         ``info["batch"]`` holds its group's ``size`` (elements),
         ``problems``, ``blocks``, ``block_size``, ``devices`` (that ran the
-        group's blocks) and ``seconds`` (its blocks' wall times added).
+        group's blocks), ``lanes`` (the most of its blocks one device ran side
+        by side), ``programs`` (compiled for it) and ``seconds`` (its blocks'
+        wall times added).
     """
     steps, restarts, window, chunk, loss = _settings(
         model, guide, steps, restarts, window, tol, chunk_size, loss
@@ -204,8 +223,10 @@ def fit_batch(
              for p in range(n)]  # fmt: skip
     opt = _adapter(optimizer)
     warm_start = _warm_start_mode(warm_start)
-    block_size = positive_int("block_size", block_size)
     mesh_devices = _devices(devices)
+    block_size = positive_int("block_size", default_block_size(devices) if block_size is None
+                              else block_size)  # fmt: skip
+    lanes = positive_int("lanes", default_lanes(devices) if lanes is None else lanes)
 
     # Initialise every element as fit does (fit._start), and group them by shape.
     elements, groups, warned_same, solve_shapes = [], {}, False, {}
@@ -235,8 +256,9 @@ def fit_batch(
             groups.setdefault(sig, []).append(len(elements) - 1)
 
     # Cut every group into blocks of at most block_size elements, one compiled
-    # program per block size; block j runs on device j mod D, each device's
-    # blocks in order and the devices side by side.
+    # program per block size and device; block j runs on device j mod D, a
+    # device's k-th block on its lane k mod lanes, each lane's blocks in order
+    # and the lanes (of every device) side by side.
     blocks = []
     for g, members in enumerate(groups.values()):
         fn = _make_batched_chunk_fn(opt, loss, model, guide, model_kwargs,
@@ -246,14 +268,17 @@ def fit_batch(
     slots = mesh_devices or [None]
     for j, block in enumerate(blocks):
         block.device = slots[j % len(slots)]
+        block.lane = (j // len(slots)) % lanes
     me = jax.process_index()
     local = [b for b in blocks if b.device is None or b.device.process_index == me]
     quiet = not progress or me != 0  # across processes, process 0 reports
     todo = sum(len(b.members) for b in local)
     desc = f"fit {len(elements)} runs" + (f" in {len(blocks)} blocks" if len(blocks) > 1 else "")
     bar = tqdm(total=steps * todo, desc=desc, disable=quiet)
+    programs: dict[tuple, Any] = {}
     try:
-        _run_blocks(local, elements, steps=steps, chunk=chunk, tol=tol, window=window, bar=bar)
+        _run_blocks(local, elements, programs, steps=steps, chunk=chunk, tol=tol, window=window,
+                    bar=bar)  # fmt: skip
     finally:
         bar.close()
     if len({d.process_index for d in slots if d is not None}) > 1:  # the same on every process
@@ -270,9 +295,13 @@ def fit_batch(
                            block.seconds / len(block.members))  # fmt: skip
     for g, members in enumerate(groups.values()):
         mine = [b for b in blocks if b.group == g]
+        per_device: dict[int, set] = {}
+        for b in mine:
+            per_device.setdefault(id(b.device), set()).add(b.lane)
         info = dict(size=len(members), problems=len({elements[i]["problem"] for i in members}),
                     blocks=len(mine), block_size=block_size,
-                    devices=len({id(b.device) for b in mine}),
+                    devices=len(per_device), lanes=max(len(v) for v in per_device.values()),
+                    programs=len({(len(b.members), id(b.device)) for b in mine}),
                     seconds=sum(b.seconds for b in mine))  # fmt: skip
         for i in members:
             group_info[i] = info
@@ -389,6 +418,34 @@ def per_problem_seeds(seeds: int | Sequence[int], n: int) -> list[int]:
     return seeds
 
 
+def default_block_size(devices: Sequence[Any] | str | None = None) -> int:
+    """:func:`fit_batch`'s ``block_size`` when none is given, for its ``devices``:
+    :data:`CPU_BLOCK_SIZE` (4) where they are CPU devices, whose blocks run side
+    by side on the cores, :data:`BLOCK_SIZE` (8) on accelerators, where a
+    larger block costs about what a smaller one does."""
+    return CPU_BLOCK_SIZE if _platform(devices) == "cpu" else BLOCK_SIZE
+
+
+def default_lanes(devices: Sequence[Any] | str | None = None) -> int:
+    """:func:`fit_batch`'s ``lanes`` when none is given: on CPU devices the cores
+    this process may use shared out over the devices given (``None``: the
+    default device alone), at least 1; on accelerators 1."""
+    if _platform(devices) != "cpu":
+        return 1
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    local = [d for d in _devices(devices) if d.process_index == jax.process_index()]
+    return max(1, cores // max(1, len(local)))
+
+
+def _platform(devices: Sequence[Any] | str | None) -> str:
+    """The platform of ``devices`` (as :func:`fit_batch` takes them)."""
+    chosen = _devices(devices)
+    return chosen[0].platform if chosen else jax.default_backend()
+
+
 def _devices(devices: Sequence[Any] | str | None) -> list:
     """The devices a group is sharded over ([] for none: the default device)."""
     if devices is None:
@@ -414,6 +471,7 @@ class _Block:
     members: list[int]
     fn: Callable
     device: Any = None
+    lane: int = 0  # the device's lane (thread) it runs on
     traces: np.ndarray | None = None  # (B, steps) losses, NaN after the last step run
     done: np.ndarray | None = None  # (B,) steps run
     carry: Any = None  # the batched carry after the final evaluation
@@ -428,15 +486,17 @@ class _Stopped(RuntimeError):
 #: :func:`lapack_unbatched`'s batching rules are process-wide.
 _TRACING = threading.Lock()
 
+#: Held while a block's program is looked up, and the progress bar updated.
+_SHARED = threading.Lock()
 
-def _run_blocks(blocks: list[_Block], elements, **loop) -> None:
-    """Run ``blocks``: each device's in order, the devices side by side (a
-    thread each; a failure stops the others at their next chunk)."""
-    queues: dict[int, list[_Block]] = {}
+
+def _run_blocks(blocks: list[_Block], elements, programs: dict, **loop) -> None:
+    """Run ``blocks``: each lane's in order, the lanes (of every device) side by
+    side (a thread each; a failure stops the others at their next chunk)."""
+    queues: dict[tuple, list[_Block]] = {}
     for block in blocks:
-        queues.setdefault(id(block.device), []).append(block)
+        queues.setdefault((id(block.device), block.lane), []).append(block)
     stop = threading.Event()
-    programs: dict[tuple, Any] = {}
 
     def work(queue):
         try:
@@ -498,7 +558,8 @@ def _run_block(block: _Block, elements, programs, stop, *, steps, chunk, tol, wi
         for b in np.flatnonzero(active):
             traces[b, done[b] : done[b] + counts[b]] = losses[b, : counts[b]]
         done += counts
-        bar.update(int(counts.sum()))
+        with _SHARED:
+            bar.update(int(counts.sum()))
         for b in np.flatnonzero(active):
             change = None if tol is None else _relative_change(traces[b, : done[b]], window)
             if done[b] >= steps or (change is not None and change < tol):
@@ -512,15 +573,19 @@ def _run_block(block: _Block, elements, programs, stop, *, steps, chunk, tol, wi
 
 def _program(block: _Block, programs: dict, *example):
     """The block's compiled program for its size and device (compiled once per
-    group, size and device; traced under :func:`lapack_unbatched` on CPU)."""
+    group, size and device, by the first lane that asks, while the device's
+    other lanes wait for it; traced under :func:`lapack_unbatched` on CPU)."""
     key = (block.group, len(block.members), id(block.device))
-    if key not in programs:
-        cpu = (block.device.platform if block.device is not None
-               else jax.default_backend()) == "cpu"  # fmt: skip
-        with _TRACING, lapack_unbatched() if cpu else contextlib.nullcontext():
-            lowered = block.fn.trace(*example).lower()
-        programs[key] = lowered.compile()
-    return programs[key]
+    with _SHARED:
+        entry = programs.setdefault(key, [threading.Lock(), None])
+    with entry[0]:  # programs of other keys compile meanwhile (other devices, sizes)
+        if entry[1] is None:
+            cpu = (block.device.platform if block.device is not None
+                   else jax.default_backend()) == "cpu"  # fmt: skip
+            with _TRACING, lapack_unbatched() if cpu else contextlib.nullcontext():
+                lowered = block.fn.trace(*example).lower()
+            entry[1] = lowered.compile()
+    return entry[1]
 
 
 def _share(block: _Block, elements) -> None:

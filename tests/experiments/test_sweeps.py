@@ -78,14 +78,18 @@ def test_a_batched_sweep_resumes_a_one_at_a_time_one(tmp_path, one_at_a_time, mo
     assert [r["batched"] for r in rows if r["method"] == "maxent" and r["demos"] == 3] == [2, 2]
 
 
-def test_devices_or_block_size_without_batch_is_refused(tmp_path):
+def test_devices_block_size_or_lanes_without_batch_is_refused(tmp_path):
     args = (tmp_path / "r.jsonl", "objectworld", ["maxent"], [2], 1)
     with pytest.raises(ValueError, match="devices= spreads batched fits"):
         sweep(*args, devices="all", **TOY)
     with pytest.raises(ValueError, match="block_size= sizes batched fits"):
         sweep(*args, block_size=2, **TOY)
+    with pytest.raises(ValueError, match="lanes= runs batched fits"):
+        sweep(*args, lanes=2, **TOY)
     with pytest.raises(ValueError, match="block_size must be a positive integer"):
         sweep(*args, batch=True, block_size=0, **TOY)
+    with pytest.raises(ValueError, match="lanes must be a positive integer"):
+        sweep(*args, batch=True, lanes=0, **TOY)
     assert not (tmp_path / "r.jsonl").exists()
 
 

@@ -11,11 +11,17 @@ import jax
 import numpy as np
 import optax
 import pytest
-from numpy.testing import assert_allclose
+from numpy.testing import assert_allclose, assert_array_equal
 from numpyro.infer.autoguide import AutoDelta
 
 import dgpirl_ppl as dp
 from dgpirl_ppl.inference import PaperBound, PaperGuide, fit, fit_batch, predict_reward
+from dgpirl_ppl.inference.batch import (
+    BLOCK_SIZE,
+    CPU_BLOCK_SIZE,
+    default_block_size,
+    default_lanes,
+)
 
 
 @pytest.fixture(scope="module")
@@ -120,23 +126,50 @@ def test_bad_batches_are_refused(world):
         fit_batch(dp.models.maxent, g, problems, steps=2, devices="every")
     with pytest.raises(ValueError, match="block_size must be a positive integer"):
         fit_batch(dp.models.maxent, g, problems, steps=2, block_size=0)
+    with pytest.raises(ValueError, match="lanes must be a positive integer"):
+        fit_batch(dp.models.maxent, g, problems, steps=2, lanes=0)
+
+
+def test_block_size_and_lanes_default_by_platform():
+    """On CPU devices blocks of 4, one lane a core; the defaults are what fit_batch uses."""
+    assert default_block_size() == default_block_size("all") == CPU_BLOCK_SIZE == 4
+    assert BLOCK_SIZE == 8  # accelerators'
+    assert default_lanes() == len(os.sched_getaffinity(0))
 
 
 def test_a_group_larger_than_a_block_runs_as_several_programs(world):
-    """Five problems in blocks of two: three programs (of two sizes), the same
-    fits as one block of five up to roundoff, each problem's seconds its share."""
+    """Five problems in blocks of two, two lanes: three blocks, two programs (of
+    two sizes), the same fits as one block of five up to roundoff, each
+    problem's seconds its share."""
     problems = _problems(world, [4] * 5)
     opts = dict(steps=15, optimizer=optax.adam(0.05), progress=False, seeds=list(range(5)))
     g = AutoDelta(dp.models.maxent)
-    cut = fit_batch(dp.models.maxent, g, problems, block_size=2, **opts)
-    whole = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, **opts)
+    cut = fit_batch(dp.models.maxent, g, problems, block_size=2, lanes=2, **opts)
+    whole = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, block_size=5,
+                      **opts)  # fmt: skip
     assert cut[0].info["batch"] | {"seconds": 0} == dict(
-        size=5, problems=5, blocks=3, block_size=2, devices=1, seconds=0
+        size=5, problems=5, blocks=3, block_size=2, devices=1, lanes=2, programs=2, seconds=0
     )
     assert whole[0].info["batch"]["blocks"] == 1
     for a, b in zip(cut, whole, strict=True):
         assert_allclose(a.params["w_auto_loc"], b.params["w_auto_loc"], rtol=1e-10, atol=1e-12)
     assert_allclose(sum(r.seconds for r in cut), cut[0].info["batch"]["seconds"], rtol=1e-9)
+
+
+def test_lanes_share_one_program_and_change_no_bit(world):
+    """Four problems in blocks of two on one device: with two lanes the blocks
+    run side by side, calling one compiled program, and every loss and
+    parameter is the one lane's to the bit."""
+    problems = _problems(world, [4, 4, 4, 4])
+    opts = dict(steps=12, optimizer=optax.adam(0.05), progress=False, seeds=list(range(4)),
+                block_size=2)  # fmt: skip
+    runs = {lanes: fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems,
+                             lanes=lanes, **opts) for lanes in (1, 2)}  # fmt: skip
+    assert runs[2][0].info["batch"]["lanes"] == 2 and runs[1][0].info["batch"]["lanes"] == 1
+    assert runs[2][0].info["batch"]["programs"] == 1
+    for a, b in zip(runs[1], runs[2], strict=True):
+        assert_array_equal(a.params["w_auto_loc"], b.params["w_auto_loc"])
+        assert_array_equal(a.losses, b.losses)
 
 
 def test_a_problems_restarts_may_straddle_two_blocks(world):
@@ -146,7 +179,8 @@ def test_a_problems_restarts_may_straddle_two_blocks(world):
     problems = _problems(world, [4, 4])
     opts = dict(steps=10, optimizer=optax.adam(0.05), progress=False, seeds=[0, 5], restarts=3)
     cut = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, block_size=2, **opts)
-    whole = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, **opts)
+    whole = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, block_size=6,
+                      **opts)  # fmt: skip
     assert cut[0].info["batch"]["blocks"] == 3 and whole[0].info["batch"]["blocks"] == 1
     for a, b in zip(cut, whole, strict=True):
         assert a.best_restart == b.best_restart
@@ -171,6 +205,9 @@ _SHARDED = textwrap.dedent(
     fits = {d: fit_batch(dp.models.dgpirl, PaperGuide(dp.models.dgpirl), problems, devices=d,
                          **opts) for d in (None, "all")}
     assert [r.info["batch"]["devices"] for r in fits["all"]] == [2, 2, 2]
+    import os
+    from dgpirl_ppl.inference.batch import default_lanes
+    assert default_lanes("all") == max(1, len(os.sched_getaffinity(0)) // 2)  # shared out
     assert [r.info["batch"]["blocks"] for r in fits[None]] == [2, 2, 2]
     for a, b in zip(fits["all"], fits[None]):
         for site in a.params:
