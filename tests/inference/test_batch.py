@@ -172,6 +172,31 @@ def test_lanes_share_one_program_and_change_no_bit(world):
         assert_array_equal(a.losses, b.losses)
 
 
+def test_a_failing_lane_stops_the_others_and_its_error_is_raised(world, monkeypatch):
+    """Two lanes: when one lane's block fails, the other stops at its next chunk
+    and fit_batch raises the failure itself, not the other lane's stop."""
+    from dgpirl_ppl.inference import batch
+
+    seen, original = [], batch._run_block
+
+    def run_block(block, elements, programs, stop, **loop):
+        if block.lane == 1:
+            raise RuntimeError("lane 1 failed")
+        assert stop.wait(timeout=60)  # lane 0 starts once lane 1 has failed
+        try:
+            original(block, elements, programs, stop, **loop)
+        except batch._Stopped:
+            seen.append("stopped")
+            raise
+
+    monkeypatch.setattr(batch, "_run_block", run_block)
+    with pytest.raises(RuntimeError, match="lane 1 failed"):
+        fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), _problems(world, [4, 4]),
+                  steps=5, optimizer=optax.adam(0.05), progress=False, seeds=[0, 1],
+                  block_size=1, lanes=2)  # fmt: skip
+    assert seen == ["stopped"]
+
+
 def test_a_problems_restarts_may_straddle_two_blocks(world):
     """Two problems of three restarts in blocks of two: problem 0's third
     restart shares a block with problem 1's first; each problem still gets its
