@@ -18,10 +18,10 @@ bookkeeping and final evaluation, so a problem's :class:`FitResult` is the one
 computation (which a long non-convex fit may amplify; see DESIGN-NOTES.md).
 
 A group larger than ``block_size`` elements (4 on CPU devices, 8 on
-accelerators) is cut into blocks, in order, and every block is its own
-compiled program: an element's floating-point result depends on the size of
-the block it ran in and on nothing else -- not on its partners, not on the
-devices. ``devices=`` spreads the blocks over several devices (GPUs, or CPU
+accelerators) is cut into blocks, in order, and every block runs the
+program compiled for its size and device: an element's floating-point
+result depends on the size of the block it ran in and on nothing else --
+not on its partners, not on the devices. ``devices=`` spreads the blocks over several devices (GPUs, or CPU
 devices from ``XLA_FLAGS=--xla_force_host_platform_device_count=N``): block
 ``j`` runs on device ``j mod D``, the devices side by side, each running the
 one-device program, so a sweep gives the same bits on one device or on many.
