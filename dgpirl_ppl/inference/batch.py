@@ -21,18 +21,19 @@ A group larger than ``block_size`` elements (4 on CPU devices, 8 on
 accelerators) is cut into blocks, in order, and every block runs the
 program compiled for its size and device: an element's floating-point
 result depends on the size of the block it ran in and on nothing else --
-not on its partners, not on the devices. ``devices=`` spreads the blocks over several devices (GPUs, or CPU
-devices from ``XLA_FLAGS=--xla_force_host_platform_device_count=N``): block
-``j`` runs on device ``j mod D``, the devices side by side, each running the
-one-device program, so a sweep gives the same bits on one device or on many.
-On a CPU device several blocks run side by side as well (``lanes``, by
-default one per core), each on a thread of its own, all calling the device's
-one compiled program: a small fit's steps use one core, so two blocks of 4
-on two cores take little more than one. With
-``devices="global"``, after ``jax.distributed.initialize()``, the devices are
-every process's: each process runs the blocks of its own devices (every
-process calls :func:`fit_batch` with the same problems) and receives the
-others' results.
+not on its partners, not on the devices. ``devices=`` spreads the blocks
+over several devices (GPUs, or CPU devices from
+``XLA_FLAGS=--xla_force_host_platform_device_count=N``): block ``j`` runs
+on device ``j mod D``, the devices side by side, each running the
+one-device program, so a sweep gives the same bits on one device or on
+many. On a CPU device several blocks run side by side as well (``lanes``,
+by default one per core), each on a thread of its own, all calling the
+device's one compiled program: a small fit's steps use one core, so two
+blocks of 4 on two cores take little more than one. With
+``devices="global"``, after ``jax.distributed.initialize()``, the devices
+are every process's: each process runs the blocks of its own devices
+(every process calls :func:`fit_batch` with the same problems) and
+receives the others' results.
 """
 
 from __future__ import annotations
