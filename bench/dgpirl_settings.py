@@ -75,6 +75,9 @@ def candidates():
             steps=500, optimizer=optax.adam(optax.cosine_decay_schedule(0.05, 500))
         ),
         "adam500_lin": dict(steps=500, optimizer=optax.adam(optax.linear_schedule(0.05, 0.0, 500))),
+        # the mean of the iterates of the last 250 / 100 steps (fit's average_from)
+        "adam500_avg250": dict(steps=500, lr=0.05, average_from=250),
+        "adam500_avg400": dict(steps=500, lr=0.05, average_from=400),
         "lbfgs300": dict(steps=300, optimizer=optax.lbfgs(), window=1),
         "lbfgs300_r4": dict(steps=300, optimizer=optax.lbfgs(), window=1, restarts=4),
         "lbfgs500": dict(steps=500, optimizer=optax.lbfgs(), window=1),

@@ -123,7 +123,7 @@ def run_method_batch(
         plan.model, plan.guide, problems,
         steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss, seeds=seeds,
         restarts=plan.restarts, progress=plan.progress, tol=plan.tol, window=plan.window,
-        warm_start=plan.warm_start,
+        warm_start=plan.warm_start, average_from=plan.average_from,
         init_params=inits, devices=devices, block_size=block_size, lanes=lanes, **kwargs,
     )  # fmt: skip
     start_seconds = (time.perf_counter() - t0) - sum(r.seconds for r in results)

@@ -141,6 +141,8 @@ _SVI_ONLY = (
     "init_params",
     "restart_jitter",
     "warm_start",
+    "average_from",
+    "average_tail",
 )
 #: Random starts of the recommended GPIRL: twice the toolkit's 5. On the original
 #: code's runs (``bench/vs_original.py``) 10 starts reached the original's EVD on
@@ -240,7 +242,11 @@ def run_method(
             methods: ``steps``, ``lr``, ``restarts``, ``tol``, ``window``, ``progress``,
             ``optimizer`` (an optax transformation), ``guide`` (a name from
             :data:`GUIDES`, a guide class, or a guide instance), ``loss``,
-            ``init_params``; with PaperGuide and ``restarts > 1`` each restart
+            ``init_params``, ``average_from`` (:func:`~dgpirl_ppl.inference.fit`'s
+            tail averaging) or ``average_tail`` (the same as a trailing
+            fraction of the steps, e.g. 0.5 averages the iterates of the last
+            half; ``average_from`` wins where both are given); with PaperGuide
+            and ``restarts > 1`` each restart
             starts from :meth:`~dgpirl_ppl.inference.PaperGuide.starts`
             (``restart_jitter``, default 0.5, scales its noise on v~), and
             the restarts run together as one batched program
@@ -315,7 +321,7 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
     settings = dict(steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss,
                     restarts=plan.restarts, progress=plan.progress, tol=plan.tol,
                     window=plan.window, warm_start=plan.warm_start,
-                    **plan.model_kwargs)  # fmt: skip
+                    average_from=plan.average_from, **plan.model_kwargs)  # fmt: skip
     if plan.restarts > 1:
         # the restarts as one batched program (those whose shapes agree)
         result = fit_batch(plan.model, plan.guide, [(features, mdp, demos)], seeds=seed,
@@ -333,6 +339,8 @@ def _reward_model(plan, result, features, mdp, t0) -> RewardModel:
     seconds = time.perf_counter() - t0
     options = dict(plan.model_kwargs, steps=plan.steps, lr=plan.lr, restarts=plan.restarts,
                    guide=type(plan.guide).__name__)  # fmt: skip
+    if plan.average_from is not None:
+        options["average_from"] = plan.average_from
     if not isinstance(plan.warm_start, str):  # recorded where the caller chose (fit checked it)
         options["warm_start"] = bool(plan.warm_start)
     return RewardModel(plan.name, reward, seconds, fit=result, options=options)
@@ -357,6 +365,21 @@ class _Plan:
     init_params: Any
     model_kwargs: dict
     warm_start: bool | str = "auto"
+    average_from: int | None = None
+
+
+def _average_from(settings: dict, steps: int) -> int | None:
+    """The plan's ``average_from`` (checked by fit): given, or else from
+    ``average_tail``, the trailing fraction of the steps whose iterates
+    :func:`~dgpirl_ppl.inference.fit` averages (None: the last iterate)."""
+    tail = settings.pop("average_tail", None)
+    if "average_from" in settings:
+        return settings.pop("average_from")
+    if tail is None:
+        return None
+    if isinstance(tail, bool) or not isinstance(tail, numbers.Real) or not 0 < tail <= 1:
+        raise ValueError(f"average_tail must be None or a fraction in (0, 1]; got {tail!r}")
+    return steps - max(1, round(float(tail) * steps))
 
 
 def _svi_plan(method, options, features=None) -> _Plan:
@@ -400,8 +423,9 @@ def _svi_plan(method, options, features=None) -> _Plan:
     progress = bool(settings.pop("progress", False))
     init_params = settings.pop("init_params", None)
     warm_start = settings.pop("warm_start", "auto")  # checked by fit
+    average_from = _average_from(settings, steps)
     return _Plan(name, model, guide, loss, optimizer, steps, lr, restarts, jitter, tol, window,
-                 progress, init_params, settings, warm_start)  # fmt: skip
+                 progress, init_params, settings, warm_start, average_from)  # fmt: skip
 
 
 def _restart_starts(plan: _Plan, seed: int, features, mdp, demos):

@@ -7,9 +7,10 @@ problems (:func:`~dgpirl_ppl.inference.fit_batch`). Its carry is a dict
 of the current point ``cur`` and the last ``good`` one (optimiser states, see
 :mod:`.optimizers`), ``good_loss``, ``has_good``, the step ``scale`` and the
 ``rejected`` count, the ``frozen`` parameters (stored constants, passed
-through untouched and outside the optimiser state) and the ``starts`` of the
+through untouched and outside the optimiser state), the ``starts`` of the
 loss's soft solves (the last finite step's solutions under ``warm_start``,
-else empty); each step's mode is
+else empty) and, with ``average_from``, the tail's running ``mean`` and
+``mean_count``; each step's mode is
 :data:`_SKIP`, :data:`_STEP` or :data:`_EVAL`, the skipped steps (padding)
 after the live ones.
 """
@@ -152,10 +153,10 @@ def _check_solved(solved, starts) -> tuple:
     return tuple(solved)
 
 
-def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
+def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn, average_from=None):
     """A jitted ``(carry, key, (idx, mode)) -> (carry, losses)`` scan over one chunk
     of the problem ``args`` (closed over; see :func:`_make_scan`)."""
-    scan = _make_scan(opt, loss, model, guide, kwargs, constrain_fn)
+    scan = _make_scan(opt, loss, model, guide, kwargs, constrain_fn, average_from)
 
     @jax.jit
     def chunk_fn(carry, base_key, xs):
@@ -164,13 +165,15 @@ def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn):
     return chunk_fn
 
 
-def _make_batched_chunk_fn(opt, loss, model, guide, kwargs, constrain_fn):
+def _make_batched_chunk_fn(opt, loss, model, guide, kwargs, constrain_fn, average_from=None):
     """:func:`_make_chunk_fn` over a batch: every argument has a leading batch
     axis, the model's positional arguments (a pytree) are the fourth."""
-    return jax.jit(jax.vmap(_make_scan(opt, loss, model, guide, kwargs, constrain_fn)))
+    return jax.jit(
+        jax.vmap(_make_scan(opt, loss, model, guide, kwargs, constrain_fn, average_from))
+    )
 
 
-def _make_scan(opt, loss, model, guide, kwargs, constrain_fn):
+def _make_scan(opt, loss, model, guide, kwargs, constrain_fn, average_from=None):
     """The un-jitted ``(carry, key, (idx, mode), args) -> (carry, losses)`` scan.
 
     ``mode`` per step: 0 skip (padding of the last chunk), 1 optimisation
@@ -182,6 +185,12 @@ def _make_scan(opt, loss, model, guide, kwargs, constrain_fn):
     with their memory reset). If they are not finite, ``cur`` backtracks
     halfway towards ``good`` and the scale halves. Each accepted step doubles
     the scale back towards 1, so no rejected step is ever replayed exactly.
+
+    With ``average_from`` (a step index) the carry also holds the running
+    ``mean`` of the points at which the steps from that index on found a
+    finite loss and gradient, and their ``mean_count``; an evaluation step
+    (mode 2) then evaluates that mean instead of ``cur`` (where there is
+    one), so that the fit ends there.
     """
 
     def run(base_key, carry, idx, mode, args):
@@ -197,6 +206,9 @@ def _make_scan(opt, loss, model, guide, kwargs, constrain_fn):
 
         key = base_key if opt.linesearch else jax.random.fold_in(base_key, idx)
         cur, good, scale = carry["cur"], carry["good"], carry["scale"]
+        if average_from is not None:  # the final evaluation lands on the tail's mean
+            land = (mode == _EVAL) & (carry["mean_count"] > 0)
+            cur = _select(land, opt.moved(cur, carry["mean"]), cur)
         value, grads, new, solved = opt.step(
             lambda p: loss_at(key, p, carry["frozen"]), cur, scale, has_aux=bool(starts)
         )
@@ -227,6 +239,15 @@ def _make_scan(opt, loss, model, guide, kwargs, constrain_fn):
             # The next step's solves start from this one's, where it was finite.
             "starts": _select(ok, solved, starts) if starts else starts,
         }
+        if average_from is not None:  # the points this tail's steps found finite
+            take = ok & step & (idx >= average_from)
+            count = carry["mean_count"] + take.astype(jnp.int32)
+            out["mean_count"] = count
+            out["mean"] = jax.tree.map(
+                lambda m, x: jnp.where(take, m + (x - m) / jnp.maximum(count, 1), m),
+                carry["mean"],
+                cur_p,
+            )
         nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
         return out, jnp.where(ok & (new_ok | ~step), value, nan)
 

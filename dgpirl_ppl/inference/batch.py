@@ -73,6 +73,7 @@ from ._steps import (
 )
 from ._threads import with_blas_threads
 from .fit import (
+    _average_from,
     _fresh,
     _info,
     _initial_carry,
@@ -165,6 +166,7 @@ def fit_batch(
     block_size: int | None = None,
     lanes: int | None = None,
     warm_start: bool | str = "auto",
+    average_from: int | None = None,
     **model_kwargs: Any,
 ) -> list[FitResult]:
     """:func:`~dgpirl_ppl.inference.fit` of every problem, batched.
@@ -198,7 +200,8 @@ def fit_batch(
             shared out over the devices; 1 on accelerators, whose programs
             queue on one stream). Only the wall time depends on it.
         steps, optimizer, loss, restarts, progress, tol, window, chunk_size,
-        warm_start, **model_kwargs: as for :func:`fit`, the same for every problem.
+        warm_start, average_from, **model_kwargs: as for :func:`fit`, the same
+            for every problem.
 
     Returns:
         one :class:`FitResult` per problem, in order. Its ``seconds`` is its
@@ -212,6 +215,7 @@ def fit_batch(
     steps, restarts, window, chunk, loss = _settings(
         model, guide, steps, restarts, window, tol, chunk_size, loss
     )
+    average_from = _average_from(average_from, steps)
     problems = [tuple(p) for p in problems]
     if not problems:
         raise ValueError("problems is empty: give at least one tuple of model arguments")
@@ -245,7 +249,7 @@ def fit_batch(
                 warnings.warn(where + _same_start_message(r, same, guide, inits[p]), UserWarning,
                               stacklevel=3)  # fit_batch's caller (past the wrapper)  # fmt: skip
             starts.append(start)
-            carry = _initial_carry(opt, start, frozen)
+            carry = _initial_carry(opt, start, frozen, average_from)
             shape = (_signature(start), _signature(args))  # traced once per shape
             if shape not in solve_shapes:
                 solve_shapes[shape] = _warm_starts(opt, loss, model, g, args, model_kwargs,
@@ -263,7 +267,7 @@ def fit_batch(
     blocks = []
     for g, members in enumerate(groups.values()):
         fn = _make_batched_chunk_fn(opt, loss, model, guide, model_kwargs,
-                                    elements[members[0]]["constrain_fn"])  # fmt: skip
+                                    elements[members[0]]["constrain_fn"], average_from)  # fmt: skip
         for s in range(0, len(members), block_size):
             blocks.append(_Block(group=g, members=members[s : s + block_size], fn=fn))
     slots = mesh_devices or [None]
@@ -317,7 +321,7 @@ def fit_batch(
         info = _info(optimizer, loss, guide, model, opt, steps=steps, restarts=restarts, tol=tol,
                      window=window, chunk_size=chunk, init_params=inits[p][0] is not None,
                      warm_start=bool(elements[mine[0]]["carry"]["starts"]),
-                     batch=batch)  # fmt: skip
+                     average_from=average_from, batch=batch)  # fmt: skip
         results.append(
             _result(
                 list(traces),

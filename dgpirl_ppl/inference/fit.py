@@ -157,6 +157,7 @@ def fit(
     | Sequence[Mapping[str, Any] | FitResult]
     | None = None,
     warm_start: bool | str = "auto",
+    average_from: int | None = None,
     **model_kwargs: Any,
 ) -> FitResult:
     """Fit ``guide`` to ``model`` by SVI, with restarts, early stopping and safe steps.
@@ -214,6 +215,16 @@ def fit(
             is cold otherwise (so a model that builds its MDP inside,
             from arguments that are not one, is fitted cold: pass ``True``);
             ``False`` never. ``info["warm_start"]`` says what was done.
+        average_from: return the mean of the iterates instead of the last one
+            (Polyak-Ruppert tail averaging): the points at which the steps
+            from this step index on (0-based; 0 averages them all) found a
+            finite loss and gradient, averaged in unconstrained space and
+            scored by the final evaluation (``final_losses``). The steps
+            themselves, and so ``losses``, are those of the fit without it.
+            Where the mean's loss is not finite the last finite iterate is
+            kept. ``None`` (the default): the last iterate. Must be below
+            ``steps``; a fit stopped early by ``tol`` averages the part of
+            the tail it ran.
         **model_kwargs: keyword arguments of model and guide.
 
     Returns:
@@ -228,6 +239,7 @@ def fit(
     steps, restarts, window, chunk, loss = _settings(
         model, guide, steps, restarts, window, tol, chunk_size, loss
     )
+    average_from = _average_from(average_from, steps)
     inits = _restart_inits(init_params, restarts)
     opt = _adapter(optimizer)
     warm_start = _warm_start_mode(warm_start)
@@ -245,7 +257,7 @@ def fit(
         if chunk_fn is None:
             constrain_fn = svi.constrain_fn
             chunk_fn = _make_chunk_fn(
-                opt, loss, model, guide, model_args, model_kwargs, constrain_fn
+                opt, loss, model, guide, model_args, model_kwargs, constrain_fn, average_from
             )
         if r == 0:
             starts = [start]
@@ -257,7 +269,7 @@ def fit(
                 # stacklevel 3: fit's caller, past the BLAS-threads wrapper
                 warnings.warn(_same_start_message(r, same, guide, inits), UserWarning, stacklevel=3)
             starts.append(start)
-        carry = _initial_carry(opt, start, frozen)
+        carry = _initial_carry(opt, start, frozen, average_from)
         if r == 0:  # after the optimiser's init, which tells whether it line-searches
             solves = _warm_starts(opt, loss, model, guide, model_args, model_kwargs,
                                   constrain_fn, start, run_key, warm_start)  # fmt: skip
@@ -278,7 +290,8 @@ def fit(
                 change = _relative_change(trace[:done], window)
                 stop = change is not None and change < tol
         bar.close()
-        # One evaluation-only step scores the final iterate (accepting it if finite).
+        # One evaluation-only step scores the final iterate, or the tail's mean
+        # with average_from (accepting it if finite).
         carry, _ = chunk_fn(carry, run_key, _chunk_inputs(done, 1, chunk, _EVAL))
         traces.append(trace)
         steps_run.append(done)
@@ -288,7 +301,7 @@ def fit(
         results.append(params)
     info = _info(optimizer, loss, guide, model, opt, steps=steps, restarts=restarts, tol=tol,
                  window=window, chunk_size=chunk, init_params=inits[0] is not None,
-                 warm_start=bool(solves))  # fmt: skip
+                 warm_start=bool(solves), average_from=average_from)  # fmt: skip
     return _result(
         traces, steps_run, finals, rejected, results, window, tol, time.perf_counter() - t0,
         seed=seed, info=info, model=model, guide=guide, model_args=model_args,
@@ -319,6 +332,17 @@ def _settings(model, guide, steps, restarts, window, tol, chunk_size, loss):
             f"loss must have a loss(rng_key, params, model, guide, ...) method; got {loss!r}"
         )
     return steps, restarts, window, chunk, loss
+
+
+def _average_from(value, steps: int) -> int | None:
+    """``average_from`` checked: None, or a step index in ``[0, steps)``."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise TypeError(f"average_from must be None or an integer step index; got {value!r}")
+    if not 0 <= value < steps:
+        raise ValueError(f"average_from must be in [0, steps) = [0, {steps}); got {value}")
+    return int(value)
 
 
 def _fresh(guide):
@@ -384,15 +408,16 @@ def _start(svi, init_key, model_args, init, model_kwargs):
     return _strong(params), set(frozen_names.names)
 
 
-def _initial_carry(opt, start: Mapping, frozen_names: set) -> dict:
+def _initial_carry(opt, start: Mapping, frozen_names: set, average_from=None) -> dict:
     """The chunk function's carry at a restart's start (see :mod:`._steps`), with
     no warm starts: the caller sets ``starts`` (:func:`._steps._warm_starts`,
-    which needs the optimiser initialised here)."""
+    which needs the optimiser initialised here); with ``average_from``, an
+    empty running mean of the tail's iterates."""
     # Constants that are stored but never trained (frozen_param) stay out of
     # the optimiser: no weight decay or momentum can move them.
     frozen = {k: v for k, v in start.items() if k in frozen_names}
     cur = _strong(opt.init({k: v for k, v in start.items() if k not in frozen}))
-    return {
+    carry = {
         "frozen": frozen,
         "cur": cur,
         "good": cur,
@@ -402,6 +427,10 @@ def _initial_carry(opt, start: Mapping, frozen_names: set) -> dict:
         "rejected": jnp.array(0, jnp.int32),
         "starts": (),
     }
+    if average_from is not None:
+        carry["mean"] = jax.tree.map(jnp.zeros_like, opt.params(cur))
+        carry["mean_count"] = jnp.array(0, jnp.int32)
+    return carry
 
 
 def _outcome(opt, carry: dict, constrain_fn) -> tuple[float, int, dict | None]:

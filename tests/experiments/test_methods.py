@@ -116,3 +116,23 @@ def test_run_method_batch_splits_problems_by_feature_kind():
     assert [rm.options["batch"]["problems"] for rm in out] == [2, 1, 2]
     for rm, w in zip(out, worlds, strict=True):
         assert rm.reward.shape == (w.num_states,) and np.all(np.isfinite(rm.reward))
+
+
+def test_run_method_averages_the_tail_it_is_asked_to(tiny):
+    """average_tail is a trailing fraction of the steps; average_from a step
+    index that wins over it; both reach fit (the same losses, another reward)."""
+    world, demos = tiny
+    last = run_method("maxent", world.features, world.mdp, demos, steps=8)
+    half = run_method("maxent", world.features, world.mdp, demos, steps=8, average_tail=0.5)
+    assert "average_from" not in last.options and last.fit.info["average_from"] is None
+    assert half.options["average_from"] == 4 and half.fit.info["average_from"] == 4
+    np.testing.assert_allclose(half.fit.losses, last.fit.losses, rtol=1e-10)  # the same steps
+    assert not np.allclose(half.reward, last.reward)
+    both = run_method("maxent", world.features, world.mdp, demos, steps=8, average_tail=0.5,
+                      average_from=6)  # fmt: skip
+    assert both.fit.info["average_from"] == 6
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="average_tail"):
+            run_method("maxent", world.features, world.mdp, demos, steps=8, average_tail=bad)
+    with pytest.raises(ValueError, match=r"\['average_tail'\] are SVI settings"):
+        run_method("gpirl", world.features, world.mdp, demos, average_tail=0.5)

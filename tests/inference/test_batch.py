@@ -357,3 +357,20 @@ def test_the_batched_program_makes_no_batched_lapack_call(world):
         assert_allclose(values[b], value(params[b], problems[b]), rtol=1e-10)
     # and the context leaves JAX's own batching as it was
     assert _batched_lapack_calls(jax.make_jaxpr(batched())(P, A).jaxpr) != []
+
+
+def test_tail_averaged_batch_is_the_one_at_a_time_fits(world):
+    """average_from in a batch: each problem's mean of its tail's iterates, as fit gives it."""
+    problems = _problems(world, [4, 4])
+    opts = dict(steps=30, optimizer=optax.adam(0.2), progress=False, average_from=10)
+    batch = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, seeds=[0, 1],
+                      **opts)  # fmt: skip
+    for args, s, res in zip(problems, [0, 1], batch, strict=True):
+        one = fit(dp.models.maxent, AutoDelta(dp.models.maxent), *args, seed=s, **opts)
+        last = fit(dp.models.maxent, AutoDelta(dp.models.maxent), *args, seed=s,
+                   **dict(opts, average_from=None))  # fmt: skip
+        assert_allclose(res.params["w_auto_loc"], one.params["w_auto_loc"], rtol=1e-10, atol=1e-12)
+        assert_allclose(res.final_losses, one.final_losses, rtol=1e-10)
+        assert_allclose(one.losses, last.losses, rtol=1e-10)  # the same steps
+        assert not np.allclose(one.params["w_auto_loc"], last.params["w_auto_loc"])
+        assert res.info["average_from"] == 10

@@ -631,3 +631,71 @@ def test_start_is_numpyros_init(model, problem):
         assert got[k].dtype == jnp.result_type(expected[k]), k  # strong types: one chunk program
     assert "W" in frozen and "lambda_default" in frozen
     svi.constrain_fn(got)  # holds arrays, not tracers
+
+
+# -- tail averaging --------------------------------------------------------------
+def bowl_model():
+    """A bowl at 1 under a wide prior: loss (x - 1)^2 - log N(x; 0, 100)."""
+    x = numpyro.sample("x", dist.Normal(0.0, 100.0))
+    numpyro.factor("bowl", -((x - 1.0) ** 2))
+
+
+def _bowl_grad(x):
+    return x / 100.0**2 + 2.0 * (x - 1.0)
+
+
+def _bowl_loss(x):
+    return (x - 1.0) ** 2 + 0.5 * (x / 100.0) ** 2 + np.log(100.0 * np.sqrt(2 * np.pi))
+
+
+def _bowl_fit(x0, steps, lr, average_from=None):
+    guide = AutoDelta(bowl_model, init_loc_fn=init_to_value(values={"x": x0}))
+    return fit(bowl_model, guide, steps=steps, optimizer=optax.sgd(lr), progress=False,
+               average_from=average_from)  # fmt: skip
+
+
+def test_average_from_returns_the_mean_of_the_tails_iterates():
+    """SGD(0.9) overshoots the bowl (x - x* changes sign each step): its iterates,
+    recomputed in numpy, straddle the optimum. With average_from=k the fit
+    returns the mean of the points steps k..N-1 evaluated, scores it by its own
+    loss, and takes the same steps as without."""
+    x0, steps, lr, k = -4.0, 30, 0.9, 10
+    xs = [x0]
+    for _ in range(steps):
+        xs.append(xs[-1] - lr * _bowl_grad(xs[-1]))
+    plain = _bowl_fit(x0, steps, lr)
+    avg = _bowl_fit(x0, steps, lr, average_from=k)
+    assert_allclose(plain.params["x_auto_loc"], xs[steps], rtol=1e-12)  # the recursion is fit's
+    want = np.mean(xs[k:steps])
+    assert_allclose(avg.params["x_auto_loc"], want, rtol=1e-12)
+    assert_allclose(avg.final_losses[0], _bowl_loss(want), rtol=1e-12)
+    np.testing.assert_array_equal(avg.losses, plain.losses)
+    assert avg.info["average_from"] == k and plain.info["average_from"] is None
+
+
+def test_average_from_leaves_out_points_whose_loss_was_not_finite():
+    """The wall model's first step jumps past the wall (a NaN loss, rejected at
+    the next step, which backtracks halfway): that point is not averaged. The
+    numpy reference replays fit's rule (halve the scale on a rejection, double
+    it back on each accepted step)."""
+    x0, steps, lr = -4.0, 40, 0.8
+    x, good, scale, finite = x0, None, 1.0, []
+    for _ in range(steps):
+        if x < WALL:
+            finite.append(x)
+            good, x, scale = x, x - scale * lr * _bowl_grad(x), min(2 * scale, 1.0)
+        else:
+            x, scale = good + 0.5 * (x - good), scale / 2
+    guide = AutoDelta(wall_model, init_loc_fn=init_to_value(values={"x": x0}))
+    with pytest.warns(RuntimeWarning, match="rejected 1 of 40 steps"):
+        res = fit(wall_model, guide, steps=steps, optimizer=optax.sgd(lr), progress=False,
+                  average_from=0)  # fmt: skip
+    assert len(finite) == steps - 1
+    assert_allclose(res.params["x_auto_loc"], np.mean(finite), rtol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [-1, 30, 1.5, True, "half"])
+def test_bad_average_from_is_refused(bad):
+    with pytest.raises(ValueError if isinstance(bad, int) and not isinstance(bad, bool)
+                       else TypeError, match="average_from"):  # fmt: skip
+        _bowl_fit(-4.0, 30, 0.9, average_from=bad)
