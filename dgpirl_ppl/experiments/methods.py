@@ -368,7 +368,7 @@ class _Plan:
     average_from: int | None = None
 
 
-def _average_from(settings: dict, steps: int) -> int | None:
+def _tail_start(settings: dict, steps: int) -> int | None:
     """The plan's ``average_from`` (checked by fit): given, or else from
     ``average_tail``, the trailing fraction of the steps whose iterates
     :func:`~dgpirl_ppl.inference.fit` averages (None: the last iterate)."""
@@ -423,7 +423,7 @@ def _svi_plan(method, options, features=None) -> _Plan:
     progress = bool(settings.pop("progress", False))
     init_params = settings.pop("init_params", None)
     warm_start = settings.pop("warm_start", "auto")  # checked by fit
-    average_from = _average_from(settings, steps)
+    average_from = _tail_start(settings, steps)
     return _Plan(name, model, guide, loss, optimizer, steps, lr, restarts, jitter, tol, window,
                  progress, init_params, settings, warm_start, average_from)  # fmt: skip
 
