@@ -229,7 +229,7 @@ def test_mwal_scales_features_into_unit_interval(small):
     assert_array_equal(low[:-1], 0.0)
     assert_array_equal(scale[:-1], 1.0)
     assert_allclose([low[-1], scale[-1]], [-3.0, 10.0])
-    model = mwal(x, mdp, demos, iterations=10)
+    model = mwal(x, mdp, demos, iterations=10, scaling="unit")
     w = model.info["weights_path"][model.info["round"]]
     assert np.abs(w).sum() <= 1.0 + 1e-12  # a folded simplex point
     unit = np.hstack([(x - low) / scale, np.ones((mdp.num_states, 1))])
