@@ -24,7 +24,7 @@ import numpyro
 from numpyro.distributions import Distribution, constraints
 
 from .mdp import Demonstrations, TabularMDP, soft_value_iteration
-from .mdp.checks import check_mdp, check_reward, check_start, solver_options
+from .mdp.checks import check_mdp, check_reward, check_start, default_start, solver_options
 from .mdp.demos import rollout
 
 __all__ = ["MaxEntIRL", "maxent_irl_factor", "maxent_log_likelihood", "as_demonstrations"]
@@ -134,7 +134,8 @@ class MaxEntIRL(Distribution):
         mdp: the MDP.
         reward: (S,) or (S, A) reward (no batch dimensions).
         length: T, the trajectory length for sampling and the event shape.
-        start: (S,) start distribution for sampling (default uniform).
+        start: (S,) start distribution for sampling (default the MDP's ``mdp.start``,
+            uniform where it has none).
         tol, max_iter: passed to :func:`soft_value_iteration`.
         validate_args: NumPyro's argument validation flag.
     """
@@ -162,7 +163,7 @@ class MaxEntIRL(Distribution):
         self.mdp = mdp
         self.reward = reward
         self.length = int(length)
-        self.start = check_start(mdp, start, reward.dtype)
+        self.start = check_start(mdp, default_start(mdp, start), reward.dtype)
         super().__init__(batch_shape=(), event_shape=(self.length, 2), validate_args=validate_args)
 
     def _solve(self):

@@ -70,6 +70,12 @@ def check_policy(mdp: TabularMDP, policy: Any) -> jax.Array:
     return policy
 
 
+def default_start(mdp: TabularMDP, start: Any) -> Any:
+    """``start``, or where it is None the MDP's own ``mdp.start`` (itself None where the
+    MDP has none: :func:`check_start` then makes it uniform)."""
+    return getattr(mdp, "start", None) if start is None else start
+
+
 def check_start(mdp: TabularMDP, start: Any, dtype) -> jax.Array:
     S = mdp.num_states
     if start is None:

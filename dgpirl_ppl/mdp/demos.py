@@ -9,7 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .checks import check_mdp, check_policy, check_start, is_tracer
+from .checks import check_mdp, check_policy, check_start, default_start, is_tracer
+from .logs import paired_episodes
 from .tabular import TabularMDP
 
 __all__ = ["Demonstrations", "sample_demonstrations", "state_action_counts"]
@@ -28,11 +29,13 @@ class Demonstrations:
 
     Indices are checked against an MDP with :meth:`validate` (the likelihood
     and the models call it); construction checks shapes, integrality and that
-    valid entries are non-negative.
+    valid entries are non-negative. For episodes of different lengths (a list
+    of per-episode arrays), use :meth:`from_episodes`.
     """
 
     def __init__(self, states: Any, actions: Any, lengths: Any = None):
-        states_np, actions_np = np.asarray(states), np.asarray(actions)
+        states_np = _rectangular(states, "states", "(N, T)")
+        actions_np = _rectangular(actions, "actions", "(N, T)")
         if states_np.ndim == 1:
             states_np, actions_np = states_np[None], np.asarray(actions_np)[None]
         if states_np.ndim != 2:
@@ -76,12 +79,51 @@ class Demonstrations:
         return obj
 
     @classmethod
+    def from_episodes(cls, states: Any, actions: Any) -> Demonstrations:
+        """Build from episodes of any lengths, as they come.
+
+        Args:
+            states: a sequence of episodes, one 1-d sequence of state indices
+                (non-negative integers) per episode, of any length >= 1: a
+                list of lists or of 1-d arrays, or an (N, T) array.
+            actions: the actions taken, in the same layout: ``actions[i]`` as
+                long as ``states[i]``, ``actions[i][t]`` taken in
+                ``states[i][t]``.
+
+        Returns:
+            :class:`Demonstrations` of ``N`` episodes padded to the longest,
+            ``T``; ``lengths[i]`` is episode ``i``'s length, and
+            :meth:`as_array` gives -1 at the padding (as :meth:`from_array`
+            reads it).
+
+        Raises:
+            ValueError: naming the argument (and the episode and step) for a
+                non-sequence, an empty episode, a non-integer or negative
+                entry, or an episode whose states and actions differ in length.
+                Indices are checked against an MDP by :meth:`validate`.
+
+        Example:
+            >>> d = Demonstrations.from_episodes([[0, 1, 2], [3]], [[1, 1, 0], [2]])
+            >>> d.lengths.tolist(), d.as_array()[1].tolist()
+            ([3, 1], [[3, 2], [-1, -1], [-1, -1]])
+        """
+        s_eps, a_eps = paired_episodes({"states": states, "actions": actions})
+        lengths = np.array([len(e) for e in s_eps], np.int32)
+        N, T = len(s_eps), int(lengths.max())
+        s_pad = np.full((N, T), -1, np.int64)
+        a_pad = np.full((N, T), -1, np.int64)
+        for i, (s, a) in enumerate(zip(s_eps, a_eps, strict=True)):
+            s_pad[i, : len(s)], a_pad[i, : len(a)] = s, a
+        return cls(s_pad, a_pad, lengths)
+
+    @classmethod
     def from_array(cls, trajectories: Any) -> Demonstrations:
         """Build from an (N, T, 2) array of (state, action) pairs, -1 marking padding.
 
-        Padding must come at the end of a trajectory.
+        Padding must come at the end of a trajectory. For a list of episodes
+        of different lengths, use :meth:`from_episodes`.
         """
-        traj = np.asarray(trajectories)
+        traj = _rectangular(trajectories, "trajectories", "(N, T, 2)")
         if traj.ndim != 3 or traj.shape[-1] != 2:
             raise ValueError(f"trajectories must have shape (N, T, 2); got {traj.shape}")
         valid = traj[..., 0] >= 0
@@ -115,16 +157,21 @@ class Demonstrations:
         if any(is_tracer(x) for x in (self.states, self.actions, self.lengths)):
             return self
         mask = np.arange(self.length)[None, :] < np.asarray(self.lengths)[:, None]
-        s, a = np.asarray(self.states)[mask], np.asarray(self.actions)[mask]
-        if s.size and s.max() >= mdp.num_states:
-            raise ValueError(
-                f"{name} visit state {s.max()}, outside the MDP's {mdp.num_states} states "
-                "(demonstrations from another MDP?)"
-            )
-        if a.size and a.max() >= mdp.num_actions:
-            raise ValueError(
-                f"{name} take action {a.max()}, outside the MDP's {mdp.num_actions} actions"
-            )
+        checks = (
+            (np.asarray(self.states), mdp.num_states, "visit state", "states"),
+            (np.asarray(self.actions), mdp.num_actions, "take action", "actions"),
+        )
+        for arr, n, verb, what in checks:
+            bad = mask & (arr >= n)
+            if bad.any():
+                i, t = np.argwhere(bad)[0]  # the first, in episode then step order
+                more = int(bad.sum()) - 1
+                raise ValueError(
+                    f"{name} {verb} {arr[i, t]}, outside the MDP's {n} {what} "
+                    f"(episode {i}, step {t}"
+                    + (f", and {more} more step{'s' if more > 1 else ''}" if more else "")
+                    + ("; demonstrations from another MDP?)" if what == "states" else ")")
+                )
         return self
 
     def __len__(self) -> int:
@@ -185,7 +232,8 @@ def sample_demonstrations(
         policy: (S, A) action probabilities (e.g. ``soft_value_iteration(...).policy``).
         num: N, the number of trajectories.
         length: T, the steps per trajectory.
-        start: (S,) start distribution, or an int start state (default uniform).
+        start: (S,) start distribution, or an int start state (default: the
+            MDP's ``mdp.start``, uniform where it is None).
 
     Returns:
         :class:`Demonstrations` with (N, T) states and actions.
@@ -200,9 +248,25 @@ def sample_demonstrations(
         if not 0 <= s < mdp.num_states:
             raise ValueError(f"start state must lie in [0, {mdp.num_states}); got {s}")
         start = jax.nn.one_hot(s, mdp.num_states, dtype=policy.dtype)
-    start = check_start(mdp, start, policy.dtype)
+    start = check_start(mdp, default_start(mdp, start), policy.dtype)
     states, actions = rollout(key, mdp, policy, start, int(num), int(length))
     demos = object.__new__(Demonstrations)
     demos.states, demos.actions = states.astype(jnp.int32), actions.astype(jnp.int32)
     demos.lengths = jnp.full((int(num),), int(length), jnp.int32)
     return demos
+
+
+def _rectangular(x: Any, name: str, shape: str) -> np.ndarray:
+    """``np.asarray(x)``, with a ragged nesting refused by name (numpy says only
+    'setting an array element with a sequence')."""
+    try:
+        arr = np.asarray(x)
+    except ValueError:
+        arr = None
+    if arr is None or (arr.dtype == object and arr.ndim >= 1):
+        raise ValueError(
+            f"{name} must be a rectangular {shape} array; got sequences of different "
+            "lengths (for episodes of different lengths, use "
+            "Demonstrations.from_episodes(states, actions))"
+        )
+    return arr

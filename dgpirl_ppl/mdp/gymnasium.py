@@ -2,18 +2,24 @@
 
 Gymnasium's discrete environments (FrozenLake, CliffWalking, Taxi, ...) keep
 their dynamics in ``env.unwrapped.P``: ``P[s][a]`` is a list of
-``(probability, next_state, reward, terminated)`` tuples. Nothing here imports
-gymnasium: any object with that attribute works.
+``(probability, next_state, reward, terminated)`` tuples, and their start
+distribution in ``env.unwrapped.initial_state_distrib``. :func:`record` rolls a
+policy in any environment with discrete observations and actions, through its
+own ``reset``/``step``. Nothing here imports gymnasium: any object with those
+attributes works.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["gymnasium_model", "gymnasium_reward"]
+from .demos import Demonstrations
+
+__all__ = ["Episodes", "gymnasium_model", "gymnasium_reward", "gymnasium_start", "record"]
 
 
 def _model_table(env: Any) -> tuple[Mapping, int, int]:
@@ -108,3 +114,183 @@ def gymnasium_reward(env: Any) -> np.ndarray:
     _, reward, terminal = _transitions(P, S, A)
     reward[terminal] = 0.0
     return reward
+
+
+def gymnasium_start(env: Any) -> np.ndarray | None:
+    """The environment's own (S,) start distribution, ``env.unwrapped.initial_state_distrib``
+    (FrozenLake, CliffWalking and Taxi have one), as float64; None where it has none."""
+    base = getattr(env, "unwrapped", env)
+    d0 = getattr(base, "initial_state_distrib", None)
+    return None if d0 is None else np.asarray(d0, dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class Episodes:
+    """Episodes rolled in an environment by :func:`record`: the demonstrations, and
+    the logged transitions to estimate a model from.
+
+    Attributes:
+        demonstrations: the visited (state, action) pairs as
+            :class:`~dgpirl_ppl.mdp.Demonstrations` (from
+            :meth:`~dgpirl_ppl.mdp.Demonstrations.from_episodes`).
+        states, actions, next_states: tuples of 1-d int64 arrays, one per
+            episode, of equal length within an episode: in step ``t`` of
+            episode ``i`` the agent took ``actions[i][t]`` in ``states[i][t]``
+            and the environment moved it to ``next_states[i][t]``. The state
+            an episode ends in is ``next_states[i][-1]`` (no action is taken
+            there, so it is not among the demonstrations).
+        rewards: tuple of 1-d float64 arrays, the rewards of those steps.
+        terminated: (num,) bool, whether episode ``i`` ended in a terminal
+            state (else it was truncated: by the environment's time limit or
+            at ``max_steps``).
+        num_states, num_actions: the environment's S and A.
+
+    ``TabularMDP.from_transitions(ep.states, ep.actions, ep.next_states,
+    ep.num_states, ep.num_actions, discount=..., start="empirical")`` estimates
+    the model from them.
+    """
+
+    demonstrations: Demonstrations
+    states: tuple[np.ndarray, ...]
+    actions: tuple[np.ndarray, ...]
+    next_states: tuple[np.ndarray, ...]
+    rewards: tuple[np.ndarray, ...]
+    terminated: np.ndarray
+    num_states: int
+    num_actions: int
+
+    @property
+    def num(self) -> int:
+        """The number of episodes."""
+        return len(self.states)
+
+    def __repr__(self) -> str:
+        steps = sum(len(s) for s in self.states)
+        return (
+            f"Episodes(num={self.num}, steps={steps}, terminated={int(self.terminated.sum())}, "
+            f"num_states={self.num_states}, num_actions={self.num_actions})"
+        )
+
+
+def _space_size(env: Any, name: str) -> int:
+    space = getattr(env, name, None)
+    n = getattr(space, "n", None)
+    if n is None or int(n) != n or int(n) < 1:
+        raise TypeError(
+            "env: record needs discrete observations and actions (gymnasium's Discrete "
+            f"spaces, with .n); its {name} is {type(space).__name__}"
+        )
+    offset = getattr(space, "start", 0)
+    if np.ndim(offset) == 0 and offset != 0:
+        raise ValueError(f"env: its {name} starts at {offset}; record needs indices from 0")
+    return int(n)
+
+
+def _positive(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer; got {value!r}")
+    return int(value)
+
+
+def _actor(policy: Any, S: int, A: int, rng: np.random.Generator) -> Callable[[int], int]:
+    """``state -> action`` from a callable, (S,) integer actions or (S, A) probabilities."""
+    if callable(policy):
+        return policy
+    arr = np.asarray(policy)
+    if arr.shape == (S,) and np.issubdtype(arr.dtype, np.integer):
+        if arr.min() < 0 or arr.max() >= A:
+            raise ValueError(f"policy actions must lie in [0, {A})")
+        return lambda s: arr[s]
+    numeric = np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+    if arr.shape != (S, A) or arr.dtype == bool or not numeric:
+        raise ValueError(
+            f"policy must be a callable state -> action, (S,) = ({S},) integer actions or "
+            f"(S, A) = ({S}, {A}) action probabilities; got shape {arr.shape}, dtype {arr.dtype}"
+        )
+    p = arr.astype(np.float64)
+    if not np.all(np.isfinite(p)) or p.min() < 0 or np.abs(p.sum(-1) - 1).max() > 1e-6:
+        raise ValueError("policy rows must be probability distributions (summing to 1 within 1e-6)")
+    cdf = np.cumsum(p, -1)
+    return lambda s: min(int(np.searchsorted(cdf[s], rng.random() * cdf[s, -1], "right")), A - 1)
+
+
+def _state(obs: Any, S: int, where: str) -> int:
+    if isinstance(obs, (bool, np.bool_)) or np.ndim(obs) != 0 or int(obs) != obs:
+        raise TypeError(f"env: {where} returned observation {obs!r}, not a discrete state")
+    if not 0 <= int(obs) < S:
+        raise ValueError(f"env: {where} returned state {obs!r}, outside [0, {S})")
+    return int(obs)
+
+
+def record(env: Any, policy: Any, num: int, *, max_steps: int, seed: int | None = None) -> Episodes:
+    """Roll ``policy`` in the environment for ``num`` episodes, as logged data.
+
+    Each episode starts with ``env.reset`` and steps with ``env.step`` until
+    the environment says ``terminated`` or ``truncated`` (e.g. gymnasium's
+    ``TimeLimit``), or ``max_steps`` steps have been taken. The environment
+    is used as it is -- its own dynamics, start and randomness -- so the
+    result is what a user's logs of that environment would be; no model
+    (``env.unwrapped.P``) is needed.
+
+    Args:
+        env: an environment with discrete observation and action spaces
+            (gymnasium's API: ``reset(seed=...) -> (obs, info)``,
+            ``step(a) -> (obs, reward, terminated, truncated, info)``).
+        policy: a callable ``state -> action`` (ints), an (S,) integer array
+            of actions, or an (S, A) array of action probabilities (sampled
+            with a generator seeded by ``seed``).
+        num: the number of episodes, >= 1.
+        max_steps: the most steps per episode, >= 1.
+        seed: seeds the first ``env.reset`` (later episodes continue the
+            environment's generator, as gymnasium recommends), the action
+            space (``env.action_space.seed``, for callables that sample from
+            it) and the (S, A) policy's sampling; the same seed gives the same
+            episodes. None: unseeded.
+
+    Returns:
+        :class:`Episodes`: ``.demonstrations`` (a
+        :class:`~dgpirl_ppl.mdp.Demonstrations` of the visited state-action
+        pairs) and the per-episode ``states``, ``actions``, ``next_states``,
+        ``rewards`` and ``terminated`` flags.
+
+    Example:
+        >>> env = gymnasium.make("FrozenLake-v1")
+        >>> ep = record(env, np.full((16, 4), 0.25), 100, max_steps=100, seed=0)
+        >>> mdp = TabularMDP.from_transitions(ep.states, ep.actions, ep.next_states,
+        ...     16, 4, discount=0.99, start="empirical")
+    """
+    S, A = _space_size(env, "observation_space"), _space_size(env, "action_space")
+    num, max_steps = _positive("num", num), _positive("max_steps", max_steps)
+    if seed is not None and (isinstance(seed, bool) or int(seed) != seed):
+        raise ValueError(f"seed must be an integer or None; got {seed!r}")
+    rng = np.random.default_rng(seed)
+    act = _actor(policy, S, A, rng)
+    if seed is not None and hasattr(getattr(env, "action_space", None), "seed"):
+        env.action_space.seed(int(seed))
+    logs: dict[str, list] = {k: [] for k in ("states", "actions", "next_states", "rewards")}
+    terminated = np.zeros(num, bool)
+    for i in range(num):
+        obs, _ = env.reset(seed=None if seed is None or i > 0 else int(seed))
+        s = _state(obs, S, "reset")
+        ep: dict[str, list] = {k: [] for k in logs}
+        for _ in range(max_steps):
+            a = act(s)
+            if isinstance(a, (bool, np.bool_)) or np.ndim(a) != 0 or int(a) != a:
+                raise TypeError(f"policy returned {a!r} in state {s}, not an action index")
+            if not 0 <= int(a) < A:
+                raise ValueError(f"policy returned action {a!r} in state {s}, outside [0, {A})")
+            a = int(a)
+            obs, reward, term, trunc, _ = env.step(a)
+            s2 = _state(obs, S, "step")
+            for k, v in zip(logs, (s, a, s2, float(reward)), strict=True):
+                ep[k].append(v)
+            s = s2
+            if term or trunc:
+                terminated[i] = bool(term)
+                break
+        for k in logs:
+            logs[k].append(np.asarray(ep[k], np.float64 if k == "rewards" else np.int64))
+    demos = Demonstrations.from_episodes(logs["states"], logs["actions"])
+    return Episodes(
+        demos, *(tuple(logs[k]) for k in logs), terminated=terminated, num_states=S, num_actions=A
+    )

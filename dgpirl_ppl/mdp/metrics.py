@@ -7,7 +7,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .checks import check_mdp, check_reward, check_start
+from .checks import check_mdp, check_reward, check_start, default_start
 from .planning import policy_value, soft_value_iteration, state_action_reward, value_iteration
 from .tabular import TabularMDP
 
@@ -31,7 +31,7 @@ class ValueScore(NamedTuple):
 
 
 def policy_return(mdp: TabularMDP, policy: Any, reward: Any, start: Any = None) -> jax.Array:
-    """Expected discounted return ``sum_s d0(s) V^pi(s)`` from ``start`` (uniform default).
+    """Expected discounted return ``sum_s d0(s) V^pi(s)`` from ``start``.
 
     Equals ``sum_s D_pi(s) sum_a pi(a|s) r(s, a)`` with ``D_pi`` the discounted
     occupancy, which is how the toolkit writes it.
@@ -40,14 +40,15 @@ def policy_return(mdp: TabularMDP, policy: Any, reward: Any, start: Any = None) 
         mdp: the MDP.
         policy: (S, A) action probabilities.
         reward: (S,) or (S, A) array.
-        start: (S,) start distribution (default uniform).
+        start: (S,) start distribution (default: the MDP's ``mdp.start``,
+            uniform where it is None).
 
     Returns:
         () float array.
     """
     reward = check_reward(mdp, reward)
     v = policy_value(mdp, policy, reward)
-    return jnp.dot(check_start(mdp, start, v.dtype), v)
+    return jnp.dot(check_start(mdp, default_start(mdp, start), v.dtype), v)
 
 
 def _plan(mdp, reward, planner):
@@ -78,6 +79,7 @@ def value_score(
     true_reward = check_reward(mdp, true_reward, "true_reward")
     learned_reward = check_reward(mdp, learned_reward, "learned_reward")
     r_true = state_action_reward(mdp, true_reward)
+    start = default_start(mdp, start)
     optimal = policy_return(mdp, _plan(mdp, true_reward, planner), r_true, start)
     learned = policy_return(mdp, _plan(mdp, learned_reward, planner), r_true, start)
     return ValueScore(optimal - learned, learned, optimal)
@@ -97,7 +99,8 @@ def expected_value_difference(
         EVD = \\sum_s D_{\\pi^*}(s) r(s) - \\sum_s D_{\\hat\\pi}(s) r(s)
 
     with ``pi*`` planned on the true reward and ``pi_hat`` on the learned one,
-    occupancies ``D`` from a uniform start (or ``start``), and ``r`` the true
+    occupancies ``D`` from ``start`` (by default the MDP's own ``mdp.start``,
+    uniform where it is None, as in the toolkit), and ``r`` the true
     reward (per state-action: ``sum_a pi(a|s) r(s, a)``).
 
     Args:
@@ -106,7 +109,8 @@ def expected_value_difference(
         learned_reward: (S,) or (S, A) array.
         planner: ``"standard"`` (greedy value iteration, ties to the first
             action) or ``"soft"`` (soft value iteration's stochastic policy).
-        start: (S,) start distribution (default uniform).
+        start: (S,) start distribution (default: ``mdp.start``, uniform where
+            it is None).
 
     Returns:
         () float array, the EVD (>= 0 for the standard planner up to rounding).

@@ -38,6 +38,7 @@ from .checks import (
     check_policy,
     check_reward,
     check_start,
+    default_start,
     is_tracer,
     solver_options,
 )
@@ -429,7 +430,8 @@ def occupancy(
     Args:
         mdp: the MDP.
         policy: (S, A) action probabilities, or (S,) integer actions.
-        start: (S,) start distribution ``d_0`` (default uniform).
+        start: (S,) start distribution ``d_0`` (default ``mdp.start``, uniform where
+            the MDP has none).
         tol: tolerance of the iterative solve, relative to max ``d_0`` (default
             1e-12 in float64, 1e-6 in float32).
         max_iter: iteration cap.
@@ -443,7 +445,7 @@ def occupancy(
         policy.dtype if start is None else jnp.result_type(policy.dtype, jnp.asarray(start).dtype)
     )
     policy = policy.astype(dtype)
-    start = check_start(mdp, start, dtype)
+    start = check_start(mdp, default_start(mdp, start), dtype)
     wide = jnp.finfo(dtype).bits > 32
     tol, max_iter = solver_options(
         tol if tol is not None else (1e-12 if wide else 1e-6), max_iter, dtype, mdp.discount

@@ -13,10 +13,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["TabularMDP", "PROB_ATOL", "predecessor_index"]
+__all__ = ["TabularMDP", "PROB_ATOL", "START_ATOL", "predecessor_index"]
 
 #: Rows of ``probs`` must sum to one within this absolute tolerance.
 PROB_ATOL = 1e-6
+
+#: A start distribution must sum to one within this absolute tolerance (or, where
+#: its dtype is coarser, ``S`` times its machine epsilon: float32's 1.2e-7 each).
+START_ATOL = 1e-8
 
 
 def is_tracer(x: Any) -> bool:
@@ -35,14 +39,24 @@ class TabularMDP:
             moving to ``successors[s, a, k]``. Each (s, a) row sums to one
             within :data:`PROB_ATOL`.
         discount: the discount factor, in [0, 1).
+        start: optional (S,) start distribution (finite, non-negative, summing
+            to one within :data:`START_ATOL` in float64), kept as
+            ``mdp.start``; ``None`` (the default) for none. Where one is needed and the caller gives
+            none, :func:`~dgpirl_ppl.mdp.expected_value_difference`,
+            :func:`~dgpirl_ppl.mdp.value_score`,
+            :func:`~dgpirl_ppl.mdp.policy_return` and
+            :func:`~dgpirl_ppl.mdp.sample_demonstrations` use ``mdp.start``,
+            and the uniform distribution when it is ``None``.
 
     Built from concrete arrays, it also holds ``predecessors``
     (:func:`predecessor_index`), with which the planners' transposed maps
     gather instead of scatter; ``None`` when built from traced arrays.
 
     The MDP is a JAX pytree: it passes through ``jit`` and ``vmap`` (the
-    discount is static, the arrays are leaves). Inputs are validated eagerly on
-    construction; a ``ValueError`` names the argument at fault.
+    discount is static, the arrays are leaves; ``start`` is a leaf too, and a
+    ``None`` start is an empty subtree, so it adds no leaf). Inputs are
+    validated eagerly on construction; a ``ValueError`` names the argument at
+    fault.
 
     Example:
         >>> P = np.full((2, 1, 2), 0.5); succ = np.array([[[0, 1]], [[1, 0]]])
@@ -51,11 +65,12 @@ class TabularMDP:
         (2, 1)
     """
 
-    def __init__(self, successors: Any, probs: Any, discount: float = 0.9):
+    def __init__(self, successors: Any, probs: Any, discount: float = 0.9, *, start: Any = None):
         successors, probs = _validate(successors, probs, discount)
         self.successors = successors
         self.probs = probs
         self.discount = float(discount)
+        self.start = _validate_start(start, int(successors.shape[0]))
         # Grid worlds list the same successors under every action; the
         # planners then gather S*K values per backup instead of S*A*K.
         self.shared_successors = not is_tracer(successors) and bool(
@@ -70,23 +85,32 @@ class TabularMDP:
 
     # -- pytree protocol ---------------------------------------------------
     def tree_flatten(self):
-        children = (self.successors, self.probs, self.predecessors)
+        children = (self.successors, self.probs, self.predecessors, self.start)
         return children, (self.discount, self.shared_successors)
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         """From ``(discount, shared_successors)`` and ``(successors, probs[,
-        predecessors])``; without the predecessor index (None) the transposed
-        maps scatter."""
+        predecessors[, start]])``; without the predecessor index (None) the
+        transposed maps scatter; without a start (None) there is none.
+        Nothing is validated."""
         obj = object.__new__(cls)
         obj.successors, obj.probs, *rest = children
         obj.predecessors = rest[0] if rest else None
+        obj.start = rest[1] if len(rest) > 1 else None
         obj.discount, obj.shared_successors = aux
         return obj
 
     # -- constructors ------------------------------------------------------
     @classmethod
-    def from_dense(cls, P: Any, discount: float = 0.9, *, max_successors: int | None = None):
+    def from_dense(
+        cls,
+        P: Any,
+        discount: float = 0.9,
+        *,
+        max_successors: int | None = None,
+        start: Any = None,
+    ):
         """Build from a dense transition tensor.
 
         Args:
@@ -96,6 +120,7 @@ class TabularMDP:
             max_successors: K, the successor-list width; by default the largest
                 number of non-zero entries in any (s, a) row. A row with more
                 non-zero entries than this is an error.
+            start: optional (S,) start distribution (as for the constructor).
 
         Returns:
             The equivalent :class:`TabularMDP`.
@@ -120,10 +145,10 @@ class TabularMDP:
         pad = probs == 0
         states = np.broadcast_to(np.arange(P.shape[0])[:, None, None], order.shape)
         successors = np.where(pad, states, order)
-        return cls(successors, probs, discount)
+        return cls(successors, probs, discount, start=start)
 
     @classmethod
-    def from_gymnasium(cls, env: Any, discount: float = 0.9) -> TabularMDP:
+    def from_gymnasium(cls, env: Any, discount: float = 0.99, *, start: Any = "env") -> TabularMDP:
         """Build from a gymnasium environment that exposes its model (``env.unwrapped.P``).
 
         ``P[s][a]`` lists ``(probability, next_state, reward, terminated)``
@@ -134,16 +159,88 @@ class TabularMDP:
 
         Args:
             env: the environment (wrapped or not).
-            discount: the discount factor, in [0, 1).
+            discount: the discount factor, in [0, 1); 0.99 by default.
+            start: ``"env"`` (the default): the environment's own start
+                distribution, ``env.unwrapped.initial_state_distrib`` (which
+                FrozenLake, CliffWalking and Taxi have), or none where it has
+                none; ``None``: no start distribution (uniform where one is
+                needed); or an (S,) start distribution of your own.
 
         Returns:
             The :class:`TabularMDP`, (S, A, K) with K the most distinct
-            successors of any state-action pair.
+            successors of any state-action pair, with ``start`` as above.
         """
-        from .gymnasium import gymnasium_model
+        from .gymnasium import gymnasium_model, gymnasium_start
 
         successors, probs = gymnasium_model(env)
-        return cls(successors, probs, discount)
+        if isinstance(start, str):
+            if start != "env":
+                raise ValueError(f"start must be 'env', None or an (S,) array; got {start!r}")
+            start = gymnasium_start(env)
+        return cls(successors, probs, discount, start=start)
+
+    @classmethod
+    def from_transitions(
+        cls,
+        states: Any,
+        actions: Any,
+        next_states: Any,
+        num_states: int,
+        num_actions: int,
+        *,
+        discount: float,
+        prior: float = 1.0,
+        start: Any = None,
+    ) -> TabularMDP:
+        """Estimate the transition model from logged transitions ``(s, a, s')``.
+
+        With ``N(s, a, s')`` the number of times ``s'`` followed action ``a``
+        in state ``s``, ``n(s, a) = sum_s' N(s, a, s')``, and ``m(s, a)`` the
+        number of *distinct* successors observed after ``(s, a)``:
+
+        * a visited pair (``n(s, a) > 0``) moves to each observed successor
+          with probability ``(N(s, a, s') + prior) / (n(s, a) + prior m(s, a))``
+          -- the posterior mean of a symmetric Dirichlet(``prior``) over the
+          observed successors only -- and never to a successor it was not
+          seen to reach. ``prior = 0`` is the maximum-likelihood estimate
+          ``N / n``; the default 1 is Laplace smoothing on the observed
+          support. The bias is at most ``prior m / n`` per entry, so the
+          estimate converges to the true model as the counts grow (once every
+          true successor has been seen, which it is with probability one).
+        * an unvisited pair (``n(s, a) = 0``) stays put: ``s -> s`` with
+          probability 1. So states that are only ever entered (e.g. the
+          terminal states of episodes, which no action is taken in) become
+          absorbing, as :meth:`from_gymnasium` makes terminal states.
+
+        The successor lists have width ``K = max m(s, a)`` (at least 1), in
+        increasing state order, padded with a zero-probability self-loop (as
+        :meth:`from_dense`); no pseudo-count is spread over unobserved
+        states, so the model stays as sparse as the data.
+
+        Args:
+            states, actions, next_states: the transitions: either 1-d integer
+                arrays of equal length (one entry per transition, in any
+                order), or sequences of 1-d integer arrays, one per episode
+                (``next_states[i][t]`` the state after ``actions[i][t]`` in
+                ``states[i][t]``; e.g. :func:`~dgpirl_ppl.mdp.gymnasium.record`'s
+                ``Episodes``).
+            num_states, num_actions: S and A; every entry must lie in range.
+            discount: the discount factor, in [0, 1).
+            prior: the Dirichlet pseudo-count per observed successor, finite
+                and >= 0.
+            start: ``None`` (no start distribution), ``"empirical"`` (the
+                frequencies of the episodes' first states; needs episodes), or
+                an (S,) start distribution.
+
+        Returns:
+            The estimated :class:`TabularMDP`.
+        """
+        from .logs import estimate_transitions
+
+        successors, probs, start = estimate_transitions(
+            states, actions, next_states, num_states, num_actions, prior, start
+        )
+        return cls(successors, probs, discount, start=start)
 
     # -- views -------------------------------------------------------------
     @property
@@ -161,7 +258,7 @@ class TabularMDP:
     def without_predecessors(self) -> TabularMDP:
         """The same MDP without its predecessor index: its transposed maps
         scatter (the same bits, :func:`~dgpirl_ppl.mdp.soft.push`)."""
-        children = (self.successors, self.probs)
+        children = (self.successors, self.probs, None, self.start)
         return type(self).tree_unflatten((self.discount, self.shared_successors), children)
 
     def to_dense(self) -> jax.Array:
@@ -287,3 +384,32 @@ def _validate(successors: Any, probs: Any, discount: Any):
         if not np.issubdtype(probs_np.dtype, np.floating):
             probs_np = probs_np.astype(np.float64)
     return jnp.asarray(succ_np, dtype=jnp.int32), jnp.asarray(probs_np)
+
+
+def _validate_start(start: Any, S: int):
+    """``start`` as a JAX array after checking it is an (S,) distribution; None stays None."""
+    if start is None:
+        return None
+    if is_tracer(start):
+        if start.shape != (S,):
+            raise ValueError(f"start must have shape (S,) = ({S},); got {start.shape}")
+        return start
+    arr = np.asarray(start)
+    if arr.dtype == bool or not (
+        np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+    ):
+        raise TypeError(f"start must be a real array of probabilities; got dtype {arr.dtype}")
+    if arr.shape != (S,):
+        raise ValueError(f"start must have shape (S,) = ({S},); got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("start contains non-finite values")
+    if arr.min() < 0:
+        raise ValueError(f"start must be non-negative; found {arr.min()}")
+    if not np.issubdtype(arr.dtype, np.floating):
+        arr = arr.astype(np.float64)
+    # 1e-8, or the rounding of S entries where the dtype is coarser (float32: 1.2e-7 * S)
+    tol = max(START_ATOL, S * float(np.finfo(arr.dtype).eps))
+    total = float(np.sum(arr, dtype=np.float64))
+    if abs(total - 1.0) > tol:
+        raise ValueError(f"start must sum to 1 within {tol:.3g}; it sums to {total:.12g}")
+    return jnp.asarray(arr)
