@@ -21,7 +21,12 @@ release that installs on Python 3.11). Groups and dimensions:
   "pair")`` (-1 marks padding); ``constant_data`` also holds the ``features``
   (dims ``("state", "feature")``).
 
-SVI and Laplace draws form one chain, so ``r_hat`` is undefined for them.
+Chains: NUTS gives its chains. A single SVI fit (a
+:class:`~dgpirl_ppl.inference.fit.FitResult`) and a Laplace fit give one
+chain, for which ``r_hat`` is undefined (NaN). A *restart set* -- a list of
+FitResults of the same model on the same data from different seeds -- gives
+one chain per fit, and ``r_hat`` across them is a between-starts diagnostic
+(see :func:`to_inference_data`).
 """
 
 from __future__ import annotations
@@ -101,14 +106,160 @@ def _nuts_stats(extra: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     return stats
 
 
-def _log_joint(model, latents, args, kwargs, shape) -> np.ndarray:
-    """(chains, draws) log joint density of each draw (constrained space)."""
+def _substituted(model: Callable, params: Mapping[str, Any] | None) -> Callable:
+    """``model`` with its fitted param sites fixed at ``params`` (none: as it is)."""
+    return handlers.substitute(model, data=params) if params else model
+
+
+def _by_chain(fn, flat, shape, chain_params):
+    """``fn(params, latents)`` of each chain's draws, reshaped to (chains, draws, ...).
+
+    ``flat``: ``{site: (chains * draws, ...)}``. ``chain_params``: ``None`` (no
+    fitted params: one call on every draw), one dict for every chain, or a
+    list with one dict per chain (a restart set: each chain's model has its own
+    fitted params). ``fn`` returns an array or a dict of arrays with a leading
+    draw axis.
+    """
+    chains, draws = shape
+    if chain_params is None or isinstance(chain_params, Mapping):
+        out = fn(chain_params or {}, flat)
+        return jax.tree.map(lambda v: np.asarray(v).reshape(chains, draws, *np.shape(v)[1:]), out)
+    parts = [
+        fn(p, {k: v[c * draws : (c + 1) * draws] for k, v in flat.items()})
+        for c, p in enumerate(chain_params)
+    ]
+    return jax.tree.map(lambda *vs: np.stack([np.asarray(v) for v in vs]), *parts)
+
+
+def _log_joint_fn(model, args, kwargs):
+    """``(params, latents (n, ...)) -> (n,)`` log joint density of each draw
+    (constrained space), compiled once for every chain's params."""
 
     @jax.jit
-    def run(flat):
-        return jax.lax.map(lambda z: log_density(model, args, kwargs, z)[0], flat)
+    def run(params, flat):
+        m = _substituted(model, params)
+        return jax.lax.map(lambda z: log_density(m, args, kwargs, z)[0], flat)
 
-    return np.asarray(run(latents)).reshape(shape)
+    return run
+
+
+_ONE_CHAIN = (
+    "to_inference_data: a single fit gives one chain of draws from its guide, so R-hat is "
+    "undefined (ArviZ reports NaN and logs 'Shape validation failed ... minimum_shape: "
+    "(chains=2, ...)'). For a between-starts R-hat pass a list of fits of the same model and "
+    "data from different starts, e.g. [fit(model, make_guide(), ..., seed=s) for s in "
+    "range(4)] with a new guide object for each (one chain each), or run NUTS with several "
+    "chains (run_nuts(..., num_chains=4))."
+)
+
+
+def _restart_set(result: Any) -> list[FitResult] | None:
+    """The fits of a FitResult or a list/tuple of them; None for any other result."""
+    if isinstance(result, FitResult):
+        return [result]
+    if not isinstance(result, list | tuple):
+        return None
+    if not result:
+        raise ValueError("result: an empty list of fits (a restart set needs at least one)")
+    for i, r in enumerate(result):
+        if not isinstance(r, FitResult):
+            raise TypeError(
+                "result must be an MCMCResult, LaplaceResult, FitResult, a list of FitResults "
+                f"or a dict of samples; got a {type(result).__name__} whose item {i} is of type "
+                f"{type(r).__name__}"
+            )
+    return list(result)
+
+
+def _name(obj: Any) -> str:
+    return getattr(obj, "__name__", type(obj).__name__)
+
+
+def _same_leaf(a: Any, b: Any) -> bool:
+    if a is b:
+        return True
+    numeric = (np.ndarray, jax.Array, np.generic, int, float, complex)
+    if isinstance(a, numeric) and isinstance(b, numeric):
+        return np.shape(a) == np.shape(b) and bool(np.array_equal(np.asarray(a), np.asarray(b)))
+    try:
+        return bool(a == b)
+    except Exception:  # an object without a usable ==
+        return False
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether two model arguments are equal: the same pytree structure, equal leaves."""
+    if a is b:
+        return True
+    leaves_a, tree_a = jax.tree.flatten(a)
+    leaves_b, tree_b = jax.tree.flatten(b)
+    if tree_a != tree_b:
+        return False
+    return all(_same_leaf(x, y) for x, y in zip(leaves_a, leaves_b, strict=True))
+
+
+def _check_restart_set(fits: list[FitResult]) -> None:
+    """The fits share the model, the guide's type, the param sites and the data;
+    ``ValueError`` naming the first difference from ``fits[0]``."""
+    first = fits[0]
+    for i, f in enumerate(fits[1:], start=1):
+        where = f"result: fits[{i}] is not a restart of fits[0]"
+        if f.model is not first.model:
+            raise ValueError(
+                f"{where}: it fits another model ({_name(f.model)}, fits[0]: {_name(first.model)})"
+            )
+        if type(f.guide) is not type(first.guide):
+            raise ValueError(
+                f"{where}: its guide's type is {type(f.guide).__name__}, "
+                f"fits[0]'s {type(first.guide).__name__}"
+            )
+        if set(f.params) != set(first.params):
+            extra, lacks = (
+                sorted(set(f.params) - set(first.params)),
+                sorted(set(first.params) - set(f.params)),
+            )
+            raise ValueError(
+                f"{where}: its param sites differ (not in fits[0]: {extra}; missing: {lacks})"
+            )
+        for k, v in first.params.items():
+            if np.shape(f.params[k]) != np.shape(v):
+                raise ValueError(
+                    f"{where}: its param site {k!r} has shape {np.shape(f.params[k])}, "
+                    f"fits[0]'s {np.shape(v)}"
+                )
+        if f.model_args is not None and first.model_args is not None:
+            a, b = tuple(f.model_args), tuple(first.model_args)
+            if len(a) != len(b):
+                raise ValueError(
+                    f"{where}: it was fitted with {len(a)} positional argument(s), "
+                    f"fits[0] with {len(b)}"
+                )
+            for j, (x, y) in enumerate(zip(a, b, strict=True)):
+                if not _same(x, y):
+                    raise ValueError(f"{where}: its model_args[{j}] (the data) differ")
+        if f.model_kwargs is not None and first.model_kwargs is not None:
+            a, b = dict(f.model_kwargs), dict(first.model_kwargs)
+            for k in sorted(set(a) | set(b), key=str):
+                if k not in a or k not in b or not _same(a[k], b[k]):
+                    raise ValueError(f"{where}: its model_kwargs[{k!r}] differ")
+
+
+def _check_site_shapes(draws: list[dict[str, np.ndarray]]) -> None:
+    """Every fit's posterior draws have the same sites and per-draw shapes."""
+    first = draws[0]
+    for i, d in enumerate(draws[1:], start=1):
+        where = f"result: fits[{i}] is not a restart of fits[0]"
+        if set(d) != set(first):
+            raise ValueError(
+                f"{where}: its posterior sites differ (not in fits[0]: "
+                f"{sorted(set(d) - set(first))}; missing: {sorted(set(first) - set(d))})"
+            )
+        for k, v in first.items():
+            if np.shape(d[k])[1:] != np.shape(v)[1:]:
+                raise ValueError(
+                    f"{where}: its site {k!r} has shape {np.shape(d[k])[1:]}, "
+                    f"fits[0]'s {np.shape(v)[1:]}"
+                )
 
 
 def to_inference_data(
@@ -127,18 +278,59 @@ def to_inference_data(
 ) -> arviz.InferenceData:
     """Convert an inference result into an ArviZ ``InferenceData``.
 
+    Chains and R-hat:
+
+    * NUTS (:class:`~dgpirl_ppl.inference.mcmc.MCMCResult`): its chains.
+    * One :class:`~dgpirl_ppl.inference.fit.FitResult`: one chain of
+      ``num_samples`` draws from its guide. R-hat compares chains, so with one
+      it is undefined: ``az.rhat`` gives NaN (and ArviZ's logger reports
+      "Shape validation failed" when it is computed, after this call). A
+      ``UserWarning`` from this call says so. A ``fit(..., restarts=k)`` is one
+      fit here: :class:`FitResult` keeps only the best restart's params
+      (``params``; the others' losses and convergence flags, not their
+      params), so its restarts cannot be split into chains.
+    * A *restart set*: a list or tuple of FitResults of the same model on the
+      same data from different starts, e.g. ``[fit(model, make_guide(), X,
+      mdp, demos, steps=..., seed=s) for s in range(4)]`` (``fit``'s restart
+      ``r`` is ``fit(..., seed=seed + r, restarts=1)`` with a fresh guide).
+      The fits must start from different points: an AutoGuide fixes its
+      initial values on first use, so give each fit a new guide object; a
+      PaperGuide starts from the data alone and, under a deterministic loss,
+      needs its own ``init_params`` per fit -- fits from one start are one
+      run repeated, and an R-hat near 1 across them means nothing.
+      Fit ``c`` gives chain ``c``: ``sample_posterior(fits[c], features,
+      mdp, num_samples, seed + c, demos=demos)``, so the posterior is
+      (chains = len(fits), draws = num_samples, ...), and each chain's
+      log-likelihoods and ``lp`` are computed with that fit's own params. The
+      fits must share the model, the guide's type, the param sites' names and
+      shapes, the training arguments (equal values) and the posterior sites'
+      shapes (``ValueError`` naming the first difference from ``fits[0]``).
+      ``az.rhat``/``az.summary`` across them is then a *between-starts*
+      diagnostic: R-hat near 1 says the restarts found the same posterior
+      (their draws agree in location and, by ArviZ's rank-normalised folded
+      R-hat, in spread); well above 1, they found different optima (or one
+      optimum up to a symmetry, e.g. swapped labels). It says nothing of
+      whether that variational posterior is close to the true one. A guide's
+      draws within a chain are independent, so the ESS is about the number of
+      draws (``len(fits) * num_samples`` in all) and says nothing of mixing,
+      and the two halves of a chain that split R-hat compares agree by
+      construction: only the differences between fits count.
+    * A Laplace fit: one chain (R-hat undefined, no warning).
+
     Args:
         result: an :class:`~dgpirl_ppl.inference.mcmc.MCMCResult`, a
             :class:`~dgpirl_ppl.inference.mcmc.LaplaceResult`, a
             :class:`~dgpirl_ppl.inference.fit.FitResult` (``num_samples`` draws
-            are taken from its guide on the training world), or a dict
+            are taken from its guide on the training world), a list or tuple
+            of FitResults (a restart set, one chain each), or a dict
             ``{site: array}`` of posterior samples (then ``model`` and
             ``model_args`` are needed).
-        num_samples: draws from a FitResult's guide.
-        seed: seed of those draws.
+        num_samples: draws from each FitResult's guide.
+        seed: seed of those draws (``seed + c`` for fit ``c`` of a restart set).
         features, mdp, demos: override the training world's features (S, F),
             MDP and demonstrations taken from the result's model arguments
-            (``demos`` as :class:`~dgpirl_ppl.mdp.Demonstrations` or (N, T, 2)).
+            (``fits[0]``'s for a restart set; ``demos`` as
+            :class:`~dgpirl_ppl.mdp.Demonstrations` or (N, T, 2)).
         model, model_args, model_kwargs: the model for a dict of samples
             (for other results they override the stored ones).
         group_by_chain: whether dict samples are (chains, draws, ...) rather
@@ -148,30 +340,44 @@ def to_inference_data(
 
     Returns:
         ``arviz.InferenceData`` with the groups described in the module docstring.
+
+    Warns:
+        UserWarning: for one FitResult (or a list of one): one chain, R-hat undefined.
     """
     az = _arviz()
     stats: dict[str, np.ndarray] = {}
-    params = None  # fitted param sites (SVI/Laplace) to substitute into the model
+    # fitted param sites (SVI/Laplace) to substitute into the model: one dict for
+    # every chain, or a list with one per chain (a restart set)
+    chain_params: Mapping[str, Any] | list[Mapping[str, Any]] | None = None
+    fits = _restart_set(result)
     if isinstance(result, MCMCResult):
         kind, samples = "nuts", dict(result.samples)
         stats = _nuts_stats(result.extra_fields)
         stored = (result.model, result.args, result.kwargs)
     elif isinstance(result, LaplaceResult):
         kind, samples = "laplace", {k: np.asarray(v)[None] for k, v in result.samples.items()}
-        stored, params = (result.model, result.args, result.kwargs), result.fit.params
-    elif isinstance(result, FitResult):
-        kind, stored = "svi", (result.model, result.model_args, result.model_kwargs)
-        params = result.params
-        f0, m0, d0 = _split_args(tuple(result.model_args or ()), result.model_kwargs or {})
-        draws = sample_posterior(
-            result,
-            f0 if features is None else features,
-            m0 if mdp is None else mdp,
-            num_samples,
-            seed,
-            demos=d0 if demos is None else demos,
-        )
-        samples = {k: np.asarray(v)[None] for k, v in draws.items()}
+        stored, chain_params = (result.model, result.args, result.kwargs), result.fit.params
+    elif fits is not None:
+        first = fits[0]
+        if len(fits) == 1:
+            warnings.warn(_ONE_CHAIN, UserWarning, stacklevel=2)
+        else:
+            _check_restart_set(fits)
+        kind, stored = "svi", (first.model, first.model_args, first.model_kwargs)
+        f0, m0, d0 = _split_args(tuple(first.model_args or ()), first.model_kwargs or {})
+        world = (f0 if features is None else features, m0 if mdp is None else mdp)
+        chains = [
+            {
+                k: np.asarray(v)
+                for k, v in sample_posterior(
+                    f, *world, num_samples, int(seed) + c, demos=d0 if demos is None else demos
+                ).items()
+            }
+            for c, f in enumerate(fits)
+        ]
+        _check_site_shapes(chains)
+        samples = {k: np.stack([d[k] for d in chains]) for k in chains[0]}
+        chain_params = [f.params for f in fits] if len(fits) > 1 else first.params
     elif isinstance(result, Mapping):
         kind, stored = "samples", (None, (), {})
         samples = {
@@ -181,8 +387,8 @@ def to_inference_data(
             raise ValueError("result: the dict of samples is empty")
     else:
         raise TypeError(
-            "result must be an MCMCResult, LaplaceResult, FitResult or a dict of samples; "
-            f"got {type(result).__name__}"
+            "result must be an MCMCResult, LaplaceResult, FitResult, a list of FitResults "
+            f"or a dict of samples; got {type(result).__name__}"
         )
     model = stored[0] if model is None else model
     args = tuple(stored[1] or ()) if model_args is None else tuple(model_args)
@@ -197,9 +403,13 @@ def to_inference_data(
         raise ValueError("features and mdp must be given or be the model's first two arguments")
     args, kwargs = call_arguments(args, kwargs, features, mdp, demos, {})
 
-    if params:
-        model = handlers.substitute(model, data={k: jnp.asarray(v) for k, v in params.items()})
-    sites = model_sites(model, args, kwargs)
+    if isinstance(chain_params, list):
+        chain_params = [{k: jnp.asarray(v) for k, v in p.items()} for p in chain_params]
+        params0 = chain_params[0]
+    else:
+        chain_params = {k: jnp.asarray(v) for k, v in (chain_params or {}).items()} or None
+        params0 = chain_params
+    sites = model_sites(_substituted(model, params0), args, kwargs)
     latent_names = [n for n, s in sites.items() if s["type"] == "sample" and not s["observed"]]
     missing = [n for n in latent_names if n not in samples]
     if missing:
@@ -207,22 +417,28 @@ def to_inference_data(
     flat, shape = _flatten({n: samples[n] for n in latent_names})
     derived = [n for n, s in sites.items() if s["type"] == "deterministic" and n not in samples]
     if derived:  # e.g. samples of the latents only: recompute the reward
-        more = Predictive(model, posterior_samples=flat, return_sites=derived)(
-            jax.random.PRNGKey(0), *args, **kwargs
-        )
-        samples.update(
-            {k: np.asarray(v).reshape(*shape, *np.shape(v)[1:]) for k, v in more.items()}
-        )
+
+        def recompute(params, latents):
+            predictive = Predictive(
+                _substituted(model, params), posterior_samples=latents, return_sites=derived
+            )
+            return predictive(jax.random.PRNGKey(0), *args, **kwargs)
+
+        samples.update(_by_chain(recompute, flat, shape, chain_params))
     loglik: dict[str, np.ndarray] = {}
     if demos is not None:
-        ll = jax.jit(lambda z: numpyro_log_likelihood(model, z, *args, **kwargs))(flat)
+        ll_fn = jax.jit(
+            lambda p, z: numpyro_log_likelihood(_substituted(model, p), z, *args, **kwargs)
+        )
+        ll = _by_chain(ll_fn, flat, shape, chain_params)
         loglik = {
-            k: np.asarray(v).reshape(*shape, *np.shape(v)[1:])
+            k: v
             for k, v in ll.items()
             if not sites.get(k, {}).get("factor", False)  # factors are not data
         }
     if kind in ("svi", "laplace", "samples") and demos is not None:
-        stats = {"lp": _log_joint(model, flat, args, kwargs, shape)}
+        lp = _by_chain(_log_joint_fn(model, args, kwargs), flat, shape, chain_params)
+        stats = {"lp": lp}
 
     post_dims = dict(dims or {})
     reward = samples.get("reward")

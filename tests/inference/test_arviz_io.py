@@ -1,7 +1,9 @@
-"""to_inference_data: groups and dims from NUTS, Laplace, SVI and plain samples; summary and LOO."""
+"""to_inference_data: groups and dims from NUTS, Laplace, SVI, restart sets and plain samples;
+summary and LOO."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import warnings
 
@@ -10,11 +12,12 @@ import numpy as np
 import optax
 import pytest
 from numpy.testing import assert_allclose
-from numpyro.infer.autoguide import AutoNormal
+from numpyro.infer.autoguide import AutoDiagonalNormal, AutoNormal
 
 import dgpirl_ppl as dp
 from dgpirl_ppl.inference.arviz_io import to_inference_data
 from dgpirl_ppl.inference.fit import fit
+from dgpirl_ppl.inference.posterior import sample_posterior
 
 from .test_mcmc import laplace_result, linear_model, nuts_result, problem
 
@@ -82,7 +85,12 @@ def test_from_laplace():
 
 
 def test_from_fit_result():
-    idata = to_inference_data(svi_result(), num_samples=200, seed=3)
+    with pytest.warns(UserWarning, match="a single fit gives one chain") as record:
+        idata = to_inference_data(svi_result(), num_samples=200, seed=3)
+    # ours only, pointing at the caller, and saying what to do
+    assert len([w for w in record if issubclass(w.category, UserWarning)]) == 1
+    assert record[0].filename == __file__
+    assert "seed=s" in str(record[0].message) and "num_chains" in str(record[0].message)
     _check(idata, 1, 200, {"lp"})
     # lp is the log joint: log prior + the log-likelihood of all demonstrations.
     w = idata.posterior["w"].values[0, :3]
@@ -114,6 +122,10 @@ def test_from_a_dict_of_samples():
 def test_bad_input():
     with pytest.raises(TypeError, match="result must be an MCMCResult"):
         to_inference_data([1, 2, 3])
+    with pytest.raises(TypeError, match="list whose item 1 is of type int"):
+        to_inference_data([svi_result(), 2])
+    with pytest.raises(ValueError, match="empty list of fits"):
+        to_inference_data([])
     with pytest.raises(ValueError, match="model is needed"):
         to_inference_data({"w": np.zeros((1, 4, 2))})
     X, mdp, demos = problem()
@@ -121,3 +133,94 @@ def test_bad_input():
         to_inference_data(
             {"reward": np.zeros((1, 4, S))}, model=linear_model, model_args=(X, mdp, demos)
         )
+
+
+# -- restart sets: one chain per fit ----------------------------------------------------------
+@functools.cache
+def restart_set():
+    """Three fits of the linear model from seeds 0, 1, 2 (fresh guides: their own starts)."""
+    X, mdp, demos = problem()
+    more = [
+        fit(linear_model, AutoNormal(linear_model), X, mdp, demos, steps=300,
+            optimizer=optax.adam(0.05), seed=s, progress=False)
+        for s in (1, 2)
+    ]  # fmt: skip
+    return [svi_result(), *more]
+
+
+def test_a_restart_set_gives_one_chain_per_fit():
+    fits = restart_set()
+    X, mdp, demos = problem()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)  # not the one-chain warning
+        idata = to_inference_data(tuple(fits), num_samples=100, seed=5)
+    _check(idata, 3, 100, {"lp"})
+    assert idata.posterior.attrs["inference"] == "svi"
+    for c, f in enumerate(fits):  # chain c: fit c's own guide, seed + c
+        own = sample_posterior(f, X, mdp, 100, 5 + c, demos=demos)
+        for site in ("w", "reward"):
+            chain = idata.posterior[site].values[c]
+            assert np.array_equal(chain, np.asarray(own[site]))
+            assert np.array_equal(chain.mean(0), np.asarray(own[site]).mean(0))
+    # each chain's lp is its own draws' log joint
+    w = idata.posterior["w"].values[2, :3]
+    prior = -0.5 * (w**2).sum(-1) - np.log(2 * np.pi)
+    ll = idata.log_likelihood["demos"].values[2, :3].sum(-1)
+    assert_allclose(idata.sample_stats["lp"].values[2, :3], prior + ll, rtol=1e-8)
+    # R-hat across the restarts is defined; they found the same posterior
+    rhat = az.rhat(idata, var_names=["w", "reward"])
+    assert np.all(np.isfinite(rhat["w"].values)) and np.all(np.isfinite(rhat["reward"].values))
+    assert np.all(rhat["w"].values < 1.05), rhat["w"].values
+    summary = az.summary(idata, var_names=["w"])
+    assert np.all(np.isfinite(summary["r_hat"]))
+
+
+def test_a_restart_set_that_disagrees_has_a_large_r_hat():
+    fits = restart_set()
+    moved = dict(fits[1].params)
+    moved["w_auto_loc"] = np.asarray(moved["w_auto_loc"]) + 3.0  # another optimum
+    idata = to_inference_data([fits[0], dataclasses.replace(fits[1], params=moved)], num_samples=50)
+    assert idata.posterior["w"].shape == (2, 50, 2)
+    assert np.all(az.rhat(idata, var_names=["w"])["w"].values > 1.5)
+
+
+def other_model(features, mdp, demos=None, *, num_demos=None, length=None):
+    return linear_model(features, mdp, demos, num_demos=num_demos, length=length)
+
+
+def test_fits_that_are_not_restarts_are_refused():
+    fits = restart_set()
+    X, mdp, demos = problem()
+    first, f = fits[0], fits[1]
+    cases = {
+        r"it fits another model \(other_model, fits\[0\]: linear_model\)": (
+            dataclasses.replace(f, model=other_model)
+        ),
+        r"its guide's type is AutoDiagonalNormal, fits\[0\]'s AutoNormal": dataclasses.replace(
+            f, guide=AutoDiagonalNormal(linear_model)
+        ),
+        r"its param site 'w_auto_loc' has shape \(3,\), fits\[0\]'s \(2,\)": (
+            dataclasses.replace(f, params={**f.params, "w_auto_loc": np.zeros(3)})
+        ),
+        r"its param sites differ \(not in fits\[0\]: \['extra'\]; missing: \[\]\)": (
+            dataclasses.replace(f, params={**f.params, "extra": np.zeros(3)})
+        ),
+        r"its model_args\[2\] \(the data\) differ": dataclasses.replace(
+            f, model_args=(X, mdp, dp.Demonstrations.from_array(demos.as_array()[:3]))
+        ),
+        r"its model_kwargs\['length'\] differ": dataclasses.replace(f, model_kwargs={"length": 4}),
+    }
+    for message, other in cases.items():
+        with pytest.raises(
+            ValueError, match=r"fits\[2\] is not a restart of fits\[0\]: " + message
+        ):
+            to_inference_data([first, first, other], num_samples=10)
+
+
+def test_fits_with_other_site_shapes_are_refused():
+    """A real fit on one feature: its weight has another shape."""
+    X, mdp, demos = problem()
+    one = fit(linear_model, AutoNormal(linear_model), X[:, :1], mdp, demos, steps=20,
+              optimizer=optax.adam(0.05), progress=False)  # fmt: skip
+    with pytest.raises(ValueError, match=r"fits\[1\] .* 'w_auto_loc' has shape \(1,\)"):
+        to_inference_data([svi_result(), one])
