@@ -45,7 +45,7 @@ def common_inducing_size(problems: Sequence[Sequence[Any]], **model_kwargs: Any)
     """
     kwargs = {k: v for k, v in model_kwargs.items() if k != "inducing_size"}
     return max(
-        len(deepgp.configure(features, mdp, demos, **kwargs).init.inducing)
+        len(deepgp.configure(features, mdp, demos, **kwargs).inducing_states)
         for features, mdp, demos in problems
     )
 

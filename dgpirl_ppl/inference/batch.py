@@ -61,6 +61,7 @@ from tqdm.auto import tqdm
 
 from dgpirl_ppl.mdp import TabularMDP
 
+from ..models.starts import create_at_starts
 from ._starts import _first_same, _restart_inits, _same_start_message
 from ._steps import (
     _EVAL,
@@ -84,6 +85,7 @@ from .fit import (
     _start,
     positive_int,
 )
+from .initialization import with_declared_starts
 from .optimizers import _adapter
 from .result import FitResult
 
@@ -235,12 +237,14 @@ def fit_batch(
 
     # Initialise every element as fit does (fit._start), and group them by shape.
     elements, groups, warned_same, solve_shapes = [], {}, False, {}
+    guide = with_declared_starts(guide, model, problems[0], model_kwargs)
+    program = create_at_starts(model)  # its parameters created at its starts
     for p, args in enumerate(problems):
         starts = []
         for r in range(restarts):
             init_key, run_key = _restart_keys(int(seeds[p]) + r)
             g = _fresh(guide) if (p, r) != (0, 0) and hasattr(guide, "prototype_trace") else guide
-            svi = SVI(model, g, numpyro.optim.SGD(1.0), loss)
+            svi = SVI(program, g, numpyro.optim.SGD(1.0), loss)
             start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)
             same = _first_same(start, starts)
             if same is not None and not warned_same:  # as fit warns, once

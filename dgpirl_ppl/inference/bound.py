@@ -64,7 +64,7 @@ from numpyro.infer.elbo import ELBO
 from numpyro.primitives import Messenger
 
 from dgpirl_ppl.distributions import InducingGaussian, LayerConditional
-from dgpirl_ppl.models.structure import structure_of
+from dgpirl_ppl.models.structure import declared_structure, structure_from_trace
 
 __all__ = ["PaperBound", "bound_terms", "point_value"]
 
@@ -154,7 +154,11 @@ def _check_match(model_tr, guide_tr) -> None:
         )
     missing = sorted(model_latent - guide_latent)
     if missing:
-        raise ValueError(f"PaperBound: the guide has no site {missing[0]!r} of the model")
+        raise ValueError(
+            f"PaperBound: the guide has no site {missing[0]!r} of the model (the model's latent "
+            f"sites the guide lacks: {missing}); a guide must give every latent site of the "
+            "model a law"
+        )
     for name in sorted(model_latent):
         q, p = guide_tr[name], model_tr[name]
         shape_q, shape_p = tuple(jnp.shape(q["value"])), tuple(p["fn"].shape())
@@ -199,6 +203,14 @@ def _latent_term(name, q, p, noisy_copies, guide_tr) -> jax.Array:
     return term
 
 
+def _noisy_copies(model, model_tr, kwargs) -> dict[str, str]:
+    """``{D: B}`` of the model's latent layers: declared, else marked on its sites."""
+    declared = declared_structure(model, **kwargs)
+    if declared is not None:
+        return declared.noisy_copies
+    return structure_from_trace(model_tr).noisy_copies
+
+
 class PaperBound(ELBO):
     """The paper's analytic lower bound as an SVI loss (deterministic, no sampling).
 
@@ -236,7 +248,7 @@ class PaperBound(ELBO):
             seed(substitute(replay(model, trace=guide_tr), data=param_map), key_m)
         ).get_trace(*args, **kwargs)
         _check_match(model_tr, guide_tr)
-        noisy_copies = structure_of(model, **kwargs).noisy_copies  # D -> B
+        noisy_copies = _noisy_copies(model, model_tr, kwargs)  # D -> B
         terms = {}
         for name, site in model_tr.items():
             if site["type"] != "sample":

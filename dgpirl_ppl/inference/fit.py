@@ -55,6 +55,7 @@ from numpyro.infer import SVI, Trace_ELBO
 from numpyro.primitives import Messenger
 from tqdm.auto import tqdm
 
+from ..models.starts import create_at_starts
 from ._compiled import compiled
 from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
 from ._steps import (
@@ -68,6 +69,7 @@ from ._steps import (
 from ._threads import with_blas_threads
 from .bound import _AtPointValues
 from .guides import PaperGuide
+from .initialization import with_declared_starts
 from .optimizers import _adapter, _describe
 from .result import FitResult
 
@@ -245,14 +247,16 @@ def fit(
     warm_start = _warm_start_mode(warm_start)
 
     t0 = time.perf_counter()
-    svi = SVI(model, guide, numpyro.optim.SGD(1.0), loss)
+    guide = with_declared_starts(guide, model, model_args, model_kwargs)
+    program = create_at_starts(model)  # its parameters created at its starts
+    svi = SVI(program, guide, numpyro.optim.SGD(1.0), loss)
     chunk_fn = constrain_fn = None
     warned_same = False
     traces, finals, rejected, steps_run, results = [], [], [], [], []
     for r in range(restarts):
         init_key, run_key = _restart_keys(int(seed) + r)
         if r > 0 and hasattr(guide, "prototype_trace"):
-            svi = SVI(model, _fresh(guide), numpyro.optim.SGD(1.0), loss)
+            svi = SVI(program, _fresh(guide), numpyro.optim.SGD(1.0), loss)
         start, frozen = _start(svi, init_key, model_args, inits[r], model_kwargs)
         if chunk_fn is None:
             constrain_fn = svi.constrain_fn

@@ -12,6 +12,11 @@ in its default toolkit mode, whose negative log joint is ``gpirlopt.m``:
    their defaults, optimised the same way (kept when better);
 3. a finalisation run from the best point at ``tol`` (1e-5).
 
+A fixed ``rationality`` (the model's option, the expert's inverse temperature)
+is one more static option of the objective; ``rationality="learned"`` would
+add a latent site outside the toolkit's vector and is refused (fit it by
+``AutoDelta`` with :func:`~dgpirl_ppl.inference.fit`).
+
 The optimiser is a port of the toolkit's ``minFunc`` (2009) L-BFGS as
 ``gpirlrun.m`` configures it (``Method lbfgs``, ``LS 2``, ``LS_init 2``,
 ``MaxIter 2000``, ``MaxFunEvals 4000``, 100 corrections): the first step
@@ -47,7 +52,7 @@ from numpyro.infer import init_to_value
 from numpyro.infer.autoguide import AutoDelta
 from numpyro.infer.util import log_density
 
-from ..models.common import check_demos, check_features
+from ..models.common import check_demos, check_features, check_rationality
 from ..models.gpirl import TOOLKIT_DEFAULTS, Flat, gpirl
 from ..models.setup import check_num_inducing, choose_inducing
 from .result import FitResult
@@ -282,7 +287,13 @@ def fit_gpirl(
         max_iter, max_evals, memory: minFunc's ``MaxIter``, ``MaxFunEvals``, ``Corr``.
         **model_kwargs: options of ``gpirl`` (``inducing``, ``num_inducing``,
             ``ard_init``, ``rbf_init``, ``noise_var``, ``learn_kernel``,
-            ``sparsity_prior``, ``noise``, ``planner_tol``).
+            ``sparsity_prior``, ``noise``, ``planner_tol``, ``rationality``).
+            ``rationality`` must be a fixed positive number here (the
+            objective is then that of the likelihood of ``rationality *
+            reward``); ``rationality="learned"`` adds a latent site the
+            toolkit's vector (u, log Lambda, log beta) does not hold, and is
+            refused: fit it with ``AutoDelta`` through
+            :func:`~dgpirl_ppl.inference.fit` instead.
 
     Returns:
         :class:`FitResult` with an ``AutoDelta`` guide (``predict_reward``
@@ -298,6 +309,17 @@ def fit_gpirl(
         raise ValueError("fit_gpirl fits gpirl's toolkit mode (hyperparameters='toolkit')")
     if isinstance(initial_rewards, bool) or int(initial_rewards) < 1:
         raise ValueError(f"initial_rewards must be a positive integer; got {initial_rewards!r}")
+    if "rationality" in model_kwargs:
+        rationality = check_rationality(model_kwargs["rationality"])
+        if rationality == "learned":
+            raise ValueError(
+                "fit_gpirl: rationality='learned' is not supported by the toolkit's scheme, "
+                "which optimises (u, log Lambda, log beta) only; pass a fixed positive "
+                "rationality, or fit gpirl(rationality='learned') with an SVI guide, e.g. "
+                "dgpirl_ppl.inference.fit(gpirl, AutoDelta(gpirl), features, mdp, demos, "
+                "rationality='learned', ...)"
+            )
+        model_kwargs = {**model_kwargs, "rationality": rationality}
     model = gpirl
     kwargs = {**model_kwargs, "hyperparameters": "toolkit", "seed": int(seed)}
     X = jnp.asarray(np.asarray(features, np.float64), jnp.result_type(float))

@@ -41,7 +41,14 @@ from numpyro.primitives import Messenger
 from .. import gp
 from ..distributions import GPConditional, InducingGaussian, LayerConditional
 from ..models import deepgp as dgp
-from ..models.structure import LatentLayer, Structure, structure_of
+from ..models.starts import MARK, create_at_starts, mark_of, prior_point
+from ..models.structure import (
+    STATE_PLATE,
+    LatentLayer,
+    Structure,
+    declared_structure,
+    structure_of,
+)
 from .bound import _AtPointValues, point_value
 
 __all__ = ["PaperGuide", "COVARIANCES"]
@@ -58,24 +65,28 @@ class PaperGuide:
     :meth:`sample_posterior` and :meth:`median` give draws and point values.
 
     The guide follows the model rather than knowing it: on every call it runs
-    the model hidden, at the guide's point values, up to the reward site, and
-    reads each declared latent layer off its three sites -- ``K_WW`` from V's
-    prior, ``A`` and B's conditional scale from B's
+    the whole model hidden, at the guide's point values, and reads each latent
+    layer off its three sites -- ``K_WW`` from V's prior, ``A`` and B's
+    conditional scale from B's
     :class:`~dgpirl_ppl.distributions.GPConditional`, lambda from D's noise --
     so q(B) is the model's own p(B | V, X) whatever the layer's kernel or
-    inputs. Every other latent site (the reward GP's f, learned kernel
-    hyperparameters, a user's extra priors) gets a point mass
-    ``{prefix}_{name}_loc``, started at its prior's median (log-normal,
-    normal) or mean.
+    inputs. Every other continuous latent site, before or after the reward
+    (the reward GP's f, learned kernel hyperparameters, a rationality, a
+    user's extra priors), gets a point mass ``{prefix}_{name}_loc``, started
+    at its prior's median (log-normal, normal, Cauchy, Laplace, half-Cauchy,
+    half-normal) or mean; a discrete one is refused with its name. The
+    model's parameters are created at its starts
+    (:class:`~dgpirl_ppl.models.starts.create_at_starts`).
 
     Args:
-        model: :func:`~dgpirl_ppl.models.dgpirl`, or any program declaring
-            its latent layers in a :class:`~dgpirl_ppl.models.Structure` and
-            building them with :func:`~dgpirl_ppl.models.latent_layer` (or
-            the same three laws); a layer the guide cannot read raises a
-            ``TypeError`` naming the site. ṽ starts where the V site's
-            ``infer["init"]`` says (dgpirl: the PCA coordinates of the
-            inducing states), else at a draw from p(V).
+        model: :func:`~dgpirl_ppl.models.dgpirl`, or any program building
+            its layers with :func:`~dgpirl_ppl.models.latent_layer` (read off
+            the sites' marks), or declaring hand-written ones (the same three
+            laws) in a :class:`~dgpirl_ppl.models.Structure`; a layer the
+            guide cannot read raises a ``TypeError`` naming the site. ṽ starts
+            at the V site's declared start (``latent_layer``'s ``init``; dgpirl:
+            the PCA coordinates of the inducing states), a hand-written layer's
+            ``infer["init"]``, else a draw from p(V).
         covariance: ``"optimal"`` (closed form, default), ``"full"`` or ``"diagonal"``.
         init_scale: initial standard deviation of the free covariances.
 
@@ -87,7 +98,8 @@ class PaperGuide:
     def __init__(
         self, model: Any = dgp.dgpirl, *, covariance: str = "optimal", init_scale: float = 0.1
     ):
-        if not structure_of(model).deep_gp:
+        declared = declared_structure(model)
+        if declared is not None and not declared.deep_gp:
             raise TypeError(
                 "PaperGuide is the variational family of a deep-GP model's latent layers; "
                 f"{getattr(model, '__name__', model)!r} declares none (its Structure). "
@@ -103,28 +115,37 @@ class PaperGuide:
         self.prefix = "paper"
 
     def __call__(self, *args: Any, **options: Any) -> dict:
-        sites = structure_of(self.model, **options)
-        read = _ReadLayers(self.prefix, sites)
-        # The model runs hidden at the guide's point values (its parameters pass,
-        # shared by name), up to the reward; it says what each layer is.
+        declared = declared_structure(self.model, **options)
+        program = create_at_starts(self.model)
+        read = _ReadLayers(self.prefix, declared, program)
+        # The whole model runs hidden at the guide's point values (its parameters
+        # pass, shared by name, created at the program's starts); it says what each
+        # layer is.
         with block(hide_fn=lambda msg: msg["type"] != "param"), read:
-            try:
-                self.model(*args, **options)
-            except _ReachedReward:
-                pass
-        by_v = {layer.inducing: layer for layer in sites.layers}
-        for layer in sites.layers:
+            program(*args, **options)
+        layers = declared.layers if declared is not None else tuple(read.found)
+        if not layers:
+            raise TypeError(
+                f"PaperGuide: {getattr(self.model, '__name__', self.model)!r} has no latent "
+                "layers (no sites made by dgpirl_ppl.models.latent_layer, and no Structure "
+                "declaring any); use an autoguide for other models"
+            )
+        by_v = {layer.inducing: layer for layer in layers}
+        for layer in layers:
             read.layer(layer)  # each declared layer was read, or a TypeError
         out = {}
         for name in read.order:  # the model's order, so the bound sums its terms alike
             if name in read.points:
                 loc, fn = read.points[name]
-                out[name] = numpyro.sample(name, dist.Delta(loc, event_dim=fn.event_dim))
+                out[name] = numpyro.sample(
+                    name, dist.Delta(loc, event_dim=fn.event_dim), infer=read.infer.get(name, {})
+                )
             else:
-                out.update(self._layer(by_v[name], read.layer(by_v[name]), sites.state_plate))
+                lay = read.layer(by_v[name])
+                out.update(self._layer(by_v[name], lay, lay.plate, read.infer))
         return out
 
-    def _layer(self, layer: LatentLayer, lay: _Layer, plate: str) -> dict:
+    def _layer(self, layer: LatentLayer, lay: _Layer, plate: str, infer: dict) -> dict:
         """q(V), q(B) = p(B | V, X) and q(D) = delta(D - A ṽ) of one latent layer."""
         (n, m), K = lay.d_mean.shape, lay.L_WW.shape[-1]
         chol = self._covariance(layer.inducing, lay, m, K)  # (K, K) or (m, K, K)
@@ -132,15 +153,25 @@ class PaperGuide:
         # Var_q[B] (S, m): B's own variance given V (its scale squared: the
         # FITC diagonal plus the model's jitter) plus diag(A G A^T).
         var_b = jnp.broadcast_to(lay.scale**2 + jnp.atleast_2d(jnp.sum(AL**2, -1)).T, (n, m))
-        V = numpyro.sample(layer.inducing, InducingGaussian(lay.v_loc, chol).to_event(1))
+        # The model's marks go with the guide's sites (a replay copies the guide's infer).
+        V = numpyro.sample(
+            layer.inducing,
+            InducingGaussian(lay.v_loc, chol).to_event(1),
+            infer=infer.get(layer.inducing, {}),
+        )
         with numpyro.plate(plate, n, dim=-1):
             B = numpyro.sample(
                 layer.conditional,
                 LayerConditional(
                     lay.A @ V.T, lay.scale, marginal_mean=lay.d_mean, marginal_variance=var_b
                 ).to_event(1),
+                infer=infer.get(layer.conditional, {}),
             )
-            D = numpyro.sample(layer.latent, dist.Delta(lay.d_mean, event_dim=1))
+            D = numpyro.sample(
+                layer.latent,
+                dist.Delta(lay.d_mean, event_dim=1),
+                infer=infer.get(layer.latent, {}),
+            )
         return {layer.inducing: V, layer.conditional: B, layer.latent: D}
 
     def _covariance(self, name_v, lay, m, K):
@@ -206,7 +237,7 @@ class PaperGuide:
             params = {k: v["value"] for k, v in tr.items() if v["type"] == "param"}
             if r > 0 and jitter > 0:
                 # The inducing means of every latent layer.
-                layers = structure_of(self.model, **kwargs).layers
+                layers = structure_of(self.model, *args, **kwargs).layers
                 names = [f"{self.prefix}_{layer.inducing}_loc" for layer in layers]
                 for name, k in zip(names, jax.random.split(key, len(names)), strict=True):
                     v = params[name]
@@ -250,16 +281,13 @@ class PaperGuide:
 
 
 # -- reading the model's layers ---------------------------------------------
-class _ReachedReward(Exception):
-    """The model's reward site is reached: nothing after it is needed by the guide."""
-
-
 @dataclasses.dataclass
 class _Layer:
     """One latent layer as the model builds it, at the guide's ṽ."""
 
     v_loc: jax.Array  # (m, K) ṽ, the guide's parameter
     L_WW: jax.Array  # (K, K) the Cholesky factor of p(V)'s covariance
+    plate: str = "states"  # the plate over states of B and D
     A: jax.Array | None = None  # (S, K) K_XW K_WW^-1
     scale: jax.Array | None = None  # (S, 1) or (S, m) B's conditional standard deviation
     lam: jax.Array | None = None  # () the precision of D given B
@@ -273,16 +301,7 @@ def _unwrap(fn):
     return fn
 
 
-def _point_init(fn) -> jax.Array:
-    """Where a point mass starts: the prior's median for a (log-)normal, else its mean."""
-    base = _unwrap(fn)
-    if isinstance(base, dist.LogNormal):
-        value = jnp.exp(base.loc)
-    elif isinstance(base, (dist.Normal, dist.MultivariateNormal)):
-        value = base.loc
-    else:
-        value = fn.mean
-    return jnp.broadcast_to(value, fn.shape())
+_ROLES = {"inducing": "V", "conditional": "B", "latent": "D"}
 
 
 class _ReadLayers(Messenger):
@@ -294,37 +313,52 @@ class _ReadLayers(Messenger):
     laws it records each layer's ``K_WW`` (V's prior), ``A`` and B's scale (a
     :class:`~dgpirl_ppl.distributions.GPConditional`) and lambda (D's noise),
     so the guide builds q(B) = p(B | V, X) from the model's own layer,
-    whatever its kernel. Stops at the model's reward site.
+    whatever its kernel. The layers are those ``structure`` declares, or (when
+    it is ``None``) those the blocks mark on their sites. ṽ starts at the V
+    site's declared start in the program's starts run (``program.starts()``),
+    a prior draw where it declares none.
     """
 
-    def __init__(self, prefix: str, structure: Structure):
+    def __init__(self, prefix: str, structure: Structure | None, program: Any):
         super().__init__()
-        self.prefix, self.structure = prefix, structure
+        self.prefix, self.structure, self.program = prefix, structure, program
         self.roles = {}
-        for layer in structure.layers:
+        for layer in structure.layers if structure is not None else ():
             for role, name in zip(
                 "VBD", (layer.inducing, layer.conditional, layer.latent), strict=True
             ):
-                self.roles[name] = (role, layer)
+                self.roles[name] = (role, layer, structure.state_plate)
         self.layers: dict[str, _Layer] = {}  # by V's name
+        self.found: list[LatentLayer] = []  # the layers met, in order
         self.points: dict[str, tuple[jax.Array, Any]] = {}  # name -> (value, prior)
         self.order: list[str] = []  # point masses and layers (by V's name), as sampled
+        self.infer: dict[str, dict] = {}  # the model's blocks' marks, by site
 
     def layer(self, layer: LatentLayer) -> _Layer:
         lay = self.layers.get(layer.inducing)
         if lay is None or lay.lam is None:
             raise TypeError(
                 f"PaperGuide: the model declares a latent layer with sites {layer.inducing}/"
-                f"{layer.conditional}/{layer.latent} but did not sample all three before "
-                f"its reward site {self.structure.reward!r}"
+                f"{layer.conditional}/{layer.latent} but did not sample all three"
             )
         return lay
+
+    def _role(self, msg):
+        if self.structure is not None:
+            return self.roles.get(msg["name"], (None, None, None))
+        mark = mark_of(msg)
+        role = _ROLES.get(mark.get("role"))
+        if role is None:
+            return None, None, None
+        return role, mark["layer"], mark.get("plate", STATE_PLATE)
 
     def process_message(self, msg):
         if msg["type"] != "sample" or msg["is_observed"] or msg["value"] is not None:
             return
         name, fn = msg["name"], msg["fn"]
-        role, layer = self.roles.get(name, (None, None))
+        role, layer, plate = self._role(msg)
+        if MARK in msg["infer"]:
+            self.infer[name] = {MARK: msg["infer"][MARK]}
         if role is None:
             msg["value"] = self._point(name, fn)
             return
@@ -338,13 +372,16 @@ class _ReadLayers(Messenger):
                     f"PaperGuide: the prior of {name!r} must be rows N(0, K_WW) sharing one "
                     f"(K, K) factor (dgpirl_ppl.models.inducing_prior); got {type(base).__name__}"
                 )
-            init = msg["infer"].get("init")
-            if init is None:
-                init_fn = functools.partial(_prior_draw, fn)
-            else:
+            init = msg["infer"].get("init")  # a hand-written layer's start of ṽ
+            if init is not None:
                 init_fn = functools.partial(_declared_init, init, L.dtype)
+            elif mark_of(msg).get("start") is not None:
+                init_fn = functools.partial(self._declared_start, name, L.dtype)
+            else:
+                init_fn = functools.partial(_prior_draw, fn)
             v_loc = numpyro.param(f"{self.prefix}_{name}_loc", init_fn)
-            self.layers[name] = _Layer(v_loc, L)
+            self.layers[name] = _Layer(v_loc, L, plate)
+            self.found.append(layer)
             self.order.append(name)
             msg["value"] = v_loc
             return
@@ -373,15 +410,18 @@ class _ReadLayers(Messenger):
             lay.lam = jnp.reshape(scale, ()) ** -2
         msg["value"] = jnp.broadcast_to(lay.d_mean, fn.shape())
 
-    def postprocess_message(self, msg):
-        if msg["type"] == "deterministic" and msg["name"] == self.structure.reward:
-            raise _ReachedReward
+    def _declared_start(self, name, dtype, _key):
+        """ṽ's start: the V site's value in the program's starts run."""
+        return jnp.asarray(self.program.starts().values[name], dtype)
 
     def _point(self, name, fn) -> jax.Array:
         if fn.support.is_discrete:
-            raise TypeError(f"PaperGuide has no point mass for the discrete site {name!r}")
+            raise TypeError(
+                f"PaperGuide has no point mass for the discrete site {name!r}; marginalise it "
+                "out of the model (e.g. numpyro.contrib.funsor's enumeration) or condition on it"
+            )
         loc = numpyro.param(
-            f"{self.prefix}_{name}_loc", lambda _key: _point_init(fn), constraint=fn.support
+            f"{self.prefix}_{name}_loc", lambda _key: prior_point(fn), constraint=fn.support
         )
         self.points[name] = (loc, fn)
         self.order.append(name)

@@ -32,8 +32,10 @@ import optax
 from numpyro.infer import MCMC, NUTS, Predictive, Trace_ELBO, init_to_median
 from numpyro.infer.autoguide import AutoLaplaceApproximation
 
+from ..models.starts import starts_run
 from ..models.structure import structure_of
 from .fit import FitResult, fit
+from .initialization import has_declared_starts
 from .posterior import model_sites
 
 __all__ = ["LaplaceResult", "MCMCResult", "init_to_gaussian", "laplace", "run_nuts"]
@@ -251,7 +253,8 @@ def run_nuts(
     if not 0.0 < float(target_accept) < 1.0:
         raise ValueError(f"target_accept must lie in (0, 1); got {target_accept!r}")
     method = resolve_chain_method(chain_method, num_chains)
-    model = _reparameterized(model, reparam, kwargs)
+    model = _at_starts(model, args, kwargs)
+    model = _reparameterized(model, reparam, args, kwargs)
     options = {} if init_strategy is None else {"init_strategy": init_strategy}
     if inverse_mass_matrix is not None:
         options["inverse_mass_matrix"] = inverse_mass_matrix
@@ -287,13 +290,23 @@ def run_nuts(
     )
 
 
-def _reparameterized(model: Callable, reparam: Any, options: dict) -> Callable:
+def _at_starts(model: Callable, args: tuple, kwargs: dict) -> Callable:
+    """``model`` with its parameters fixed where a fit would create them (at its
+    starts, :func:`~dgpirl_ppl.models.starts_run`), for a program whose blocks
+    compute them from their inputs (which move from draw to draw)."""
+    if not has_declared_starts(model, args, kwargs):
+        return model
+    params = starts_run(model, *args, **kwargs).params
+    return numpyro.handlers.substitute(model, data=params) if params else model
+
+
+def _reparameterized(model: Callable, reparam: Any, args: tuple, options: dict) -> Callable:
     if reparam is None:
         return model
     if isinstance(reparam, str):
         if reparam != "auto":
             raise ValueError(f"reparam must be a config, None or 'auto'; got {reparam!r}")
-        reparam = structure_of(model, **options).noncentred()
+        reparam = structure_of(model, *args, **options).noncentred()
         if not reparam:
             return model
     return numpyro.handlers.reparam(model, config=reparam)

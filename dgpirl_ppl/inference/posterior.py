@@ -160,7 +160,12 @@ def sample_posterior(
         )
     if isinstance(num_samples, bool) or int(num_samples) != num_samples or num_samples < 1:
         raise ValueError(f"num_samples must be a positive integer; got {num_samples!r}")
-    sites = structure_of(model, **{**(fit_result.model_kwargs or {}), **model_kwargs})
+    sites = structure_of(
+        model,
+        *(fit_result.model_args or (features, mdp, demos)),
+        params={k: jax.numpy.asarray(v) for k, v in fit_result.params.items()},
+        **{**(fit_result.model_kwargs or {}), **model_kwargs},
+    )
     if demos is None and (return_sites is None or "demos" not in return_sites):
         if mdp is not None and sites.predicts_without_mdp:
             check_features(features, mdp)

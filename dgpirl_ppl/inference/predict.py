@@ -73,7 +73,7 @@ def global_latents(model: Any, params: dict, args: tuple, kwargs: dict) -> list[
         params: param values to substitute (e.g. a fit's: frozen inputs keep
             their fitted shapes).
     """
-    plate = structure_of(model, **kwargs).state_plate
+    plate = structure_of(model, *args, params=params, **kwargs).state_plate
     with block():
         tr = trace(seed(substitute(model, data=params), 0)).get_trace(*args, **kwargs)
     return [
@@ -133,7 +133,8 @@ def predict_reward(
     kwargs = dict(getattr(fit_or_params, "model_kwargs", None) or {})
     kwargs.update(model_kwargs)
     kwargs.pop("demos", None)
-    sites = structure_of(model, **kwargs)
+    train_args = getattr(fit_or_params, "model_args", None) or (features, mdp, None)
+    sites = structure_of(model, *train_args, params=params, **kwargs)
     for name in sites.init_options - set(model_kwargs):  # the fitted params hold their choice
         kwargs.pop(name, None)
     if mdp is not None:

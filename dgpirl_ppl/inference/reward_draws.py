@@ -111,7 +111,7 @@ def posterior_rewards(
 
 
 def _nuts_rewards(result: MCMCResult, num: int, seed: int, features: Any, mdp: Any):
-    sites = structure_of(result.model, **result.kwargs)
+    sites = structure_of(result.model, *result.args, **result.kwargs)
     flat = result.get_samples(group_by_chain=False)
     total = next(iter(flat.values())).shape[0]
     key = jax.random.PRNGKey(int(seed))

@@ -49,7 +49,7 @@ import numpyro.distributions as dist
 from jax.flatten_util import ravel_pytree
 from numpyro.handlers import block, seed, trace
 
-from ..models.structure import structure_of
+from ..models.structure import Structure, structure_of
 from .predict import _LocalMeans, at_point, global_latents, point_values
 
 #: laplace_posterior's ``predictive`` choices.
@@ -158,9 +158,10 @@ class LinearizedReward:
     reward map rather than through its curvature.
     """
 
-    def __init__(self, model: Any, guide: LaplaceGuide, params: dict, plate: str):
-        self.model, self.guide, self.params, self.plate = model, guide, params, plate
-        self.structure = lambda **kw: dataclasses.replace(structure_of(model, **kw), layers=())
+    def __init__(self, model: Any, guide: LaplaceGuide, params: dict, sites: Structure):
+        self.model, self.guide, self.params, self.plate = model, guide, params, sites.state_plate
+        self.sites = sites
+        self.structure = dataclasses.replace(sites, layers=())
 
     def reward_at(self, z: jax.Array, features: Any, mdp: Any = None, *args: Any, **kwargs: Any):
         """(S*,) the model's reward at flattened Gaussian sites ``z`` on ``features``."""
@@ -168,7 +169,7 @@ class LinearizedReward:
         run = at_point(self.model, self.params, values, self.plate)
         with block():
             tr = trace(seed(run, 0)).get_trace(features, mdp, None, *args, **kwargs)
-        return tr[structure_of(self.model, **kwargs).reward]["value"]
+        return tr[self.sites.reward]["value"]
 
     def __call__(self, features: Any, mdp: Any = None, demos: Any = None, *args, **kwargs):
         g = self.guide
@@ -184,7 +185,7 @@ class LinearizedReward:
                 for k, v in g._unpack(z).items()
             ]
         )
-        sites = structure_of(self.model, **kwargs)
+        sites = self.sites
         if sites.predicts_without_mdp:
             mdp = None  # the reward alone: nothing to simulate
         r0, dr = jax.jvp(
@@ -193,9 +194,8 @@ class LinearizedReward:
         return numpyro.deterministic(sites.reward, r0 + dr)
 
 
-def _gaussian_sites(model: Any, latent: Sequence[str], kwargs: dict) -> list[str]:
+def _gaussian_sites(st: Structure, latent: Sequence[str]) -> list[str]:
     """The global sites the Gaussian is over (see the module docstring)."""
-    st = structure_of(model, **kwargs)
     named = [layer.inducing for layer in st.layers] + (
         [st.reward_inducing] if st.reward_inducing else []
     )
@@ -301,7 +301,7 @@ def _laplace_at(
     shapes = {k: tuple(np.shape(start[k])) for k in gaussian}
     lg = LaplaceGuide(model, theta, scale_tril, shapes, fixed)
     if predictive == "linear":
-        model = LinearizedReward(model, lg, params, plate)
+        model = LinearizedReward(model, lg, params, split.structure)
     elif predictive == "mean":
         model = _LocalMeans(model, plate)  # the density that was approximated
     lg.model = model
@@ -331,6 +331,7 @@ class _Split:
     start: dict  # the fit's point value of every global latent site
     gaussian: list
     fixed: dict
+    structure: Structure
 
 
 def _split(fit_result: Any, sites: Sequence[str] | None) -> _Split:
@@ -341,20 +342,21 @@ def _split(fit_result: Any, sites: Sequence[str] | None) -> _Split:
         )
     args, kwargs = tuple(fit_result.model_args), dict(fit_result.model_kwargs or {})
     params = {k: jnp.asarray(v) for k, v in fit_result.params.items()}
-    plate = structure_of(model, **kwargs).state_plate
+    sites_of = structure_of(model, *args, params=params, **kwargs)
+    plate = sites_of.state_plate
     start = point_values(guide, params, *args, **kwargs)
     latent = global_latents(model, params, args, kwargs)
     missing = sorted(set(latent) - set(start))
     if missing:
         raise ValueError(f"the fitted guide gives no point for the sites {missing}")
-    gaussian = list(sites) if sites is not None else _gaussian_sites(model, latent, kwargs)
+    gaussian = list(sites) if sites is not None else _gaussian_sites(sites_of, latent)
     unknown = sorted(set(gaussian) - set(latent))
     if unknown:
         raise ValueError(
             f"sites {unknown} are not global latent sites of the model; choose from {latent}"
         )
     fixed = {k: start[k] for k in latent if k not in gaussian}
-    return _Split(args, kwargs, params, plate, start, gaussian, fixed)
+    return _Split(args, kwargs, params, plate, start, gaussian, fixed, sites_of)
 
 
 def _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs):

@@ -1,32 +1,72 @@
-"""The pieces of a deep-GP reward model, as parts of a NumPyro program.
+"""The pieces of a reward model, as parts of a NumPyro program, with the paper's defaults.
 
-:func:`~dgpirl_ppl.models.dgpirl` is these two blocks and the demonstrations
-site; a variant is the same blocks with other inputs, kernels or layers:
+:func:`~dgpirl_ppl.models.dgpirl` is these blocks and nothing else; a
+variant is the same blocks with other inputs, kernels, layers or extra sites::
+
+    def my_dgp(features, mdp, demos=None):
+        idx = inducing_states(features, demos)             # the demonstrated states, topped up
+        D = latent_layer(1, features, 2, inducing=idx, kernel=gp.ARDMatern52)
+        r = reward_gp(jnp.concatenate([D, features], 1), inducing=idx)
+        observe_demonstrations(r, mdp, demos)
 
 * :func:`latent_layer`: one latent layer (the paper's eq. 5), sites V, B, D;
-* :func:`reward_gp`: the reward GP on the last layer, site f and the
-  deterministic reward.
+* :func:`reward_gp`: the reward GP on its inputs, site f and the
+  deterministic reward;
+* :func:`observe_demonstrations`: the demonstrations' MaxEnt-IRL likelihood
+  (site ``"demos"`` in the plate ``"demonstrations"``), optionally at a
+  rationality (inverse temperature);
+* :func:`inducing_states`: the states whose inputs become inducing inputs;
+* :func:`~dgpirl_ppl.models.frozen_param`: a parameter fixed at its first value.
 
-Each block takes any kernel object with ``kernel(x1, x2)``, ``kernel.gram(x)``,
-``kernel.diag(x)`` and a scalar ``kernel.variance`` (which scales the jitter),
-e.g. :class:`~dgpirl_ppl.gp.ARDSquaredExponential`. A program made of them
-declares its sites in a :class:`~dgpirl_ppl.models.Structure`.
+Defaults are ``dgpirl``'s, computed from the values a block's inputs have
+when its parameters are created (:mod:`~dgpirl_ppl.models.starts`): inducing
+inputs at the inducing states (fixed for layer 1, learned above it and for
+the reward GP), the squared-exponential kernel with the toolkit's noise term
+and the authors' hyperparameters (inverse squared lengthscales 10 / range^2,
+the largest input variance), lambda = 50 / var of the layer's start, and ṽ
+started at the PCA coordinates of the inputs. Each block marks its sites
+(their role, layer and start), so a program made of blocks needs no
+:class:`~dgpirl_ppl.models.Structure`: the inference code reads it from a
+trace.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
+import numbers
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
 from .. import gp
 from ..distributions import GPConditional, InducingGaussian, MultivariateNormal, Normal
+from .common import (
+    concrete,
+    frozen_param,
+    lognormal_site,
+    observe_demonstrations,
+    se_kernel,
+)
+from .setup import check_num_inducing, choose_inducing, latent_init
+from .starts import MARK, in_starts_run
 from .structure import STATE_PLATE, LatentLayer
 
-__all__ = ["latent_layer", "reward_gp", "inducing_prior"]
+__all__ = [
+    "latent_layer",
+    "reward_gp",
+    "observe_demonstrations",
+    "inducing_states",
+    "InducingStates",
+    "inducing_prior",
+    "frozen_param",
+]
+
+INITS = ("pca", "prior")
 
 
 def inducing_prior(L_WW: jax.Array, width: int) -> dist.Distribution:
@@ -38,16 +78,262 @@ def inducing_prior(L_WW: jax.Array, width: int) -> dist.Distribution:
     return InducingGaussian(loc, L_WW).to_event(1)
 
 
-def latent_layer(
-    sites: LatentLayer,
-    inputs: jax.Array,
-    width: int,
-    W: jax.Array,
+# -- inducing states ----------------------------------------------------------------
+class InducingStates:
+    """(K,) inducing state indices, chosen when first asked for (:func:`inducing_states`).
+
+    Choosing them needs concrete features and demonstrations; a program asks
+    only when its parameters are created (the inducing inputs are then fixed
+    or fitted parameters), so the same program runs inside ``jit`` and on a
+    transfer world, where nothing is chosen again. ``np.asarray(states)``,
+    ``len(states)`` and ``states()`` give the indices.
+    """
+
+    def __init__(self, features: Any, demos: Any, num: int | None, seed: int, inducing: Any):
+        self._features = concrete(features)
+        self._demos, self._num, self._seed, self._inducing = demos, num, int(seed), inducing
+        self._indices: np.ndarray | None = None
+        if inducing is not None and self._features is not None:
+            check_num_inducing(None, inducing, self._features.shape[0])
+
+    def __call__(self) -> np.ndarray:
+        if self._indices is None:
+            if self._features is None:
+                raise ValueError(
+                    "inducing_states: choosing inducing states needs concrete features; pass "
+                    "the fitted parameters (the inducing inputs) when features are traced"
+                )
+            X = self._features
+            num = check_num_inducing(self._num, self._inducing, X.shape[0])
+            self._indices = choose_inducing(X, self._demos, num, self._inducing, self._seed)
+        return self._indices
+
+    def __array__(self, dtype=None, copy=None):
+        return np.asarray(self(), dtype=dtype)
+
+    def __len__(self) -> int:
+        return len(self())
+
+    def __repr__(self) -> str:
+        chosen = "not chosen yet" if self._indices is None else f"{len(self._indices)} states"
+        return f"InducingStates({chosen})"
+
+
+def inducing_states(
+    features: Any, demos: Any = None, num: int | None = None, *, seed: int = 0, inducing: Any = None
+) -> InducingStates:
+    """The states whose inputs become a GP's inducing inputs, as ``dgpirl`` chooses them.
+
+    Every demonstrated state, topped up at random to ``num`` (the toolkit's
+    "examplesplus"; when more states are demonstrated, all are kept, so K may
+    exceed ``num``). Chosen lazily (see :class:`InducingStates`).
+
+    Args:
+        features: (S, F) state features.
+        demos: the demonstrations (:class:`~dgpirl_ppl.mdp.Demonstrations`, an
+            (N, T, 2) array) or ``None``.
+        num: K, default ``min(64, S)``.
+        seed: seed of the random top-up.
+        inducing: (K,) explicit state indices instead (checked, returned as given).
+
+    Returns:
+        :class:`InducingStates`, (K,) indices when asked for.
+    """
+    if num is not None and (isinstance(num, bool) or int(num) != num or num < 1):
+        raise ValueError(f"num must be a positive integer or None; got {num!r}")
+    if demos is not None and not hasattr(demos, "states"):
+        arr = np.asarray(demos)
+        if arr.ndim == 3 and arr.shape[-1] == 2:
+            from ..mdp import Demonstrations
+
+            demos = Demonstrations.from_array(arr)
+    return InducingStates(features, demos, num, seed, inducing)
+
+
+def _indices(inducing: Any) -> np.ndarray:
+    idx = inducing() if callable(inducing) else inducing
+    idx = np.asarray(idx)
+    if idx.ndim != 1 or idx.size < 1 or not np.issubdtype(idx.dtype, np.integer):
+        raise ValueError("inducing must be a non-empty 1-d array of state indices")
+    return idx.astype(np.int64)
+
+
+def inert_points(inputs: np.ndarray, num: int) -> np.ndarray:
+    """(num, d) inducing inputs that no state's kernel reaches.
+
+    Point j sits ``1000 (j + 1)`` input ranges beyond the inputs' maximum in
+    every dimension: with the data-driven inverse squared lengthscales
+    (10 / range^2) its covariance with every state and with every other point
+    underflows to exactly 0, so its column of A = K_XW K_WW^-1 is 0, its
+    inducing output stays at 0 (no gradient reaches it) and the reward and
+    every other parameter are those of the unpadded model. What changes is
+    the bound, by a constant: the padded f's prior normaliser. Exact for fixed
+    kernel hyperparameters (the default); a learned reward-kernel variance
+    would feel that normaliser.
+    """
+    span = np.maximum(np.ptp(inputs, axis=0), 1.0)
+    steps = 1000.0 * np.arange(1, num + 1)[:, None]
+    return inputs.max(0)[None, :] + steps * span[None, :]
+
+
+def _padding(idx: np.ndarray, inducing_size: int | None) -> int:
+    if inducing_size is None:
+        return 0
+    if inducing_size < len(idx):
+        raise ValueError(
+            f"inducing_size={inducing_size} is below the {len(idx)} inducing states chosen "
+            "(every demonstrated state is kept); pad to at least that many"
+        )
+    return int(inducing_size) - len(idx)
+
+
+def _rows(inputs: Any, inducing: Any, inducing_size: int | None, dtype: Any) -> jax.Array:
+    """(K + pad, d) the inputs at the inducing states, then the inert points."""
+    idx = _indices(inducing)
+    pad = _padding(idx, inducing_size)
+    x = concrete(inputs)
+    if x is None:  # traced inputs (a trace for shapes only): the same rows, in jnp
+        x = jnp.asarray(inputs)
+        if pad:
+            raise ValueError("inducing_size: padding needs concrete inputs")
+        return x[jnp.asarray(idx)].astype(dtype)
+    return jnp.asarray(np.concatenate([x[idx], inert_points(x, pad)]), dtype)
+
+
+# -- starts -------------------------------------------------------------------------
+class _LayerStart:
+    """A latent layer's declared start (computed once, when asked): D0 (S, m), the
+    PCA coordinates of the inputs (:func:`~dgpirl_ppl.models.setup.latent_init`)."""
+
+    def __init__(self, inputs: Any, width: int, seed: int):
+        self.inputs, self.width, self.seed = inputs, width, seed
+
+    @functools.cached_property
+    def latent(self) -> Any:
+        x = concrete(self.inputs)
+        if x is not None:
+            return latent_init(x, self.width, self.seed)
+        return _traced_pca(jnp.asarray(self.inputs), self.width)
+
+    def inducing(self, inducing: Any, inducing_size: int | None, dtype: Any) -> jax.Array:
+        """(m, K + pad) ṽ's start: the PCA coordinates of the inducing states, 0 at inert ones."""
+        idx = _indices(inducing)
+        pad = _padding(idx, inducing_size)
+        D0 = self.latent
+        if isinstance(D0, np.ndarray):
+            v = D0[idx].T
+            return jnp.asarray(np.concatenate([v, np.zeros((v.shape[0], pad))], 1), dtype)
+        v = D0[jnp.asarray(idx)].T
+        return jnp.concatenate([v, jnp.zeros((v.shape[0], pad), v.dtype)], 1).astype(dtype)
+
+
+def _traced_pca(h: jax.Array, width: int) -> jax.Array:
+    """The PCA start of traced inputs (shapes and a plausible value; concrete inputs
+    take :func:`latent_init`'s numpy path): zero columns past the inputs' dimension."""
+    z = (h - h.mean(0)) / jnp.where(h.std(0) > 0, h.std(0), 1.0)
+    _, _, vt = jnp.linalg.svd(z, full_matrices=False)
+    k = min(width, vt.shape[0])
+    scores = z @ vt[:k].T
+    return jnp.concatenate([scores, jnp.zeros((h.shape[0], width - k), h.dtype)], 1)
+
+
+# -- layers -------------------------------------------------------------------------
+def _layer_sites(sites: Any) -> tuple[LatentLayer, str, int | None]:
+    """The layer's site names, the prefix of its parameters and its number (or None)."""
+    if isinstance(sites, LatentLayer):
+        for l in range(64):
+            if LatentLayer.numbered(l) == sites:
+                return sites, _prefix(l + 1), l + 1
+        return sites, f"{sites.inducing}_", None
+    if isinstance(sites, bool) or not isinstance(sites, numbers.Integral) or sites < 1:
+        raise ValueError(
+            f"sites must be a LatentLayer or a layer number k >= 1 (1: V, B, D; k: Vk, Bk, Dk); "
+            f"got {sites!r}"
+        )
+    return LatentLayer.numbered(int(sites) - 1), _prefix(int(sites)), int(sites)
+
+
+def _prefix(k: int) -> str:
+    return "" if k == 1 else f"layer{k}_"
+
+
+def _check_inputs(inputs: Any, name: str) -> jax.Array:
+    x = jnp.asarray(inputs)
+    if x.ndim != 2 or x.shape[1] < 1:
+        raise ValueError(f"{name} must have shape (S, d) with d >= 1; got {x.shape}")
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(jnp.result_type(float))
+    return x
+
+
+def _one_of(inducing: Any, given: Any, name: str, block_name: str) -> None:
+    if (inducing is None) == (given is None):
+        raise ValueError(
+            f"{block_name}: give exactly one of inducing= ((K,) state indices, e.g. "
+            f"inducing_states(features, demos)) and {name}= ((K, d) inducing inputs)"
+        )
+
+
+def make_kernel(
+    prefix: str,
     kernel: Any,
-    lam: jax.Array,
+    inputs: Any,
+    dtype: Any,
     *,
+    learn: bool = False,
+    noise: bool = True,
+    lengthscale_factor: float = 10.0,
+) -> Any:
+    """A block's kernel: an instance as given, or a class (default the squared
+    exponential) built with the data-driven defaults of ``inputs`` (see
+    :func:`~dgpirl_ppl.models.common.se_kernel`; a class without a ``noise_var``
+    argument gets no noise term), fixed or with ``learn`` log-normal sites."""
+    if kernel is not None and not isinstance(kernel, type):
+        if not callable(kernel) or not hasattr(kernel, "variance"):
+            raise TypeError(
+                "kernel must be a kernel instance (kernel(x1, x2), .gram, .diag, .variance) or "
+                f"a kernel class such as dgpirl_ppl.gp.ARDMatern52; got {kernel!r}"
+            )
+        return kernel
+
+    def start_inputs():
+        x = concrete(inputs)
+        return inputs if x is None else x
+
+    se = se_kernel(
+        prefix, start_inputs, dtype, learn=learn, noise=noise, lengthscale_factor=lengthscale_factor
+    )
+    if kernel is None or kernel is gp.ARDSquaredExponential:
+        return se
+    if "noise_var" in inspect.signature(kernel).parameters:
+        return kernel(se.variance, se.inv_lengthscales, se.noise_var)
+    return kernel(se.variance, se.inv_lengthscales)
+
+
+def _check_factor(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not value > 0:
+        raise ValueError(f"{name} must be a positive number; got {value!r}")
+    return float(value)
+
+
+def latent_layer(
+    sites: LatentLayer | int,
+    inputs: Any,
+    width: int,
+    *,
+    inducing: Any = None,
+    W: Any = None,
+    kernel: Any = None,
+    lam: Any = None,
+    init: Any = "pca",
     plate: str = STATE_PLATE,
-    init: Any = None,
+    learn_inducing: bool | None = None,
+    learn_kernel: bool = False,
+    noise: bool = True,
+    lengthscale_factor: float = 10.0,
+    lambda_factor: float = 50.0,
+    inducing_size: int | None = None,
+    seed: int | None = None,
 ) -> jax.Array:
     """One deep-GP latent layer on ``inputs`` (S, d); returns its D (S, width).
 
@@ -57,50 +343,218 @@ def latent_layer(
         b^m | v^m \\sim N(A v^m, \\Sigma_B + \\epsilon), \\quad
         d^m | b^m \\sim N(b^m, \\lambda^{-1} I)
 
-    with ``A = K_hW K_WW^-1`` and the FITC diagonal ``Sigma_B``, sites
+    with ``A = K_hW K_WW^-1`` and the FITC diagonal ``Sigma_B``: sites
     ``sites.inducing`` (width, K), and ``sites.conditional`` and
     ``sites.latent`` (S, width) inside the plate ``plate``.
 
     Args:
-        sites: the layer's site names.
-        inputs: (S, d) the layer's inputs (X, or the previous layer's D).
+        sites: a :class:`~dgpirl_ppl.models.LatentLayer`, or a layer number
+            k: 1 gives the sites ``"V", "B", "D"``, k the sites ``"Vk", "Bk",
+            "Dk"`` (``dgpirl``'s names). The layer's parameters are named
+            ``W``, ``kernel_*``, ``lambda_default`` for layer 1,
+            ``layer{k}_W``, ... for layer k, ``{V}_W``, ... for named sites.
+        inputs: (S, d) the layer's inputs (the features, or a layer's D).
         width: m, the number of latent dimensions.
-        W: (K, d) inducing inputs.
-        kernel: the layer's covariance (see the module docstring).
-        lam: scalar precision of D given B.
+        inducing: (K,) state indices (e.g. :func:`inducing_states`): the
+            inducing inputs W are the inputs at these states when the
+            parameters are created.
+        W: (K, d) inducing inputs instead (any array: a constant, your own
+            ``numpyro.param``). Give exactly one of ``inducing`` and ``W``.
+        kernel: a kernel instance (``kernel(x1, x2)``, ``.gram``, ``.diag``,
+            a scalar ``.variance``), or a kernel class built with the
+            data-driven defaults of the inputs (e.g. ``gp.ARDMatern52``);
+            default ``dgpirl``'s squared exponential with the toolkit's noise term.
+        lam: the precision of D given B: a number or array, ``"learned"``
+            (a log-normal site ``{prefix}lambda`` centred on the default), or
+            ``None``: ``lambda_factor / var(D0)`` of the layer's start D0.
+        init: where inference starts ṽ (the V site's declared start):
+            ``"pca"`` (``dgpirl``'s: the PCA coordinates D0 of the inputs at
+            the inducing states, zero-padded past the inputs' rank by small
+            random columns), ``"prior"`` (no declared start: a prior draw for
+            PaperGuide, the init strategy's fallback otherwise), a (width, K)
+            array, or a function of no arguments returning one.
         plate: the plate over states.
-        init: (width, K) where the paper's variational family starts its
-            inducing means ṽ, or a function of no arguments returning them
-            (called once, when the guide's parameter is created); recorded as
-            the V site's ``infer["init"]``. Default: a draw from p(V).
+        learn_inducing: whether W (from ``inducing``) is fitted; default: fixed
+            for layer 1 (a subset of the features, as in the paper), fitted
+            for deeper layers, whose inputs move.
+        learn_kernel: the default kernel's variance and inverse squared
+            lengthscales as log-normal sites centred on their defaults.
+        noise: the default squared exponential's toolkit noise term.
+        lengthscale_factor: the default inverse squared lengthscales are
+            ``lengthscale_factor / range^2`` of the inputs.
+        lambda_factor: the default lambda's numerator.
+        inducing_size: pad the inducing set to this many points with inert
+            ones no state's kernel reaches (one shape for many problems).
+        seed: seed of the PCA start's random columns (default: k - 1 for
+            layer k, ``dgpirl``'s, 0 for named sites).
+
+    Returns:
+        (S, width) D.
 
     B's law is a :class:`~dgpirl_ppl.distributions.GPConditional`, which keeps
     ``A``: :class:`~dgpirl_ppl.inference.PaperGuide` reads the layer off
     these three sites, so a layer with any kernel keeps the paper's family.
     """
-    mom = gp.layer_moments(inputs, W, kernel)
-    infer = {} if init is None else {"init": init}
-    V = numpyro.sample(sites.inducing, inducing_prior(mom.L_WW, width), infer=infer)
-    with numpyro.plate(plate, inputs.shape[0], dim=-1):
-        scale = gp.fitc_scale(mom.sigma_b, kernel.variance)
-        B = numpyro.sample(sites.conditional, GPConditional.project(mom.A, V, scale).to_event(1))
-        return numpyro.sample(sites.latent, Normal(B, jax.lax.rsqrt(lam)).to_event(1))
+    layer, prefix, number = _layer_sites(sites)
+    if isinstance(width, bool) or not isinstance(width, numbers.Integral) or width < 1:
+        raise ValueError(f"width must be a positive integer; got {width!r}")
+    x = _check_inputs(inputs, "inputs")
+    _one_of(inducing, W, "W", "latent_layer")
+    if not (isinstance(init, str) and init in INITS) and not (
+        callable(init) or isinstance(init, np.ndarray | jax.Array)
+    ):
+        raise ValueError(f"init must be one of {INITS}, an array or a function; got {init!r}")
+    if isinstance(lam, str) and lam != "learned":
+        raise ValueError(f"lam must be a number, an array, 'learned' or None; got {lam!r}")
+    lambda_factor = _check_factor("lambda_factor", lambda_factor)
+    lengthscale_factor = _check_factor("lengthscale_factor", lengthscale_factor)
+    width, dtype = int(width), x.dtype
+    seed = (number - 1 if number else 0) if seed is None else int(seed)
+    start = _LayerStart(inputs, width, seed)
+
+    # The parameters, in dgpirl's order: W, the kernel, lambda.
+    if W is None:
+        learn = (number is not None and number > 1) if learn_inducing is None else learn_inducing
+
+        def W_init(_key):
+            return _rows(inputs, inducing, inducing_size, dtype)
+
+        W = (numpyro.param if learn else frozen_param)(f"{prefix}W", W_init)
+    W = jnp.asarray(W)
+    kern = make_kernel(
+        prefix, kernel, inputs, dtype, learn=learn_kernel, noise=noise,
+        lengthscale_factor=lengthscale_factor,
+    )  # fmt: skip
+    if lam is None or isinstance(lam, str):
+
+        def lam_init(_key):
+            D0 = start.latent
+            var = np.var(D0) if isinstance(D0, np.ndarray) else jnp.var(D0)
+            return jnp.asarray(lambda_factor / var, dtype)
+
+        lam0 = frozen_param(f"{prefix}lambda_default", lam_init)
+        lam = lam0 if lam is None else lognormal_site(f"{prefix}lambda", lam0, 0)
+    lam = jnp.asarray(lam, dtype)
+
+    # The declared starts: ṽ at the PCA coordinates of the inducing states, B and D at D0.
+    if isinstance(init, str) and init == "pca":
+        if inducing is not None:
+            v_start = functools.partial(start.inducing, inducing, inducing_size, dtype)
+        else:
+            v_start = functools.partial(_project, start, W, dtype)
+        d_start = functools.partial(getattr, start, "latent")
+    elif isinstance(init, str):  # "prior"
+        v_start = d_start = None
+    else:
+        v_start, d_start = (init if callable(init) else (lambda: init)), None
+
+    def mark(role, start_fn):
+        return {MARK: {"role": role, "layer": layer, "plate": plate, "start": start_fn}}
+
+    infer_v = mark("inducing", v_start)
+    if in_starts_run() and d_start is not None and v_start is not None:
+        # the starts run: the sites at their starts, no algebra
+        K = W.shape[0]
+        numpyro.sample(
+            layer.inducing, dist.Delta(jnp.zeros((width, K), dtype), event_dim=2), infer=infer_v
+        )
+        with numpyro.plate(plate, x.shape[0], dim=-1):
+            # placeholders with a loc and scale (a reparameterisation may rewrite them)
+            zeros = Normal(jnp.zeros((x.shape[0], width), dtype), 1.0).to_event(1)
+            infer_b, infer_d = mark("conditional", d_start), mark("latent", d_start)
+            numpyro.sample(layer.conditional, zeros, infer=infer_b)
+            return numpyro.sample(layer.latent, zeros, infer=infer_d)
+    mom = gp.layer_moments(x, W, kern)
+    V = numpyro.sample(layer.inducing, inducing_prior(mom.L_WW, width), infer=infer_v)
+    with numpyro.plate(plate, x.shape[0], dim=-1):
+        scale = gp.fitc_scale(mom.sigma_b, kern.variance)
+        B = numpyro.sample(
+            layer.conditional,
+            GPConditional.project(mom.A, V, scale).to_event(1),
+            infer=mark("conditional", d_start),
+        )
+        return numpyro.sample(
+            layer.latent,
+            Normal(B, jax.lax.rsqrt(lam)).to_event(1),
+            infer=mark("latent", d_start),
+        )
+
+
+def _project(start: _LayerStart, W: jax.Array, dtype: Any) -> jax.Array:
+    """ṽ's start for explicit inducing inputs W: W's coordinates on the inputs' principal
+    axes (least squares of the PCA start D0 on the inputs, evaluated at W)."""
+    x = concrete(start.inputs)
+    D0 = start.latent
+    if x is None or not isinstance(D0, np.ndarray):
+        xs, D0 = jnp.asarray(start.inputs), jnp.asarray(D0)
+        design = jnp.concatenate([xs, jnp.ones((xs.shape[0], 1), xs.dtype)], 1)
+        coef = jnp.linalg.lstsq(design, D0)[0]
+        Wd = jnp.concatenate([W, jnp.ones((W.shape[0], 1), W.dtype)], 1)
+        return (Wd @ coef).T.astype(dtype)
+    design = np.concatenate([x, np.ones((x.shape[0], 1))], 1)
+    coef = np.linalg.lstsq(design, D0, rcond=None)[0]
+    Wn = np.asarray(W, np.float64)
+    return jnp.asarray((np.concatenate([Wn, np.ones((Wn.shape[0], 1))], 1) @ coef).T, dtype)
 
 
 def reward_gp(
-    inputs: jax.Array, Z: jax.Array, kernel: Any, *, site: str = "f", reward: str = "reward"
+    inputs: Any,
+    *,
+    inducing: Any = None,
+    Z: Any = None,
+    kernel: Any = None,
+    site: str = "f",
+    reward: str = "reward",
+    learn_inducing: bool = True,
+    learn_kernel: bool = False,
+    noise: bool = True,
+    lengthscale_factor: float = 10.0,
+    inducing_size: int | None = None,
 ) -> jax.Array:
     """The reward GP on ``inputs`` (S, d): ``f ~ N(0, K_ZZ)``, ``r = K_hZ K_ZZ^-1 f`` (S,).
 
     Args:
-        inputs: (S, d) the reward GP's inputs (the last latent layer's D).
-        Z: (K_r, d) inducing inputs.
-        kernel: the reward GP's covariance.
-        site: the name of the inducing outputs' site.
+        inputs: (S, d) the reward GP's inputs (the last latent layer's D,
+            the features, or both side by side).
+        inducing: (K_r,) state indices (e.g. :func:`inducing_states`): the
+            inducing inputs Z are the inputs at these states when the
+            parameters are created (``dgpirl``: the last layer's PCA start there).
+        Z: (K_r, d) inducing inputs instead. Give exactly one of the two.
+        kernel: as for :func:`latent_layer` (a kernel instance or class);
+            default ``dgpirl``'s squared exponential.
+        site: the name of the inducing outputs' site; the parameters are
+            named ``Z``, ``reward_kernel_*`` for ``"f"``, ``{site}_Z``,
+            ``{site}_kernel_*`` otherwise.
         reward: the name of the deterministic reward site.
+        learn_inducing: whether Z (from ``inducing``) is fitted (default, as
+            ``dgpirl``) or fixed.
+        learn_kernel, noise, lengthscale_factor, inducing_size: as for
+            :func:`latent_layer`.
+
+    Returns:
+        (S,) the reward.
     """
-    L_ZZ, K_hZ = gp.dtc_factors(inputs, Z, kernel)
-    f = numpyro.sample(
-        site, MultivariateNormal(jnp.zeros(Z.shape[0], inputs.dtype), scale_tril=L_ZZ)
-    )
+    x = _check_inputs(inputs, "inputs")
+    _one_of(inducing, Z, "Z", "reward_gp")
+    lengthscale_factor = _check_factor("lengthscale_factor", lengthscale_factor)
+    dtype = x.dtype
+    z_name, prefix = ("Z", "reward_") if site == "f" else (f"{site}_Z", f"{site}_")
+    if Z is None:
+
+        def Z_init(_key):
+            return _rows(inputs, inducing, inducing_size, dtype)
+
+        Z = (numpyro.param if learn_inducing else frozen_param)(z_name, Z_init)
+    Z = jnp.asarray(Z)
+    kern = make_kernel(
+        prefix, kernel, inputs, dtype, learn=learn_kernel, noise=noise,
+        lengthscale_factor=lengthscale_factor,
+    )  # fmt: skip
+    K = Z.shape[0]
+    infer = {MARK: {"role": "reward_inducing", "reward": reward, "start": None}}
+    if in_starts_run():
+        numpyro.sample(site, dist.Delta(jnp.zeros(K, dtype), event_dim=1), infer=infer)
+        return numpyro.deterministic(reward, jnp.zeros(x.shape[0], dtype))
+    L_ZZ, K_hZ = gp.dtc_factors(x, Z, kern)
+    f = numpyro.sample(site, MultivariateNormal(jnp.zeros(K, dtype), scale_tril=L_ZZ), infer=infer)
     return numpyro.deterministic(reward, gp.dtc_mean(K_hZ, L_ZZ, f))

@@ -14,12 +14,15 @@ import numpyro.distributions as dist
 from .. import gp
 from ..likelihood import MaxEntIRL, as_demonstrations
 from ..mdp import Demonstrations, TabularMDP
+from .starts import MARK, in_starts_run
 
 __all__ = [
     "concrete",
     "check_features",
     "check_demos",
     "observe_demonstrations",
+    "rationality_value",
+    "check_rationality",
     "frozen_param",
     "lognormal_site",
     "se_kernel",
@@ -89,26 +92,47 @@ def check_planner_tol(planner_tol: Any) -> float | None:
 
 
 def observe_demonstrations(
-    mdp: TabularMDP | None,
     reward: jax.Array,
-    demos: Demonstrations | None,
+    mdp: TabularMDP | None,
+    demos: Any,
+    *,
+    rationality: Any = 1.0,
     num_demos: int | None = None,
     length: int | None = None,
+    site: str = "demos",
     **likelihood_options: Any,
 ) -> None:
-    """The ``demos`` site: one :class:`MaxEntIRL` trajectory per demonstration.
+    """The demonstrations' site: one :class:`~dgpirl_ppl.MaxEntIRL` trajectory each.
 
-    Observed when ``demos`` is given (the plate ``"demonstrations"`` makes
-    per-demonstration log-likelihoods available); simulated otherwise, with
-    ``num_demos`` trajectories of ``length`` steps. Without an MDP
-    (``mdp=None``, demos ``None``) there is no site: the program is the
-    reward's prior alone, which is all that predicting a reward on new
-    states needs.
+    The site ``site`` (default ``"demos"``) in the plate ``"demonstrations"``
+    (so per-demonstration log-likelihoods are available, e.g. for LOO), under
+    the soft policy of ``rationality * reward``. Observed when ``demos`` is
+    given; simulated otherwise, ``num_demos`` trajectories (default 16) of
+    ``length`` steps (default 8). Without an MDP (``mdp=None``, demos
+    ``None``) there is no site: the program is the reward's prior alone, which
+    is all that predicting a reward on new states needs.
+
+    Args:
+        reward: (S,) or (S, A) reward.
+        mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`, or ``None``.
+        demos: :class:`~dgpirl_ppl.mdp.Demonstrations`, an (N, T, 2) array
+            (-1 pads), or ``None`` to simulate.
+        rationality: the inverse temperature beta > 0 of the expert's soft
+            policy: a number, or a sampled value (e.g.
+            ``numpyro.sample("rationality", dist.LogNormal(0, 1))``); 1 is the
+            plain MaxEnt likelihood.
+        num_demos, length: trajectory count and length when simulating.
+        site: the site's name.
+        **likelihood_options: :class:`~dgpirl_ppl.MaxEntIRL`'s (``tol``,
+            ``max_iter``, ``start``).
     """
     if mdp is None:
         if demos is not None:
             raise ValueError("demos: observing demonstrations needs their mdp")
         return
+    if demos is None and in_starts_run():
+        return  # the starts run creates parameters: nothing to simulate
+    demos = check_demos(demos, mdp)
     if demos is not None:
         pairs = demos.as_array()
         num, steps = int(pairs.shape[0]), int(pairs.shape[1])
@@ -116,10 +140,41 @@ def observe_demonstrations(
         pairs = None
         num = DEFAULT_NUM_DEMOS if num_demos is None else int(num_demos)
         steps = DEFAULT_LENGTH if length is None else int(length)
+    if not (isinstance(rationality, int | float) and rationality == 1):
+        if isinstance(rationality, int | float) and not rationality > 0:
+            raise ValueError(f"rationality must be positive; got {rationality!r}")
+        reward = jnp.asarray(rationality, jnp.result_type(reward)) * reward
     with numpyro.plate("demonstrations", num):
         numpyro.sample(
-            "demos", MaxEntIRL(mdp, reward, length=steps, **likelihood_options), obs=pairs
+            site,
+            MaxEntIRL(mdp, reward, length=steps, **likelihood_options),
+            obs=pairs,
+            infer={MARK: {"role": "demonstrations"}},
         )
+
+
+#: ``rationality="learned"``'s prior on the inverse temperature.
+RATIONALITY_PRIOR = (0.0, 1.0)  # LogNormal(loc, scale): median 1
+
+
+def check_rationality(rationality: Any) -> float | str:
+    """A model's ``rationality`` option checked: a positive number, or ``"learned"``."""
+    if isinstance(rationality, str):
+        if rationality == "learned":
+            return rationality
+    elif not isinstance(rationality, bool) and isinstance(rationality, int | float | np.number):
+        if np.isfinite(rationality) and rationality > 0:
+            return float(rationality)
+    raise ValueError(f"rationality must be a positive number or 'learned'; got {rationality!r}")
+
+
+def rationality_value(rationality: Any, site: str = "rationality") -> Any:
+    """A model's ``rationality`` option as a value: a positive number as given, or
+    ``"learned"``: the site ``site`` ~ LogNormal(0, 1) (median 1), sampled here."""
+    rationality = check_rationality(rationality)
+    if rationality == "learned":
+        return numpyro.sample(site, dist.LogNormal(*RATIONALITY_PRIOR))
+    return rationality
 
 
 def frozen_param(name: str, init: Any, **kwargs: Any) -> jax.Array:

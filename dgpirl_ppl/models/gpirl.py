@@ -33,9 +33,11 @@ from .common import (
     check_demos,
     check_features,
     check_planner_tol,
+    check_rationality,
     concrete,
     frozen_param,
     observe_demonstrations,
+    rationality_value,
     se_kernel,
 )
 from .setup import check_num_inducing, choose_inducing
@@ -97,6 +99,7 @@ def gpirl(
     rbf_init: float = TOOLKIT_DEFAULTS["rbf_init"],
     noise_var: float = TOOLKIT_DEFAULTS["noise_var"],
     planner_tol: float | None = None,
+    rationality: Any = 1.0,
 ) -> None:
     """GPIRL reward model.
 
@@ -128,7 +131,9 @@ def gpirl(
       penalty on partial correlation between inducing points);
     * ``"u"`` (K,) ``~ N(0, K_uu)`` -- its log density is the toolkit's
       ``-1/2 u^T K_uu^-1 u - sum log diag chol(K_uu) - K/2 log 2 pi``;
-    * ``"reward"`` (S,) deterministic, and ``"demos"`` (MaxEnt likelihood).
+    * ``"reward"`` (S,) deterministic, then ``"rationality"`` () when
+      ``rationality="learned"``, and ``"demos"`` (MaxEnt likelihood; with a
+      rationality rho, that of ``rho * r``: ``pi_r`` above becomes ``pi_{rho r}``).
 
     The negative log joint at (u, log Lambda, log beta) is ``gpirlopt``'s value;
     the toolkit's optimisation vector is ``concat(u, log Lambda, [log beta])``.
@@ -136,13 +141,18 @@ def gpirl(
     e.g. by the toolkit's scheme,
     :func:`dgpirl_ppl.inference.gpirl_scheme.fit_gpirl`, or ``AutoDelta``
     with :func:`~dgpirl_ppl.inference.fit` (``AutoDelta``'s default
-    ``init_to_median`` starts the hyperparameters at the defaults).
+    ``init_to_median`` starts the hyperparameters at the defaults). The
+    toolkit's scheme takes a fixed ``rationality`` but not
+    ``rationality="learned"`` (it optimises u, log Lambda, log beta only):
+    fit that by ``AutoDelta`` with :func:`~dgpirl_ppl.inference.fit`.
 
     **Data mode** (``hyperparameters="data"``): sites ``"u"`` (K,) and, when
     ``learn_kernel``, ``"kernel_variance"`` () and ``"kernel_inv_lengthscales"``
     (F,) with log-normal priors centred on the data-driven defaults of
     :func:`dgpirl_ppl.gp.default_hyperparameters` (scale 1 in log space), plus
-    with ``sparsity_prior`` the factor ``"kernel_sparsity"``; K_uu is jittered.
+    with ``sparsity_prior`` the factor ``"kernel_sparsity"``, then
+    ``"reward"``, ``"rationality"`` when learned, and ``"demos"`` as above;
+    K_uu is jittered.
     ``ard_init``, ``rbf_init`` and ``noise_var`` are not used.
 
     Parameters (both modes): ``"Xu"`` (K, F), the inducing inputs (fixed, a
@@ -171,6 +181,12 @@ def gpirl(
             beta and s (the toolkit's ``ard_init``, ``rbf_init``, ``noise_init``).
         planner_tol: tolerance of the soft value iteration in the likelihood
             (default: the planner's, 1e-8 in float64); the toolkit stops at 1e-4.
+        rationality: the expert's inverse temperature rho (the likelihood
+            is that of ``rho * reward``'s soft policy; not the kernel's
+            variance beta): a positive number (default 1, the toolkit's and
+            the plain MaxEnt likelihood), or ``"learned"``: the site
+            ``"rationality"`` ~ LogNormal(0, 1), sampled after the reward
+            (both modes).
     """
     if hyperparameters not in HYPERPARAMETERS:
         raise ValueError(
@@ -185,6 +201,7 @@ def gpirl(
     demos = check_demos(demos, mdp)
     num_inducing = check_num_inducing(num_inducing, inducing, X.shape[0])
     planner_tol = check_planner_tol(planner_tol)
+    rationality = check_rationality(rationality)
 
     def init_np():
         if X_np is None:
@@ -203,7 +220,10 @@ def gpirl(
     else:
         r = _data_reward(X, Xu, init_np, learn_kernel, sparsity_prior, noise)
     numpyro.deterministic("reward", r)
-    observe_demonstrations(mdp, r, demos, num_demos, length, tol=planner_tol)
+    rho = rationality_value(rationality)
+    observe_demonstrations(
+        r, mdp, demos, rationality=rho, num_demos=num_demos, length=length, tol=planner_tol
+    )
 
 
 def _check_positive(name: str, value: Any, allow_zero: bool = False) -> float:

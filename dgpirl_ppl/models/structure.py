@@ -1,18 +1,23 @@
-"""What inference code may know of a model's sites, declared by the model itself.
+"""What inference code may know of a model's sites: read from the program, or declared.
 
 A reward model is an ordinary NumPyro program; the inference code needs to
-know a few facts about it that the program alone does not say -- which sites
-form a deep-GP latent layer, the name of the plate over states, whether the
-program can run without an MDP. A model declares them once, as a
-:class:`Structure` (or a function of the model's options returning one) in its
-``structure`` attribute, and :func:`structure_of` is the only reader:
+know a few facts about it -- which sites form a deep-GP latent layer, which is
+the reward GP's inducing outputs, the name of the plate over states, whether
+the program can run without an MDP. A program built from the blocks
+(:func:`~dgpirl_ppl.models.latent_layer`, :func:`~dgpirl_ppl.models.reward_gp`,
+:func:`~dgpirl_ppl.models.observe_demonstrations`) says them itself: each
+block marks its sites, and :func:`structure_of` reads the marks off a trace
+(:func:`structure_from_trace`). A model may instead declare them, as a
+:class:`Structure` (or a function of the model's options returning one) in
+its ``structure`` attribute -- for layers written by hand; a declaration wins.
 :class:`~dgpirl_ppl.inference.PaperGuide`,
 :class:`~dgpirl_ppl.inference.PaperBound`,
 :func:`~dgpirl_ppl.inference.run_nuts`,
 :func:`~dgpirl_ppl.inference.predict_reward` and
 :func:`~dgpirl_ppl.inference.sample_posterior` ask it instead of parsing site
-names. A program that declares nothing gets ``Structure()``: no latent layers,
-the ``"states"`` plate, and an MDP needed to run it.
+names. A program that declares nothing and has no marked sites gets
+``Structure()``: no latent layers, the ``"states"`` plate, and an MDP needed
+to run it.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from typing import Any
 from numpyro.infer.reparam import LocScaleReparam
 from numpyro.primitives import Messenger
 
-__all__ = ["STATE_PLATE", "LatentLayer", "Structure", "structure_of"]
+__all__ = ["STATE_PLATE", "LatentLayer", "Structure", "structure_of", "structure_from_trace"]
 
 #: The plate over states that every per-state site of the built-in models is in.
 STATE_PLATE = "states"
@@ -118,18 +123,11 @@ def _declared(model: Any) -> Structure | Callable[..., Structure] | None:
     return None
 
 
-def structure_of(model: Any, **options: Any) -> Structure:
-    """The :class:`Structure` a model declares for these options (``Structure()`` if none).
-
-    ``model.structure`` may be a :class:`Structure` or a callable taking the
-    model's keyword options (e.g. ``layers=(4, 2)``) and returning one; the
-    options it does not name are ignored. A model wrapped in NumPyro handlers
-    (``handlers.scale(model, ...)``, ``handlers.reparam``, ...) or in
-    ``functools.partial`` declares what the wrapped model declares.
-    """
+def declared_structure(model: Any, **options: Any) -> Structure | None:
+    """The :class:`Structure` a model declares for these options (``None`` if none)."""
     declared = _declared(model)
     if declared is None:
-        return Structure()
+        return None
     if isinstance(declared, Structure):
         return declared
     if not callable(declared):
@@ -144,3 +142,66 @@ def structure_of(model: Any, **options: Any) -> Structure:
             f"{type(out).__name__}, not a Structure"
         )
     return out
+
+
+def structure_of(model: Any, *args: Any, params: dict | None = None, **options: Any) -> Structure:
+    """A model's :class:`Structure`: its declaration, else what its blocks mark.
+
+    ``model.structure`` may be a :class:`Structure` or a callable taking the
+    model's keyword options (e.g. ``layers=(4, 2)``) and returning one; the
+    options it does not name are ignored. A model wrapped in NumPyro handlers
+    (``handlers.scale(model, ...)``, ``handlers.reparam``, ...) or in
+    ``functools.partial`` declares what the wrapped model declares. A model
+    that declares nothing is traced with its arguments ``*args`` (features,
+    mdp, demos) once, at its starts (:func:`~dgpirl_ppl.models.starts_run`,
+    which costs no GP algebra), and its blocks' marks are read
+    (:func:`structure_from_trace`); without arguments it gets ``Structure()``.
+
+    Args:
+        model: the program.
+        *args: its positional arguments, to read an undeclared program's marks.
+        params: parameter values to run it with (a fit's; otherwise the
+            parameters are created as a fit would create them).
+        **options: its keyword options.
+    """
+    declared = declared_structure(model, **options)
+    if declared is not None:
+        return declared
+    if not args:
+        return Structure()
+    from .starts import starts_trace
+
+    return structure_from_trace(starts_trace(model, args, options, params, values=False))
+
+
+def structure_from_trace(tr: dict) -> Structure:
+    """The :class:`Structure` the blocks marked on a trace's sites.
+
+    Layers are the sites marked by :func:`~dgpirl_ppl.models.latent_layer` (in
+    the order their V sites were sampled), the reward GP's inducing outputs
+    and the reward's name those of :func:`~dgpirl_ppl.models.reward_gp`, the
+    state plate that of the layers; a program whose demonstrations site is
+    :func:`~dgpirl_ppl.models.observe_demonstrations`'s runs without an MDP.
+    """
+    from .starts import mark_of
+
+    layers, plate, reward_inducing, reward, demos = [], None, None, None, False
+    for site in tr.values():
+        if site["type"] != "sample":
+            continue
+        mark = mark_of(site)
+        role = mark.get("role")
+        if role == "inducing":
+            layers.append(mark["layer"])
+            plate = plate or mark.get("plate")
+        elif role == "reward_inducing" and reward_inducing is None:
+            reward_inducing, reward = site["name"], mark.get("reward")
+        elif role == "demonstrations":
+            demos = True
+    return Structure(
+        layers=tuple(layers),
+        reward_inducing=reward_inducing,
+        reward=reward or "reward",
+        state_plate=plate or STATE_PLATE,
+        predicts_without_mdp=demos,
+    )

@@ -311,7 +311,7 @@ def test_run_method_batch_pads_unequal_inducing_sets_into_one_group(world):
     problems = _problems(world, [6, 6, 6])
     opts = dict(steps=8, num_inducing=8)  # inducing: the demonstrated states
     size = dp.experiments.common_inducing_size(problems, num_inducing=8)
-    sizes = {len(dp.models.deepgp.configure(*p, num_inducing=8).init.inducing) for p in problems}
+    sizes = {len(dp.models.deepgp.configure(*p, num_inducing=8).inducing_states) for p in problems}
     assert max(sizes) == size and len(sizes) > 1  # unequal without the padding
     batch = dp.experiments.run_method_batch("dgpirl", problems, seeds=[0, 1, 2], **opts)
     assert {rm.options["batch"]["size"] for rm in batch} == {3}

@@ -83,17 +83,35 @@ def test_a_program_that_declares_nothing():
         structure_of(plain)
 
 
-def test_paper_guide_follows_the_declared_structure_not_the_name(world):
-    """A wrapper under another name that declares dgpirl's structure gets the paper's family;
-    a program declaring no latent layers is refused with a message that says why."""
+def test_paper_guide_follows_the_structure_not_the_name(world):
+    """A wrapper under another name gets the paper's family: its layers are read off the
+    blocks' marks (no declaration), or declared; a program whose structure declares no
+    latent layers is refused at once, and one whose program has none at its first call,
+    each with a message that says why."""
     w, demos = world
 
     def my_dgp(features, mdp, demos=None, **options):
         return dp.models.dgpirl(features, mdp, demos, **options)
 
-    with pytest.raises(TypeError, match="'my_dgp' declares none"):
-        dp.inference.PaperGuide(my_dgp)
-    my_dgp.structure = dp.models.dgpirl.structure
+    def my_maxent(features, mdp, demos=None, **options):
+        return dp.models.maxent(features, mdp, demos, **options)
+
+    read = structure_of(my_dgp, w.features, w.mdp, demos, layers=(3, 2))
+    declared = dp.models.dgpirl.structure(layers=(3, 2))
+    assert read.layers == declared.layers and read.reward_inducing == "f"
+    assert read.state_plate == declared.state_plate and read.predicts_without_mdp
+    with pytest.raises(TypeError, match="'my_maxent' has no latent layers"):
+        seed(dp.inference.PaperGuide(my_maxent), 0)(w.features, w.mdp, demos)
+    my_maxent.structure = dp.models.maxent.structure
+    with pytest.raises(TypeError, match="'my_maxent' declares none"):
+        dp.inference.PaperGuide(my_maxent)
+    for declared in (False, True):
+        if declared:
+            my_dgp.structure = dp.models.dgpirl.structure
+        _fit_and_predict(my_dgp, w, demos)
+
+
+def _fit_and_predict(my_dgp, w, demos):
     guide = dp.inference.PaperGuide(my_dgp)
     res = dp.inference.fit(
         my_dgp, guide, w.features, w.mdp, demos, steps=5, optimizer=optax.adam(0.05),
@@ -109,9 +127,10 @@ def matern_variant(features, mdp, demos=None, **options):
     X = jnp.asarray(features)
     W = numpyro.param("W", X[::2])
     layer = LatentLayer.numbered(0)
-    D = dp.models.latent_layer(layer, X, 2, W, dp.gp.ARDMatern52(1.0, jnp.ones(X.shape[1])), 50.0)
+    matern = dp.gp.ARDMatern52(1.0, jnp.ones(X.shape[1]))
+    D = dp.models.latent_layer(layer, X, 2, W=W, kernel=matern, lam=50.0)
     Z = numpyro.param("Z", lambda _: jnp.zeros((W.shape[0], 2)) + jnp.arange(W.shape[0])[:, None])
-    r = dp.models.reward_gp(D, Z, dp.gp.ARDSquaredExponential(1.0, jnp.ones(2)))
+    r = dp.models.reward_gp(D, Z=Z, kernel=dp.gp.ARDSquaredExponential(1.0, jnp.ones(2)))
     if mdp is not None:
         pairs = None if demos is None else demos.as_array()
         with numpyro.plate("demonstrations", 4 if pairs is None else pairs.shape[0]):
