@@ -106,7 +106,7 @@ def run_method_batch(
             for i, rm in zip(idx, part, strict=True):
                 out[i] = rm
         return out
-    plan = _svi_plan(method, dict(options), problems[0][0])
+    plan = _svi_plan(method, dict(options), *problems[0][:3])
     kwargs = plan.model_kwargs
     if (
         plan.model is models.dgpirl

@@ -14,7 +14,7 @@ import jax
 import numpy as np
 import optax
 from numpyro.infer import Trace_ELBO
-from numpyro.infer.autoguide import AutoDelta, AutoNormal
+from numpyro.infer.autoguide import AutoDelta, AutoLaplaceApproximation, AutoNormal
 
 from .. import baselines, models
 from ..inference import (
@@ -27,10 +27,12 @@ from ..inference import (
     nuts_posterior,
     posterior_rewards,
     predict_reward,
+    sample_posterior,
 )
 from ..inference.fit import positive_int
 from ..mdp import Demonstrations
 from ..models.common import check_features
+from ..models.structure import structure_of
 
 __all__ = [
     "RewardModel",
@@ -86,16 +88,36 @@ class RewardModel:
     def sample(self, num: int, seed: int = 0, features: Any = None, mdp: Any = None) -> np.ndarray:
         """(num, S) reward draws from the posterior on the training states.
 
-        Needs ``run_method(..., posterior="auto" | "nuts")``. With
-        ``features`` (S*, F): (num, S*) draws on those states instead (a
-        transfer world; ``mdp``, optional, checks the row count).
+        From ``run_method(..., posterior="auto" | "nuts")``'s posterior, or,
+        without one, from the fitted guide itself where it is a distribution
+        (an ``AutoNormal``'s Gaussian, PaperGuide's q(V)): the variational
+        posterior. With ``features`` (S*, F): (num, S*) draws on those states
+        instead (a transfer world; ``mdp``, optional, checks the row count).
         """
-        if self.posterior is None:
+        if self.posterior is not None:
+            return posterior_rewards(self.posterior, num, seed=seed, features=features, mdp=mdp)
+        guide = getattr(self.fit, "guide", None)
+        if (
+            guide is None
+            or isinstance(guide, AutoDelta | AutoLaplaceApproximation)
+            or (self.options.get("scheme") == "gpirlrun")
+        ):
             raise ValueError(
-                f"{self.method}: no posterior to sample; fit with "
-                "run_method(..., posterior='auto') or posterior='nuts'"
+                f"{self.method}: a point estimate has no posterior to sample; fit with "
+                "run_method(..., posterior='auto') or posterior='nuts', or with a guide "
+                "that is a distribution (guide='autonormal', 'paper')"
             )
-        return posterior_rewards(self.posterior, num, seed=seed, features=features, mdp=mdp)
+        if isinstance(num, bool) or int(num) != num or num < 1:
+            raise ValueError(f"num must be a positive integer; got {num!r}")
+        if features is None:
+            features, mdp = self.fit.model_args[0], None
+        elif mdp is not None:
+            check_features(features, mdp)
+        args = tuple(self.fit.model_args or (features, mdp, None))
+        kwargs = self.fit.model_kwargs or {}
+        reward = structure_of(self.fit.model, *args, params=_params(self.fit), **kwargs).reward
+        draws = sample_posterior(self.fit, features, mdp, num_samples=int(num), seed=seed)
+        return np.asarray(draws[reward], np.float64)
 
 
 #: Recommended settings of the probabilistic methods: model, guide, loss, optimiser.
@@ -209,6 +231,10 @@ def _warn_float32() -> None:
         )
 
 
+def _params(result) -> dict:
+    return {k: jax.numpy.asarray(v) for k, v in result.params.items()}
+
+
 def _to_demos(demos: Any) -> Demonstrations:
     if isinstance(demos, Demonstrations):
         return demos
@@ -230,7 +256,12 @@ def run_method(
     Args:
         method: ``"maxent"``, ``"gpirl"``, ``"dgpirl"`` (the probabilistic
             models, fitted by SVI), ``"mmp"``, ``"mwal"``, ``"learch"`` (the
-            baselines), or a NumPyro model function (then pass ``guide=``).
+            baselines), or a NumPyro model function of your own (e.g. one
+            written from :mod:`dgpirl_ppl.models`' blocks): its guide is
+            ``guide=``, by default PaperGuide (with PaperBound, 500 Adam steps
+            at 0.05, as ``"dgpirl"``) where the program has latent layers and
+            ``AutoDelta`` (500 steps at 0.02) otherwise; an autoguide starts at
+            the blocks' declared starts (:func:`~dgpirl_ppl.inference.init_to_declared`).
         features: (S, F) state features.
         mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`.
         demos: :class:`~dgpirl_ppl.mdp.Demonstrations` or an (N, T, 2) array.
@@ -315,7 +346,7 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
         return RewardModel(
             method, np.asarray(lin.reward, np.float64), seconds, baseline=lin, options=options
         )
-    plan = _svi_plan(method, options, features)
+    plan = _svi_plan(method, options, features, mdp, demos)
     t0 = time.perf_counter()
     starts = _restart_starts(plan, seed, features, mdp, demos)
     settings = dict(steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss,
@@ -382,7 +413,18 @@ def _tail_start(settings: dict, steps: int) -> int | None:
     return steps - max(1, round(float(tail) * steps))
 
 
-def _svi_plan(method, options, features=None) -> _Plan:
+#: run_method's SVI settings (every other option goes to the model).
+_PLAN_KEYS = frozenset(
+    {"steps", "lr", "optimizer", "restarts", "restart_jitter", "tol", "window", "progress",
+     "init_params", "warm_start", "average_from", "average_tail", "loss", "guide"}
+)  # fmt: skip
+
+
+def _is_paper(guide: Any) -> bool:
+    return guide == "paper" or guide is PaperGuide or isinstance(guide, PaperGuide)
+
+
+def _svi_plan(method, options, features=None, mdp=None, demos=None) -> _Plan:
     """The recommended settings of ``method`` on ``features``, overridden by ``options``."""
     if isinstance(method, str):
         if method not in METHODS:
@@ -391,15 +433,18 @@ def _svi_plan(method, options, features=None) -> _Plan:
         settings = recommended_options(method, features)
         name = method
     elif callable(method):
-        if "guide" not in options:
-            raise ValueError("a user model needs guide= (a guide instance or class)")
-        settings = dict(model=method, steps=500, lr=0.02)
+        settings = dict(model=method, steps=500)
         name = getattr(method, "__name__", "model")
     else:
         raise TypeError(f"method must be a name or a NumPyro model; got {type(method).__name__}")
     settings.update(options)
     model = settings.pop("model")
-    guide = settings.pop("guide", "autodelta")
+    guide = settings.pop("guide", None)
+    if guide is None:  # a user's model: the paper's family where it has latent layers
+        model_options = {k: v for k, v in settings.items() if k not in _PLAN_KEYS}
+        deep = structure_of(model, features, mdp, demos, **model_options).deep_gp
+        guide = "paper" if deep else "autodelta"
+    settings.setdefault("lr", 0.05 if _is_paper(guide) else 0.02)
     if isinstance(guide, str):
         if guide not in GUIDES:
             raise ValueError(f"guide must be one of {sorted(GUIDES)}; got {guide!r}")

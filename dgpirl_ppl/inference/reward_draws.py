@@ -65,11 +65,16 @@ def nuts_posterior(fit_result: Any, *, init: str = "laplace", **nuts_options: An
     elif init == "laplace":
         guide = _laplace_at(fit_result, split).guide
         marginals = guide.marginals()
+        real = {k: v for k, v in marginals.items() if k not in guide.transforms}
+        mode = guide.median()  # a site off the reals (a scale) starts at the mode
         options.setdefault(
             "init_strategy",
             init_to_gaussian(
-                loc={k: mean for k, (mean, _) in marginals.items()},
-                scale_tril={k: jnp.linalg.cholesky(cov) for k, (_, cov) in marginals.items()},
+                loc={
+                    **{k: mode[k] for k in guide.transforms},
+                    **{k: m for k, (m, _) in real.items()},
+                },
+                scale_tril={k: jnp.linalg.cholesky(cov) for k, (_, cov) in real.items()},
             ),
         )
         if options["dense_mass"] == [tuple(guide.shapes)]:

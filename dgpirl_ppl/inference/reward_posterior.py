@@ -47,7 +47,9 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 from jax.flatten_util import ravel_pytree
-from numpyro.handlers import block, seed, trace
+from numpyro.distributions import constraints
+from numpyro.distributions.transforms import biject_to
+from numpyro.handlers import block, seed, substitute, trace
 
 from ..models.structure import Structure, structure_of
 from .predict import _LocalMeans, at_point, global_latents, point_values
@@ -71,10 +73,14 @@ class LaplaceGuide:
         scale_tril: (d, d) lower Cholesky factor of their covariance.
         shapes: ``{site: shape}`` of the Gaussian sites, in flattening order.
         fixed: ``{site: value}`` latent sites held at a point.
+        transforms: ``{site: transform}`` from the Gaussian's (unconstrained)
+            space to the site's support, for sites whose support is not the
+            real line (a positive scale: ``exp``); the others are the
+            Gaussian's slices themselves.
 
     Calling it samples ``"_laplace_latent"`` (auxiliary) and sets every
-    Gaussian site to its slice and every fixed site to its value (point
-    masses). It takes and ignores the model's arguments.
+    Gaussian site to its (constrained) slice and every fixed site to its
+    value (point masses). It takes and ignores the model's arguments.
     """
 
     def __init__(
@@ -84,8 +90,10 @@ class LaplaceGuide:
         scale_tril: Any,
         shapes: dict[str, tuple[int, ...]],
         fixed: dict[str, Any] | None = None,
+        transforms: dict[str, Any] | None = None,
     ):
         self.model = model
+        self.transforms = dict(transforms or {})
         self.loc = jnp.asarray(loc)
         self.scale_tril = jnp.asarray(scale_tril)
         self.shapes = {k: tuple(v) for k, v in shapes.items()}
@@ -112,9 +120,15 @@ class LaplaceGuide:
             for name, part in self._slices().items()
         }
 
+    def _constrained(self, z: jax.Array) -> dict[str, jax.Array]:
+        """The Gaussian sites' values at a flattened (unconstrained) point ``z``."""
+        out = self._unpack(z)
+        return {k: self.transforms[k](v) if k in self.transforms else v for k, v in out.items()}
+
     def marginals(self) -> dict[str, tuple[jax.Array, jax.Array]]:
         """``{site: (mean, covariance)}`` of each Gaussian site alone: the mean in the
-        site's shape, the (size, size) covariance of its flattened values."""
+        site's shape, the (size, size) covariance of its flattened values -- in the
+        Gaussian's space, the log of a positive site (see ``transforms``)."""
         cov, mean = self.covariance, self._unpack(self.loc)
         return {name: (mean[name], cov[part, part]) for name, part in self._slices().items()}
 
@@ -125,13 +139,13 @@ class LaplaceGuide:
             infer={"is_auxiliary": True},
         )
         out = {}
-        for name, value in {**self._unpack(z), **self.fixed}.items():
+        for name, value in {**self._constrained(z), **self.fixed}.items():
             out[name] = numpyro.sample(name, dist.Delta(value, event_dim=jnp.ndim(value)))
         return out
 
     def median(self, params: dict | None = None) -> dict[str, jax.Array]:
         """The mode: every Gaussian site at its mean, every fixed site at its value."""
-        return {**self._unpack(self.loc), **self.fixed}
+        return {**self._constrained(self.loc), **self.fixed}
 
     @property
     def covariance(self) -> jax.Array:
@@ -165,7 +179,7 @@ class LinearizedReward:
 
     def reward_at(self, z: jax.Array, features: Any, mdp: Any = None, *args: Any, **kwargs: Any):
         """(S*,) the model's reward at flattened Gaussian sites ``z`` on ``features``."""
-        values = {**self.guide.fixed, **self.guide._unpack(z)}
+        values = {**self.guide.fixed, **self.guide._constrained(z)}
         run = at_point(self.model, self.params, values, self.plate)
         with block():
             tr = trace(seed(run, 0)).get_trace(features, mdp, None, *args, **kwargs)
@@ -181,8 +195,11 @@ class LinearizedReward:
         # The sites' values, not z itself: a conditioned or substituted site wins.
         theta = jnp.concatenate(
             [
-                jnp.reshape(numpyro.sample(k, dist.Delta(v, event_dim=jnp.ndim(v))), (-1,))
-                for k, v in g._unpack(z).items()
+                jnp.reshape(
+                    _unconstrain(g, k, numpyro.sample(k, dist.Delta(v, event_dim=jnp.ndim(v)))),
+                    (-1,),
+                )
+                for k, v in g._constrained(z).items()
             ]
         )
         sites = self.sites
@@ -192,6 +209,12 @@ class LinearizedReward:
             lambda t: self.reward_at(t, features, mdp, *args, **kwargs), (g.loc,), (theta - g.loc,)
         )
         return numpyro.deterministic(sites.reward, r0 + dr)
+
+
+def _unconstrain(guide: LaplaceGuide, name: str, value: jax.Array) -> jax.Array:
+    """A Gaussian site's value in the Gaussian's (unconstrained) space."""
+    transform = guide.transforms.get(name)
+    return value if transform is None else transform.inv(value)
 
 
 def _gaussian_sites(st: Structure, latent: Sequence[str]) -> list[str]:
@@ -262,9 +285,17 @@ def _laplace_at(
     t0 = time.perf_counter() if t0 is None else t0
     args, kwargs, params, plate = split.args, split.kwargs, split.params, split.plate
     gaussian, fixed, start = split.gaussian, split.fixed, split.start
-    theta0, unravel = ravel_pytree({k: jnp.asarray(start[k]) for k in gaussian})
+    transforms = split.transforms
+    theta0, unravel = ravel_pytree(
+        {
+            k: transforms[k].inv(jnp.asarray(start[k]))
+            if k in transforms
+            else jnp.asarray(start[k])
+            for k in gaussian
+        }
+    )
     model = fit_result.model
-    log_joint = _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs)
+    log_joint = _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs, transforms)
     value_and_grad = jax.jit(jax.value_and_grad(log_joint))
     hessian = jax.jit(jax.hessian(log_joint))
 
@@ -299,7 +330,7 @@ def _laplace_at(
     if not bool(jnp.all(jnp.isfinite(scale_tril))):
         raise FloatingPointError("laplace_posterior: the covariance has no Cholesky factor")
     shapes = {k: tuple(np.shape(start[k])) for k in gaussian}
-    lg = LaplaceGuide(model, theta, scale_tril, shapes, fixed)
+    lg = LaplaceGuide(model, theta, scale_tril, shapes, fixed, transforms)
     if predictive == "linear":
         model = LinearizedReward(model, lg, params, split.structure)
     elif predictive == "mean":
@@ -332,6 +363,7 @@ class _Split:
     gaussian: list
     fixed: dict
     structure: Structure
+    transforms: dict  # Gaussian sites not on the reals: their bijection from it
 
 
 def _split(fit_result: Any, sites: Sequence[str] | None) -> _Split:
@@ -356,17 +388,40 @@ def _split(fit_result: Any, sites: Sequence[str] | None) -> _Split:
             f"sites {unknown} are not global latent sites of the model; choose from {latent}"
         )
     fixed = {k: start[k] for k in latent if k not in gaussian}
-    return _Split(args, kwargs, params, plate, start, gaussian, fixed, sites_of)
+    transforms = _transforms(model, params, args, kwargs, gaussian)
+    return _Split(args, kwargs, params, plate, start, gaussian, fixed, sites_of, transforms)
 
 
-def _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs):
-    """theta -> log joint with the per-state latents at their conditional means."""
+def _transforms(model, params, args, kwargs, names) -> dict[str, Any]:
+    """``{site: biject_to(support)}`` of the named sites whose support is not the reals."""
+    with block():
+        tr = trace(seed(substitute(model, data=params), 0)).get_trace(*args, **kwargs)
+    out = {}
+    for name in names:
+        support = tr[name]["fn"].support
+        if support is not constraints.real and not (
+            isinstance(support, constraints.independent)
+            and support.base_constraint is constraints.real
+        ):
+            out[name] = biject_to(support)
+    return out
+
+
+def _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs, transforms=None):
+    """theta -> log joint with the per-state latents at their conditional means; the
+    sites in ``transforms`` are ``transform(theta's slice)``, their density in
+    theta's space (the log Jacobian added)."""
+    transforms = transforms or {}
 
     def log_joint(theta):
-        run = at_point(model, params, {**fixed, **unravel(theta)}, plate)
+        values, total = unravel(theta), 0.0
+        for name, transform in transforms.items():
+            u = values[name]
+            values[name] = transform(u)
+            total = total + jnp.sum(transform.log_abs_det_jacobian(u, values[name]))
+        run = at_point(model, params, {**fixed, **values}, plate)
         with block():
             tr = trace(seed(run, 0)).get_trace(*args, **kwargs)
-        total = 0.0
         for site in tr.values():
             if site["type"] != "sample" or not site["is_observed"]:
                 continue  # the per-state latents: at their means, not scored
