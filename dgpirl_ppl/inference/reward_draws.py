@@ -13,6 +13,7 @@ from numpyro.infer import Predictive
 from ..models.common import check_features
 from ..models.structure import structure_of
 from .mcmc import MCMCResult, init_to_gaussian, run_nuts
+from .point import as_fit
 from .posterior import sample_posterior
 from .predict import global_latents
 from .reward_posterior import LaplaceGuide, _laplace_at, _split
@@ -24,7 +25,13 @@ __all__ = ["NUTS_INITS", "nuts_posterior", "posterior_rewards"]
 NUTS_INITS = ("laplace", "fit", "uniform")
 
 
-def nuts_posterior(fit_result: Any, *, init: str = "laplace", **nuts_options: Any) -> MCMCResult:
+def nuts_posterior(
+    fit_result: Any,
+    *args: Any,
+    init: str = "laplace",
+    model_kwargs: dict | None = None,
+    **nuts_options: Any,
+) -> MCMCResult:
     """NUTS on the fitted model, with the fit's params and fixed sites held (empirical Bayes).
 
     The model is run with the fit's params (``W``, ``Z``, ``Xu``, ...)
@@ -44,8 +51,14 @@ def nuts_posterior(fit_result: Any, *, init: str = "laplace", **nuts_options: An
     uniform start, a diagonal mass) to 62; judge the chains with
     :func:`~dgpirl_ppl.inference.identified_diagnostics`.
 
+    ``nuts_posterior(model, features, mdp, demos)`` fits the model first
+    (:func:`~dgpirl_ppl.inference.point.point_fit`; ``model_kwargs`` its options).
+
     Args:
-        fit_result: a point fit with its model, guide and arguments attached.
+        fit_result: a point fit with its model, guide and arguments attached,
+            or a model (then ``*args`` are its data).
+        *args: the model's positional arguments, when ``fit_result`` is a model.
+        model_kwargs: the model's options, when ``fit_result`` is a model.
         init: ``"laplace"`` (above), ``"fit"`` (every chain at the fitted
             point) or ``"uniform"`` (NumPyro's ``init_to_uniform``, as
             :func:`run_nuts`).
@@ -54,6 +67,7 @@ def nuts_posterior(fit_result: Any, *, init: str = "laplace", **nuts_options: An
     """
     if init not in NUTS_INITS:
         raise ValueError(f"init must be one of {NUTS_INITS}; got {init!r}")
+    fit_result = as_fit(fit_result, args, model_kwargs, "nuts_posterior")
     sites = nuts_options.pop("sites", None)
     split = _split(fit_result, sites)
     model = condition(substitute(fit_result.model, data=split.params), data=split.fixed)

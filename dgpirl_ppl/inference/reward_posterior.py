@@ -52,6 +52,7 @@ from numpyro.distributions.transforms import biject_to
 from numpyro.handlers import block, seed, substitute, trace
 
 from ..models.structure import Structure, structure_of
+from .point import as_fit
 from .predict import _LocalMeans, at_point, global_latents, point_values
 
 #: laplace_posterior's ``predictive`` choices.
@@ -228,17 +229,24 @@ def _gaussian_sites(st: Structure, latent: Sequence[str]) -> list[str]:
 
 def laplace_posterior(
     fit_result: Any,
-    *,
+    *args: Any,
     sites: Sequence[str] | None = None,
     newton_steps: int = NEWTON_STEPS,
     floor: float = EIGEN_FLOOR,
     predictive: str = "linear",
+    model_kwargs: dict | None = None,
 ) -> Any:
     """The fit's Laplace posterior, as a copy of ``fit_result`` with a :class:`LaplaceGuide`.
 
+    ``laplace_posterior(model, features, mdp, demos)`` fits the model first
+    (:func:`~dgpirl_ppl.inference.point.point_fit`: PaperGuide where it has
+    latent layers, AutoDelta otherwise; ``model_kwargs`` its options).
+
     Args:
         fit_result: a :class:`~dgpirl_ppl.inference.FitResult` with its model,
-            guide and training arguments ``(features, mdp, demos)`` attached.
+            guide and training arguments ``(features, mdp, demos)`` attached,
+            or a model (then ``*args`` are its data).
+        *args: the model's positional arguments, when ``fit_result`` is a model.
         sites: the latent sites to make Gaussian (default: see the module
             docstring); every other global latent stays at its fitted value.
         newton_steps: at most this many damped Newton steps refine the mode
@@ -251,6 +259,7 @@ def laplace_posterior(
             linearised at the mode), ``"mean"`` (the model, its per-state
             sites at their conditional means) or ``"sample"`` (the model,
             its per-state sites drawn from p(B | V, X) and p(D | B)).
+        model_kwargs: the model's options, when ``fit_result`` is a model.
 
     Returns:
         A :class:`~dgpirl_ppl.inference.FitResult` whose ``guide`` is the
@@ -268,6 +277,7 @@ def laplace_posterior(
         raise ValueError(f"predictive must be one of {PREDICTIVES}; got {predictive!r}")
     if not 0.0 < float(floor) < 1.0:
         raise ValueError(f"floor must lie in (0, 1); got {floor!r}")
+    fit_result = as_fit(fit_result, args, model_kwargs, "laplace_posterior")
     t0 = time.perf_counter()
     return _laplace_at(fit_result, _split(fit_result, sites), newton_steps, floor, predictive, t0)
 

@@ -86,3 +86,21 @@ def test_nuts_on_a_users_program(worlds):
     draws = rm.sample(10, seed=0, features=new.features)
     assert draws.shape == (10, new.num_states) and np.all(np.isfinite(draws))
     assert rm.posterior.samples["reward"].shape == (2, 20, w.num_states)
+
+
+def test_posteriors_from_a_model_and_its_data(worlds):
+    """laplace_posterior and nuts_posterior take (model, features, mdp, demos) as well
+    as a fit: the model is fitted first as run_method fits it."""
+    w, demos, new = worlds
+    post = dp.inference.laplace_posterior(shrunk_linear, w.features, w.mdp, demos)
+    assert post.info["laplace"]["sites"] == ["w"] and post.info["guide"] == "AutoDelta"
+    assert dp.inference.posterior_rewards(post, 7, features=new.features).shape == (7, 36)
+    chains = dp.inference.nuts_posterior(
+        shrunk_linear, w.features, w.mdp, demos, num_warmup=20, num_samples=10, num_chains=1,
+        progress=False,
+    )  # fmt: skip
+    assert chains.samples["w"].shape == (1, 10, w.features.shape[1])
+    with pytest.raises(TypeError, match="needs the model's data"):
+        dp.inference.laplace_posterior(shrunk_linear)
+    with pytest.raises(TypeError, match="a fit carries its own arguments"):
+        dp.inference.laplace_posterior(post, w.features)
