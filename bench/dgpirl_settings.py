@@ -96,6 +96,12 @@ def candidates():
         "adam500_ls3": dict(
             steps=500, lr=0.05, reward_lengthscale_factor=3.0, latent_lengthscale_factor=3.0
         ),
+        # Autoguides on the recommended model (Trace_ELBO, one particle), started at the
+        # blocks' declared starts (init_to_declared, fit's default for them)
+        "autonormal500": dict(steps=500, lr=0.02, guide="autonormal"),
+        "autonormal500_lr05": dict(steps=500, lr=0.05, guide="autonormal"),
+        "autonormal2000": dict(steps=2000, lr=0.02, guide="autonormal"),
+        "autodelta500": dict(steps=500, lr=0.02, guide="autodelta"),
         # An ensemble: the mean reward of fits from the restarts' starts (see fit_and_score).
         "adam500_ens4": dict(steps=500, lr=0.05, ensemble=4),
     }
