@@ -19,6 +19,17 @@ that comparison ``"toolkit"`` and offers two that remove the mismatch.
 Everything here is NumPy on the host except the planners, which are the jitted
 ones from :mod:`dgpirl_ppl.mdp`; a baseline's loop calls them with arrays of
 one shape and dtype, so each compiles once.
+
+State-action features: every baseline's reward is linear in the features,
+``r = phi w (+ b)``; with state features ``phi(s)`` (S, F) the feature
+expectations of a visitation are ``sum_s D(s) phi(s)``, with state-action
+features ``phi(s, a)`` (S, A, F) (a state-action reward (S, A)) they are
+``sum_{s,a} D(s, a) phi(s, a)`` over the *state-action* visitation: the
+expert's ``mu_E(s, a)`` as counted, the learner's ``D(s) pi(a|s)`` (its plan
+is stationary, so this holds for every :data:`VISITATIONS`);
+:class:`VisitationMatch` gives both sides at either level
+(``state_action=True``) and :func:`feature_expectations` contracts them with
+the features.
 """
 
 from __future__ import annotations
@@ -43,6 +54,7 @@ __all__ = [
     "empirical_start",
     "expert_loss",
     "expert_visitation",
+    "feature_expectations",
     "greedy_plan",
     "link_reward",
     "policy_occupancy",
@@ -75,18 +87,22 @@ COST_SCALE = 10.0
 
 @dataclass(frozen=True, eq=False)
 class LinearRewardModel:
-    """A reward linear in the state features, learned by a baseline.
+    """A reward linear in the state features (or state-action features), learned by a baseline.
 
     Attributes:
         weights: (F,) weights over the feature columns (as given, unscaled).
         bias: the constant term ``b``.
-        reward: (S,) the reward on the training states, ``predict(features)``.
+        reward: (S,) the reward on the training states, ``predict(features)``;
+            (S, A) for state-action features.
         iterations: iterations (planner calls in the main loop) used.
         info: method-specific diagnostics (objective, gaps, paths, settings).
         link: ``"identity"`` (``r = X w + b``) or ``"neg_exp"`` (LEARCH:
             ``r = -10 exp(z - max z)``, ``z = X w + b``, normalised per world
             as the toolkit's ``learchtransfer`` does).
         method: the baseline's name.
+        num_actions: A when the reward was learned on (S, A, F) state-action
+            features (``predict`` then takes (S', A, F) and gives (S', A));
+            ``None`` for state features.
     """
 
     weights: np.ndarray
@@ -96,21 +112,31 @@ class LinearRewardModel:
     info: dict = field(default_factory=dict, repr=False)
     link: str = "identity"
     method: str = ""
+    num_actions: int | None = None
 
     def predict(self, features: Any) -> np.ndarray:
         """The reward on new states (transfer without demonstrations).
 
         Args:
             features: (S', F) array of the new states' features, the columns
-                in the training order.
+                in the training order; (S', A, F) state-action features when
+                the reward was learned on state-action features.
 
         Returns:
-            (S',) float64 array.
+            (S',) float64 array; (S', A) for state-action features.
         """
         x = np.asarray(features, dtype=np.float64)
-        if x.ndim != 2 or x.shape[1] != self.weights.shape[0]:
+        F, A = self.weights.shape[0], self.num_actions
+        if A is None and (x.ndim != 2 or x.shape[1] != F):
+            kind = " (state-action features; it was learned on state features)"
             raise ValueError(
-                f"features must have shape (S', F) with F = {self.weights.shape[0]}; got {x.shape}"
+                f"features must have shape (S', F) with F = {F}; got {x.shape}"
+                + (kind if x.ndim == 3 else "")
+            )
+        if A is not None and (x.ndim != 3 or x.shape[1:] != (A, F)):
+            raise ValueError(
+                f"features must have shape (S', A, F) = (S', {A}, {F}), the state-action "
+                f"features it was learned on; got {x.shape}"
             )
         if not np.all(np.isfinite(x)):
             raise ValueError("features contains non-finite values")
@@ -118,7 +144,7 @@ class LinearRewardModel:
 
 
 def link_reward(z: np.ndarray, link: str) -> np.ndarray:
-    """Apply a :data:`LINKS` output link to the linear scores ``z`` (S,)."""
+    """Apply a :data:`LINKS` output link to the linear scores ``z`` (S,) or (S, A)."""
     if link == "identity":
         return np.asarray(z, dtype=np.float64)
     if link == "neg_exp":
@@ -141,14 +167,15 @@ def check_inputs(features: Any, mdp: Any, demos: Any, seed: Any = 0) -> np.ndarr
     """Validate a baseline's data eagerly; return the features as float64.
 
     Args:
-        features: (S, F) real array, finite, one row per state of ``mdp``.
+        features: (S, F) real array, finite, one row per state of ``mdp``;
+            or (S, A, F) state-action features, one row per state-action pair.
         mdp: a :class:`~dgpirl_ppl.mdp.TabularMDP`.
         demos: :class:`~dgpirl_ppl.mdp.Demonstrations` of ``mdp`` with at
             least one valid step.
         seed: an integer.
 
     Returns:
-        (S, F) float64 NumPy array.
+        (S, F) or (S, A, F) float64 NumPy array.
 
     Raises:
         TypeError: ``mdp`` or ``demos`` of the wrong type.
@@ -164,11 +191,17 @@ def check_inputs(features: Any, mdp: Any, demos: Any, seed: Any = 0) -> np.ndarr
     if not (np.issubdtype(x.dtype, np.floating) or np.issubdtype(x.dtype, np.integer)):
         if x.dtype != bool:
             raise ValueError(f"features must be a real array; got dtype {x.dtype}")
-    S = mdp.num_states
-    if x.ndim != 2 or x.shape[0] != S or x.shape[1] < 1:
+    S, A = mdp.num_states, mdp.num_actions
+    if x.ndim == 3:
+        if x.shape[0] != S or x.shape[1] != A or x.shape[2] < 1:
+            raise ValueError(
+                f"features must have shape (S, F) with S = mdp.num_states = {S} and F >= 1, or "
+                f"(S, A, F) with A = mdp.num_actions = {A} (state-action features); got {x.shape}"
+            )
+    elif x.ndim != 2 or x.shape[0] != S or x.shape[1] < 1:
         raise ValueError(
-            f"features must have shape (S, F) with S = mdp.num_states = {S} and F >= 1; "
-            f"got {x.shape}"
+            f"features must have shape (S, F) with S = mdp.num_states = {S} and F >= 1 "
+            f"(or (S, A, F) state-action features); got {x.shape}"
         )
     x = x.astype(np.float64)
     if not np.all(np.isfinite(x)):
@@ -226,6 +259,18 @@ def expert_loss(demos: Demonstrations, num_states: int, num_actions: int) -> np.
     np.add.at(counts, (states[mask], actions[mask]), 1.0)
     n = counts.sum(axis=1, keepdims=True)
     return np.where(n > 0, 1.0 - counts / np.maximum(n, 1.0), 0.0)
+
+
+def feature_expectations(features: np.ndarray, visitation: np.ndarray) -> np.ndarray:
+    """(F,) the features' expectation under a visitation.
+
+    ``features.T @ visitation`` for (S, F) state features and an (S,) state
+    visitation; ``sum_{s,a} visitation(s, a) features(s, a)`` for (S, A, F)
+    state-action features and an (S, A) state-action visitation.
+    """
+    if features.ndim == 2:
+        return features.T @ visitation
+    return np.einsum("saf,sa->f", features, visitation)
 
 
 def empirical_start(demos: Demonstrations, num_states: int) -> np.ndarray:
@@ -301,19 +346,34 @@ class VisitationMatch:
         start: the learner's start distribution for ``"toolkit"`` and
             ``"normalized"`` (see :func:`resolve_start`); must be ``None`` for
             ``"matched"``, which starts where the demonstrations start.
+        state_action: compare state-action visitations (S, A) instead (for
+            state-action features): the expert's ``mu_E(s, a)``, the
+            learner's ``D(s) pi(a|s)``.
 
     Attributes:
-        expert: (S,) the expert's state visitation ``mu_E``.
+        expert: (S,) the expert's state visitation ``mu_E``; (S, A) its
+            state-action visitation with ``state_action``.
         start: (S,) the learner's start distribution (the demonstrations'
             empirical one for ``"matched"``).
     """
 
-    def __init__(self, mdp: TabularMDP, demos: Demonstrations, visitation: Any, start: Any = None):
+    def __init__(
+        self,
+        mdp: TabularMDP,
+        demos: Demonstrations,
+        visitation: Any,
+        start: Any = None,
+        *,
+        state_action: bool = False,
+    ):
         if not isinstance(visitation, str) or visitation not in VISITATIONS:
             raise ValueError(f"visitation must be one of {VISITATIONS}; got {visitation!r}")
         S, A = mdp.num_states, mdp.num_actions
         self.mdp, self.visitation = mdp, visitation
-        mu = expert_visitation(demos, S, A, mdp.discount).sum(axis=1)
+        self.state_action = bool(state_action)
+        mu = expert_visitation(demos, S, A, mdp.discount)
+        if not self.state_action:
+            mu = mu.sum(axis=1)
         if visitation == "normalized":
             mu = mu / (mu.sum() * (1.0 - mdp.discount))
         self.expert = mu
@@ -331,12 +391,18 @@ class VisitationMatch:
         Returns:
             ``(value, policy, visitation)``: (S,) optimal values, (S, A) one-hot
             greedy policy and (S,) the learner's visitation, comparable with
-            :attr:`expert`.
+            :attr:`expert` ((S, A) with ``state_action``).
         """
         value, policy = greedy_plan(self.mdp, reward_sa)
+        return value, policy, self.of_policy(policy)
+
+    def of_policy(self, policy: np.ndarray) -> np.ndarray:
+        """The learner's visitation under ``policy`` (S, A), comparable with :attr:`expert`."""
         if self.visitation == "matched":
-            return value, policy, self._matched(policy)
-        return value, policy, policy_occupancy(self.mdp, policy, self.start)
+            d = self._matched(policy)
+        else:
+            d = policy_occupancy(self.mdp, policy, self.start)
+        return d[:, None] * policy if self.state_action else d
 
 
 class MatchedVisitation:

@@ -30,6 +30,14 @@ the original's EVD to the digit on all 9 of its runs in
 ``bench/vs_original.py``; ``"normalized"`` rescales ``mu_E`` to the learner's
 mass, and was worse than the original on 6 of those 9 runs.
 
+State-action features ``F(s, a)`` (S, A, F): the cost is per pair, ``c(s,
+a) = exp(F(s, a) w)``, the loss-augmented plan is on ``-c(s, a) + L(s, a)``,
+and ``mu_E``, ``mu_S`` are the state-action visitations (the expert's
+``mu_E(s, a)``, the plan's ``D(s) pi(a|s)``): ``g = sum_{s,a} (mu_E - mu_S)(s,
+a) F(s, a) + 0.1 sign(w)`` and ``C = sum_{s,a} (mu_E + mu_S)(s, a) F(s, a)
+F(s, a)^T``, the functional gradient of the same objective over the S * A
+pairs. The reward is ``-10 exp(z - max z)`` over all pairs, (S, A).
+
 Not implemented: the toolkit's nonlinear variants, which every 10th iteration
 add a decision tree (``'dtree'``) or a logistic regression (``'logistic'``) of
 ``[mu_S > mu_E]`` as a new feature; their reward would not be linear in the
@@ -50,6 +58,7 @@ from .common import (
     check_inputs,
     check_positive_int,
     expert_loss,
+    feature_expectations,
     link_reward,
 )
 
@@ -72,7 +81,8 @@ def learch(
     """LEARCH with a log-linear cost, the toolkit's ``learchrun`` (linear).
 
     Args:
-        features: (S, F) state features.
+        features: (S, F) state features, or (S, A, F) state-action features
+            for a state-action reward (S, A) (see the module notes).
         mdp: the training MDP.
         demos: the expert's demonstrations.
         seed: recorded only; the method is deterministic.
@@ -105,17 +115,20 @@ def learch(
             )
     rate, decay, l1 = float(rate), float(decay), float(l1)
     S, A = mdp.num_states, mdp.num_actions
-    match = VisitationMatch(mdp, demos, visitation, start)
-    mu_e = match.expert  # (S,)
+    state_action = x.ndim == 3
+    match = VisitationMatch(mdp, demos, visitation, start, state_action=state_action)
+    mu_e = match.expert  # (S,), or (S, A) for state-action features
     loss = expert_loss(demos, S, A)  # (S, A)
-    w = np.zeros(x.shape[1])
+    points = x.reshape(-1, x.shape[-1])  # (S, F) or (S * A, F)
+    w = np.zeros(x.shape[-1])
     weights_path, gaps = [w.copy()], []
     for t in range(1, iterations + 1):
         z = x @ w
-        _, _, mu_s = match.plan(loss - np.exp(z)[:, None])
+        cost = np.exp(z) if state_action else np.exp(z)[:, None]
+        _, _, mu_s = match.plan(loss - cost)
         gaps.append(float(np.abs(mu_e - mu_s).sum()))
-        g = x.T @ (mu_e - mu_s) + l1 * np.sign(w)
-        c = (x * (mu_e + mu_s)[:, None]).T @ x
+        g = feature_expectations(x, mu_e - mu_s) + l1 * np.sign(w)
+        c = (points * (mu_e + mu_s).reshape(-1)[:, None]).T @ points
         step = _pinv_solve(c, g)
         w = w - rate / (t + decay) * step
         weights_path.append(w.copy())
@@ -137,6 +150,7 @@ def learch(
         info=info,
         link="neg_exp",
         method="learch",
+        num_actions=A if state_action else None,
     )
 
 

@@ -43,6 +43,14 @@ primal iterate with the smallest ``J``. For comparison, the subgradient step
 ``eta_t = 1/(lambda t)`` is plain Frank-Wolfe with step ``1/t``; it needs
 thousands of planning calls for the accuracy reached here in tens.
 
+State-action features ``F(s, a)`` (S, A, F): the constraint reads
+``V(s) >= F(s, a)^T theta + L(s, a) + gamma E[V(s') | s, a]`` and the
+margin term ``theta^T sum_{s,a} mu_E(s, a) F(s, a)``, so ``D`` ranges over
+state-action occupancy measures ``D(s, a) = D(s) pi(a|s)`` and ``F^T D`` is
+``sum_{s,a} D(s, a) F(s, a)``; the loss-augmented plan is on ``F(s, a)
+theta + L(s, a)``, and everything else is as above (a constant column is
+appended per pair). The reward is (S, A).
+
 Departure from the toolkit (``visitation``): the toolkit's ``mu_E`` counts the
 expert over the demonstrated horizon (mass ``sum_t gamma^t``, 5.7 for 8
 steps at 0.9) while ``D`` has mass ``1/(1-gamma)``; every feature with a
@@ -66,6 +74,7 @@ from .common import (
     check_inputs,
     check_positive_int,
     expert_loss,
+    feature_expectations,
 )
 
 __all__ = ["mmp"]
@@ -87,7 +96,8 @@ def mmp(
 
     Args:
         features: (S, F) state features (a constant column is appended, as the
-            toolkit's ``all_features`` option does).
+            toolkit's ``all_features`` option does), or (S, A, F) state-action
+            features for a state-action reward (S, A) (see the module notes).
         mdp: the training MDP.
         demos: the expert's demonstrations.
         seed: recorded only; the method is deterministic.
@@ -121,26 +131,32 @@ def mmp(
             "visitation must be 'normalized' or 'toolkit' for mmp: its margin is the "
             "loss-augmented value from `start`, an infinite-horizon quantity"
         )
-    match = VisitationMatch(mdp, demos, visitation, start)
+    state_action = x.ndim == 3
+    match = VisitationMatch(mdp, demos, visitation, start, state_action=state_action)
     S, A = mdp.num_states, mdp.num_actions
     d0 = match.start
     lam = regularization
 
-    fb = np.hstack([x, np.ones((S, 1))])  # (S, F+1): the toolkit's constant column
-    f_mu = fb.T @ match.expert  # (F+1,)
+    # (S, F+1), or (S, A, F+1) for state-action features: the toolkit's constant column
+    fb = np.concatenate([x, np.ones(x.shape[:-1] + (1,))], axis=-1)
+    f_mu = feature_expectations(fb, match.expert)  # (F+1,)
     loss = expert_loss(demos, S, A)  # (S, A)
 
     def oracle(theta):
         """Loss-augmented greedy plan: J(theta), the plan, and its vertex (D.L, F^T D)."""
-        v, policy, d = match.plan((fb @ theta)[:, None] + loss)
+        reward = fb @ theta if state_action else (fb @ theta)[:, None]
+        v, policy, d = match.plan(reward + loss)
         objective = 0.5 * lam * theta @ theta + d0 @ v - theta @ f_mu
-        vertex = np.concatenate([[d @ np.sum(policy * loss, axis=1)], fb.T @ d])
+        if state_action:  # d is the (S, A) state-action occupancy
+            vertex = np.concatenate([[np.sum(d * loss)], feature_expectations(fb, d)])
+        else:
+            vertex = np.concatenate([[d @ np.sum(policy * loss, axis=1)], fb.T @ d])
         return objective, np.argmax(policy, axis=1).tobytes(), vertex
 
     # The dual iterate D is a convex combination of vertices (occupancies of
     # deterministic plans); only (D.L, F^T D) enter g, theta(D) and the gap, so
     # a vertex is stored as that (F+2,) row, keyed by its plan.
-    _, key, vertex = oracle(np.zeros(fb.shape[1]))
+    _, key, vertex = oracle(np.zeros(fb.shape[-1]))
     keys, vertices, alpha = [key], [vertex], np.ones(1)
     best = (np.inf, None)
     objective_path, gap_path = [], []
@@ -187,6 +203,7 @@ def mmp(
         iterations=len(gap_path),
         info=info,
         method="mmp",
+        num_actions=A if state_action else None,
     )
 
 

@@ -59,6 +59,14 @@ visitation over the demonstrations' own horizons from their start states, the
 statistic ``mu_E`` is) and ``"normalized"`` are alternatives
 (DESIGN-NOTES.md, "Baselines"). ``constant_rounds="keep"`` with the other
 defaults runs the game exactly as published.
+
+State-action features ``F(s, a)`` (S, A, F) (a state-action reward (S, A)):
+the learner best-responds to ``r_t(s, a) = F(s, a) w_t`` and the feature
+expectations on both sides are over state-action visitations, ``mu_t =
+sum_{s,a} D_t(s) pi_t(a|s) F(s, a)`` and ``mu_E = sum_{s,a} mu_E(s, a) F(s,
+a)``; the game is otherwise unchanged (``G`` stays in [0, 1] for features in
+[0, 1]: the state-action occupancy has the state occupancy's mass).
+``scaling="unit"`` scales each column over all S * A pairs.
 """
 
 from __future__ import annotations
@@ -76,6 +84,7 @@ from .common import (
     VisitationMatch,
     check_inputs,
     check_positive_int,
+    feature_expectations,
     planner_dtype,
     policy_occupancy,
 )
@@ -128,7 +137,8 @@ def mwal(
 
     Args:
         features: (S, F) state features (a constant column is appended, as
-            the toolkit's ``all_features``).
+            the toolkit's ``all_features``), or (S, A, F) state-action
+            features for a state-action reward (S, A) (see the module notes).
         mdp: the training MDP.
         demos: the expert's demonstrations.
         seed: recorded only; the method is deterministic.
@@ -172,17 +182,19 @@ def mwal(
     if not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a positive number; got {tol!r}")
     S, A = mdp.num_states, mdp.num_actions
-    match = VisitationMatch(mdp, demos, visitation, start)
+    state_action = x.ndim == 3
+    match = VisitationMatch(mdp, demos, visitation, start, state_action=state_action)
     matched = MatchedVisitation(mdp, demos) if visitation == "matched" else None
     gamma = mdp.discount
 
     if scaling == "unit":
-        low, scale = unit_scaling(x)
+        low, scale = unit_scaling(x.reshape(-1, x.shape[-1]))
     else:
-        low, scale = np.zeros(x.shape[1]), np.ones(x.shape[1])
-    fb = np.hstack([(x - low) / scale, np.ones((S, 1))])  # (S, F+1)
-    k = fb.shape[1]
-    mu_e = fb.T @ match.expert  # (F+1,)
+        low, scale = np.zeros(x.shape[-1]), np.ones(x.shape[-1])
+    # (S, F+1), or (S, A, F+1) for state-action features
+    fb = np.concatenate([(x - low) / scale, np.ones(x.shape[:-1] + (1,))], axis=-1)
+    k = fb.shape[-1]
+    mu_e = feature_expectations(fb, match.expert)  # (F+1,)
     dtype = planner_dtype()
 
     beta = 1.0 / (1.0 + np.sqrt(2.0 * np.log(2 * k) / iterations))
@@ -193,12 +205,13 @@ def mwal(
         p /= p.sum()
         w = p[:k] - p[k:]
         r_t = fb @ w
-        sol = value_iteration(
-            mdp, jnp.asarray(np.broadcast_to(r_t[:, None], (S, A)), dtype), tol=tol
-        )
+        r_sa = r_t if state_action else np.broadcast_to(r_t[:, None], (S, A))
+        sol = value_iteration(mdp, jnp.asarray(r_sa, dtype), tol=tol)
         policy = np.asarray(sol.policy, dtype=np.float64)
         d = matched(policy) if matched is not None else policy_occupancy(mdp, policy, match.start)
-        diff = fb.T @ d - mu_e
+        if state_action:
+            d = d[:, None] * policy  # the (S, A) state-action visitation
+        diff = feature_expectations(fb, d) - mu_e
         weights_path.append(w)
         feature_gap.append(float(np.linalg.norm(diff)))
         varies.append(bool(np.ptp(r_t) > 1e-12))
@@ -238,4 +251,5 @@ def mwal(
         iterations=iterations,
         info=info,
         method="mwal",
+        num_actions=A if state_action else None,
     )

@@ -31,7 +31,7 @@ from ..inference import (
 )
 from ..inference.fit import positive_int
 from ..mdp import Demonstrations
-from ..models.common import check_features
+from ..models.common import check_features, check_transfer_features
 from ..models.structure import structure_of
 
 __all__ = [
@@ -52,7 +52,8 @@ class RewardModel:
 
     Attributes:
         method: the method's name.
-        reward: (S,) float64 reward on the training states.
+        reward: (S,) float64 reward on the training states; (S, A) on the
+            training state-action pairs for state-action features (S, A, F).
         seconds: wall-clock seconds of fitting.
         fit: the :class:`~dgpirl_ppl.inference.FitResult` for the probabilistic
             methods (None for the baselines).
@@ -76,8 +77,11 @@ class RewardModel:
     def predict(self, features: Any, mdp: Any = None) -> np.ndarray:
         """(S*,) reward on new states, from their (S*, F) features alone.
 
-        ``mdp`` (the new world's) is optional: when given, the features' row
-        count is checked against it.
+        After a fit on state-action features (S, A, F): (S*, A) from (S*, A, F)
+        features (the same A and F). Features of the other kind, or another A
+        or F, are refused (a ``ValueError`` naming ``features``). ``mdp`` (the
+        new world's) is optional: when given, the features' row count (and
+        action count) is checked against it.
         """
         if self.baseline is not None:
             if mdp is not None:
@@ -86,14 +90,19 @@ class RewardModel:
         return np.asarray(predict_reward(self.fit, features, mdp), np.float64)
 
     def sample(self, num: int, seed: int = 0, features: Any = None, mdp: Any = None) -> np.ndarray:
-        """(num, S) reward draws from the posterior on the training states.
+        """(num, S) reward draws from the posterior on the training states
+        ((num, S, A) after a fit on state-action features).
 
         From ``run_method(..., posterior="auto" | "nuts")``'s posterior, or,
         without one, from the fitted guide itself where it is a distribution
         (an ``AutoNormal``'s Gaussian, PaperGuide's q(V)): the variational
         posterior. With ``features`` (S*, F): (num, S*) draws on those states
-        instead (a transfer world; ``mdp``, optional, checks the row count).
+        instead (a transfer world; ``mdp``, optional, checks the row count),
+        or (num, S*, A) from (S*, A, F) after a fit on state-action features.
         """
+        trained = getattr(self.fit, "model_args", None)
+        if features is not None and trained:
+            check_transfer_features(trained[0], features)  # the kind it was fitted on
         if self.posterior is not None:
             return posterior_rewards(self.posterior, num, seed=seed, features=features, mdp=mdp)
         guide = getattr(self.fit, "guide", None)
@@ -262,7 +271,10 @@ def run_method(
             at 0.05, as ``"dgpirl"``) where the program has latent layers and
             ``AutoDelta`` (500 steps at 0.02) otherwise; an autoguide starts at
             the blocks' declared starts (:func:`~dgpirl_ppl.inference.init_to_declared`).
-        features: (S, F) state features.
+        features: (S, F) state features, or (S, A, F) state-action features
+            for a state-action reward (S, A) (every method takes either;
+            needed where the expert prefers one of two actions that lead to
+            the same next-state distribution).
         mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`.
         demos: :class:`~dgpirl_ppl.mdp.Demonstrations` or an (N, T, 2) array.
         seed: the fit's seed.

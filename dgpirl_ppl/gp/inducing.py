@@ -16,6 +16,12 @@ the seed. Methods:
   indices are distinct.
 
 All methods return the indices sorted ascending, as the toolkit does.
+
+For state-action features (S, A, F) -- a GP over the S * A state-action
+points -- :func:`select_inducing_pairs` chooses among the pairs instead: the
+indices are ``s * A + a`` into the (S * A, F) flattened features, and
+``"examplesplus"`` keeps every demonstrated *pair* (:func:`demonstrated_pairs`),
+topped up with random other pairs.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["INDUCING_METHODS", "select_inducing"]
+__all__ = ["INDUCING_METHODS", "demonstrated_pairs", "select_inducing", "select_inducing_pairs"]
 
 INDUCING_METHODS = ("examplesplus", "random", "kmeans")
 _OVERFLOW = ("keep", "random", "visits")
@@ -202,3 +208,77 @@ def select_inducing(
     else:
         out = _kmeans(rng, X.astype(np.float64), int(num), kmeans_iterations)
     return out.astype(np.int64)
+
+
+def demonstrated_pairs(demos: Any, num_actions: int) -> np.ndarray:
+    """(n,) the flattened index ``s * A + a`` of every valid demonstrated step.
+
+    Args:
+        demos: an object with ``states`` and ``actions`` (N, T) and optional
+            ``lengths`` (N,) attributes (:class:`~dgpirl_ppl.mdp.Demonstrations`;
+            steps past a trajectory's length are ignored), or ``None``.
+        num_actions: A.
+
+    Returns:
+        (n,) int64 array, one entry per valid step (repeats kept).
+    """
+    if demos is None:
+        return np.zeros(0, dtype=np.int64)
+    if not (hasattr(demos, "states") and hasattr(demos, "actions")):
+        raise TypeError(
+            "demos must have states and actions (N, T) arrays (e.g. Demonstrations); "
+            f"got {type(demos).__name__}"
+        )
+    states, actions = np.asarray(demos.states), np.asarray(demos.actions)
+    lengths = getattr(demos, "lengths", None)
+    if lengths is not None and states.ndim == 2:
+        mask = np.arange(states.shape[1])[None, :] < np.asarray(lengths)[:, None]
+        states, actions = states[mask], actions[mask]
+    states, actions = states.ravel().astype(np.int64), actions.ravel().astype(np.int64)
+    if actions.size and (actions.min() < 0 or actions.max() >= num_actions):
+        raise ValueError(
+            f"demos take actions in [{actions.min()}, {actions.max()}], outside [0, {num_actions})"
+        )
+    return states * int(num_actions) + actions
+
+
+def select_inducing_pairs(
+    key: Any,
+    X: Any,
+    demos: Any = None,
+    num: int = 64,
+    method: str = "examplesplus",
+    *,
+    overflow: str = "keep",
+    kmeans_iterations: int = 50,
+) -> np.ndarray:
+    """Indices of the state-action pairs whose features become the inducing inputs.
+
+    :func:`select_inducing` on the S * A points of state-action features:
+    ``X`` (S, A, F) is flattened to (S * A, F) (row ``s * A + a`` the pair
+    (s, a)), and ``"examplesplus"`` keeps every demonstrated pair
+    (:func:`demonstrated_pairs`), topped up with random other pairs to ``num``.
+
+    Args:
+        key: as for :func:`select_inducing`.
+        X: (S, A, F) state-action features.
+        demos: the demonstrations (``states``, ``actions`` and optional
+            ``lengths`` attributes), or ``None``.
+        num: K, 1 <= num <= S * A.
+        method, overflow, kmeans_iterations: as for :func:`select_inducing`.
+
+    Returns:
+        (K,) int64 array of distinct indices into the S * A flattened pairs,
+        sorted ascending.
+    """
+    X = np.asarray(X)
+    if X.ndim != 3:
+        raise ValueError(f"X must be (S, A, F) state-action features, got shape {X.shape}")
+    S, A, F = X.shape
+    pairs = demonstrated_pairs(demos, A)
+    if pairs.size and pairs.max() >= S * A:
+        raise ValueError(f"demos visit states outside [0, {S})")
+    return select_inducing(
+        key, X.reshape(S * A, F), pairs, num, method, overflow=overflow,
+        kmeans_iterations=kmeans_iterations,
+    )  # fmt: skip

@@ -52,9 +52,9 @@ from numpyro.infer import init_to_value
 from numpyro.infer.autoguide import AutoDelta
 from numpyro.infer.util import log_density
 
-from ..models.common import check_demos, check_features, check_rationality
+from ..models.common import check_demos, check_features, check_rationality, feature_points
 from ..models.gpirl import TOOLKIT_DEFAULTS, Flat, gpirl
-from ..models.setup import check_num_inducing, choose_inducing
+from ..models.setup import check_num_inducing, choose_inducing, num_points, points_name
 from .result import FitResult
 
 __all__ = ["fit_gpirl", "minimize_lbfgs", "LBFGSInfo"]
@@ -223,7 +223,7 @@ def _value_and_grad(x, X, Xu, mdp, pairs, options):
     kwargs = dict(options)
     learn = bool(kwargs.get("learn_kernel", True))
     kwargs["num_inducing"] = Xu.shape[0]
-    F = X.shape[1]
+    F = X.shape[-1]
 
     def nll(z):
         return -log_density(gpirl, (X, mdp, pairs), kwargs, _unpack(z, Xu, F, learn))[0]
@@ -273,8 +273,11 @@ def fit_gpirl(
     """Fit toolkit-mode :func:`~dgpirl_ppl.models.gpirl` by ``gpirlrun.m``'s scheme.
 
     Args:
-        features: (S, F) state features (cast to float64 when x64 is enabled,
-            else float32).
+        features: (S, F) state features, or (S, A, F) state-action features
+            for a state-action reward (S, A) (the GP over the S * A pairs:
+            the random starts are then ``rand`` over the pairs, the inducing
+            points the demonstrated pairs topped up); cast to float64 when
+            x64 is enabled, else float32.
         mdp: the MDP.
         demos: the demonstrations ((N, T, 2) pairs or ``Demonstrations``).
         seed: seeds the random starts and (passed to the model as ``seed``) the
@@ -328,8 +331,9 @@ def fit_gpirl(
     if demos is None:
         raise ValueError("fit_gpirl needs demonstrations")
     X_np = np.asarray(X, np.float64)
-    S, F = X_np.shape
-    k = check_num_inducing(kwargs.get("num_inducing"), kwargs.get("inducing"), S)
+    # the GP's points: the S states, or the S * A pairs of state-action features
+    S, F = num_points(X_np), X_np.shape[-1]
+    k = check_num_inducing(kwargs.get("num_inducing"), kwargs.get("inducing"), S, points_name(X_np))
     idx = choose_inducing(X_np, demos, k, kwargs.get("inducing"), int(seed))
     learn = bool(kwargs.get("learn_kernel", True))
     ard = float(kwargs.get("ard_init", TOOLKIT_DEFAULTS["ard_init"]))
@@ -337,7 +341,7 @@ def fit_gpirl(
     hyp0 = np.r_[np.full(F, math.log(ard)), math.log(rbf)] if learn else np.zeros(0)
 
     args = (X, mdp, demos)
-    Xu = jnp.asarray(X_np[idx], X.dtype)
+    Xu = jnp.asarray(feature_points(X_np)[idx], X.dtype)
 
     # Options that shape the objective (static); the inducing choice is in Xu.
     options = tuple(sorted((n, v) for n, v in kwargs.items() if n not in _SELECTION))

@@ -11,7 +11,7 @@ import jax
 from numpyro.handlers import block, condition, seed, substitute, trace
 from numpyro.primitives import Messenger
 
-from ..models.common import check_features
+from ..models.common import check_features, check_transfer_features
 from ..models.structure import structure_of
 from ._compiled import NEEDS_CONCRETE
 from .guides import PaperGuide
@@ -112,7 +112,11 @@ def predict_reward(
         fit_or_params: a fit result (with ``params``, ``model``, ``guide`` and
             the training ``model_kwargs``) or a params dict (then pass
             ``model`` and ``guide``).
-        features: (S*, F) features of the states to predict.
+        features: (S*, F) features of the states to predict, or (S*, A, F)
+            state-action features for a model fitted on state-action
+            features (the same A and F; a ``ValueError`` naming ``features``
+            otherwise, and for (S*, F) features after a state-action fit or
+            the other way round).
         mdp: their MDP (S* states), optional. A reward is a function of the
             features alone: the library's models run without one (no
             demonstrations are simulated); when given, the features' row
@@ -123,7 +127,7 @@ def predict_reward(
         **model_kwargs: override the training keyword arguments.
 
     Returns:
-        (S*,) array.
+        (S*,) array, or (S*, A) for state-action features.
     """
     params = getattr(fit_or_params, "params", fit_or_params)
     model = model or getattr(fit_or_params, "model", None)
@@ -134,6 +138,7 @@ def predict_reward(
     kwargs.update(model_kwargs)
     kwargs.pop("demos", None)
     train_args = getattr(fit_or_params, "model_args", None) or (features, mdp, None)
+    check_transfer_features(train_args[0], features)  # the kind of features it was fitted on
     sites = structure_of(model, *train_args, params=params, **kwargs)
     for name in sites.init_options - set(model_kwargs):  # the fitted params hold their choice
         kwargs.pop(name, None)

@@ -2,7 +2,10 @@
 and the blocks to write your own.
 
 Every model has the signature ``model(features, mdp, demos=None, **options)``,
-records ``numpyro.deterministic("reward", r)`` with r of shape (S,), and
+records ``numpyro.deterministic("reward", r)`` with r of shape (S,) for (S, F)
+state features, (S, A) for (S, A, F) state-action features (a GP model is
+then a GP over the S * A state-action points, its per-point sites in the
+plate ``"states"`` with S * A rows), and
 observes (or, with ``demos=None``, simulates) the demonstrations at the site
 ``"demos"`` in the plate ``"demonstrations"``. ``dgpirl`` is written from
 the public blocks (``models/blocks.py``) -- :func:`latent_layer`,

@@ -6,7 +6,7 @@ variant is the same blocks with other inputs, kernels, layers or extra sites::
     def my_dgp(features, mdp, demos=None):
         idx = inducing_states(features, demos)             # the demonstrated states, topped up
         D = latent_layer(1, features, 2, inducing=idx, kernel=gp.ARDMatern52)
-        r = reward_gp(jnp.concatenate([D, features], 1), inducing=idx)
+        r = reward_gp(jnp.concatenate([D, features], -1), inducing=idx)
         observe_demonstrations(r, mdp, demos)
 
 * :func:`latent_layer`: one latent layer (the paper's eq. 5), sites V, B, D;
@@ -17,6 +17,19 @@ variant is the same blocks with other inputs, kernels, layers or extra sites::
   rationality (inverse temperature);
 * :func:`inducing_states`: the states whose inputs become inducing inputs;
 * :func:`~dgpirl_ppl.models.frozen_param`: a parameter fixed at its first value.
+
+State-action rewards: every block takes (S, A, d) inputs as well as (S, d)
+ones. A GP on state-action inputs is a GP over the S * A state-action points:
+the inputs are flattened to (S * A, d) rows (row ``s * A + a`` the pair
+(s, a)), the layer's per-point sites B and D then have S * A rows in the plate
+``plate`` (still named ``"states"``: it is the plate over the points the reward
+is defined on, whatever they are, so the inference code that reads a
+program's :class:`~dgpirl_ppl.models.Structure` needs nothing new), and
+what a block returns is given back its leading shape: D (S, A, m), the reward
+(S, A) (the deterministic reward site too). :func:`inducing_states` of (S, A,
+F) features chooses among the pairs (the demonstrated pairs, topped up at
+random; indices into the S * A flattened points). So the program above runs
+unchanged on (S, A, F) features (concatenating on the last axis).
 
 Defaults are ``dgpirl``'s, computed from the values a block's inputs have
 when its parameters are created (:mod:`~dgpirl_ppl.models.starts`): inducing
@@ -47,12 +60,13 @@ from .. import gp
 from ..distributions import GPConditional, InducingGaussian, MultivariateNormal, Normal
 from .common import (
     concrete,
+    feature_points,
     frozen_param,
     lognormal_site,
     observe_demonstrations,
     se_kernel,
 )
-from .setup import check_num_inducing, choose_inducing, latent_init
+from .setup import check_num_inducing, choose_inducing, latent_init, num_points, points_name
 from .starts import MARK, in_starts_run
 from .structure import STATE_PLATE, LatentLayer
 
@@ -82,6 +96,9 @@ def inducing_prior(L_WW: jax.Array, width: int) -> dist.Distribution:
 class InducingStates:
     """(K,) inducing state indices, chosen when first asked for (:func:`inducing_states`).
 
+    For (S, A, F) state-action features: indices ``s * A + a`` into the S * A
+    flattened state-action pairs.
+
     Choosing them needs concrete features and demonstrations; a program asks
     only when its parameters are created (the inducing inputs are then fixed
     or fitted parameters), so the same program runs inside ``jit`` and on a
@@ -94,7 +111,8 @@ class InducingStates:
         self._demos, self._num, self._seed, self._inducing = demos, num, int(seed), inducing
         self._indices: np.ndarray | None = None
         if inducing is not None and self._features is not None:
-            check_num_inducing(None, inducing, self._features.shape[0])
+            X = self._features
+            check_num_inducing(None, inducing, num_points(X), points_name(X))
 
     def __call__(self) -> np.ndarray:
         if self._indices is None:
@@ -104,7 +122,7 @@ class InducingStates:
                     "the fitted parameters (the inducing inputs) when features are traced"
                 )
             X = self._features
-            num = check_num_inducing(self._num, self._inducing, X.shape[0])
+            num = check_num_inducing(self._num, self._inducing, num_points(X), points_name(X))
             self._indices = choose_inducing(X, self._demos, num, self._inducing, self._seed)
         return self._indices
 
@@ -128,13 +146,20 @@ def inducing_states(
     "examplesplus"; when more states are demonstrated, all are kept, so K may
     exceed ``num``). Chosen lazily (see :class:`InducingStates`).
 
+    For (S, A, F) state-action features the points are the S * A state-action
+    pairs: every demonstrated pair, topped up at random with other pairs, as
+    indices ``s * A + a`` into the flattened (S * A, F) features (what the
+    blocks flatten state-action inputs to).
+
     Args:
-        features: (S, F) state features.
+        features: (S, F) state features or (S, A, F) state-action features.
         demos: the demonstrations (:class:`~dgpirl_ppl.mdp.Demonstrations`, an
             (N, T, 2) array) or ``None``.
-        num: K, default ``min(64, S)``.
+        num: K, default ``min(64, S)`` (``min(64, S * A)`` for state-action
+            features).
         seed: seed of the random top-up.
-        inducing: (K,) explicit state indices instead (checked, returned as given).
+        inducing: (K,) explicit state indices instead (pair indices ``s * A +
+            a`` for state-action features; checked, returned as given).
 
     Returns:
         :class:`InducingStates`, (K,) indices when asked for.
@@ -257,10 +282,25 @@ def _prefix(k: int) -> str:
     return "" if k == 1 else f"layer{k}_"
 
 
+def _points(inputs: Any, name: str) -> tuple[Any, tuple[int, ...]]:
+    """The inputs as the (P, d) rows of the GP's points and the leading shape its
+    outputs are given back: (S,) for (S, d) inputs (as given), (S, A) for
+    (S, A, d) state-action inputs (flattened, row ``s * A + a`` the pair (s, a))."""
+    shape = tuple(np.shape(inputs))
+    if len(shape) not in (2, 3) or shape[-1] < 1:
+        raise ValueError(f"{name} must have shape (S, d) or (S, A, d) with d >= 1; got {shape}")
+    return feature_points(inputs), shape[:-1]
+
+
+def _lead(value: jax.Array, lead: tuple[int, ...]) -> jax.Array:
+    """A per-point output (P, ...) given back the inputs' leading shape (S, A, ...)."""
+    return value if len(lead) == 1 else value.reshape(lead + value.shape[1:])
+
+
 def _check_inputs(inputs: Any, name: str) -> jax.Array:
     x = jnp.asarray(inputs)
     if x.ndim != 2 or x.shape[1] < 1:
-        raise ValueError(f"{name} must have shape (S, d) with d >= 1; got {x.shape}")
+        raise ValueError(f"{name} must have shape (S, d) or (S, A, d) with d >= 1; got {x.shape}")
     if not jnp.issubdtype(x.dtype, jnp.floating):
         x = x.astype(jnp.result_type(float))
     return x
@@ -337,6 +377,10 @@ def latent_layer(
 ) -> jax.Array:
     """One deep-GP latent layer on ``inputs`` (S, d); returns its D (S, width).
 
+    On state-action inputs (S, A, d) the layer is one on the S * A
+    state-action points (flattened, row ``s * A + a``; B and D have S * A
+    rows in ``plate``) and returns D as (S, A, width).
+
     .. math::
 
         v^m \\sim N(0, K_{WW}), \\quad
@@ -353,10 +397,12 @@ def latent_layer(
             "Dk"`` (``dgpirl``'s names). The layer's parameters are named
             ``W``, ``kernel_*``, ``lambda_default`` for layer 1,
             ``layer{k}_W``, ... for layer k, ``{V}_W``, ... for named sites.
-        inputs: (S, d) the layer's inputs (the features, or a layer's D).
+        inputs: (S, d) the layer's inputs (the features, or a layer's D), or
+            (S, A, d) state-action inputs.
         width: m, the number of latent dimensions.
-        inducing: (K,) state indices (e.g. :func:`inducing_states`): the
-            inducing inputs W are the inputs at these states when the
+        inducing: (K,) state indices (e.g. :func:`inducing_states`; for
+            state-action inputs indices ``s * A + a`` into the S * A pairs):
+            the inducing inputs W are the inputs at these points when the
             parameters are created.
         W: (K, d) inducing inputs instead (any array: a constant, your own
             ``numpyro.param``). Give exactly one of ``inducing`` and ``W``.
@@ -373,7 +419,8 @@ def latent_layer(
             random columns), ``"prior"`` (no declared start: a prior draw for
             PaperGuide, the init strategy's fallback otherwise), a (width, K)
             array, or a function of no arguments returning one.
-        plate: the plate over states.
+        plate: the plate over the points (states, or the S * A state-action
+            pairs of state-action inputs).
         learn_inducing: whether W (from ``inducing``) is fitted; default: fixed
             for layer 1 (a subset of the features, as in the paper), fitted
             for deeper layers, whose inputs move.
@@ -389,7 +436,7 @@ def latent_layer(
             layer k, ``dgpirl``'s, 0 for named sites).
 
     Returns:
-        (S, width) D.
+        (S, width) D ((S, A, width) for state-action inputs).
 
     B's law is a :class:`~dgpirl_ppl.distributions.GPConditional`, which keeps
     ``A``: :class:`~dgpirl_ppl.inference.PaperGuide` reads the layer off
@@ -398,6 +445,7 @@ def latent_layer(
     layer, prefix, number = _layer_sites(sites)
     if isinstance(width, bool) or not isinstance(width, numbers.Integral) or width < 1:
         raise ValueError(f"width must be a positive integer; got {width!r}")
+    inputs, lead = _points(inputs, "inputs")
     x = _check_inputs(inputs, "inputs")
     _one_of(inducing, W, "W", "latent_layer")
     if not (isinstance(init, str) and init in INITS) and not (
@@ -463,7 +511,7 @@ def latent_layer(
             zeros = Normal(jnp.zeros((x.shape[0], width), dtype), 1.0).to_event(1)
             infer_b, infer_d = mark("conditional", d_start), mark("latent", d_start)
             numpyro.sample(layer.conditional, zeros, infer=infer_b)
-            return numpyro.sample(layer.latent, zeros, infer=infer_d)
+            return _lead(numpyro.sample(layer.latent, zeros, infer=infer_d), lead)
     mom = gp.layer_moments(x, W, kern)
     V = numpyro.sample(layer.inducing, inducing_prior(mom.L_WW, width), infer=infer_v)
     with numpyro.plate(plate, x.shape[0], dim=-1):
@@ -473,11 +521,12 @@ def latent_layer(
             GPConditional.project(mom.A, V, scale).to_event(1),
             infer=mark("conditional", d_start),
         )
-        return numpyro.sample(
+        D = numpyro.sample(
             layer.latent,
             Normal(B, jax.lax.rsqrt(lam)).to_event(1),
             infer=mark("latent", d_start),
         )
+    return _lead(D, lead)
 
 
 def _project(start: _LayerStart, W: jax.Array, dtype: Any) -> jax.Array:
@@ -513,11 +562,16 @@ def reward_gp(
 ) -> jax.Array:
     """The reward GP on ``inputs`` (S, d): ``f ~ N(0, K_ZZ)``, ``r = K_hZ K_ZZ^-1 f`` (S,).
 
+    On state-action inputs (S, A, d) it is the GP over the S * A state-action
+    points (flattened, row ``s * A + a``) and the reward, returned and recorded
+    at the site ``reward``, is (S, A).
+
     Args:
         inputs: (S, d) the reward GP's inputs (the last latent layer's D,
-            the features, or both side by side).
-        inducing: (K_r,) state indices (e.g. :func:`inducing_states`): the
-            inducing inputs Z are the inputs at these states when the
+            the features, or both side by side), or (S, A, d) state-action inputs.
+        inducing: (K_r,) state indices (e.g. :func:`inducing_states`; pair
+            indices ``s * A + a`` for state-action inputs): the
+            inducing inputs Z are the inputs at these points when the
             parameters are created (``dgpirl``: the last layer's PCA start there).
         Z: (K_r, d) inducing inputs instead. Give exactly one of the two.
         kernel: as for :func:`latent_layer` (a kernel instance or class);
@@ -532,8 +586,9 @@ def reward_gp(
             :func:`latent_layer`.
 
     Returns:
-        (S,) the reward.
+        (S,) the reward ((S, A) for state-action inputs).
     """
+    inputs, lead = _points(inputs, "inputs")
     x = _check_inputs(inputs, "inputs")
     _one_of(inducing, Z, "Z", "reward_gp")
     lengthscale_factor = _check_factor("lengthscale_factor", lengthscale_factor)
@@ -554,7 +609,7 @@ def reward_gp(
     infer = {MARK: {"role": "reward_inducing", "reward": reward, "start": None}}
     if in_starts_run():
         numpyro.sample(site, dist.Delta(jnp.zeros(K, dtype), event_dim=1), infer=infer)
-        return numpyro.deterministic(reward, jnp.zeros(x.shape[0], dtype))
+        return numpyro.deterministic(reward, jnp.zeros(lead, dtype))
     L_ZZ, K_hZ = gp.dtc_factors(x, Z, kern)
     f = numpyro.sample(site, MultivariateNormal(jnp.zeros(K, dtype), scale_tril=L_ZZ), infer=infer)
-    return numpyro.deterministic(reward, gp.dtc_mean(K_hZ, L_ZZ, f))
+    return numpyro.deterministic(reward, _lead(gp.dtc_mean(K_hZ, L_ZZ, f), lead))

@@ -19,6 +19,8 @@ from .starts import MARK, in_starts_run
 __all__ = [
     "concrete",
     "check_features",
+    "check_transfer_features",
+    "feature_points",
     "check_demos",
     "observe_demonstrations",
     "rationality_value",
@@ -46,22 +48,70 @@ def concrete(x: Any) -> np.ndarray | None:
 
 
 def check_features(features: Any, mdp: Any) -> jax.Array:
-    """Validate (S, F) features against the MDP (``None``: any row count); return a float array."""
+    """Validate features against the MDP (``None``: any row count); return a float array.
+
+    ``features`` is (S, F), one row per state (a state reward, (S,)), or
+    (S, A, F), one row per state-action pair (a state-action reward, (S, A)):
+    the reward models take either. A state-action reward is needed where the
+    expert's preference between two actions is not a preference between their
+    next-state distributions (two actions leading to the same successors, one
+    of them costly: CliffWalking's edge, Taxi's illegal pickup).
+    """
     if mdp is not None and not isinstance(mdp, TabularMDP):
         raise TypeError(f"mdp must be a TabularMDP or None; got {type(mdp).__name__}")
     X_np = concrete(features)
     if X_np is not None and not np.all(np.isfinite(X_np)):
         raise ValueError("features contains non-finite values")
     X = jnp.asarray(features)
-    if X.ndim != 2:
-        raise ValueError(f"features must have shape (S, F); got {X.shape}")
+    if X.ndim not in (2, 3):
+        raise ValueError(
+            f"features must have shape (S, F) (state features) or (S, A, F) (state-action "
+            f"features); got {X.shape}"
+        )
     if mdp is not None and X.shape[0] != mdp.num_states:
         raise ValueError(f"features has {X.shape[0]} rows but the MDP has {mdp.num_states} states")
-    if X.shape[1] < 1:
-        raise ValueError("features must have at least one column")
+    if X.ndim == 3 and mdp is not None and X.shape[1] != mdp.num_actions:
+        raise ValueError(
+            f"features has {X.shape[1]} actions per state (state-action features (S, A, F) = "
+            f"{X.shape}) but the MDP has {mdp.num_actions} actions"
+        )
+    if X.shape[-1] < 1 or X.shape[1] < 1:
+        raise ValueError(f"features must have at least one column; got shape {X.shape}")
     if not jnp.issubdtype(X.dtype, jnp.floating):
         X = X.astype(jnp.result_type(float))
     return X
+
+
+def feature_points(X: Any) -> Any:
+    """The rows of checked features as points of one GP: (S, F) as given, (S, A, F) as
+    (S * A, F) (row ``s * A + a`` the pair (s, a)). numpy stays numpy."""
+    if np.ndim(X) == 3:
+        X = X if isinstance(X, np.ndarray | jax.Array) else np.asarray(X)
+        return X.reshape(-1, X.shape[-1])
+    return X
+
+
+def check_transfer_features(trained: Any, features: Any) -> None:
+    """New ``features`` of the kind a model was fitted on: (S', F) after (S, F) state
+    features, (S', A, F) after (S, A, F) state-action features (the same A and F).
+
+    Nothing is checked where either is not an array of 2 or 3 dimensions (a
+    user's model may take other inputs).
+    """
+    try:
+        t, n = np.shape(trained), np.shape(features)
+    except (TypeError, ValueError):
+        return
+    if trained is None or len(t) not in (2, 3) or len(n) not in (2, 3):
+        return
+    if len(t) == len(n) and t[1:] == n[1:]:
+        return
+    if len(t) == 3:
+        want = f"(S', A, F) = (S', {t[1]}, {t[2]}), the state-action features it was fitted on"
+    else:
+        want = f"(S', F) = (S', {t[1]}), the state features it was fitted on"
+    got = "state-action features" if len(n) == 3 else "state features"
+    raise ValueError(f"features must have shape {want}; got {got} of shape {tuple(n)}")
 
 
 def check_demos(demos: Any, mdp: TabularMDP | None) -> Demonstrations | None:

@@ -35,6 +35,11 @@ nothing else (:func:`~dgpirl_ppl.models.latent_layer` per layer,
 those blocks is the same model to the bit. Its sites by role are also declared
 in ``dgpirl.structure`` (a :class:`~dgpirl_ppl.models.Structure` of the
 options; the blocks mark the same roles on the sites).
+
+State-action features (S, A, F) give a state-action reward (S, A): the same
+program on the S * A state-action points (the blocks flatten the inputs,
+their per-point sites B and D have S * A rows in the plate ``"states"``, the
+inducing points are the demonstrated pairs topped up), see :func:`dgpirl`.
 """
 
 from __future__ import annotations
@@ -56,7 +61,7 @@ from .common import (
     observe_demonstrations,
     rationality_value,
 )
-from .setup import check_layers, check_num_inducing
+from .setup import check_layers, check_num_inducing, num_points, points_name
 from .starts import create_at_starts
 from .structure import LatentLayer, Structure
 
@@ -129,7 +134,7 @@ def configure(
     X = check_features(features, mdp)
     demos = check_demos(demos, mdp)
     layers = check_layers(layers)
-    num_inducing = check_num_inducing(num_inducing, inducing, X.shape[0])
+    num_inducing = check_num_inducing(num_inducing, inducing, num_points(X), points_name(X))
     if inducing_size is not None and (
         isinstance(inducing_size, bool)
         or not isinstance(inducing_size, int | np.integer)
@@ -168,8 +173,19 @@ def structure(layers: Any = (2,), **_options: Any) -> Structure:
 def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
     """The DGP-IRL reward model (the paper's eq. 5), of any depth.
 
+    State features (S, F) give a state reward (S,); state-action features
+    (S, A, F) a state-action reward (S, A), needed where the expert prefers
+    one of two actions with the same next-state distribution (one risks a
+    cost the other does not: CliffWalking's edge, Taxi's illegal pickup).
+    The state-action model is the same program on the S * A state-action
+    points (the features flattened to (S * A, F), row ``s * A + a``): every
+    per-point site (``B``, ``D``, ...) has S * A rows in the plate
+    ``"states"`` (the plate over the reward's points, named as for states so
+    that the inference code reads it alike), the inducing points are the
+    demonstrated pairs topped up at random, and ``"reward"`` is (S, A).
+
     Args:
-        features: (S, F) state features X.
+        features: (S, F) state features X, or (S, A, F) state-action features.
         mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`, or ``None`` for the
             reward alone (no demonstrations site; how a reward is predicted
             on new states).
@@ -178,8 +194,10 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
         num_inducing: K, inducing states per layer: the demonstrated states
             topped up at random (the toolkit's "examplesplus"; every
             demonstrated state is kept, so K can exceed it). Default
-            ``min(64, S)``.
-        inducing: (K,) explicit inducing state indices instead.
+            ``min(64, S)``. For state-action features: inducing pairs, the
+            demonstrated pairs topped up, default ``min(64, S * A)``.
+        inducing: (K,) explicit inducing state indices instead (for
+            state-action features, indices ``s * A + a`` of pairs).
         inducing_size: pad the inducing set to this many points with inert
             ones that no state's kernel reaches
             (:func:`~dgpirl_ppl.models.blocks.inert_points`): the
@@ -228,7 +246,7 @@ def _program(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None
             seed=cfg.seed + l,
         )  # fmt: skip
     if cfg.input_connected:
-        h = jnp.concatenate([h, cfg.X.astype(h.dtype)], 1)
+        h = jnp.concatenate([h, cfg.X.astype(h.dtype)], -1)
     r = reward_gp(h, **shared, lengthscale_factor=cfg.reward_lengthscale_factor)
     beta = rationality_value(cfg.rationality)
     observe_demonstrations(

@@ -35,12 +35,13 @@ from .common import (
     check_planner_tol,
     check_rationality,
     concrete,
+    feature_points,
     frozen_param,
     observe_demonstrations,
     rationality_value,
     se_kernel,
 )
-from .setup import check_num_inducing, choose_inducing
+from .setup import check_num_inducing, choose_inducing, num_points, points_name
 from .structure import Structure
 
 __all__ = ["gpirl", "Flat", "HYPERPARAMETERS", "TOOLKIT_DEFAULTS"]
@@ -131,8 +132,8 @@ def gpirl(
       penalty on partial correlation between inducing points);
     * ``"u"`` (K,) ``~ N(0, K_uu)`` -- its log density is the toolkit's
       ``-1/2 u^T K_uu^-1 u - sum log diag chol(K_uu) - K/2 log 2 pi``;
-    * ``"reward"`` (S,) deterministic, then ``"rationality"`` () when
-      ``rationality="learned"``, and ``"demos"`` (MaxEnt likelihood; with a
+    * ``"reward"`` (S,) deterministic ((S, A) for state-action features),
+      then ``"rationality"`` () when ``rationality="learned"``, and ``"demos"`` (MaxEnt likelihood; with a
       rationality rho, that of ``rho * r``: ``pi_r`` above becomes ``pi_{rho r}``).
 
     The negative log joint at (u, log Lambda, log beta) is ``gpirlopt``'s value;
@@ -159,8 +160,15 @@ def gpirl(
     subset of the training features, reused on transfer); data mode also
     stores its defaults (``"kernel_*_default"``).
 
+    **State-action rewards**: state-action features (S, A, F) make the GP one
+    over the S * A state-action points (the features flattened to (S * A, F),
+    row ``s * A + a``; ``X`` above is that), the inducing inputs ``Xu`` the
+    features of the demonstrated state-action pairs topped up at random, and
+    the reward (S, A) -- needed where the expert prefers one of two actions
+    with the same next-state distribution, which no state reward expresses.
+
     Args:
-        features: (S, F) state features.
+        features: (S, F) state features, or (S, A, F) state-action features.
         mdp: the MDP, or ``None`` for the reward alone (no demonstrations
             site; how a reward is predicted on new states).
         demos: demonstrations, or ``None`` to simulate.
@@ -168,8 +176,10 @@ def gpirl(
         num_inducing: K, the number of inducing states: the demonstrated
             states topped up at random (the toolkit's "examplesplus"; all
             demonstrated states are kept, so K may exceed it). Default
-            ``min(64, S)``.
-        inducing: (K,) explicit inducing state indices instead.
+            ``min(64, S)``. For state-action features: pairs, default
+            ``min(64, S * A)``.
+        inducing: (K,) explicit inducing state indices instead (for
+            state-action features, indices ``s * A + a`` of pairs).
         learn_kernel: treat the kernel hyperparameters as latent; otherwise
             they stay at their defaults.
         sparsity_prior: add GPIRL's log-sparsity prior on the inverse lengthscales.
@@ -197,9 +207,10 @@ def gpirl(
         rbf_init = _check_positive("rbf_init", rbf_init)
         noise_var = _check_positive("noise_var", noise_var, allow_zero=True)
     X = check_features(features, mdp)
+    shape = X.shape[:-1]  # the reward's: (S,), or (S, A) for state-action features
     X_np = concrete(features)
     demos = check_demos(demos, mdp)
-    num_inducing = check_num_inducing(num_inducing, inducing, X.shape[0])
+    num_inducing = check_num_inducing(num_inducing, inducing, num_points(X), points_name(X))
     planner_tol = check_planner_tol(planner_tol)
     rationality = check_rationality(rationality)
 
@@ -210,15 +221,21 @@ def gpirl(
 
     def init_inputs(_key):
         idx = choose_inducing(init_np(), demos, num_inducing, inducing, seed)
-        return jnp.asarray(init_np()[idx], X.dtype)
+        return jnp.asarray(feature_points(init_np())[idx], X.dtype)
+
+    def init_points():  # the GP's (P, F) points: (S * A, F) for state-action features
+        return feature_points(init_np())
 
     Xu = frozen_param("Xu", init_inputs)
+    X = feature_points(X)
     if hyperparameters == "toolkit":
         r = _toolkit_reward(
             X, Xu, learn_kernel, sparsity_prior, noise, ard_init, rbf_init, noise_var
         )
     else:
-        r = _data_reward(X, Xu, init_np, learn_kernel, sparsity_prior, noise)
+        r = _data_reward(X, Xu, init_points, learn_kernel, sparsity_prior, noise)
+    if len(shape) == 2:
+        r = r.reshape(shape)  # the state-action reward (S, A)
     numpyro.deterministic("reward", r)
     rho = rationality_value(rationality)
     observe_demonstrations(

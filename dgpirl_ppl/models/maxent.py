@@ -53,13 +53,18 @@ def maxent(
 
     then ``"b"`` () when ``bias`` (``Normal(0, s)`` under the normal and the
     horseshoe prior, ``Laplace(0, s)`` under the Laplace prior), ``"reward"``
-    (S,) (deterministic), ``"rationality"`` () when ``rationality="learned"``
+    (S,) (deterministic; (S, A) for state-action features), ``"rationality"`` () when ``rationality="learned"``
     (after the reward), and ``"demos"`` (N, T, 2) in the plate
     ``"demonstrations"``. A constant reward offset does not change a soft
     policy, so ``b`` is informed by its prior only; it is off by default.
 
+    State-action features (S, A, F) give the state-action reward ``r(s, a) =
+    x(s, a) . w (+ b)`` (S, A): needed where the expert prefers one of two
+    actions with the same next-state distribution, which no state reward
+    can express.
+
     Args:
-        features: (S, F) state features X.
+        features: (S, F) state features X, or (S, A, F) state-action features.
         mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`, or ``None`` for the
             reward alone (no demonstrations site; how a reward is predicted
             on new states).
@@ -87,11 +92,11 @@ def maxent(
     rationality = check_rationality(rationality)
     zero = jnp.zeros((), X.dtype)
     if prior == "horseshoe":
-        w = _horseshoe_weights(X.shape[1], prior_scale, X.dtype)
+        w = _horseshoe_weights(X.shape[-1], prior_scale, X.dtype)
         bias_prior = dist.Normal
     else:
         bias_prior = dist.Normal if prior == "normal" else dist.Laplace
-        w = numpyro.sample("w", bias_prior(zero, prior_scale).expand([X.shape[1]]).to_event(1))
+        w = numpyro.sample("w", bias_prior(zero, prior_scale).expand([X.shape[-1]]).to_event(1))
     r = X @ w
     if bias:
         r = r + numpyro.sample("b", bias_prior(zero, prior_scale))

@@ -12,27 +12,40 @@ from typing import Any
 import numpy as np
 
 from .. import gp
+from ..gp.inducing import select_inducing_pairs
 
-__all__ = ["check_num_inducing", "choose_inducing", "latent_init", "check_layers"]
+__all__ = [
+    "check_num_inducing",
+    "choose_inducing",
+    "latent_init",
+    "check_layers",
+    "num_points",
+    "points_name",
+]
 
 
 #: Inducing states when ``num_inducing`` is not given (capped at the state count).
 DEFAULT_NUM_INDUCING = 64
 
 
-def check_num_inducing(num_inducing: Any, inducing: Any, num_states: int) -> int:
+def check_num_inducing(
+    num_inducing: Any, inducing: Any, num_states: int, points: str = "states"
+) -> int:
     """The inducing-point count to use; ``ValueError`` for a bad request (before any compilation).
 
-    ``None`` means ``min(64, S)``, the toolkit's default.
+    ``None`` means ``min(64, S)``, the toolkit's default. ``num_states`` is the
+    number of points the GP lives on: S, or S * A state-action pairs
+    (``points="state-action pairs"``, named in the messages).
     """
+    what = "state" if points == "states" else "state-action pair"
     if inducing is not None:
         idx = np.asarray(inducing)
         if idx.ndim != 1 or idx.size < 1 or not np.issubdtype(idx.dtype, np.integer):
-            raise ValueError("inducing must be a non-empty 1-d array of state indices")
+            raise ValueError(f"inducing must be a non-empty 1-d array of {what} indices")
         if idx.min() < 0 or idx.max() >= num_states:
-            raise ValueError(f"inducing must index states in [0, {num_states})")
+            raise ValueError(f"inducing must index {points} in [0, {num_states})")
         if len(np.unique(idx)) != idx.size:
-            raise ValueError("inducing must not repeat a state")
+            raise ValueError(f"inducing must not repeat a {what}")
         return int(idx.size)
     if num_inducing is None:
         return min(DEFAULT_NUM_INDUCING, num_states)
@@ -40,16 +53,36 @@ def check_num_inducing(num_inducing: Any, inducing: Any, num_states: int) -> int
         raise ValueError(f"num_inducing must be a positive integer; got {num_inducing}")
     if num_inducing > num_states:
         raise ValueError(
-            f"num_inducing={num_inducing} is more inducing points than the {num_states} states"
+            f"num_inducing={num_inducing} is more inducing points than the {num_states} {points}"
         )
     return int(num_inducing)
 
 
+def points_name(features: Any) -> str:
+    """What the rows of ``features`` are: ``"states"`` ((S, F)) or ``"state-action pairs"``."""
+    return "state-action pairs" if np.ndim(features) == 3 else "states"
+
+
+def num_points(features: Any) -> int:
+    """The points a GP on ``features`` lives on: S for (S, F), S * A for (S, A, F)."""
+    shape = np.shape(features)
+    return int(np.prod(shape[:-1]))
+
+
 def choose_inducing(X: Any, demos: Any, num_inducing: int, inducing: Any, seed: int) -> np.ndarray:
-    """(K,) inducing state indices: explicit, or the toolkit's "examplesplus"."""
+    """(K,) inducing point indices: explicit, or the toolkit's "examplesplus".
+
+    For (S, F) features, state indices: the demonstrated states topped up at
+    random. For (S, A, F) state-action features, indices ``s * A + a`` into
+    the S * A flattened pairs: the demonstrated pairs topped up at random
+    (:func:`~dgpirl_ppl.gp.inducing.select_inducing_pairs`).
+    """
     if inducing is not None:
         return np.asarray(inducing, np.int64)
-    return gp.select_inducing(seed, np.asarray(X), demos, int(num_inducing), "examplesplus")
+    X = np.asarray(X)
+    if X.ndim == 3:
+        return select_inducing_pairs(seed, X, demos, int(num_inducing), "examplesplus")
+    return gp.select_inducing(seed, X, demos, int(num_inducing), "examplesplus")
 
 
 def check_layers(layers: Any) -> tuple[int, ...]:

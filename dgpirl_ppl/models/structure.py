@@ -33,6 +33,10 @@ from numpyro.primitives import Messenger
 __all__ = ["STATE_PLATE", "LatentLayer", "Structure", "structure_of", "structure_from_trace"]
 
 #: The plate over states that every per-state site of the built-in models is in.
+#: For state-action features (S, A, F) it is the plate over the S * A
+#: state-action points the reward is defined on (its size S * A); the name
+#: stays, since it names the role (the reward's points), which is what the
+#: inference code reads (:attr:`Structure.state_plate`).
 STATE_PLATE = "states"
 
 
@@ -68,8 +72,10 @@ class Structure:
             (:class:`~dgpirl_ppl.inference.PaperGuide`) reads.
         reward_inducing: the reward GP's inducing outputs (``"f"``, ``"u"``),
             or ``None`` when the reward is not a sparse GP.
-        reward: the deterministic site of the (S,) reward.
-        state_plate: the plate over states; sites inside it are per-state.
+        reward: the deterministic site of the (S,) reward ((S, A) for
+            state-action features).
+        state_plate: the plate over states; sites inside it are per-state
+            (per state-action pair, S * A of them, for state-action features).
         predicts_without_mdp: the program runs with ``mdp=None`` (the reward
             alone, no demonstrations site).
         init_options: the model's options that only choose initial values of
