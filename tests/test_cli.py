@@ -17,6 +17,27 @@ from dgpirl_ppl.cli import main
 RESULTS = Path(__file__).resolve().parent / "data" / "results_small.jsonl"
 TOY = ["--size", "5", "--length", "4", "--transfer", "1"]
 COMMANDS = ["demo", "fit", "sweep", "report", "latent"]
+CACHE_SETTINGS = ("jax_compilation_cache_dir", "jax_enable_compilation_cache",
+                  "jax_persistent_cache_min_compile_time_secs")  # fmt: skip
+
+
+@pytest.fixture(autouse=True)
+def _no_user_cache(monkeypatch, tmp_path_factory):
+    """The commands run here keep their compiled programs in the test run's cache
+    (conftest's ``JAX_COMPILATION_CACHE_DIR``) or, without one, in a temporary
+    folder, never the user's; JAX's cache settings are put back after each test."""
+    import jax
+
+    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("xdg")))
+    saved = {k: getattr(jax.config, k) for k in CACHE_SETTINGS}
+    yield
+    if any(getattr(jax.config, k) != v for k, v in saved.items()):
+        from jax.experimental.compilation_cache import compilation_cache
+
+        for k, v in saved.items():
+            jax.config.update(k, v)
+        compilation_cache.reset_cache()
 
 
 @pytest.mark.parametrize("command", [None, *COMMANDS])
@@ -233,3 +254,44 @@ def test_float64_is_the_default_and_float32_is_a_flag():
         assert jnp.zeros(1).dtype == jnp.float64
     finally:
         jax.config.update("jax_enable_x64", True)
+
+
+def test_the_commands_that_fit_keep_their_programs_unless_told_not_to(monkeypatch, tmp_path):
+    import jax
+
+    from dgpirl_ppl.cli import _cache, _parser
+
+    parser = _parser()
+    for argv in (["demo"], ["fit", "--out", "x"], ["sweep"]):
+        assert parser.parse_args(argv).no_cache is False
+        assert parser.parse_args([*argv, "--no-cache"]).no_cache is True
+    for argv in (["report", "r.jsonl"], ["latent", "--fit", "x"]):
+        assert not hasattr(parser.parse_args(argv), "no_cache")
+
+    # on: in the user's cache folder (XDG_CACHE_HOME respected), created
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.delenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    want = tmp_path / "xdg" / "dgpirl_ppl" / "jax"
+    assert _cache.use_compilation_cache(True) == str(want) and want.is_dir()
+    assert jax.config.jax_compilation_cache_dir == str(want)
+    assert jax.config.jax_persistent_cache_min_compile_time_secs == _cache.MIN_COMPILE_SECONDS
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert _cache.default_cache_dir() == Path.home() / ".cache" / "dgpirl_ppl" / "jax"
+    # a folder the user named is left to JAX
+    jax.config.update("jax_compilation_cache_dir", None)
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))
+    assert _cache.use_compilation_cache(True) == str(tmp_path / "mine")
+    assert jax.config.jax_compilation_cache_dir is None  # (JAX reads the variable at import)
+    # off (--no-cache): none at all
+    assert _cache.use_compilation_cache(False) is None
+    assert not jax.config.jax_enable_compilation_cache
+
+
+def test_the_library_turns_no_cache_on():
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
+    code = "import jax, dgpirl_ppl, dgpirl_ppl.cli; print(jax.config.jax_compilation_cache_dir)"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "None"

@@ -2,7 +2,10 @@
 
 Every subcommand has ``--help``. Computation runs in float64 (JAX's 64-bit
 mode, switched on for this process only) unless ``--float32`` is given
-(README, "Precision").
+(README, "Precision"). The commands that fit (demo, fit, sweep) keep their
+compiled programs in JAX's persistent compilation cache, so that running one
+again compiles little (``~/.cache/dgpirl_ppl/jax``, or
+``$JAX_COMPILATION_CACHE_DIR``; ``--no-cache`` turns it off; :mod:`._cache`).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from ._args import (
     add_batching,
     add_distributed,
 )
+from ._cache import add_cache_flag
 from .commands import _demo, _fit, _latent, _report, _sweep
 from .commands import _setup as _setup  # the tests switch precision through it
 
@@ -51,6 +55,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--small", action="store_true", help="a tiny, fast run (for tests)")
     d.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_precision(d)
+    add_cache_flag(d)
     d.set_defaults(func=_demo)
 
     f = sub.add_parser(

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from ._cache import add_cache_flag
+
 WORLDS = ("objectworld", "binaryworld", "highway")
 PROBABILISTIC = ("maxent", "gpirl", "dgpirl")
 BASELINES = ("mmp", "mwal", "learch")
@@ -177,6 +179,7 @@ def _add_fitting(p: argparse.ArgumentParser) -> None:
         "fit up to roundoff; default auto: from 4,096 states, where it is faster)",
     )
     _add_precision(p)
+    add_cache_flag(p)
 
 
 def add_batching(p: argparse.ArgumentParser) -> None:

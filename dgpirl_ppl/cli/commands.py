@@ -19,13 +19,18 @@ from ._args import (
     lead_print,
     resolve_batching,
 )
+from ._cache import use_compilation_cache
 
 
 # -- shared helpers --------------------------------------------------------------------
 def _setup(args: argparse.Namespace) -> None:
+    """The process's JAX settings, before its first computation: the precision,
+    and for the commands that fit (``--no-cache``) the compilation cache."""
     import jax
 
     jax.config.update("jax_enable_x64", not getattr(args, "float32", False))
+    if hasattr(args, "no_cache"):
+        use_compilation_cache(not args.no_cache)
 
 
 def _world_options(args: argparse.Namespace) -> dict[str, Any]:

@@ -13,6 +13,13 @@ else empty) and, with ``average_from``, the tail's running ``mean`` and
 ``mean_count``; each step's mode is
 :data:`_SKIP`, :data:`_STEP` or :data:`_EVAL`, the skipped steps (padding)
 after the live ones.
+
+Besides the carry, a chunk returns its steps' losses and their soft solves'
+convergence (:func:`~dgpirl_ppl.mdp.planning.summarize_reports` per step,
+collected in a :func:`~dgpirl_ppl.mdp.planning.convergence_reports` block
+around the loss): the caller warns on the host after the chunk
+(:func:`_warn_chunk`), and the program holds no host callback, so JAX's
+persistent compilation cache can keep it.
 """
 
 from __future__ import annotations
@@ -23,7 +30,12 @@ import numpy as np
 from jax import lax
 
 from dgpirl_ppl.mdp import TabularMDP
-from dgpirl_ppl.mdp.planning import warm_starts
+from dgpirl_ppl.mdp.planning import (
+    convergence_reports,
+    summarize_reports,
+    warm_starts,
+    warn_unconverged,
+)
 
 #: Step modes: padding of the last chunk, an optimisation step, an evaluation only.
 _SKIP, _STEP, _EVAL = 0, 1, 2
@@ -153,9 +165,27 @@ def _check_solved(solved, starts) -> tuple:
     return tuple(solved)
 
 
+def _warn_chunk(reports, live, stacklevel: int = 2) -> None:
+    """Warn, on the host, for the first ``live`` steps of a chunk whose soft solves
+    did not converge, as the solver warns: one warning a step and solver, with
+    the worst of its unconverged solves. ``reports`` is a chunk's
+    ``(unconverged, iterations, residual)``, (chunk, K) each, or (B, chunk, K)
+    for a batch, with ``live`` then (B,) (a step's warning takes the worst of
+    the elements that ran it)."""
+    count, its, res = (np.asarray(x) for x in reports)
+    if not count.any():
+        return
+    if count.ndim == 2:
+        count, its, res, live = count[None], its[None], res[None], np.array([live])
+    ran = np.arange(count.shape[1])[None, :] < np.asarray(live)[:, None]  # (B, chunk)
+    for i in np.flatnonzero((count * ran[..., None]).any(axis=(0, 2))):
+        warn_unconverged(count[ran[:, i], i], its[ran[:, i], i], res[ran[:, i], i],
+                         stacklevel=stacklevel + 1)  # fmt: skip
+
+
 def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn, average_from=None):
-    """A jitted ``(carry, key, (idx, mode)) -> (carry, losses)`` scan over one chunk
-    of the problem ``args`` (closed over; see :func:`_make_scan`)."""
+    """A jitted ``(carry, key, (idx, mode)) -> (carry, (losses, reports))`` scan over
+    one chunk of the problem ``args`` (closed over; see :func:`_make_scan`)."""
     scan = _make_scan(opt, loss, model, guide, kwargs, constrain_fn, average_from)
 
     @jax.jit
@@ -174,7 +204,7 @@ def _make_batched_chunk_fn(opt, loss, model, guide, kwargs, constrain_fn, averag
 
 
 def _make_scan(opt, loss, model, guide, kwargs, constrain_fn, average_from=None):
-    """The un-jitted ``(carry, key, (idx, mode), args) -> (carry, losses)`` scan.
+    """The un-jitted ``(carry, key, (idx, mode), args) -> (carry, (losses, reports))`` scan.
 
     ``mode`` per step: 0 skip (padding of the last chunk), 1 optimisation
     step, 2 evaluate the current point only. A step evaluates the loss and
@@ -191,27 +221,44 @@ def _make_scan(opt, loss, model, guide, kwargs, constrain_fn, average_from=None)
     finite loss and gradient, and their ``mean_count``; an evaluation step
     (mode 2) then evaluates that mean instead of ``cur`` (where there is
     one), so that the fit ends there.
+
+    ``reports``: each step's soft solves' convergence, ``(unconverged,
+    iterations, residual)``, (chunk, K) each (:func:`_warn_chunk`; zero for
+    padding). The loss's solves report into the step's outputs rather than
+    through a host callback, except under a line search, whose own loop
+    evaluates the loss again (they call back, as outside ``fit``).
     """
 
     def run(base_key, carry, idx, mode, args):
         starts = carry["starts"]
+        dtype = carry["good_loss"].dtype
+        # A line search evaluates the loss inside its own loop: no auxiliary
+        # outputs (known once the optimiser is initialised, before the trace).
+        collect = not opt.linesearch
 
         def loss_at(key, uparams, frozen):
             params = constrain_fn({**uparams, **frozen})
-            if not starts:
+            if not collect:
                 return loss.loss(key, params, model, guide, *args, **kwargs)
-            with warm_starts(starts) as solved:
-                value = loss.loss(key, params, model, guide, *args, **kwargs)
-            return value, _check_solved(solved, starts)
+            with convergence_reports() as reports:
+                if not starts:
+                    value = loss.loss(key, params, model, guide, *args, **kwargs)
+                    solved = ()
+                else:
+                    with warm_starts(starts) as found:
+                        value = loss.loss(key, params, model, guide, *args, **kwargs)
+                    solved = _check_solved(found, starts)
+            return value, (solved, summarize_reports(reports, dtype))
 
         key = base_key if opt.linesearch else jax.random.fold_in(base_key, idx)
         cur, good, scale = carry["cur"], carry["good"], carry["scale"]
         if average_from is not None:  # the final evaluation lands on the tail's mean
             land = (mode == _EVAL) & (carry["mean_count"] > 0)
             cur = _select(land, opt.moved(cur, carry["mean"]), cur)
-        value, grads, new, solved = opt.step(
-            lambda p: loss_at(key, p, carry["frozen"]), cur, scale, has_aux=bool(starts)
+        value, grads, new, aux = opt.step(
+            lambda p: loss_at(key, p, carry["frozen"]), cur, scale, has_aux=collect
         )
+        solved, report = aux if collect else ((), _no_reports(dtype))
         value = value.astype(carry["good_loss"].dtype)
         ok = jnp.isfinite(value) & (_all_finite(grads) if grads is not None else True)
         step = mode == _STEP
@@ -249,7 +296,7 @@ def _make_scan(opt, loss, model, guide, kwargs, constrain_fn, average_from=None)
                 cur_p,
             )
         nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
-        return out, jnp.where(ok & (new_ok | ~step), value, nan)
+        return out, jnp.where(ok & (new_ok | ~step), value, nan), report
 
     def scan(carry, base_key, xs, args):
         # The live steps are a prefix of the chunk (the rest is padding): a loop
@@ -258,14 +305,25 @@ def _make_scan(opt, loss, model, guide, kwargs, constrain_fn, average_from=None)
         # what does not change between steps out of the loop (the first latent
         # layer's moments under fixed kernels: half of a 128x128 DGP-IRL step).
         idx, mode = xs
-        nan = jnp.asarray(jnp.nan, carry["good_loss"].dtype)
+        dtype = carry["good_loss"].dtype
+        nan = jnp.asarray(jnp.nan, dtype)
 
         def body(i, state):
-            c, losses = state
-            c, value = run(base_key, c, idx[i], mode[i], args)
-            return c, losses.at[i].set(value)
+            c, losses, reports = state
+            c, value, report = run(base_key, c, idx[i], mode[i], args)
+            reports = tuple(r.at[i].set(x) for r, x in zip(reports, report, strict=True))
+            return c, losses.at[i].set(value), reports
 
         live = jnp.sum(mode > _SKIP)
-        return lax.fori_loop(0, live, body, (carry, jnp.full(mode.shape, nan)))
+        none = tuple(jnp.zeros(mode.shape + x.shape, x.dtype) for x in _no_reports(dtype))
+        carry, losses, reports = lax.fori_loop(
+            0, live, body, (carry, jnp.full(mode.shape, nan), none)
+        )
+        return carry, (losses, reports)
 
     return scan
+
+
+def _no_reports(dtype) -> tuple:
+    """A step's convergence reports when it ran no solve that reports here."""
+    return summarize_reports([], dtype)

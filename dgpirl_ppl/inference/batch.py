@@ -71,6 +71,7 @@ from ._steps import (
     _restart_keys,
     _warm_start_mode,
     _warm_starts,
+    _warn_chunk,
 )
 from ._threads import with_blas_threads
 from .fit import (
@@ -562,8 +563,9 @@ def _run_block(block: _Block, elements, programs, stop, *, steps, chunk, tol, wi
         counts = np.where(active, np.minimum(chunk, steps - done), 0)
         idx = done[:, None] + np.arange(chunk)[None, :]
         mode = np.where(np.arange(chunk)[None, :] < counts[:, None], _STEP, _SKIP)
-        carry, losses = call(carry, idx, mode)
+        carry, (losses, reports) = call(carry, idx, mode)
         losses = np.asarray(losses)
+        _warn_chunk(reports, counts)
         for b in np.flatnonzero(active):
             traces[b, done[b] : done[b] + counts[b]] = losses[b, : counts[b]]
         done += counts
@@ -575,7 +577,8 @@ def _run_block(block: _Block, elements, programs, stop, *, steps, chunk, tol, wi
                 active[b] = False
     mode = np.zeros((B, chunk), np.int32)
     mode[:, 0] = _EVAL
-    carry, _ = call(carry, np.repeat(done[:, None], chunk, 1), mode)
+    carry, (_, reports) = call(carry, np.repeat(done[:, None], chunk, 1), mode)
+    _warn_chunk(reports, np.ones(B, np.int64))
     block.traces, block.done, block.carry = traces, done, jax.device_get(carry)
     block.seconds = time.perf_counter() - t0
 

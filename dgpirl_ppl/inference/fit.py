@@ -34,6 +34,13 @@ ELBO becomes a fixed (common-random-numbers) objective under L-BFGS. (When a
 rejection has scaled a step, the stored value and gradient, which belong to the
 point the line search chose, are evaluated afresh at the point taken.)
 
+A soft solve of the loss that stops at its ``max_iter`` warns
+(:class:`~dgpirl_ppl.mdp.planning.ConvergenceWarning`, one warning a step)
+after its chunk, on the host: the compiled steps return their solves'
+convergence with their losses instead of calling back to the host, so they can
+be kept in JAX's persistent compilation cache (a line search's own
+evaluations still call back; DESIGN-NOTES.md).
+
 The optimiser adapters live in :mod:`.optimizers`, the compiled chunk of steps
 in :mod:`._steps`.
 """
@@ -65,6 +72,7 @@ from ._steps import (
     _restart_keys,
     _warm_start_mode,
     _warm_starts,
+    _warn_chunk,
 )
 from ._threads import with_blas_threads
 from .bound import _AtPointValues
@@ -283,7 +291,8 @@ def fit(
         bar = tqdm(total=steps, desc=f"fit {r + 1}/{restarts}", disable=not progress, leave=True)
         while done < steps and not stop:
             n = min(chunk, steps - done)
-            carry, chunk_losses = chunk_fn(carry, run_key, _chunk_inputs(done, n, chunk))
+            carry, (chunk_losses, reports) = chunk_fn(carry, run_key, _chunk_inputs(done, n, chunk))
+            _warn_chunk(reports, n, stacklevel=4)  # fit's caller (past the BLAS wrapper)
             trace[done : done + n] = np.asarray(chunk_losses)[:n]
             done += n
             bar.update(n)
@@ -296,7 +305,8 @@ def fit(
         bar.close()
         # One evaluation-only step scores the final iterate, or the tail's mean
         # with average_from (accepting it if finite).
-        carry, _ = chunk_fn(carry, run_key, _chunk_inputs(done, 1, chunk, _EVAL))
+        carry, (_, reports) = chunk_fn(carry, run_key, _chunk_inputs(done, 1, chunk, _EVAL))
+        _warn_chunk(reports, 1, stacklevel=4)
         traces.append(trace)
         steps_run.append(done)
         final, count, params = _outcome(opt, carry, constrain_fn)
