@@ -17,8 +17,12 @@ posterior with
 * SVI with PaperGuide + PaperBound (the paper's family: q(f) a point mass),
 * SVI with AutoNormal and with AutoLowRankMultivariateNormal (Trace_ELBO).
 
+``prior`` (draws from the fitted model's prior) is the yardstick of the
+intervals' width: a posterior should be narrower.
+
 It reports, per method, the share of states whose true reward lies in the
-central 50% and 90% intervals (± the standard error over repetitions), for
+central 50% and 90% intervals (± the standard error over repetitions), the
+mean width of the 90% intervals, for
 the reward and for the centred reward (r - mean_s r: a soft policy does not
 see a constant, so only the prior informs it), seconds per fit (posterior
 included), and the measures of the Bayesian-IRL literature:
@@ -37,7 +41,13 @@ included), and the measures of the Bayesian-IRL literature:
   reward, warm-up included).
 
     python bench/calibration.py [--reps 20] [--nuts-reps 20] [--methods nuts,auto,...]
-        [--out calibration.jsonl]
+        [--structure ic|noic|deep] [--fit-structure ic|noic|deep] [--out calibration.jsonl]
+
+``--structure`` is the DGP-IRL the truth is drawn from (:data:`STRUCTURES`:
+``ic`` the recommended, input-connected ``layers=(2,)``; ``noic`` the same
+without the input connection; ``deep`` two latent layers ``(2, 2)``,
+input-connected), and the one fitted unless ``--fit-structure`` names another
+(a misspecified fit: the truth from one structure, the posterior of another).
 
 Rows stream to ``--out`` (one JSON line per repetition and method) and a
 rerun skips the rows already there.
@@ -71,8 +81,15 @@ from dgpirl_ppl.inference import sample_posterior  # noqa: E402
 
 LEVELS = (0.5, 0.9)
 N, S, DEMOS, LENGTH, DRAWS = 5, 25, 16, 8, 400
-MODEL = dict(layers=(2,), input_connected=True, inducing=np.arange(S))
-METHODS = ("nuts", "auto", "paper", "autonormal", "lowrank")
+#: The DGP-IRL structures the truth is drawn from and fitted with (every state inducing).
+STRUCTURES = {
+    "ic": dict(layers=(2,), input_connected=True),
+    "noic": dict(layers=(2,), input_connected=False),
+    "deep": dict(layers=(2, 2), input_connected=True),
+}
+MODEL = dict(STRUCTURES["ic"], inducing=np.arange(S))  # the truth's (main sets it)
+FIT = dict(MODEL)  # the fitted model's
+METHODS = ("nuts", "auto", "paper", "autonormal", "lowrank", "prior")
 EXTRA = ("oracle",)  # opt-in: run with --methods
 NUTS_LIKE = ("nuts", "oracle")  # run on the first --nuts-reps repetitions only
 SVI = dict(steps=1500, optimizer=optax.adam(0.02), loss=Trace_ELBO(num_particles=4))
@@ -115,20 +132,27 @@ def problem(rep: int):
 def infer(method: str, X, mdp, demos, rep: int, nuts_opts: dict):
     """(draws (DRAWS, S), point reward (S,), seconds, extra dict) of one method."""
     t0 = time.perf_counter()
+    if method == "prior":  # the fitted model's prior: what the intervals should narrow
+        draws = Predictive(dp.models.dgpirl, num_samples=DRAWS)(
+            jax.random.PRNGKey(300 + rep), X, None, None, **FIT
+        )["reward"]
+        draws = np.asarray(draws)
+        return draws, draws.mean(0), time.perf_counter() - t0, {}
     if method in ("nuts", "auto", "oracle"):
         opts = None if method == "auto" else nuts_opts
         # The oracle: a fit that does not move (one step of size 0) keeps the
         # model's initial parameters, those the truth was drawn with.
         hold = dict(steps=1, optimizer=optax.sgd(0.0)) if method == "oracle" else {}
         posterior = "auto" if method == "auto" else "nuts"
-        rm = run_method("dgpirl", X, mdp, demos, seed=rep, posterior=posterior, posterior_options=opts, **hold, **MODEL)  # fmt: skip
+        model = MODEL if method == "oracle" else FIT  # the oracle: the truth's own model
+        rm = run_method("dgpirl", X, mdp, demos, seed=rep, posterior=posterior, posterior_options=opts, **hold, **model)  # fmt: skip
         draws = rm.sample(DRAWS, seed=rep)
         extra = {} if method == "auto" else {"min_ess": min_ess(rm.posterior.samples["reward"])}
         point = draws.mean(0) if method == "oracle" else rm.reward  # the oracle's fit: no estimate
         return draws, point, time.perf_counter() - t0, extra
     guide = {"paper": "paper", "autonormal": AutoNormal, "lowrank": AutoLowRankMultivariateNormal}[method]  # fmt: skip
     opts = {} if method == "paper" else dict(SVI)
-    rm = run_method("dgpirl", X, mdp, demos, seed=rep, guide=guide, **opts, **MODEL)
+    rm = run_method("dgpirl", X, mdp, demos, seed=rep, guide=guide, **opts, **FIT)
     draws = sample_posterior(rm.fit, X, mdp, num_samples=DRAWS, seed=rep)["reward"]
     return np.asarray(draws), rm.reward, time.perf_counter() - t0, {}
 
@@ -143,7 +167,9 @@ def measures(draws, point, truth, mdp, heldout) -> dict:
     ll_point = float(dp.maxent_log_likelihood(mdp, point, heldout))
     evd_draws = np.asarray(_evd(mdp, draws, point))  # EVD of the plug-in policy under each draw
     true_evd = float(dp.expected_value_difference(mdp, truth, point))
+    lo, hi = np.quantile(draws, [0.05, 0.95], axis=0)
     return dict(
+        width90=float(np.mean(hi - lo)),
         cover=coverage(draws, truth),
         cover_centred=coverage(centred(draws), centred(truth)),
         heldout=float(logsumexp(ll) - np.log(len(ll)) - ll_point),
@@ -161,8 +187,13 @@ def main(argv=None):
     p.add_argument("--chains", type=int, default=4)
     p.add_argument("--warmup", type=int, default=500)
     p.add_argument("--samples", type=int, default=500)
+    p.add_argument("--structure", choices=sorted(STRUCTURES), default="ic")
+    p.add_argument("--fit-structure", choices=sorted(STRUCTURES), default=None)
     p.add_argument("--out", default="calibration.jsonl")
     args = p.parse_args(argv)
+    MODEL.update(STRUCTURES[args.structure])
+    FIT.clear()
+    FIT.update(MODEL, **STRUCTURES[args.fit_structure or args.structure])
     methods = [m for m in args.methods.split(",") if m]
     known = METHODS + EXTRA
     unknown = sorted(set(methods) - set(known))
@@ -174,8 +205,14 @@ def main(argv=None):
     rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
     done = {(r["rep"], r["method"]) for r in rows}
     print(header("float64"))
-    print(f"# {N}x{N} grid, 3 random features, {DEMOS} demonstrations of length {LENGTH}, dgpirl {MODEL['layers']} "
-          f"input-connected, every state inducing; NUTS {args.chains} chains x {args.warmup}+{args.samples}")  # fmt: skip
+
+    def describe(m):
+        return f"dgpirl {m['layers']}{'' if m['input_connected'] else ' not'} input-connected"
+
+    fitted = "" if FIT == MODEL else f", fitted with {describe(FIT)} (misspecified)"
+    print(f"# {N}x{N} grid, 3 random features, {DEMOS} demonstrations of length {LENGTH}, truth from "
+          f"{describe(MODEL)}{fitted}, every state inducing; NUTS {args.chains} chains x "
+          f"{args.warmup}+{args.samples}")  # fmt: skip
     for rep in range(args.reps):
         X, mdp, truth, demos, heldout = problem(rep)
         nuts_path = out.with_name(f"{out.stem}_nuts{rep}.npy")  # NUTS's draws: the KS reference
@@ -207,8 +244,8 @@ def table(rows: list[dict], methods) -> str:
         return v.mean(0), se
 
     lines = [
-        "| inference | reps | 50% | 90% | 50% centred | 90% centred | s per fit | heldout | KS to NUTS | VaR95 bounds |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| inference | reps | 50% | 90% | 50% centred | 90% centred | 90% width | s per fit | heldout | KS to NUTS | VaR95 bounds |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m in methods:
         rs = [r for r in rows if r["method"] == m]
@@ -221,6 +258,7 @@ def table(rows: list[dict], methods) -> str:
         lines.append(
             f"| {m} | {len(rs)} | {100 * c[0]:.0f}% ± {100 * cs[0]:.0f} | {100 * c[1]:.0f}% ± {100 * cs[1]:.0f} "
             f"| {100 * k[0]:.0f}% ± {100 * ks[0]:.0f} | {100 * k[1]:.0f}% ± {100 * ks[1]:.0f} "
+            f"| {np.mean([r.get('width90', np.nan) for r in rs]):.2f} "
             f"| {np.median([r['seconds'] for r in rs]):.1f} | {np.mean([r['heldout'] for r in rs]):+.2f} "
             f"| {kstext} | {100 * np.mean([r['var95'] for r in rs]):.0f}% |"
         )
