@@ -356,6 +356,11 @@ class _ReadLayers(Messenger):
         if msg["type"] != "sample" or msg["is_observed"] or msg["value"] is not None:
             return
         name, fn = msg["name"], msg["fn"]
+        if mark_of(msg).get("role") == "demonstrations":
+            # unobserved (the program run without data, as for prediction): nothing
+            # of the guide's; a placeholder, the run is hidden and ends here
+            msg["value"] = jnp.zeros(fn.shape(), jnp.int32)
+            return
         role, layer, plate = self._role(msg)
         if MARK in msg["infer"]:
             self.infer[name] = {MARK: msg["infer"][MARK]}

@@ -112,3 +112,17 @@ def test_point_values_and_fit_starts_draw_nothing(problem, monkeypatch):
         loss=PaperBound(), init_params=starts, progress=False, **OPTIONS,
     )  # fmt: skip
     assert np.isfinite(result.final_losses).all()
+
+
+def test_median_without_demonstrations(problem):
+    """The guide runs the whole program; without data (prediction, a transfer
+    world) the demonstrations site is the model's, not a point mass to give."""
+    world, demos = problem
+    guide = PaperGuide(dp.models.dgpirl)
+    args = (world.features, world.mdp, demos)
+    starts = guide.starts(jax.random.PRNGKey(0), *args, num=1, **OPTIONS)[0]
+    with_data = guide.median(starts, *args, **OPTIONS)
+    without = guide.median(starts, world.features, world.mdp, None, **OPTIONS)
+    assert "demos" not in without and without.keys() == with_data.keys()
+    for name in with_data:
+        assert_array_equal(without[name], with_data[name])
