@@ -8,11 +8,15 @@
   streamed to a JSONL file row by row and resumable, and its mean ± std tables.
 * :func:`report`: the EVD curves, reward maps, speeding box plot and markdown
   table of a results file; :func:`latent_figure`: the paper's Figure 5.
+* :class:`ConvergenceWarning`: what run_method warns of a fit that is probably
+  not the answer (:func:`loss_still_falling`, :func:`policy_agreement`,
+  :func:`terminal_reach`: checks that need no true reward).
 """
 
 from __future__ import annotations
 
 from .batched import batchable, common_inducing_size, run_method_batch
+from .diagnostics import ConvergenceWarning, loss_still_falling, policy_agreement, terminal_reach
 from .latent import latent_figure, latent_points
 from .methods import (
     BINARY_FEATURES_DGPIRL,
@@ -38,6 +42,10 @@ from .sweeps import sweep
 
 __all__ = [
     "BINARY_FEATURES_DGPIRL",
+    "ConvergenceWarning",
+    "loss_still_falling",
+    "policy_agreement",
+    "terminal_reach",
     "DEFAULT_SIZES",
     "GUIDES",
     "METHODS",

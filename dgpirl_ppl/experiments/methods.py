@@ -32,10 +32,15 @@ from ..inference import (
 from ..inference.fit import positive_int
 from ..mdp import Demonstrations
 from ..models.common import check_features, check_transfer_features
+from ..models.deepgp import MIXED_REWARD_VARIANCE_FACTOR, mixed_features
 from ..models.structure import structure_of
+from .diagnostics import ConvergenceWarning, fit_checks
 
 __all__ = [
+    "ConvergenceWarning",
+    "MIXED_FEATURES_DGPIRL",
     "RewardModel",
+    "mixed_features",
     "run_method",
     "recommended_options",
     "binary_features",
@@ -150,6 +155,19 @@ METHODS: dict[str, dict[str, Any]] = {
 #: world's continuous features, where the recommendation stays METHODS["dgpirl"].
 BINARY_FEATURES_DGPIRL: dict[str, Any] = dict(layers=(6,), input_connected=False)
 
+#: DGP-IRL's recommended reward GP on mixed features (:func:`mixed_features`: some
+#: columns 0/1, others not, as tiles next to a cell's row and column): its kernel's
+#: variance a thousandth of the authors' (the largest variance of its initial inputs,
+#: there the latent layer's PCA start, about 2), a prior standard deviation of the
+#: reward about 3% of theirs. It is :func:`~dgpirl_ppl.models.dgpirl`'s own default on such
+#: features (``reward_variance_factor=None``), so a batch of problems of several
+#: kinds gives each its own. DESIGN-NOTES.md, "Mixed features: a tighter reward
+#: prior": with the authors' variance the reward GP fits the visitation noise of
+#: weak demonstrations (a better likelihood than the true reward's) and its greedy
+#: policy misses the goal; neither the paper's object world nor binary world has
+#: mixed features, so their recommendation is unchanged.
+MIXED_FEATURES_DGPIRL: dict[str, Any] = dict(reward_variance_factor=MIXED_REWARD_VARIANCE_FACTOR)
+
 #: run_method's ``posterior`` choices.
 POSTERIORS = (None, "auto", "nuts")
 
@@ -213,7 +231,9 @@ def recommended_options(method: str, features: Any = None) -> dict[str, Any]:
 
     :data:`METHODS` ``[method]``, and for ``"dgpirl"`` on features that are all
     0 or 1 (:func:`binary_features`) the structure :data:`BINARY_FEATURES_DGPIRL`
-    instead of ``layers=(2,)``, input-connected. An option passed to
+    instead of ``layers=(2,)``, input-connected, on mixed features
+    (:func:`mixed_features`) the reward prior :data:`MIXED_FEATURES_DGPIRL`
+    (the model's own default there). An option passed to
     :func:`run_method` overrides its own key only.
 
     Args:
@@ -226,6 +246,8 @@ def recommended_options(method: str, features: Any = None) -> dict[str, Any]:
     settings = dict(METHODS[method])
     if method == "dgpirl" and features is not None and binary_features(features):
         settings.update(BINARY_FEATURES_DGPIRL)
+    elif method == "dgpirl" and features is not None and mixed_features(features):
+        settings.update(MIXED_FEATURES_DGPIRL)
     return settings
 
 
@@ -258,6 +280,7 @@ def run_method(
     seed: int = 0,
     posterior: str | None = None,
     posterior_options: dict[str, Any] | None = None,
+    warn: bool = True,
     **options: Any,
 ) -> RewardModel:
     """Fit ``method`` on the user's features, MDP and demonstrations.
@@ -311,6 +334,14 @@ def run_method(
             ``predict`` stay the point estimate. Not for the baselines.
         posterior_options: options of that function (e.g. ``newton_steps``,
             or ``num_warmup``, ``num_samples``, ``num_chains`` for NUTS).
+        warn: check the fit and warn (:class:`ConvergenceWarning`, naming what
+            to try) where it is probably not the answer: for the probabilistic
+            methods, a loss still clearly falling when the steps ran out
+            (:func:`loss_still_falling`); for every method, a learned reward
+            whose greedy policy takes the demonstrated actions no more often
+            than a uniformly random policy would (:func:`policy_agreement`).
+            ``False`` skips the checks (one greedy value iteration on the
+            training MDP); the ``warnings`` filters silence them too.
 
     Returns:
         :class:`RewardModel`.
@@ -324,7 +355,9 @@ def run_method(
         )
     if posterior_options is not None and not isinstance(posterior_options, dict):
         raise TypeError(f"posterior_options must be a dict; got {type(posterior_options).__name__}")
-    rm = _point_fit(method, features, mdp, demos, seed, options)
+    if not isinstance(warn, bool):
+        raise TypeError(f"warn must be True or False; got {warn!r}")
+    rm = _point_fit(method, features, mdp, demos, seed, dict(options, warn=warn))
     if posterior is None:
         return rm
     t0 = time.perf_counter()
@@ -346,18 +379,28 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
     if not (isinstance(method, str) and method in baselines.BASELINES):
         _warn_float32()
     if method == "gpirl" and options.get("hyperparameters", "toolkit") == "toolkit":
+        options = dict(options)
+        warn = options.pop("warn", True)
         t0 = time.perf_counter()
         result = fit_gpirl(features, mdp, demos, seed=seed, **_toolkit_gpirl_options(options))
         reward = np.asarray(predict_reward(result, features, mdp), np.float64)
         options = dict(options, scheme="gpirlrun")
-        return RewardModel("gpirl", reward, time.perf_counter() - t0, fit=result, options=options)
+        rm = RewardModel("gpirl", reward, time.perf_counter() - t0, fit=result, options=options)
+        if warn:
+            fit_checks(rm, mdp, demos)
+        return rm
     if isinstance(method, str) and method in baselines.BASELINES:
+        options = dict(options)
+        warn = options.pop("warn", True)
         t0 = time.perf_counter()
         lin = baselines.BASELINES[method](features, mdp, demos, seed=seed, **options)
         seconds = time.perf_counter() - t0
-        return RewardModel(
+        rm = RewardModel(
             method, np.asarray(lin.reward, np.float64), seconds, baseline=lin, options=options
         )
+        if warn:
+            fit_checks(rm, mdp, demos)
+        return rm
     plan = _svi_plan(method, options, features, mdp, demos)
     t0 = time.perf_counter()
     starts = _restart_starts(plan, seed, features, mdp, demos)
@@ -386,7 +429,14 @@ def _reward_model(plan, result, features, mdp, t0) -> RewardModel:
         options["average_from"] = plan.average_from
     if not isinstance(plan.warm_start, str):  # recorded where the caller chose (fit checked it)
         options["warm_start"] = bool(plan.warm_start)
-    return RewardModel(plan.name, reward, seconds, fit=result, options=options)
+    if plan.model is models.dgpirl and options.get("reward_variance_factor") is None:
+        # the model's default on these features (MIXED_FEATURES_DGPIRL on mixed ones)
+        options["reward_variance_factor"] = models.deepgp.default_reward_variance_factor(features)
+    rm = RewardModel(plan.name, reward, seconds, fit=result, options=options)
+    if plan.warn:
+        args = tuple(result.model_args or ())
+        fit_checks(rm, mdp, args[2] if len(args) > 2 else None)
+    return rm
 
 
 @dataclasses.dataclass
@@ -409,6 +459,7 @@ class _Plan:
     model_kwargs: dict
     warm_start: bool | str = "auto"
     average_from: int | None = None
+    warn: bool = True
 
 
 def _tail_start(settings: dict, steps: int) -> int | None:
@@ -428,8 +479,13 @@ def _tail_start(settings: dict, steps: int) -> int | None:
 #: run_method's SVI settings (every other option goes to the model).
 _PLAN_KEYS = frozenset(
     {"steps", "lr", "optimizer", "restarts", "restart_jitter", "tol", "window", "progress",
-     "init_params", "warm_start", "average_from", "average_tail", "loss", "guide"}
+     "init_params", "warm_start", "average_from", "average_tail", "loss", "guide", "warn"}
 )  # fmt: skip
+
+#: Recommended model options that the model resolves from each problem's own
+#: features (the same value :func:`recommended_options` shows): left to the model
+#: unless given, so that a batch of problems of several kinds gives each its own.
+_MODEL_RESOLVED = {"dgpirl": tuple(MIXED_FEATURES_DGPIRL)}
 
 
 def _is_paper(guide: Any) -> bool:
@@ -443,6 +499,8 @@ def _svi_plan(method, options, features=None, mdp=None, demos=None) -> _Plan:
             names = sorted(METHODS) + sorted(baselines.BASELINES)
             raise ValueError(f"method must be one of {names} or a NumPyro model; got {method!r}")
         settings = recommended_options(method, features)
+        for key in _MODEL_RESOLVED.get(method, ()):
+            settings.pop(key, None)
         name = method
     elif callable(method):
         settings = dict(model=method, steps=500)
@@ -480,9 +538,12 @@ def _svi_plan(method, options, features=None, mdp=None, demos=None) -> _Plan:
     progress = bool(settings.pop("progress", False))
     init_params = settings.pop("init_params", None)
     warm_start = settings.pop("warm_start", "auto")  # checked by fit
+    warn = settings.pop("warn", True)
+    if not isinstance(warn, bool):
+        raise TypeError(f"warn must be True or False; got {warn!r}")
     average_from = _tail_start(settings, steps)
     return _Plan(name, model, guide, loss, optimizer, steps, lr, restarts, jitter, tol, window,
-                 progress, init_params, settings, warm_start, average_from)  # fmt: skip
+                 progress, init_params, settings, warm_start, average_from, warn)  # fmt: skip
 
 
 def _restart_starts(plan: _Plan, seed: int, features, mdp, demos):

@@ -323,6 +323,7 @@ def make_kernel(
     learn: bool = False,
     noise: bool = True,
     lengthscale_factor: float = 10.0,
+    variance_factor: float = 1.0,
 ) -> Any:
     """A block's kernel: an instance as given, or a class (default the squared
     exponential) built with the data-driven defaults of ``inputs`` (see
@@ -341,8 +342,9 @@ def make_kernel(
         return inputs if x is None else x
 
     se = se_kernel(
-        prefix, start_inputs, dtype, learn=learn, noise=noise, lengthscale_factor=lengthscale_factor
-    )
+        prefix, start_inputs, dtype, learn=learn, noise=noise,
+        lengthscale_factor=lengthscale_factor, variance_factor=variance_factor,
+    )  # fmt: skip
     if kernel is None or kernel is gp.ARDSquaredExponential:
         return se
     if "noise_var" in inspect.signature(kernel).parameters:
@@ -559,6 +561,7 @@ def reward_gp(
     noise: bool = True,
     lengthscale_factor: float = 10.0,
     inducing_size: int | None = None,
+    variance_factor: float = 1.0,
 ) -> jax.Array:
     """The reward GP on ``inputs`` (S, d): ``f ~ N(0, K_ZZ)``, ``r = K_hZ K_ZZ^-1 f`` (S,).
 
@@ -584,6 +587,9 @@ def reward_gp(
             ``dgpirl``) or fixed.
         learn_kernel, noise, lengthscale_factor, inducing_size: as for
             :func:`latent_layer`.
+        variance_factor: the default kernel's variance is ``variance_factor``
+            times the largest variance of the inputs (default 1, the authors';
+            ``dgpirl`` passes its ``reward_variance_factor``).
 
     Returns:
         (S,) the reward ((S, A) for state-action inputs).
@@ -592,6 +598,7 @@ def reward_gp(
     x = _check_inputs(inputs, "inputs")
     _one_of(inducing, Z, "Z", "reward_gp")
     lengthscale_factor = _check_factor("lengthscale_factor", lengthscale_factor)
+    variance_factor = _check_factor("variance_factor", variance_factor)
     dtype = x.dtype
     z_name, prefix = ("Z", "reward_") if site == "f" else (f"{site}_Z", f"{site}_")
     if Z is None:
@@ -603,7 +610,7 @@ def reward_gp(
     Z = jnp.asarray(Z)
     kern = make_kernel(
         prefix, kernel, inputs, dtype, learn=learn_kernel, noise=noise,
-        lengthscale_factor=lengthscale_factor,
+        lengthscale_factor=lengthscale_factor, variance_factor=variance_factor,
     )  # fmt: skip
     K = Z.shape[0]
     infer = {MARK: {"role": "reward_inducing", "reward": reward, "start": None}}

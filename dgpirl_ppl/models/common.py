@@ -260,6 +260,7 @@ def se_kernel(
     learn: bool,
     noise: bool,
     lengthscale_factor: float = 10.0,
+    variance_factor: float = 1.0,
 ) -> gp.ARDSquaredExponential:
     """The ARD SE kernel of one GP: the data-driven defaults of its inputs, fixed or latent.
 
@@ -273,13 +274,16 @@ def se_kernel(
     made by :func:`lognormal_site` (a log-normal prior centred on the default;
     :class:`~dgpirl_ppl.inference.PaperGuide` puts a point mass on each).
     ``lengthscale_factor`` is the default inverse squared lengthscales'
-    ``lengthscale_factor / range^2`` (the authors' 10).
+    ``lengthscale_factor / range^2`` (the authors' 10), ``variance_factor`` the
+    default variance's multiple of the largest input variance (the authors' 1).
     """
 
     def default(field):
         def init(_key):
             defaults = gp.default_hyperparameters(
-                jnp.asarray(inputs(), dtype), lengthscale_factor=lengthscale_factor
+                jnp.asarray(inputs(), dtype),
+                lengthscale_factor=lengthscale_factor,
+                variance_factor=variance_factor,
             )
             return getattr(defaults, field)
 

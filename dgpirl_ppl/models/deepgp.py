@@ -23,7 +23,9 @@ training features), every kernel's hyperparameters (inverse squared
 lengthscales 10/range^2 of the kernel's initial inputs -- the factor 10 is
 ``latent_lengthscale_factor`` for the latent layers and
 ``reward_lengthscale_factor`` for the reward GP --, variance = the largest
-input variance, toolkit noise), and lambda = 50 / var(D_init). ``learn_kernel=True`` / ``learn_lambda=True``
+input variance -- the reward GP's times ``reward_variance_factor``, 1 but on
+mixed features (:func:`mixed_features`), where it is
+:data:`MIXED_REWARD_VARIANCE_FACTOR` --, toolkit noise), and lambda = 50 / var(D_init). ``learn_kernel=True`` / ``learn_lambda=True``
 make them latent with log-normal priors centred on those values (scale 1 in
 log space) -- a prior is what keeps ``log N(f|0, K_ZZ)`` from collapsing the
 kernel (docs/design.md, pitfall 2).
@@ -65,10 +67,49 @@ from .setup import check_layers, check_num_inducing, num_points, points_name
 from .starts import create_at_starts
 from .structure import LatentLayer, Structure
 
-__all__ = ["dgpirl", "DGPConfig", "configure", "structure"]
+__all__ = [
+    "dgpirl",
+    "DGPConfig",
+    "configure",
+    "structure",
+    "mixed_features",
+    "default_reward_variance_factor",
+    "MIXED_REWARD_VARIANCE_FACTOR",
+]
 
 #: Options that only choose the (then frozen) inducing states.
 INIT_OPTIONS = frozenset({"inducing", "num_inducing", "inducing_size"})
+
+#: The reward GP's kernel variance on mixed features, as a multiple of the authors'
+#: default (the largest variance of its initial inputs): a prior standard deviation
+#: of the reward about 3% of theirs. DESIGN-NOTES.md, "Mixed features: a tighter
+#: reward prior": the middle, on a log scale, of a plateau (0.001 learned all 20
+#: informative gymnasium fits tried; 0.01 missed a held-out FrozenLake map, 0.1
+#: half the fits; 0.0001 CliffWalkingSlippery, its reward too small to move a policy).
+MIXED_REWARD_VARIANCE_FACTOR = 0.001
+
+
+def mixed_features(features: Any) -> bool:
+    """Whether ``features`` mix kinds: among the columns that vary, some hold only
+    0 and 1 (tiles, one-hots) and some hold other values (a cell's row and
+    column, distances). (S, A, F) state-action features are read as their S * A
+    rows. False when traced, and for features that are all of one kind (the
+    paper's object world: continuous; binary world: 0/1)."""
+    if isinstance(features, jax.core.Tracer):
+        return False
+    x = np.asarray(features)
+    if x.ndim not in (2, 3) or x.size == 0 or not np.issubdtype(x.dtype, np.number):
+        return False
+    x = x.reshape(-1, x.shape[-1])
+    varies = np.ptp(x, axis=0) > 0
+    binary = np.all((x == 0) | (x == 1), axis=0)
+    return bool(np.any(varies & binary) and np.any(varies & ~binary))
+
+
+def default_reward_variance_factor(features: Any) -> float:
+    """``dgpirl``'s ``reward_variance_factor`` when given None: :data:`MIXED_REWARD_VARIANCE_FACTOR`
+    on :func:`mixed_features`, else 1 (the authors' variance)."""
+    return MIXED_REWARD_VARIANCE_FACTOR if mixed_features(features) else 1.0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -89,6 +130,7 @@ class DGPConfig:
     lambda_factor: float
     latent_lengthscale_factor: float
     reward_lengthscale_factor: float
+    reward_variance_factor: float
     seed: int
     num_demos: int | None
     length: int | None
@@ -124,6 +166,7 @@ def configure(
     lambda_factor: float = 50.0,
     latent_lengthscale_factor: float = 10.0,
     reward_lengthscale_factor: float = 10.0,
+    reward_variance_factor: float | None = None,
     seed: int = 0,
     num_demos: int | None = None,
     length: int | None = None,
@@ -149,12 +192,23 @@ def configure(
     ):
         if not factor > 0:
             raise ValueError(f"{name} must be positive; got {factor}")
+    if reward_variance_factor is None:
+        reward_variance_factor = default_reward_variance_factor(features)
+    elif (
+        isinstance(reward_variance_factor, bool)
+        or not isinstance(reward_variance_factor, int | float | np.number)
+        or not 0 < reward_variance_factor < np.inf
+    ):
+        raise ValueError(
+            f"reward_variance_factor must be a positive number or None; got {reward_variance_factor!r}"
+        )
     rationality = check_rationality(rationality)
     return DGPConfig(
         X, mdp, demos, layers, num_inducing, inducing,
         None if inducing_size is None else int(inducing_size), bool(input_connected),
         bool(learn_kernel), bool(learn_lambda), bool(noise), float(lambda_factor),
-        float(latent_lengthscale_factor), float(reward_lengthscale_factor), int(seed),
+        float(latent_lengthscale_factor), float(reward_lengthscale_factor),
+        float(reward_variance_factor), int(seed),
         num_demos, length, check_planner_tol(planner_tol), rationality, features,
     )  # fmt: skip
 
@@ -218,6 +272,13 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
         reward_lengthscale_factor: the same for the reward GP's kernel, on
             its initial inputs (the last layer's initial D, with X when
             input-connected); default 10.
+        reward_variance_factor: the reward GP's kernel variance is this times
+            the largest variance of its initial inputs (the authors' default,
+            factor 1). ``None`` (default): 1, but
+            :data:`MIXED_REWARD_VARIANCE_FACTOR` (0.001) on features that mix
+            0/1 columns with others (:func:`mixed_features`: tiles next to a
+            cell's row and column), where the authors' variance leaves the
+            reward free to fit the noise of weak demonstrations.
         seed: seed of the random parts of the initialisation.
         num_demos, length: trajectory count and length when simulating.
         planner_tol: the soft value iteration's tolerance on ``max|V_{k+1} - V_k|``, also
@@ -247,7 +308,10 @@ def _program(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None
         )  # fmt: skip
     if cfg.input_connected:
         h = jnp.concatenate([h, cfg.X.astype(h.dtype)], -1)
-    r = reward_gp(h, **shared, lengthscale_factor=cfg.reward_lengthscale_factor)
+    r = reward_gp(
+        h, **shared, lengthscale_factor=cfg.reward_lengthscale_factor,
+        variance_factor=cfg.reward_variance_factor,
+    )  # fmt: skip
     beta = rationality_value(cfg.rationality)
     observe_demonstrations(
         r, mdp, cfg.demos, rationality=beta, num_demos=cfg.num_demos, length=cfg.length,

@@ -1,0 +1,189 @@
+"""Fits that never fail silently: run_method's checks, and DGP-IRL on deterministic FrozenLake.
+
+The checks need no true reward; each is tested against a value computed
+another way (dense transition matrices, a hand-made trace). The end-to-end test
+is the issue's case: FrozenLake 8x8 without slipping, tiles and a cell's row and
+column as features, where DGP-IRL at the authors' reward prior learned a reward
+whose greedy policy stops beside the absorbing goal, as far from it as a zero
+reward gets, and nothing warned.
+"""
+
+from __future__ import annotations
+
+import types
+import warnings
+
+import jax
+import numpy as np
+import pytest
+
+import dgpirl_ppl as dp
+from dgpirl_ppl.experiments import (
+    ConvergenceWarning,
+    loss_still_falling,
+    policy_agreement,
+    recommended_options,
+    run_method,
+    terminal_reach,
+)
+from dgpirl_ppl.experiments.diagnostics import absorbing_states, deterministic
+from dgpirl_ppl.mdp import TabularMDP, gymnasium_reward
+from dgpirl_ppl.models.deepgp import MIXED_REWARD_VARIANCE_FACTOR, mixed_features
+
+gym = pytest.importorskip("gymnasium")
+
+
+def frozen_lake(map_name: str, slippery: bool = False):
+    """The README's problem: the MDP, its reward, tiles next to row and column, demonstrations."""
+    env = gym.make("FrozenLake-v1", map_name=map_name, is_slippery=slippery)
+    mdp = TabularMDP.from_gymnasium(env, discount=0.99)
+    desc = env.unwrapped.desc
+    tiles = np.stack([desc.reshape(-1) == t for t in (b"S", b"F", b"H", b"G")], 1)
+    n = desc.shape[0]
+    row, col = np.divmod(np.arange(n * n), n)
+    X = np.column_stack([tiles, row / (n - 1), col / (n - 1)]).astype(float)
+    r_true = gymnasium_reward(env)
+    return env, mdp, X, r_true
+
+
+@pytest.fixture(scope="module")
+def lake4():
+    env, mdp, X, r_true = frozen_lake("4x4")
+    return mdp, X, r_true
+
+
+def one_demo(states, actions):
+    return dp.Demonstrations.from_episodes([states], [actions])
+
+
+def test_absorbing_and_deterministic(lake4):
+    mdp, _, _ = lake4
+    # FrozenLake 4x4: holes 5, 7, 11, 12 and the goal 15 are terminal.
+    assert np.flatnonzero(absorbing_states(mdp)).tolist() == [5, 7, 11, 12, 15]
+    assert deterministic(mdp)
+    slippery = TabularMDP.from_gymnasium(gym.make("FrozenLake-v1", is_slippery=True))
+    assert not deterministic(slippery)
+
+
+def test_terminal_reach_against_dense_powers(lake4):
+    mdp, _, r_true = lake4
+    # The shortest path 0 -> 15: down, down, right, down, right, right (LEFT 0 DOWN 1 RIGHT 2 UP 3).
+    states, actions = [0, 4, 8, 9, 13, 14, 15], [1, 1, 2, 1, 2, 2, 0]
+    demos = one_demo(states, actions)
+    steps = 2 * len(states)
+    P = np.asarray(mdp.to_dense(), np.float64)  # (S, A, S)
+    chance = np.linalg.matrix_power(P.mean(1), steps)[0, 15]
+    good = terminal_reach(mdp, r_true, demos)
+    assert good["demos"] == 1 and good["ends"] == 1 and good["state"] == 15
+    assert good["steps"] == steps
+    assert good["reach"] == pytest.approx(1.0) and good["chance"] == pytest.approx(chance)
+    assert 0 < chance < 0.1
+    # The failure's shape: the largest reward beside the goal; the greedy policy bumps
+    # the bottom wall at 14 forever.
+    beside = np.zeros(16)
+    beside[14] = 1.0
+    bad = terminal_reach(mdp, beside, demos)
+    assert bad["reach"] == 0.0 and bad["chance"] == pytest.approx(chance)
+    # No demonstration ends in an absorbing state: nothing to say.
+    short = one_demo(states[:3], actions[:3])
+    assert terminal_reach(mdp, beside, short)["demos"] == 0
+
+
+def test_terminal_reach_skips_stochastic_mdps():
+    _, mdp, _, r_true = frozen_lake("4x4", slippery=True)
+    demos = one_demo([0, 4, 8, 12], [1, 1, 1, 1])  # ends in the hole 12
+    assert terminal_reach(mdp, r_true, demos)["demos"] == 0
+
+
+def test_policy_agreement(lake4):
+    mdp, _, r_true = lake4
+    states, actions = [0, 4, 8, 9, 13, 14, 15], [1, 1, 2, 1, 2, 2, 0]
+    demos = one_demo(states, actions)
+    truth = policy_agreement(mdp, r_true, demos)
+    # Every step on the shortest path is optimal; the step in the absorbing goal
+    # (every action alike) carries no information.
+    assert truth["all_steps"] == 7 and truth["steps"] == 6
+    assert truth["agreement"] == 1.0
+    # chance: the mean over those states of (greedy actions) / 4, from the dense Q.
+    q = np.asarray(dp.value_iteration(mdp, r_true).q)
+    n_greedy = (q >= q.max(1, keepdims=True) - 1e-9).sum(1)
+    assert truth["chance"] == pytest.approx(np.mean(n_greedy[states[:-1]] / 4))
+    flat = policy_agreement(mdp, np.zeros(16), demos)
+    assert flat["steps"] == 0 and np.isnan(flat["agreement"])
+
+
+def _result(trace, converged=False, window=20):
+    return types.SimpleNamespace(
+        best_losses=np.asarray(trace, float), converged=converged, info={"window": window}
+    )
+
+
+def test_loss_still_falling():
+    falling = np.linspace(200.0, 100.0, 120)  # 1% a window of 20 steps
+    out = loss_still_falling(_result(falling))
+    means = falling[-60:].reshape(3, 20).mean(1)
+    assert out["steps"] == 120 and np.allclose(out["means"], means)
+    assert out["fall"] == pytest.approx((means[1] - means[2]) / means[1])
+    assert loss_still_falling(_result(falling, converged=True)) is None
+    flat = 100.0 + 1e-5 * np.sin(np.arange(120))  # moving, not falling
+    assert loss_still_falling(_result(flat)) is None
+    slow = np.linspace(100.0 + 1e-3, 100.0, 120)  # falling by far less than 1e-3 relative
+    assert loss_still_falling(_result(slow)) is None
+    assert loss_still_falling(_result([3.0, 2.0])) is None  # too short to tell
+
+
+def test_mixed_features_and_the_recommended_reward_prior(lake4):
+    _, X, _ = lake4
+    assert mixed_features(X)
+    assert not mixed_features(X[:, :4])  # tiles alone: binary
+    assert not mixed_features(dp.worlds.objectworld(size=4, seed=0).features)  # continuous
+    assert (
+        recommended_options("dgpirl", X)["reward_variance_factor"] == MIXED_REWARD_VARIANCE_FACTOR
+    )
+    assert "reward_variance_factor" not in recommended_options("dgpirl", X[:, 4:])
+    with pytest.raises(ValueError, match="reward_variance_factor must be a positive number"):
+        dp.models.deepgp.configure(X, None, reward_variance_factor=0.0)
+
+
+@pytest.fixture(scope="module")
+def lake8():
+    """The issue's case: 32 demonstrations of 20 steps from the soft-optimal policy of 10 x
+    the environment's reward, from the environment's start."""
+    env, mdp, X, r_true = frozen_lake("8x8")
+    policy = dp.soft_value_iteration(mdp, 10.0 * r_true).policy
+    demos = dp.sample_demonstrations(jax.random.PRNGKey(0), mdp, policy, num=32, length=20)
+    zero = float(dp.expected_value_difference(mdp, r_true, np.zeros(mdp.num_states)))
+    return mdp, X, r_true, demos, zero
+
+
+def _fit(problem, **options):
+    mdp, X, r_true, demos, _ = problem
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        rm = run_method("dgpirl", X, mdp, demos, **options)
+    checks = [w.message.check for w in caught if w.category is ConvergenceWarning]
+    return float(dp.expected_value_difference(mdp, r_true, rm.reward)), checks, caught
+
+
+def test_dgpirl_learns_deterministic_frozen_lake(lake8):
+    evd, checks, _ = _fit(lake8)
+    zero = lake8[-1]
+    assert zero > 0.5
+    assert evd <= 0.05 * zero
+    assert "reach" not in checks and "agreement" not in checks
+
+
+def test_the_authors_reward_prior_fails_there_and_says_so(lake8):
+    evd, checks, caught = _fit(lake8, reward_variance_factor=1.0)
+    assert evd == pytest.approx(lake8[-1], rel=1e-6)  # the zero reward's: the failure
+    assert "reach" in checks
+    reach = next(w for w in caught if getattr(w.message, "check", "") == "reach")
+    assert "absorbing" in str(reach.message) and "try" in str(reach.message)
+    assert reach.filename == __file__  # the warning points at the caller's line
+    # warn=False: no checks run.
+    mdp, X, _, demos, _ = lake8
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        run_method("dgpirl", X, mdp, demos, steps=5, reward_variance_factor=1.0, warn=False)
+    with pytest.raises(TypeError, match="warn must be True or False"):
+        run_method("maxent", X, mdp, demos, warn="yes")
