@@ -17,6 +17,7 @@ from ._args import (
     BASELINES,
     PROBABILISTIC,
     _add_fitting,
+    _add_own_problem,
     _add_precision,
     _add_world,
     _count,
@@ -60,11 +61,17 @@ def _parser() -> argparse.ArgumentParser:
 
     f = sub.add_parser(
         "fit",
-        help="one run: fit, EVD, transfer EVD, pictures",
-        description="Fit one method on one world; write result.json, reward.npy, "
-        "fit.npz (probabilistic methods) and PNGs to --out.",
+        help="one run: fit, EVD, transfer EVD, pictures (a built-in world or your own problem)",
+        description="Fit one method on one problem and write to --out. --world: a built-in "
+        "world (result.json, reward.npy, fit.npz for the probabilistic methods, PNGs). "
+        "--env ID: a gymnasium environment with its model (e.g. FrozenLake-v1), demonstrated "
+        "by the soft-optimal policy of 10 x its own reward; --data FILE.npz: your features, "
+        "dynamics and demonstrations (README, 'From a gymnasium environment'). --env and --data write "
+        "result.json (with the training EVD where the true reward is known, and the fit's "
+        "warnings), reward.npy, loss.png and, on a grid, rewards.png.",
     )
-    _add_world(f, demos_list=False)
+    _add_world(f, demos_list=False, own_problems=True)
+    _add_own_problem(f)
     f.add_argument("--method", choices=PROBABILISTIC + BASELINES, default="dgpirl")
     _add_fitting(f)
     f.add_argument("--seed", type=_count, default=0, help="world, demonstration and fit seed")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ast
 import math
 
 from ._cache import add_cache_flag
@@ -109,41 +110,151 @@ def _add_precision(p: argparse.ArgumentParser) -> None:
     p.add_argument("--x64", action="store_true", help=argparse.SUPPRESS)
 
 
-def _add_world(p: argparse.ArgumentParser, demos_list: bool) -> None:
-    p.add_argument("--world", choices=WORLDS, default="objectworld", help="benchmark world")
-    p.add_argument(
+def _add_world(p: argparse.ArgumentParser, demos_list: bool, own_problems: bool = False) -> None:
+    """The built-in world's flags; with ``own_problems`` (the fit command) ``--world`` is
+    one of three sources of the problem, with ``--env`` and ``--data``
+    (:func:`_add_own_problem`), and the flags that default by source default to None."""
+    if own_problems:
+        group = q = p.add_argument_group(
+            "the problem",
+            "one of --world (default: objectworld), --env or --data; --size, --demos, "
+            "--transfer, --determinism, --cars and --discrete are for --world",
+        )
+        source = group.add_mutually_exclusive_group()
+        source.add_argument(
+            "--world", choices=WORLDS, default=None, help="benchmark world (default objectworld)"
+        )
+        source.add_argument(
+            "--env",
+            metavar="ID",
+            default=None,
+            help="a gymnasium environment that exposes its model (FrozenLake-v1, "
+            "CliffWalking-v1, Taxi-v4, ...): its expert demonstrates (--expert-demos)",
+        )
+        source.add_argument(
+            "--data",
+            metavar="FILE.npz",
+            default=None,
+            help="your own problem: features, transitions (or logged states, actions, "
+            "next_states), demos (or episode_states, episode_actions, episode_lengths), "
+            "optional discount, start, reward, num_actions (README)",
+        )
+    else:
+        p.add_argument("--world", choices=WORLDS, default="objectworld", help="benchmark world")
+        q = p  # (fit: the flags below go under "the problem" in its help)
+    q.add_argument(
         "--size",
         type=_positive,
         default=None,
         help="grid side, or the highway's road length (default 32)",
     )
     if demos_list:
-        p.add_argument(
+        q.add_argument(
             "--demos",
             type=_int_list,
             default=[4, 8, 16, 32, 64, 128],
             help="comma-separated demonstration counts (default 4,8,16,32,64,128)",
         )
     else:
-        p.add_argument("--demos", type=_positive, default=64, help="number of demonstrations")
-    p.add_argument("--length", type=_positive, default=8, help="steps per demonstration (8)")
-    p.add_argument("--transfer", type=_count, default=4, help="fresh transfer worlds (4)")
-    p.add_argument(
+        q.add_argument(
+            "--demos",
+            type=_positive,
+            default=None if own_problems else 64,
+            help="number of demonstrations (default 64)",
+        )
+    q.add_argument(
+        "--length",
+        type=_positive,
+        default=None if own_problems else 8,
+        help="steps per demonstration (8; with --env 20)" if own_problems else
+        "steps per demonstration (8)",
+    )  # fmt: skip
+    q.add_argument(
+        "--transfer",
+        type=_count,
+        default=None if own_problems else 4,
+        help="fresh transfer worlds (4)",
+    )
+    q.add_argument(
         "--determinism",
         type=_probability,
         default=None,
         help="probability of the intended move (world default 0.7)",
     )
-    p.add_argument(
+    q.add_argument(
         "--cars",
         type=_cars,
         default=None,
         help="highway: civilian,police cars to place (default 17,3)",
     )
-    p.add_argument(
+    q.add_argument(
         "--discrete",
         action="store_true",
         help="discrete indicator features instead of continuous distances",
+    )
+
+
+#: The fit command's flags that default by source: their defaults for ``--world``.
+WORLD_DEFAULTS = {"demos": 64, "length": 8, "transfer": 4}
+#: The flags for ``--world`` only (the value each has when not given).
+WORLD_ONLY = {"size": None, "demos": None, "transfer": None, "determinism": None,
+              "cars": None, "discrete": False}  # fmt: skip
+#: The flags for ``--env`` only (the value each has when not given).
+ENV_ONLY = {"env_option": None, "expert_demos": None, "features": None}
+#: ``--env``'s defaults: demonstrations, their length, the features.
+ENV_DEFAULTS = {"expert_demos": 32, "length": 20, "features": "auto"}
+
+
+def _env_option(text: str) -> tuple[str, object]:
+    """``KEY=VALUE``, the value a Python literal where it parses as one (``False``,
+    ``0.5``, ``[1, 2]``), else the text (``8x8``)."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(
+            f"expected KEY=VALUE (e.g. is_slippery=False); got {text!r}"
+        )
+    try:
+        parsed = ast.literal_eval(value.strip())
+    except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
+        parsed = value
+    return key, parsed
+
+
+def _add_own_problem(p: argparse.ArgumentParser) -> None:
+    """``--env``'s and ``--data``'s companions: the environment's options, the expert's
+    demonstrations, the features (after :func:`_add_world` with ``own_problems``)."""
+    group = p.add_argument_group("with --env (--state-action also with --data)")
+    group.add_argument(
+        "--env-option",
+        type=_env_option,
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="an option of gymnasium.make, a Python literal where it is one "
+        "(e.g. map_name=8x8, is_slippery=False); repeatable",
+    )
+    group.add_argument(
+        "--expert-demos",
+        type=_positive,
+        default=None,
+        metavar="N",
+        help="demonstrations of the soft-optimal policy of 10 x the environment's reward, "
+        "from its start (default 32)",
+    )
+    group.add_argument(
+        "--features",
+        default=None,
+        metavar="auto|onehot|FILE.npy",
+        help="auto (default): tiles or one-hots with the row and column for FrozenLake, "
+        "CliffWalking and Taxi, one-hot states otherwise; onehot: one-hot states; or an "
+        "(S, F) or (S, A, F) array of your own",
+    )
+    group.add_argument(
+        "--state-action",
+        action="store_true",
+        help="fit a state-action reward (S, A): features (S, A, F + A), the state's "
+        "next to the action's one-hot",
     )
 
 

@@ -1,4 +1,9 @@
-"""The command line's subcommands: demo, fit, sweep, report, latent (one function each)."""
+"""The command line's subcommands: demo, fit, sweep, report, latent (one function each).
+
+``fit`` runs on a built-in world (``--world``) or on a user's own problem: a
+gymnasium environment with its model (``--env``) or arrays in an ``.npz`` file
+(``--data``), handed to :mod:`.own_problem`.
+"""
 
 from __future__ import annotations
 
@@ -211,6 +216,11 @@ def _demo(args: argparse.Namespace) -> int:
 # -- fit -------------------------------------------------------------------------------
 def _fit(args: argparse.Namespace) -> int:
     opts = _method_options(args.method, args, strict=True)
+    from .own_problem import _fit_own, _source
+
+    source = _source(args)
+    if source != "world":
+        return _fit_own(args, source, opts)
     wopts = _world_options(args)
     _setup(args)
     import numpy as np

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from .demos import Demonstrations, sample_demonstrations, state_action_counts
-from .gymnasium import gymnasium_reward
+from .gymnasium import gymnasium_features, gymnasium_reward
 from .metrics import ValueScore, expected_value_difference, policy_return, value_score
 from .planning import (
     ConvergenceWarning,
@@ -21,6 +21,7 @@ __all__ = [
     "Demonstrations",
     "ValueScore",
     "expected_value_difference",
+    "gymnasium_features",
     "gymnasium_reward",
     "policy_return",
     "sample_demonstrations",

@@ -5,8 +5,10 @@ their dynamics in ``env.unwrapped.P``: ``P[s][a]`` is a list of
 ``(probability, next_state, reward, terminated)`` tuples, and their start
 distribution in ``env.unwrapped.initial_state_distrib``. :func:`record` rolls a
 policy in any environment with discrete observations and actions, through its
-own ``reset``/``step``. Nothing here imports gymnasium: any object with those
-attributes works.
+own ``reset``/``step``; :func:`gymnasium_features` gives state features for
+FrozenLake, CliffWalking and Taxi (one-hot states elsewhere). Nothing here
+imports gymnasium (an optional dependency, ``pip install "dgpirl_ppl[gym]"``):
+any object with those attributes works.
 """
 
 from __future__ import annotations
@@ -19,7 +21,14 @@ import numpy as np
 
 from .demos import Demonstrations
 
-__all__ = ["Episodes", "gymnasium_model", "gymnasium_reward", "gymnasium_start", "record"]
+__all__ = [
+    "Episodes",
+    "gymnasium_features",
+    "gymnasium_model",
+    "gymnasium_reward",
+    "gymnasium_start",
+    "record",
+]
 
 
 def _model_table(env: Any) -> tuple[Mapping, int, int]:
@@ -122,6 +131,89 @@ def gymnasium_start(env: Any) -> np.ndarray | None:
     base = getattr(env, "unwrapped", env)
     d0 = getattr(base, "initial_state_distrib", None)
     return None if d0 is None else np.asarray(d0, dtype=np.float64)
+
+
+#: The kinds of :func:`gymnasium_features`.
+FEATURE_KINDS = ("auto", "onehot")
+
+
+def _cells(n_rows: int, n_cols: int) -> np.ndarray:
+    """(n_rows * n_cols, 2): each cell's row and column (row-major), scaled to [0, 1]."""
+    row, col = np.divmod(np.arange(n_rows * n_cols), n_cols)
+    return np.column_stack([row / max(n_rows - 1, 1), col / max(n_cols - 1, 1)])
+
+
+def _num_states(base: Any) -> int:
+    n = getattr(getattr(base, "observation_space", None), "n", None)
+    if n is None or int(n) != n or int(n) < 1:
+        raise TypeError(
+            "env: gymnasium_features needs discrete observations (a Discrete space, with .n); "
+            f"{type(base).__name__} has {type(getattr(base, 'observation_space', None)).__name__}"
+        )
+    return int(n)
+
+
+def gymnasium_features(env: Any, kind: str = "auto") -> np.ndarray:
+    """(S, F) float64 state features of a gymnasium toy-text environment.
+
+    Args:
+        env: the environment (wrapped or not); its state count is
+            ``env.unwrapped.observation_space.n``.
+        kind: ``"auto"`` (the default): the features below for the
+            environments it knows, one-hot states for any other;
+            ``"onehot"``: the (S, S) one-hot state indicators.
+
+    ``"auto"`` gives, where the environment's class is (gymnasium itself is
+    not imported):
+
+    * ``FrozenLakeEnv`` (S = rows x cols): (S, 6), the cell's tile one-hot
+      (``S``, ``F``, ``H``, ``G`` of ``env.unwrapped.desc``) next to its row
+      and column scaled to [0, 1] (``row / (rows - 1)``, ``col / (cols - 1)``);
+    * ``CliffWalkingEnv`` (S = 4 x 12): (S, 6), a one-hot of start / other /
+      cliff / goal next to the row and column scaled to [0, 1];
+    * ``TaxiEnv`` (S = 500): (S, 11), the taxi's row and column scaled to
+      [0, 1], the passenger's place one-hot (5: four stands or in the taxi) and
+      the destination one-hot (4);
+    * any other: (S, S) one-hot states.
+
+    A state-action model takes (S, A, F + A) features: these next to the
+    action's one-hot (``dgpirl-ppl fit --state-action``).
+
+    Example:
+        >>> env = gymnasium.make("FrozenLake-v1", map_name="8x8")
+        >>> gymnasium_features(env).shape
+        (64, 6)
+    """
+    if kind not in FEATURE_KINDS:
+        raise ValueError(f"kind must be one of {FEATURE_KINDS}; got {kind!r}")
+    base = getattr(env, "unwrapped", env)
+    S = _num_states(base)
+    name = type(base).__name__
+    if kind == "onehot" or name not in ("FrozenLakeEnv", "CliffWalkingEnv", "TaxiEnv"):
+        return np.eye(S)
+    if name == "FrozenLakeEnv":
+        desc = np.asarray(base.desc)
+        tiles = np.stack([desc.reshape(-1) == t for t in (b"S", b"F", b"H", b"G")], 1)
+        X = np.column_stack([tiles, _cells(*desc.shape)])
+    elif name == "CliffWalkingEnv":
+        n_rows, n_cols = (int(v) for v in base.shape)
+        states = np.arange(n_rows * n_cols)
+        cliff = np.asarray(base._cliff).reshape(-1).astype(bool)
+        is_start = states == int(base.start_state_index)
+        is_goal = states == n_rows * n_cols - 1
+        other = ~(cliff | is_start | is_goal)
+        X = np.column_stack([is_start, other, cliff, is_goal, _cells(n_rows, n_cols)])
+    else:  # TaxiEnv: decode(s) = (taxi row, taxi col, passenger place, destination)
+        dec = np.array([list(base.decode(s)) for s in range(S)])
+        n_rows, n_cols = base.desc.shape[0] - 2, (base.desc.shape[1] - 1) // 2
+        X = np.column_stack([
+            dec[:, 0] / max(n_rows - 1, 1), dec[:, 1] / max(n_cols - 1, 1),
+            np.eye(5)[dec[:, 2]], np.eye(4)[dec[:, 3]],
+        ])  # fmt: skip
+    X = X.astype(np.float64)
+    if X.shape[0] != S:
+        raise ValueError(f"env: {name}'s layout gives {X.shape[0]} cells, not its {S} states")
+    return X
 
 
 @dataclass(frozen=True, eq=False)
