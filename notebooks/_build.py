@@ -8,7 +8,7 @@ so with jupytext installed an edit made in Jupyter is saved to both.
 ``tests/test_notebooks.py`` fails when a pair is out of sync, i.e. when the
 script's cells are not the stored notebook's cells. Rebuild after every edit::
 
-    python notebooks/_build.py            # execute all five at full size, write the .ipynb
+    python notebooks/_build.py            # execute all of them at full size, write the .ipynb
     python notebooks/_build.py 03 05      # only the notebooks whose names start so
     python notebooks/_build.py --small    # execute with DGPIRL_SMALL=1 (a quick check;
                                           # do not commit these outputs)

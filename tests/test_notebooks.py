@@ -40,6 +40,7 @@ NOTEBOOKS = [
     "03_inference_schemes.ipynb",
     "04_posterior_diagnostics.ipynb",
     "05_latent_space.ipynb",
+    "06_your_environment.ipynb",
 ]
 #: Seconds one cell may take in the small run (the slowest takes well under a minute).
 CELL_TIMEOUT = 300
