@@ -1,7 +1,7 @@
 """IRL on logged episodes with the transition model learned from the same logs.
 
 Slippery FrozenLake 8x8 (issue 42's target): an expert, the soft-optimal policy
-of 10 x the environment's own reward, is rolled through the real ``env.step``
+of ``--scale`` (100) x the environment's own reward, is rolled through the real ``env.step``
 (``dgpirl_ppl.mdp.gymnasium.record``: ``--episodes`` episodes of at most
 ``--max-steps`` steps, each ending where the environment ends it). Every method
 is then fitted twice on those demonstrations: with the environment's true model
@@ -14,7 +14,11 @@ learned model is from the true one (total-variation distance, mean over the
 visited state-action pairs and over all pairs).
 
     python bench/learned_transitions.py [--episodes 32] [--max-steps 100]
-        [--seeds 0,1,2] [--methods maxent,gpirl,dgpirl] [--features readme|tiles]
+        [--seeds 0,1,2] [--methods maxent,gpirl,dgpirl] [--features readme|tiles] [--scale 100]
+
+At scale 10 the expert is close to uniform on this map (its largest action
+probability averages 0.27, and few episodes reach the goal): there is little
+to learn from its logs with either model.
 
 The target: the learned model's EVD within 0.05 of the true model's.
 """
@@ -65,17 +69,18 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--methods", default="maxent,gpirl,dgpirl")
     p.add_argument("--features", choices=("readme", "tiles"), default="readme")
+    p.add_argument("--scale", type=float, default=100.0, help="the expert's inverse temperature")
     args = p.parse_args(argv)
     print(header("float64"), flush=True)
     env = gym.make("FrozenLake-v1", map_name="8x8", is_slippery=True)
     true = TabularMDP.from_gymnasium(env, discount=0.99)
     S, A = true.num_states, true.num_actions
     r_true = gymnasium_reward(env)
-    expert = np.asarray(dp.soft_value_iteration(true, 10.0 * r_true).policy)
+    expert = np.asarray(dp.soft_value_iteration(true, args.scale * r_true).policy)
     X = lake_features(env, args.features)
     zero = float(dp.expected_value_difference(true, r_true, np.zeros(S)))
     print(
-        f"# FrozenLake-v1 8x8 slippery; expert: soft-optimal policy of 10 x gymnasium_reward, "
+        f"# FrozenLake-v1 8x8 slippery; expert: soft-optimal policy of {args.scale:g} x gymnasium_reward, "
         f"{args.episodes} episodes of at most {args.max_steps} steps through env.step; "
         f"features {args.features} {X.shape}; greedy EVD on the true MDP from its start; "
         f"zero reward {zero:.4f}",
