@@ -4,7 +4,6 @@ and ``--data FILE.npz`` (its arrays), at toy size (FrozenLake 4x4, not slippery)
 from __future__ import annotations
 
 import json
-import os
 import sys
 
 import numpy as np
@@ -12,30 +11,12 @@ import pytest
 
 from dgpirl_ppl.cli import main
 
+from ._cli_cache import _no_user_cache  # noqa: F401  (autouse)
+
 gym = pytest.importorskip("gymnasium")
 
 ENV = ["--env", "FrozenLake-v1", "--env-option", "is_slippery=False"]
 FIT = ["--method", "maxent", "--steps", "20", "--quiet"]
-CACHE_SETTINGS = ("jax_compilation_cache_dir", "jax_enable_compilation_cache",
-                  "jax_persistent_cache_min_compile_time_secs")  # fmt: skip
-
-
-@pytest.fixture(autouse=True)
-def _no_user_cache(monkeypatch, tmp_path_factory):
-    """As in tests/test_cli.py: the commands never write to the user's JAX cache,
-    and JAX's cache settings are put back after each test."""
-    import jax
-
-    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("xdg")))
-    saved = {k: getattr(jax.config, k) for k in CACHE_SETTINGS}
-    yield
-    if any(getattr(jax.config, k) != v for k, v in saved.items()):
-        from jax.experimental.compilation_cache import compilation_cache
-
-        for k, v in saved.items():
-            jax.config.update(k, v)
-        compilation_cache.reset_cache()
 
 
 def _frozen():
