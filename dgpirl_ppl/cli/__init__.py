@@ -66,7 +66,7 @@ def _parser() -> argparse.ArgumentParser:
         "world (result.json, reward.npy, fit.npz for the probabilistic methods, PNGs). "
         "--env ID: a gymnasium environment with its model (e.g. FrozenLake-v1), demonstrated "
         "by the soft-optimal policy of 10 x its own reward; --data FILE.npz: your features, "
-        "dynamics and demonstrations (README, 'From a gymnasium environment'). --env and --data write "
+        "dynamics and demonstrations (docs/your_environment.md). --env and --data write "
         "result.json (with the training EVD where the true reward is known, and the fit's "
         "warnings), reward.npy, loss.png and, on a grid, rewards.png.",
     )

@@ -137,7 +137,7 @@ def _add_world(p: argparse.ArgumentParser, demos_list: bool, own_problems: bool 
             default=None,
             help="your own problem: features, transitions (or logged states, actions, "
             "next_states), demos (or episode_states, episode_actions, episode_lengths), "
-            "optional discount, start, reward, num_actions (README)",
+            "optional discount, start, reward, num_actions (docs/your_environment.md)",
         )
     else:
         p.add_argument("--world", choices=WORLDS, default="objectworld", help="benchmark world")

@@ -34,7 +34,7 @@ gym = pytest.importorskip("gymnasium")
 
 
 def frozen_lake(map_name: str, slippery: bool = False):
-    """The README's problem: the MDP, its reward, tiles next to row and column, demonstrations."""
+    """The problem of docs/your_environment.md: the MDP, its reward, tiles next to row and column, demonstrations."""
     env = gym.make("FrozenLake-v1", map_name=map_name, is_slippery=slippery)
     mdp = TabularMDP.from_gymnasium(env, discount=0.99)
     desc = env.unwrapped.desc

@@ -96,7 +96,7 @@ def test_bad_models_are_refused(P, error, message):
 
 
 def test_maxent_learns_frozenlake(lake):
-    """The README example: a linear reward on tile and position features, 32 demonstrations."""
+    """The example of docs/your_environment.md: a linear reward on tile and position features, 32 demonstrations."""
     env, mdp = lake
     r_true = gymnasium_reward(env)
     desc = env.unwrapped.desc.reshape(-1)
