@@ -30,11 +30,11 @@ from ..inference import (
     sample_posterior,
 )
 from ..inference.fit import positive_int
-from ..mdp import Demonstrations
 from ..models.common import check_features, check_transfer_features
 from ..models.deepgp import MIXED_REWARD_VARIANCE_FACTOR, mixed_features
 from ..models.structure import structure_of
 from .diagnostics import ConvergenceWarning, fit_checks
+from .diagnostics import as_demos as _to_demos
 
 __all__ = [
     "ConvergenceWarning",
@@ -264,12 +264,6 @@ def _warn_float32() -> None:
 
 def _params(result) -> dict:
     return {k: jax.numpy.asarray(v) for k, v in result.params.items()}
-
-
-def _to_demos(demos: Any) -> Demonstrations:
-    if isinstance(demos, Demonstrations):
-        return demos
-    return Demonstrations.from_array(np.asarray(demos))
 
 
 def run_method(
