@@ -118,7 +118,7 @@ def fit_and_score(spec: dict, train, test, demos) -> dict:
     """
     import dgpirl_ppl as dp
     from dgpirl_ppl.experiments import run_method
-    from dgpirl_ppl.experiments.methods import _restart_starts, _svi_plan
+    from dgpirl_ppl.experiments.settings import _restart_starts, _svi_plan
 
     spec = dict(spec)
     members = spec.pop("ensemble", None)

@@ -221,8 +221,9 @@ def maxent_irl_factor(
 
     Args:
         name: the factor's site name.
-        mdp, reward, demos, **solver_options: as for
-            :func:`maxent_log_likelihood` (``tol``, ``max_iter``).
+        mdp, reward, demos: as for :func:`maxent_log_likelihood`.
+        **solver_options: as for :func:`maxent_log_likelihood` (``tol``,
+            ``max_iter``).
 
     Returns:
         The log-likelihood that was added.

@@ -86,6 +86,22 @@ def test_run_method_refuses_bad_settings(tiny, method, options, message):
         run_method(method, X, w.mdp, demos, **options)
 
 
+@pytest.mark.parametrize("method", ["maxent", "gpirl", "dgpirl", "mmp", "mwal", "learch"])
+def test_run_method_refuses_an_unknown_option(tiny, method):
+    w, X, demos = tiny
+    with pytest.raises(TypeError, match=r"run_method: unknown option \['layer'\] for .*known: \["):
+        run_method(method, X, w.mdp, demos, layer=(2,))
+
+
+def test_fit_refuses_a_model_option_given_twice(tiny):
+    from numpyro.infer.autoguide import AutoDelta
+
+    w, X, demos = tiny
+    with pytest.raises(TypeError, match=r"model options \['prior_scale'\] given both"):
+        dp.inference.fit(dp.models.maxent, AutoDelta(dp.models.maxent), X, w.mdp, demos,
+                         steps=1, prior_scale=1.0, model_kwargs={"prior_scale": 2.0})  # fmt: skip
+
+
 @pytest.mark.parametrize(
     "reward, message",
     [

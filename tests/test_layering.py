@@ -36,7 +36,10 @@ ALLOWED = {
     },  # fmt: skip
     "cli": {"mdp", "worlds", "experiments", "plotting", "inference", "models"},
     "__init__": {"mdp", "likelihood"},  # the rest is imported lazily
+    "_compat": set(),  # the fence around private JAX / NumPyro names: every part may use it
 }
+#: Parts every part may import.
+BOTTOM = {"_compat"}
 
 
 def _imports():
@@ -76,7 +79,7 @@ def test_imports_flow_one_way():
         f"{path.relative_to(PACKAGE)}: {part} imports {target}"
         for part, path, module, names in _imports()
         for target in _target(module, names) - {part}
-        if target not in ALLOWED[part]
+        if target not in ALLOWED[part] | BOTTOM
     )
     assert not wrong, wrong
 
@@ -93,3 +96,13 @@ def test_no_part_imports_another_parts_private_names():
         if private:
             wrong.append(f"{path.relative_to(PACKAGE)}: {module} {private}")
     assert not wrong, wrong
+
+
+def test_modules_stay_small():
+    """A module past 450 lines has taken on a second job (DESIGN-NOTES.md, "Modules by job")."""
+    big = {
+        str(p.relative_to(PACKAGE)): n
+        for p in sorted(PACKAGE.rglob("*.py"))
+        if (n := len(p.read_text().splitlines())) > 450
+    }
+    assert not big, f"modules over 450 lines: {big}"

@@ -11,15 +11,8 @@ from .. import baselines, models
 from ..inference import fit_batch
 from ..inference.batch import per_problem_seeds
 from ..models import deepgp
-from .methods import (
-    RewardModel,
-    _restart_starts,
-    _reward_model,
-    _svi_plan,
-    _to_demos,
-    binary_features,
-    run_method,
-)
+from .methods import RewardModel, _reward_model, _to_demos, run_method
+from .settings import _restart_starts, _svi_plan, binary_features
 
 __all__ = ["run_method_batch", "common_inducing_size", "batchable"]
 
@@ -27,7 +20,16 @@ __all__ = ["run_method_batch", "common_inducing_size", "batchable"]
 def batchable(method: str | Callable, options: dict[str, Any]) -> bool:
     """Whether :func:`run_method_batch` fits ``method`` as one batched program
     (the SVI-fitted methods) rather than one problem at a time (the baselines,
-    the toolkit's GPIRL scheme, a fit with a posterior)."""
+    the toolkit's GPIRL scheme, a fit with a posterior).
+
+    Args:
+        method: a method name of :func:`run_method` or a NumPyro model.
+        options: the options the method would be run with (``hyperparameters``,
+            ``posterior``, ...).
+
+    Returns:
+        bool: True for one batched program, False for one problem at a time.
+    """
     if isinstance(method, str) and method in baselines.BASELINES:
         return False
     if method == "gpirl" and options.get("hyperparameters", "toolkit") == "toolkit":
@@ -42,6 +44,14 @@ def common_inducing_size(problems: Sequence[Sequence[Any]], **model_kwargs: Any)
     visit different numbers of states give inducing sets of different sizes;
     padding each to this size (``inducing_size=``, inert points) gives every
     problem one shape and leaves each problem's reward as it was.
+
+    Args:
+        problems: ``(features, mdp, demos)`` triples, features (S, F).
+        **model_kwargs: ``dgpirl``'s options, as the fits will get them
+            (``inducing_size`` is ignored).
+
+    Returns:
+        int: the largest number K of inducing states over the problems.
     """
     kwargs = {k: v for k, v in model_kwargs.items() if k != "inducing_size"}
     return max(
@@ -124,7 +134,8 @@ def run_method_batch(
         steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss, seeds=seeds,
         restarts=plan.restarts, progress=plan.progress, tol=plan.tol, window=plan.window,
         warm_start=plan.warm_start, average_from=plan.average_from,
-        init_params=inits, devices=devices, block_size=block_size, lanes=lanes, **kwargs,
+        init_params=inits, devices=devices, block_size=block_size, lanes=lanes,
+        model_kwargs=kwargs,
     )  # fmt: skip
     start_seconds = (time.perf_counter() - t0) - sum(r.seconds for r in results)
     out = []

@@ -76,7 +76,7 @@ class ConvergenceWarning(UserWarning):
     ``RuntimeWarning``: a value-iteration solve that stopped at its iteration cap).
     """
 
-    #: which check fired: ``"loss"``, ``"agreement"`` or ``"reach"``
+    #: which check fired (``"loss"``, ``"agreement"`` or ``"reach"``)
     check: str = ""
 
 

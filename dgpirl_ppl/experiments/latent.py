@@ -123,6 +123,10 @@ def latent_points(fit_dir: str | os.PathLike, *, jitter: float = 0.15, seed: int
 def latent_figure(fit_dir: str | os.PathLike, **kwargs: Any):
     """Figure 5 for a DGP-IRL fit folder (see :func:`latent_points`).
 
+    Args:
+        fit_dir: a folder written by ``dgpirl-ppl fit`` for a DGP-IRL method.
+        **kwargs: passed to :func:`latent_points` (``jitter``, ``seed``).
+
     Returns:
         The :class:`~matplotlib.figure.Figure`.
     """

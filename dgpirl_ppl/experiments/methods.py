@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
 import time
 import warnings
 from collections.abc import Callable
@@ -12,14 +10,10 @@ from typing import Any
 
 import jax
 import numpy as np
-import optax
-from numpyro.infer import Trace_ELBO
-from numpyro.infer.autoguide import AutoDelta, AutoLaplaceApproximation, AutoNormal
+from numpyro.infer.autoguide import AutoDelta, AutoLaplaceApproximation
 
 from .. import baselines, models
 from ..inference import (
-    PaperBound,
-    PaperGuide,
     fit,
     fit_batch,
     fit_gpirl,
@@ -29,12 +23,27 @@ from ..inference import (
     predict_reward,
     sample_posterior,
 )
-from ..inference.fit import positive_int
 from ..models.common import check_features, check_transfer_features
-from ..models.deepgp import MIXED_REWARD_VARIANCE_FACTOR, mixed_features
+from ..models.deepgp import mixed_features
 from ..models.structure import structure_of
 from .diagnostics import ConvergenceWarning, fit_checks
 from .diagnostics import as_demos as _to_demos
+from .settings import (
+    _GPIRL_SCHEME,
+    _SVI_ONLY,
+    BINARY_FEATURES_DGPIRL,
+    GUIDES,
+    METHODS,
+    MIXED_FEATURES_DGPIRL,
+    POSTERIORS,
+    _restart_starts,
+    _svi_plan,
+    _toolkit_gpirl_options,
+    binary_features,
+    check_options,
+    model_option_names,
+    recommended_options,
+)
 
 __all__ = [
     "ConvergenceWarning",
@@ -134,123 +143,6 @@ class RewardModel:
         return np.asarray(draws[reward], np.float64)
 
 
-#: Recommended settings of the probabilistic methods: model, guide, loss, optimiser.
-#: GPIRL is fitted as the toolkit fits it (:func:`~dgpirl_ppl.inference.fit_gpirl`);
-#: its data-driven variant (``hyperparameters="data"``) by SVI with these settings.
-METHODS: dict[str, dict[str, Any]] = {
-    "maxent": dict(model=models.maxent, guide="autodelta", steps=300, lr=0.05),
-    "gpirl": dict(model=models.gpirl, guide="autodelta", steps=500, lr=0.05),
-    "dgpirl": dict(
-        model=models.dgpirl, guide="paper", steps=500, lr=0.05, layers=(2,), input_connected=True
-    ),
-}
-
-#: DGP-IRL's recommended structure where every feature is 0 or 1 (binary world's
-#: cells): the DGP-IRL authors' own for binary world, 6 latent dimensions and the
-#: reward GP on D alone. With the input connection the reward kernel is a product
-#: of D's part and X's; on 0/1 features X's part (10 / range^2) correlates two
-#: configurations that differ in one cell by e^-5, so the reward cannot carry what
-#: D learned from one configuration to the next. DESIGN-NOTES.md, "DGP-IRL's
-#: recommended settings": 5.9% better on binary tuning worlds, 31% worse on object
-#: world's continuous features, where the recommendation stays METHODS["dgpirl"].
-BINARY_FEATURES_DGPIRL: dict[str, Any] = dict(layers=(6,), input_connected=False)
-
-#: DGP-IRL's recommended reward GP on mixed features (:func:`mixed_features`: some
-#: columns 0/1, others not, as tiles next to a cell's row and column): its kernel's
-#: variance a thousandth of the authors' (the largest variance of its initial inputs,
-#: there the latent layer's PCA start, about 2), a prior standard deviation of the
-#: reward about 3% of theirs. It is :func:`~dgpirl_ppl.models.dgpirl`'s own default on such
-#: features (``reward_variance_factor=None``), so a batch of problems of several
-#: kinds gives each its own. DESIGN-NOTES.md, "Mixed features: a tighter reward
-#: prior": with the authors' variance the reward GP fits the visitation noise of
-#: weak demonstrations (a better likelihood than the true reward's) and its greedy
-#: policy misses the goal; neither the paper's object world nor binary world has
-#: mixed features, so their recommendation is unchanged.
-MIXED_FEATURES_DGPIRL: dict[str, Any] = dict(reward_variance_factor=MIXED_REWARD_VARIANCE_FACTOR)
-
-#: run_method's ``posterior`` choices.
-POSTERIORS = (None, "auto", "nuts")
-
-#: Guide names for the command line.
-GUIDES: dict[str, Callable] = {
-    "paper": PaperGuide,
-    "autodelta": AutoDelta,
-    "autonormal": AutoNormal,
-}
-
-
-#: SVI settings and what the toolkit's GPIRL scheme calls them.
-_GPIRL_SCHEME = {"steps": "max_iter", "restarts": "initial_rewards", "tol": "tol"}
-_SVI_ONLY = (
-    "lr",
-    "guide",
-    "loss",
-    "optimizer",
-    "window",
-    "init_params",
-    "restart_jitter",
-    "warm_start",
-    "average_from",
-    "average_tail",
-)
-#: Random starts of the recommended GPIRL: twice the toolkit's 5. On the original
-#: code's runs (``bench/vs_original.py``) 10 starts reached the original's EVD on
-#: object world 32x32 with 64 demonstrations (1.40 / 2.35) where 5 stopped in a
-#: worse optimum (1.70 / 3.90), and changed no other run.
-GPIRL_STARTS = 10
-
-
-def _toolkit_gpirl_options(options: dict[str, Any]) -> dict[str, Any]:
-    """run_method's options for :func:`~dgpirl_ppl.inference.fit_gpirl`."""
-    unused = sorted(set(options) & set(_SVI_ONLY))
-    if unused:
-        raise ValueError(
-            f"gpirl: {unused} are SVI settings, not used by the toolkit's scheme; pass "
-            "hyperparameters='data' for the SVI-fitted variant"
-        )
-    out = {k: v for k, v in options.items() if k != "progress"}
-    out.setdefault("initial_rewards", GPIRL_STARTS)
-    for ours, theirs in _GPIRL_SCHEME.items():
-        if ours in out:
-            value = out.pop(ours)
-            if value is not None:
-                out[theirs] = value
-    return out
-
-
-def binary_features(features: Any) -> bool:
-    """Whether every entry of the (S, F) ``features`` is 0 or 1 (False when traced)."""
-    if isinstance(features, jax.core.Tracer):
-        return False
-    x = np.asarray(features)
-    return x.size > 0 and bool(np.all((x == 0) | (x == 1)))
-
-
-def recommended_options(method: str, features: Any = None) -> dict[str, Any]:
-    """The settings ``run_method(method, features, ...)`` uses when given no options.
-
-    :data:`METHODS` ``[method]``, and for ``"dgpirl"`` on features that are all
-    0 or 1 (:func:`binary_features`) the structure :data:`BINARY_FEATURES_DGPIRL`
-    instead of ``layers=(2,)``, input-connected, on mixed features
-    (:func:`mixed_features`) the reward prior :data:`MIXED_FEATURES_DGPIRL`
-    (the model's own default there). An option passed to
-    :func:`run_method` overrides its own key only.
-
-    Args:
-        method: a key of :data:`METHODS`.
-        features: (S, F) the features the method will be fitted on (None: the
-            settings for continuous features).
-    """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {sorted(METHODS)}; got {method!r}")
-    settings = dict(METHODS[method])
-    if method == "dgpirl" and features is not None and binary_features(features):
-        settings.update(BINARY_FEATURES_DGPIRL)
-    elif method == "dgpirl" and features is not None and mixed_features(features):
-        settings.update(MIXED_FEATURES_DGPIRL)
-    return settings
-
-
 def _warn_float32() -> None:
     if not jax.config.jax_enable_x64:
         warnings.warn(
@@ -279,6 +171,45 @@ def run_method(
 ) -> RewardModel:
     """Fit ``method`` on the user's features, MDP and demonstrations.
 
+    ``**options`` override the recommended settings (:data:`METHODS`; for
+    ``"dgpirl"`` on 0/1 features :data:`BINARY_FEATURES_DGPIRL`, on mixed
+    features :data:`MIXED_FEATURES_DGPIRL`), one key at a time:
+
+    ===================  ==========================================================
+    option               what it sets (the probabilistic methods, fitted by SVI)
+    ===================  ==========================================================
+    ``steps``            optimisation steps (maxent 300, gpirl and dgpirl 500)
+    ``lr``               Adam's learning rate (0.05; 0.02 for a user's AutoDelta)
+    ``optimizer``        an optax transformation instead of Adam
+    ``guide``            ``"paper"``, ``"autodelta"``, ``"autonormal"``, a guide
+                         class or instance (:data:`GUIDES`)
+    ``loss``             the objective (PaperBound for PaperGuide, else Trace_ELBO)
+    ``restarts``         restarts, run together as one batched program
+                         (:func:`~dgpirl_ppl.inference.fit_batch`), the best by
+                         the loss; with PaperGuide each starts from
+                         :meth:`~dgpirl_ppl.inference.PaperGuide.starts`
+    ``restart_jitter``   the noise of those starts on v~ (0.5)
+    ``tol``, ``window``  early stopping on the loss's relative change
+    ``init_params``      starting values (a dict or a FitResult)
+    ``warm_start``       the planner's warm start across steps (``"auto"``)
+    ``average_from``     average the iterates from this step on
+    ``average_tail``     the same as a trailing fraction of the steps
+    ``progress``         a progress bar
+    ``model_seed``       the model's own ``seed`` (e.g. dgpirl's random inducing
+                         top-up); ``seed`` is the fit's
+    any other            the model's keyword options (``layers=(6, 4)``); for a
+                         model of your own, its keyword parameters
+    ===================  ==========================================================
+
+    ``"gpirl"`` runs :func:`~dgpirl_ppl.inference.fit_gpirl` (the toolkit's
+    scheme): ``steps`` is L-BFGS's ``max_iter``, ``restarts`` its
+    ``initial_rewards`` (default :data:`~dgpirl_ppl.experiments.settings.GPIRL_STARTS` = 10, twice the
+    toolkit's), ``tol`` its final tolerance; its own options and the gpirl
+    model's pass through; SVI-only settings are refused unless
+    ``hyperparameters="data"`` asks for the data-driven variant, fitted by
+    SVI with the settings above. The baselines (``"mmp"``, ``"mwal"``,
+    ``"learch"``) take their function's keyword options.
+
     Args:
         method: ``"maxent"``, ``"gpirl"``, ``"dgpirl"`` (the probabilistic
             models, fitted by SVI), ``"mmp"``, ``"mwal"``, ``"learch"`` (the
@@ -296,30 +227,9 @@ def run_method(
         demos: :class:`~dgpirl_ppl.mdp.Demonstrations` or an (N, T, 2) array.
         seed: the fit's seed.
         **options: override the recommended settings
-            (:func:`recommended_options`: :data:`METHODS`, and for ``"dgpirl"``
-            on features that are all 0 or 1 the structure
-            :data:`BINARY_FEATURES_DGPIRL`), each its own key. For the probabilistic
-            methods: ``steps``, ``lr``, ``restarts``, ``tol``, ``window``, ``progress``,
-            ``optimizer`` (an optax transformation), ``guide`` (a name from
-            :data:`GUIDES`, a guide class, or a guide instance), ``loss``,
-            ``init_params``, ``average_from`` (:func:`~dgpirl_ppl.inference.fit`'s
-            tail averaging) or ``average_tail`` (the same as a trailing
-            fraction of the steps, e.g. 0.5 averages the iterates of the last
-            half; ``average_from`` wins where both are given); with PaperGuide
-            and ``restarts > 1`` each restart
-            starts from :meth:`~dgpirl_ppl.inference.PaperGuide.starts`
-            (``restart_jitter``, default 0.5, scales its noise on v~), and
-            the restarts run together as one batched program
-            (:func:`~dgpirl_ppl.inference.fit_batch`), the best by the loss;
-            every other option goes to the model (e.g. ``layers=(6, 4)``).
-            ``"gpirl"`` runs :func:`~dgpirl_ppl.inference.fit_gpirl` (the
-            toolkit's scheme; its options and the model's go there, with
-            ``steps`` as L-BFGS's ``max_iter``, ``restarts`` as its
-            ``initial_rewards``, default :data:`GPIRL_STARTS` = 10, twice
-            the toolkit's, and ``tol`` its final tolerance) unless
-            ``hyperparameters="data"`` asks for the data-driven variant, which
-            is fitted by SVI with the settings above.
-            For the baselines, options go to the baseline function.
+            (:func:`recommended_options`), each its own key; the table above
+            lists them. An option no part takes is refused (``TypeError``,
+            listing the known ones).
         posterior: ``None`` (the point estimate only), ``"auto"`` (the
             recommended fast posterior: :func:`~dgpirl_ppl.inference.laplace_posterior`
             at the fit) or ``"nuts"`` (:func:`~dgpirl_ppl.inference.nuts_posterior`,
@@ -375,6 +285,9 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
     if method == "gpirl" and options.get("hyperparameters", "toolkit") == "toolkit":
         options = dict(options)
         warn = options.pop("warn", True)
+        known = model_option_names(fit_gpirl) | model_option_names(models.gpirl)
+        check_options("gpirl (the toolkit's scheme)", options, known - {"seed"},
+                      set(_GPIRL_SCHEME), set(_SVI_ONLY), {"progress"})  # fmt: skip
         t0 = time.perf_counter()
         result = fit_gpirl(features, mdp, demos, seed=seed, **_toolkit_gpirl_options(options))
         reward = np.asarray(predict_reward(result, features, mdp), np.float64)
@@ -386,6 +299,7 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
     if isinstance(method, str) and method in baselines.BASELINES:
         options = dict(options)
         warn = options.pop("warn", True)
+        check_options(method, options, model_option_names(baselines.BASELINES[method]) - {"seed"})
         t0 = time.perf_counter()
         lin = baselines.BASELINES[method](features, mdp, demos, seed=seed, **options)
         seconds = time.perf_counter() - t0
@@ -401,7 +315,7 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
     settings = dict(steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss,
                     restarts=plan.restarts, progress=plan.progress, tol=plan.tol,
                     window=plan.window, warm_start=plan.warm_start,
-                    average_from=plan.average_from, **plan.model_kwargs)  # fmt: skip
+                    average_from=plan.average_from, model_kwargs=plan.model_kwargs)  # fmt: skip
     if plan.restarts > 1:
         # the restarts as one batched program (those whose shapes agree)
         result = fit_batch(plan.model, plan.guide, [(features, mdp, demos)], seeds=seed,
@@ -431,121 +345,3 @@ def _reward_model(plan, result, features, mdp, t0) -> RewardModel:
         args = tuple(result.model_args or ())
         fit_checks(rm, mdp, args[2] if len(args) > 2 else None)
     return rm
-
-
-@dataclasses.dataclass
-class _Plan:
-    """How run_method fits a probabilistic method by SVI (its settings resolved)."""
-
-    name: str
-    model: Callable
-    guide: Any
-    loss: Any
-    optimizer: Any
-    steps: int
-    lr: float
-    restarts: int
-    jitter: float
-    tol: float | None
-    window: int
-    progress: bool
-    init_params: Any
-    model_kwargs: dict
-    warm_start: bool | str = "auto"
-    average_from: int | None = None
-    warn: bool = True
-
-
-def _tail_start(settings: dict, steps: int) -> int | None:
-    """The plan's ``average_from`` (checked by fit): given, or else from
-    ``average_tail``, the trailing fraction of the steps whose iterates
-    :func:`~dgpirl_ppl.inference.fit` averages (None: the last iterate)."""
-    tail = settings.pop("average_tail", None)
-    if "average_from" in settings:
-        return settings.pop("average_from")
-    if tail is None:
-        return None
-    if isinstance(tail, bool) or not isinstance(tail, numbers.Real) or not 0 < tail <= 1:
-        raise ValueError(f"average_tail must be None or a fraction in (0, 1]; got {tail!r}")
-    return steps - max(1, round(float(tail) * steps))
-
-
-#: run_method's SVI settings (every other option goes to the model).
-_PLAN_KEYS = frozenset(
-    {"steps", "lr", "optimizer", "restarts", "restart_jitter", "tol", "window", "progress",
-     "init_params", "warm_start", "average_from", "average_tail", "loss", "guide", "warn"}
-)  # fmt: skip
-
-#: Recommended model options that the model resolves from each problem's own
-#: features (the same value :func:`recommended_options` shows): left to the model
-#: unless given, so that a batch of problems of several kinds gives each its own.
-_MODEL_RESOLVED = {"dgpirl": tuple(MIXED_FEATURES_DGPIRL)}
-
-
-def _is_paper(guide: Any) -> bool:
-    return guide == "paper" or guide is PaperGuide or isinstance(guide, PaperGuide)
-
-
-def _svi_plan(method, options, features=None, mdp=None, demos=None) -> _Plan:
-    """The recommended settings of ``method`` on ``features``, overridden by ``options``."""
-    if isinstance(method, str):
-        if method not in METHODS:
-            names = sorted(METHODS) + sorted(baselines.BASELINES)
-            raise ValueError(f"method must be one of {names} or a NumPyro model; got {method!r}")
-        settings = recommended_options(method, features)
-        for key in _MODEL_RESOLVED.get(method, ()):
-            settings.pop(key, None)
-        name = method
-    elif callable(method):
-        settings = dict(model=method, steps=500)
-        name = getattr(method, "__name__", "model")
-    else:
-        raise TypeError(f"method must be a name or a NumPyro model; got {type(method).__name__}")
-    settings.update(options)
-    model = settings.pop("model")
-    guide = settings.pop("guide", None)
-    if guide is None:  # a user's model: the paper's family where it has latent layers
-        model_options = {k: v for k, v in settings.items() if k not in _PLAN_KEYS}
-        deep = structure_of(model, features, mdp, demos, **model_options).deep_gp
-        guide = "paper" if deep else "autodelta"
-    settings.setdefault("lr", 0.05 if _is_paper(guide) else 0.02)
-    if isinstance(guide, str):
-        if guide not in GUIDES:
-            raise ValueError(f"guide must be one of {sorted(GUIDES)}; got {guide!r}")
-        guide = GUIDES[guide]
-    if isinstance(guide, type):
-        guide = guide(model)
-    loss = settings.pop("loss", None)
-    if loss is None:
-        loss = PaperBound() if isinstance(guide, PaperGuide) else Trace_ELBO()
-    steps = settings.pop("steps")
-    lr = settings.pop("lr")
-    if isinstance(lr, bool) or not isinstance(lr, numbers.Real) or not 0 < lr < math.inf:
-        raise ValueError(f"lr must be a positive number; got {lr!r}")
-    lr = float(lr)
-    optimizer = settings.pop("optimizer", None) or optax.adam(lr)
-    restarts = settings.pop("restarts", 1)
-    steps, restarts = positive_int("steps", steps), positive_int("restarts", restarts)
-    jitter = float(settings.pop("restart_jitter", 0.5))
-    tol = settings.pop("tol", None)
-    window = int(settings.pop("window", 20))
-    progress = bool(settings.pop("progress", False))
-    init_params = settings.pop("init_params", None)
-    warm_start = settings.pop("warm_start", "auto")  # checked by fit
-    warn = settings.pop("warn", True)
-    if not isinstance(warn, bool):
-        raise TypeError(f"warn must be True or False; got {warn!r}")
-    average_from = _tail_start(settings, steps)
-    return _Plan(name, model, guide, loss, optimizer, steps, lr, restarts, jitter, tol, window,
-                 progress, init_params, settings, warm_start, average_from, warn)  # fmt: skip
-
-
-def _restart_starts(plan: _Plan, seed: int, features, mdp, demos):
-    """init_params for the restarts: PaperGuide's own starts when it has none."""
-    if plan.init_params is None and plan.restarts > 1 and isinstance(plan.guide, PaperGuide):
-        # PaperGuide initialises from the data alone: give every restart its own start.
-        return plan.guide.starts(
-            jax.random.PRNGKey(seed), features, mdp, demos, num=plan.restarts,
-            jitter=plan.jitter, **plan.model_kwargs,
-        )  # fmt: skip
-    return plan.init_params

@@ -228,7 +228,18 @@ def evaluate_setting(
     label: str | None = None,
     **options: Any,
 ) -> SettingResult:
-    """Run one setting and keep the fitted model and worlds (see :func:`run_setting`)."""
+    """Run one setting and keep the fitted model and worlds (see :func:`run_setting`).
+
+    Args:
+        world, size, method, num_demos, seed, transfer, length, world_options, label:
+            as for :func:`run_setting`.
+        **options: passed to :func:`run_method`, as for :func:`run_setting`.
+
+    Returns:
+        A :class:`SettingResult`: the row :func:`run_setting` returns, with the
+        fitted model, the training and transfer worlds, the demonstrations and
+        the learned reward on each transfer world.
+    """
     world_options = dict(world_options or {})
     spec = _spec(world, size, num_demos, seed, transfer, length, world_options)
     train = make_world(world, spec["size"], seed, **world_options)

@@ -105,6 +105,10 @@ def aggregate(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     standard deviation is across seeds (``ddof=1``; 0 for one seed). Rows with
     an ``error`` are left out.
 
+    Args:
+        rows: result rows, as :func:`run_setting` returns them or
+            :func:`load_results` reads them.
+
     Returns:
         One dict per group, in first-seen order of worlds and methods and
         increasing demos: ``world``, ``size``, ``method``, ``demos``, ``runs``,

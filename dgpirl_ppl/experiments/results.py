@@ -55,6 +55,12 @@ def row_key(row: Mapping[str, Any]) -> tuple:
 
     The options key is the canonical JSON of the method options, world
     options, demonstration length and number of transfer worlds.
+
+    Args:
+        row: a result row (see :func:`run_setting`).
+
+    Returns:
+        tuple: ``(world, size, method, demos, seed, options_key)``.
     """
     extra = dict(
         options=row.get("options", {}),

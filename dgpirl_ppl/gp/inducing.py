@@ -32,6 +32,7 @@ import numpy as np
 
 __all__ = ["INDUCING_METHODS", "demonstrated_pairs", "select_inducing", "select_inducing_pairs"]
 
+#: The ``method`` names :func:`select_inducing` accepts.
 INDUCING_METHODS = ("examplesplus", "random", "kmeans")
 _OVERFLOW = ("keep", "random", "visits")
 

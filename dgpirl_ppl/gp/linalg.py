@@ -295,7 +295,10 @@ def kl_gaussians_sum(means: Any, cov_chols_q: Any, L_p: Any) -> jax.Array:
     """``sum_m KL(N(means[:, m], S_m) || N(0, K_p))`` over M independent columns.
 
     The paper's ``L_KL = sum_m KL(q(v_m) || p(v_m))`` with every column
-    sharing the prior ``N(0, K_WW)``; arguments as :func:`kl_gaussians_columns`.
+    sharing the prior ``N(0, K_WW)``.
+
+    Args:
+        means, cov_chols_q, L_p: as for :func:`kl_gaussians_columns`.
 
     Returns:
         scalar.

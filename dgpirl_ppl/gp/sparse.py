@@ -182,6 +182,16 @@ def layer_moments(x: Any, W: Any, kernel: Any) -> LayerMoments:
     ``kernel`` is any covariance with ``kernel(x1, x2)`` (cross-covariance),
     ``kernel.gram(x)``, ``kernel.diag(x)`` and a scalar ``kernel.variance``
     (which scales the jitter), e.g. :class:`~dgpirl_ppl.gp.ARDSquaredExponential`.
+
+    Args:
+        x: (N, d) inputs.
+        W: (K, d) inducing inputs.
+        kernel: the covariance, as above.
+
+    Returns:
+        :class:`LayerMoments` ``(L_WW, A, sigma_b)``: the (K, K) lower Cholesky
+        factor of the jittered ``K_WW``, the (N, K) matrix ``K_xW K_WW^-1`` and
+        the (N,) FITC diagonal.
     """
     L_WW = cholesky(add_jitter(kernel.gram(W), kernel.variance))
     K_xW = kernel(x, W)
@@ -190,7 +200,15 @@ def layer_moments(x: Any, W: Any, kernel: Any) -> LayerMoments:
 
 
 def fitc_scale(sigma_b: Any, variance: Any) -> jax.Array:
-    """(N, 1) standard deviations of B given V: ``sqrt(sigma_b + jitter)``, jitter ~ ``variance``."""
+    """(N, 1) standard deviations of B given V: ``sqrt(sigma_b + jitter)``, jitter ~ ``variance``.
+
+    Args:
+        sigma_b: (N,) FITC diagonal (:func:`fitc_diagonal`).
+        variance: scalar kernel variance; the jitter is :func:`jitter` of it.
+
+    Returns:
+        (N, 1) array.
+    """
     sigma_b = jnp.asarray(sigma_b)
     return jnp.sqrt(sigma_b + jitter(variance, sigma_b.dtype))[:, None]
 
@@ -198,7 +216,13 @@ def fitc_scale(sigma_b: Any, variance: Any) -> jax.Array:
 def dtc_factors(x: Any, Z: Any, kernel: Any) -> tuple[jax.Array, jax.Array]:
     """``(L_ZZ, K_xZ)`` of a DTC GP with inducing inputs ``Z`` (K, d), for :func:`dtc_mean`.
 
-    ``kernel`` as in :func:`layer_moments`; ``L_ZZ`` (K, K) factors the
-    jittered ``K_ZZ`` and ``K_xZ`` is (N, K).
+    Args:
+        x: (N, d) inputs.
+        Z: (K, d) inducing inputs.
+        kernel: the covariance, as in :func:`layer_moments`.
+
+    Returns:
+        ``(L_ZZ, K_xZ)``: the (K, K) lower Cholesky factor of the jittered
+        ``K_ZZ`` and the (N, K) cross-covariance.
     """
     return cholesky(add_jitter(kernel.gram(Z), kernel.variance)), kernel(x, Z)

@@ -12,6 +12,8 @@
 * :func:`laplace_posterior`, :func:`nuts_posterior`, :func:`posterior_rewards`:
   a posterior over rewards at a fit (Laplace in seconds, or NUTS), and its draws.
 * :func:`set_blas_threads` / :func:`get_blas_threads`: BLAS's threads during fits (default 1).
+* :func:`init_to_declared`: the blocks' declared starts, as an autoguide's
+  ``init_loc_fn`` or NUTS's ``init_strategy``.
 * :func:`to_inference_data`: ArviZ; :func:`identified_diagnostics`: R-hat and ESS
   of the reward, the centred reward and the soft policy.
 """
@@ -25,6 +27,7 @@ from .bound import PaperBound, bound_terms
 from .fit import FitResult, fit
 from .gpirl_scheme import fit_gpirl
 from .guides import PaperGuide
+from .initialization import init_to_declared
 from .mcmc import LaplaceResult, MCMCResult, init_to_gaussian, laplace, run_nuts
 from .posterior import sample_posterior
 from .predict import point_values, predict_reward
@@ -44,6 +47,7 @@ __all__ = [
     "fit_batch",
     "fit_gpirl",
     "identified_diagnostics",
+    "init_to_declared",
     "init_to_gaussian",
     "laplace",
     "laplace_posterior",

@@ -33,10 +33,17 @@ BLAS_THREADS: int | None = 1
 
 
 def set_blas_threads(threads: int | None) -> None:
-    """BLAS threads while :func:`~dgpirl_ppl.inference.fit` and
-    :func:`~dgpirl_ppl.inference.fit_batch` run (default 1); ``None`` leaves
-    BLAS's own setting alone (e.g. for inducing sets of thousands of points
-    on a machine with many cores)."""
+    """Set the BLAS threads while :func:`~dgpirl_ppl.inference.fit` and
+    :func:`~dgpirl_ppl.inference.fit_batch` run (default 1).
+
+    Args:
+        threads: a positive thread count, or ``None`` to leave BLAS's own
+            setting alone (e.g. for inducing sets of thousands of points on a
+            machine with many cores).
+
+    Raises:
+        ValueError: ``threads`` is neither a positive integer nor None.
+    """
     global BLAS_THREADS
     if threads is not None and (
         isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
@@ -46,8 +53,11 @@ def set_blas_threads(threads: int | None) -> None:
 
 
 def get_blas_threads() -> int | None:
-    """The BLAS thread count fits run with (:func:`set_blas_threads`; ``None``:
-    BLAS's own setting is left alone)."""
+    """The BLAS thread count fits run with (:func:`set_blas_threads`).
+
+    Returns:
+        int or None: the count, or ``None`` where BLAS's own setting is left alone.
+    """
     return BLAS_THREADS
 
 

@@ -1,7 +1,8 @@
 """ArviZ ``InferenceData`` from NUTS, Laplace, SVI fits or plain posterior samples.
 
-The one place the library talks to ArviZ (written against ArviZ 0.23, the
-release that installs on Python 3.11). Groups and dimensions:
+The library's conversion to ArviZ (written against ArviZ 0.23, the release
+that installs on Python 3.11; ArviZ itself is imported on first use, by
+:mod:`._arviz`). Groups and dimensions:
 
 * ``posterior``: every latent site and deterministic site; ``reward`` has dims
   ``("chain", "draw", "state")`` (``"action"`` added for an (S, A) reward).
@@ -26,7 +27,9 @@ Chains: NUTS gives its chains. A single SVI fit (a
 chain, for which ``r_hat`` is undefined (NaN). A *restart set* -- a list of
 FitResults of the same model on the same data from different seeds -- gives
 one chain per fit, and ``r_hat`` across them is a between-starts diagnostic
-(see :func:`to_inference_data`).
+(see :func:`to_inference_data`; the checks that the fits are restarts of one
+another are in :mod:`.restart_sets`). R-hat and ESS of what the
+demonstrations identify are :mod:`.identified`'s.
 """
 
 from __future__ import annotations
@@ -43,25 +46,17 @@ from numpyro.infer import Predictive
 from numpyro.infer import log_likelihood as numpyro_log_likelihood
 from numpyro.infer.util import log_density
 
-from ..mdp import Demonstrations, soft_value_iteration
-from .fit import FitResult
+from ..mdp import Demonstrations
+from ._arviz import _arviz
+from .identified import identified_diagnostics as identified_diagnostics
 from .mcmc import LaplaceResult, MCMCResult
 from .posterior import call_arguments, model_sites, sample_posterior
+from .restart_sets import _check_restart_set, _check_site_shapes, _restart_set
 
 if TYPE_CHECKING:
     import arviz
 
 __all__ = ["identified_diagnostics", "to_inference_data"]
-
-
-def _arviz():
-    """ArviZ, imported on first use: it takes about 1.7 s, a third of importing
-    ``dgpirl_ppl.inference``, and only these converters need it."""
-    with warnings.catch_warnings():  # ArviZ 0.23 announces its 1.0 refactor on import
-        warnings.simplefilter("ignore", FutureWarning)
-        import arviz
-
-    return arviz
 
 
 def _split_args(args: tuple, kwargs: Mapping[str, Any]) -> tuple[Any, Any, Any]:
@@ -151,115 +146,6 @@ _ONE_CHAIN = (
     "range(4)] with a new guide object for each (one chain each), or run NUTS with several "
     "chains (run_nuts(..., num_chains=4))."
 )
-
-
-def _restart_set(result: Any) -> list[FitResult] | None:
-    """The fits of a FitResult or a list/tuple of them; None for any other result."""
-    if isinstance(result, FitResult):
-        return [result]
-    if not isinstance(result, list | tuple):
-        return None
-    if not result:
-        raise ValueError("result: an empty list of fits (a restart set needs at least one)")
-    for i, r in enumerate(result):
-        if not isinstance(r, FitResult):
-            raise TypeError(
-                "result must be an MCMCResult, LaplaceResult, FitResult, a list of FitResults "
-                f"or a dict of samples; got a {type(result).__name__} whose item {i} is of type "
-                f"{type(r).__name__}"
-            )
-    return list(result)
-
-
-def _name(obj: Any) -> str:
-    return getattr(obj, "__name__", type(obj).__name__)
-
-
-def _same_leaf(a: Any, b: Any) -> bool:
-    if a is b:
-        return True
-    numeric = (np.ndarray, jax.Array, np.generic, int, float, complex)
-    if isinstance(a, numeric) and isinstance(b, numeric):
-        return np.shape(a) == np.shape(b) and bool(np.array_equal(np.asarray(a), np.asarray(b)))
-    try:
-        return bool(a == b)
-    except Exception:  # an object without a usable ==
-        return False
-
-
-def _same(a: Any, b: Any) -> bool:
-    """Whether two model arguments are equal: the same pytree structure, equal leaves."""
-    if a is b:
-        return True
-    leaves_a, tree_a = jax.tree.flatten(a)
-    leaves_b, tree_b = jax.tree.flatten(b)
-    if tree_a != tree_b:
-        return False
-    return all(_same_leaf(x, y) for x, y in zip(leaves_a, leaves_b, strict=True))
-
-
-def _check_restart_set(fits: list[FitResult]) -> None:
-    """The fits share the model, the guide's type, the param sites and the data;
-    ``ValueError`` naming the first difference from ``fits[0]``."""
-    first = fits[0]
-    for i, f in enumerate(fits[1:], start=1):
-        where = f"result: fits[{i}] is not a restart of fits[0]"
-        if f.model is not first.model:
-            raise ValueError(
-                f"{where}: it fits another model ({_name(f.model)}, fits[0]: {_name(first.model)})"
-            )
-        if type(f.guide) is not type(first.guide):
-            raise ValueError(
-                f"{where}: its guide's type is {type(f.guide).__name__}, "
-                f"fits[0]'s {type(first.guide).__name__}"
-            )
-        if set(f.params) != set(first.params):
-            extra, lacks = (
-                sorted(set(f.params) - set(first.params)),
-                sorted(set(first.params) - set(f.params)),
-            )
-            raise ValueError(
-                f"{where}: its param sites differ (not in fits[0]: {extra}; missing: {lacks})"
-            )
-        for k, v in first.params.items():
-            if np.shape(f.params[k]) != np.shape(v):
-                raise ValueError(
-                    f"{where}: its param site {k!r} has shape {np.shape(f.params[k])}, "
-                    f"fits[0]'s {np.shape(v)}"
-                )
-        if f.model_args is not None and first.model_args is not None:
-            a, b = tuple(f.model_args), tuple(first.model_args)
-            if len(a) != len(b):
-                raise ValueError(
-                    f"{where}: it was fitted with {len(a)} positional argument(s), "
-                    f"fits[0] with {len(b)}"
-                )
-            for j, (x, y) in enumerate(zip(a, b, strict=True)):
-                if not _same(x, y):
-                    raise ValueError(f"{where}: its model_args[{j}] (the data) differ")
-        if f.model_kwargs is not None and first.model_kwargs is not None:
-            a, b = dict(f.model_kwargs), dict(first.model_kwargs)
-            for k in sorted(set(a) | set(b), key=str):
-                if k not in a or k not in b or not _same(a[k], b[k]):
-                    raise ValueError(f"{where}: its model_kwargs[{k!r}] differ")
-
-
-def _check_site_shapes(draws: list[dict[str, np.ndarray]]) -> None:
-    """Every fit's posterior draws have the same sites and per-draw shapes."""
-    first = draws[0]
-    for i, d in enumerate(draws[1:], start=1):
-        where = f"result: fits[{i}] is not a restart of fits[0]"
-        if set(d) != set(first):
-            raise ValueError(
-                f"{where}: its posterior sites differ (not in fits[0]: "
-                f"{sorted(set(d) - set(first))}; missing: {sorted(set(first) - set(d))})"
-            )
-        for k, v in first.items():
-            if np.shape(d[k])[1:] != np.shape(v)[1:]:
-                raise ValueError(
-                    f"{where}: its site {k!r} has shape {np.shape(d[k])[1:]}, "
-                    f"fits[0]'s {np.shape(v)[1:]}"
-                )
 
 
 def to_inference_data(
@@ -478,54 +364,3 @@ def to_inference_data(
         constant, coords=coords, dims=const_dims, default_dims=[], attrs=attrs
     )
     return az.InferenceData(**groups)
-
-
-@jax.jit
-def _soft_policies(mdp: Any, rewards: jax.Array) -> jax.Array:
-    """(chains, draws, S, A) soft-optimal policies of (chains, draws, S) rewards."""
-    one = jax.vmap(lambda r: soft_value_iteration(mdp, r).policy)
-    return jax.vmap(one)(rewards)
-
-
-def identified_diagnostics(result: MCMCResult, mdp: Any = None, reward: str = "reward") -> Any:
-    """R-hat and effective sample sizes of what the demonstrations identify.
-
-    A reward model's latents are often weakly identified (DGP-IRL's V, B and D
-    reach the reward only through a kernel with long lengthscales) and the
-    MaxEnt likelihood does not see a constant added to the reward, so chains
-    are judged on the reward, the centred reward ``r - mean_s r`` and, given
-    the MDP, the soft-optimal policy of each draw.
-
-    Args:
-        result: an :class:`MCMCResult` with a ``reward`` site of shape
-            (chains, draws, S).
-        mdp: the training MDP; the soft-policy row is left out without it.
-        reward: the name of the reward site.
-
-    Returns:
-        A :class:`pandas.DataFrame` with a row per quantity (``"reward"``,
-        ``"centred reward"``, ``"soft policy"``) and columns ``max_r_hat``,
-        ``min_ess_bulk`` and ``min_ess_tail``, each over every state (and
-        action), by ArviZ's rank-normalised split R-hat and ESS.
-    """
-    import pandas as pd  # ArviZ's dependency
-
-    az = _arviz()
-
-    if not isinstance(result, MCMCResult):
-        raise TypeError(f"result must be an MCMCResult; got {type(result).__name__}")
-    if reward not in result.samples:
-        raise ValueError(f"result has no {reward!r} site; its sites are {sorted(result.samples)}")
-    r = np.asarray(result.samples[reward], np.float64)  # (chains, draws, S)
-    quantities = {"reward": r, "centred reward": r - r.mean(-1, keepdims=True)}
-    if mdp is not None:
-        quantities["soft policy"] = np.asarray(_soft_policies(mdp, jnp.asarray(r)))
-    rows = {}
-    for name, x in quantities.items():
-        data = az.convert_to_dataset(x)
-        rows[name] = {
-            "max_r_hat": float(az.rhat(data)["x"].max()),
-            "min_ess_bulk": float(az.ess(data, method="bulk")["x"].min()),
-            "min_ess_tail": float(az.ess(data, method="tail")["x"].min()),
-        }
-    return pd.DataFrame(rows).T

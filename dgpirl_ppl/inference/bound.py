@@ -63,6 +63,7 @@ from numpyro.handlers import replay, seed, substitute, trace
 from numpyro.infer.elbo import ELBO
 from numpyro.primitives import Messenger
 
+from dgpirl_ppl._compat import masked_distribution_mask
 from dgpirl_ppl.distributions import InducingGaussian, LayerConditional
 from dgpirl_ppl.models.structure import declared_structure, structure_from_trace
 
@@ -79,7 +80,7 @@ def _mask(fn) -> Any:
     """The mask of a ``numpyro.handlers.mask``-ed distribution (None if unmasked)."""
     while True:
         if isinstance(fn, dist.MaskedDistribution):
-            return fn._mask
+            return masked_distribution_mask(fn)
         if not hasattr(fn, "base_dist"):
             return None
         fn = fn.base_dist
@@ -268,6 +269,15 @@ def bound_terms(
     rng_key: jax.Array, param_map: dict, model: Any, guide: Any, *args: Any, **kwargs: Any
 ) -> dict[str, jax.Array]:
     """The bound's terms by site, positive (adds to the bound): ``-PaperBound(sum_sites=False)``.
+
+    Args:
+        rng_key: a PRNG key (the bound is deterministic; NumPyro's loss
+            signature wants one).
+        param_map: the parameters of model and guide (e.g. ``FitResult.params``).
+        model: the model, e.g. :func:`~dgpirl_ppl.models.dgpirl`.
+        guide: its :class:`PaperGuide` (or a guide of point masses).
+        *args: the model's positional arguments (features, mdp, demos).
+        **kwargs: its keyword options.
 
     Returns:
         dict site name -> () array; their sum is the bound. For the two-layer

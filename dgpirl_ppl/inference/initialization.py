@@ -45,6 +45,10 @@ def init_to_declared(site: dict | None = None, fallback: Callable | None = None)
             the strategy with ``fallback`` bound.
         fallback: the strategy for sites without a declared start (default
             NumPyro's ``init_to_median``).
+
+    Returns:
+        the site's initial value (an array of the site's shape), or, for
+        ``site=None``, the strategy itself.
     """
     if site is None:
         return functools.partial(init_to_declared, fallback=fallback)

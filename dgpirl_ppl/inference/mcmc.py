@@ -32,6 +32,7 @@ import optax
 from numpyro.infer import MCMC, NUTS, Predictive, Trace_ELBO, init_to_median
 from numpyro.infer.autoguide import AutoLaplaceApproximation
 
+from .._compat import autoguide_unpack_and_constrain
 from ..models.starts import starts_run
 from ..models.structure import structure_of
 from .fit import FitResult, fit
@@ -161,6 +162,10 @@ def init_to_gaussian(
         scale_tril: ``{site: (d, d) lower Cholesky factor}`` of the flattened
             site's covariance (d its size); a site without one starts at its mean.
         fallback: the strategy for every other site.
+
+    Returns:
+        Without ``site``, the strategy (for ``init_strategy=`` or
+        ``init_loc_fn=``); with one, that site's initial value.
     """
     if site is None:
         return functools.partial(
@@ -380,7 +385,7 @@ def laplace(
         # guide.sample_posterior, keeping the Gaussian: one Hessian, one compilation.
         posterior = guide.get_posterior(params)
         z = posterior.sample(key, (num_samples,))
-        return posterior, guide._unpack_and_constrain(z, params)
+        return posterior, autoguide_unpack_and_constrain(guide, z, params)
 
     posterior, latents = draw(params, key)
     sites = model_sites(model, args, kwargs)

@@ -20,7 +20,8 @@ import jax
 import jax.numpy as jnp
 import optax
 from jax import lax
-from numpyro.optim import _NumPyroOptim
+
+from .._compat import is_numpyro_optimizer
 
 
 def _scaled(updates, scale):
@@ -100,7 +101,7 @@ class _NumPyro:
 
     linesearch = False
 
-    def __init__(self, optim: _NumPyroOptim):
+    def __init__(self, optim: Any):
         self.optim = optim
 
     def init(self, params):
@@ -131,7 +132,7 @@ def _adapter(optimizer):
         return _Optax(optax.adam(1e-2))
     if isinstance(optimizer, optax.GradientTransformation):
         return _Optax(optimizer)
-    if isinstance(optimizer, _NumPyroOptim):
+    if is_numpyro_optimizer(optimizer):
         return _NumPyro(optimizer)
     raise TypeError(
         "optimizer must be an optax GradientTransformation or a numpyro.optim optimiser; "

@@ -49,6 +49,18 @@ def point_values(guide: Any, params: dict, *args: Any, **kwargs: Any) -> dict:
     PaperGuide: v~, f~ and, on the world of ``args``, D* = A* v~ (its q(D)).
     Autoguides: their ``median`` of the global sites (V, f, u, w, hyperparameters);
     the state-indexed sites (B, D) are left to the model's conditional means.
+
+    Args:
+        guide: a fitted :class:`PaperGuide` or NumPyro autoguide (it must know
+            its model).
+        params: the fitted parameters (``FitResult.params``).
+        *args: the model's positional arguments, ``(features, mdp, demos)``, on
+            the world to evaluate (PaperGuide's D* is computed there).
+        **kwargs: the model's options.
+
+    Returns:
+        dict: site name -> point value (e.g. ``"V"`` (m1, K), ``"f"`` (K,),
+        PaperGuide's ``"D"`` (S, m1)).
     """
     if isinstance(guide, PaperGuide):
         return guide.median(params, *args, **kwargs)

@@ -64,6 +64,11 @@ def nuts_posterior(
             :func:`run_nuts`).
         **nuts_options: :func:`run_nuts`'s options, and ``sites`` (which
             sites are Gaussian, as :func:`laplace_posterior`'s).
+
+    Returns:
+        The :class:`MCMCResult` of :func:`run_nuts` (4 chains unless
+        ``num_chains`` says otherwise); :func:`posterior_rewards` draws its
+        rewards, on the training world or a transfer world.
     """
     if init not in NUTS_INITS:
         raise ValueError(f"init must be one of {NUTS_INITS}; got {init!r}")
@@ -112,6 +117,10 @@ def posterior_rewards(
             ``w``) are pushed through the model, whose per-state sites are
             drawn from their conditionals given them.
         mdp: the transfer world's MDP (only its state count is checked).
+
+    Returns:
+        (num, S') float64 numpy array, S' the rows of ``features`` (the
+        training world's S by default).
     """
     if isinstance(num, bool) or int(num) != num or num < 1:
         raise ValueError(f"num must be a positive integer; got {num!r}")

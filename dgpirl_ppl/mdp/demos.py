@@ -189,6 +189,9 @@ def state_action_counts(demos: Demonstrations, num_states: int, num_actions: int
     Args:
         demos: the demonstrations.
         num_states, num_actions: S and A.
+
+    Returns:
+        (S, A) float array: how many valid steps took action a in state s.
     """
     w = demos.mask.astype(jnp.result_type(float))
     flat = demos.states * num_actions + demos.actions

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from .._compat import cliff_cells
 from .demos import Demonstrations
 
 __all__ = [
@@ -118,6 +119,13 @@ def gymnasium_reward(env: Any) -> np.ndarray:
 
     The environment's own reward, to score a learned one against (e.g.
     :func:`~dgpirl_ppl.mdp.expected_value_difference`) or to demonstrate from.
+
+    Args:
+        env: a gymnasium toy-text environment (wrapped or not) with a model
+            table ``env.unwrapped.P``.
+
+    Returns:
+        (S, A) float64 numpy array.
     """
     P, S, A = _model_table(env)
     _, reward, terminal = _transitions(P, S, A)
@@ -179,6 +187,10 @@ def gymnasium_features(env: Any, kind: str = "auto") -> np.ndarray:
     A state-action model takes (S, A, F + A) features: these next to the
     action's one-hot (``dgpirl-ppl fit --state-action``).
 
+    Returns:
+        (S, F) float64 numpy array: F = 6 (FrozenLake, CliffWalking), 11
+        (Taxi) or S (one-hot).
+
     Example:
         >>> env = gymnasium.make("FrozenLake-v1", map_name="8x8")
         >>> gymnasium_features(env).shape
@@ -198,7 +210,7 @@ def gymnasium_features(env: Any, kind: str = "auto") -> np.ndarray:
     elif name == "CliffWalkingEnv":
         n_rows, n_cols = (int(v) for v in base.shape)
         states = np.arange(n_rows * n_cols)
-        cliff = np.asarray(base._cliff).reshape(-1).astype(bool)
+        cliff = np.asarray(cliff_cells(base)).reshape(-1).astype(bool)
         is_start = states == int(base.start_state_index)
         is_goal = states == n_rows * n_cols - 1
         other = ~(cliff | is_start | is_goal)

@@ -46,7 +46,6 @@ trace.
 from __future__ import annotations
 
 import functools
-import inspect
 import numbers
 from typing import Any
 
@@ -57,16 +56,17 @@ import numpyro
 import numpyro.distributions as dist
 
 from .. import gp
-from ..distributions import GPConditional, InducingGaussian, MultivariateNormal, Normal
+from ..distributions import GPConditional, MultivariateNormal, Normal
 from .common import (
     concrete,
     feature_points,
     frozen_param,
     lognormal_site,
     observe_demonstrations,
-    se_kernel,
 )
-from .setup import check_num_inducing, choose_inducing, latent_init, num_points, points_name
+from .inducing import InducingStates, _indices, _padding, _rows, inducing_prior, inducing_states
+from .kernels import make_kernel
+from .setup import latent_init
 from .starts import MARK, in_starts_run
 from .structure import STATE_PLATE, LatentLayer
 
@@ -81,148 +81,6 @@ __all__ = [
 ]
 
 INITS = ("pca", "prior")
-
-
-def inducing_prior(L_WW: jax.Array, width: int) -> dist.Distribution:
-    """p(V): ``width`` independent N(0, K_WW) rows, event shape (width, K)."""
-    K = L_WW.shape[0]
-    loc = jnp.zeros((width, K), L_WW.dtype)
-    # The factor stays (K, K): broadcasting it to (width, K, K) would make every
-    # log density a batched LAPACK call (see DESIGN-NOTES.md on jaxlib 0.10).
-    return InducingGaussian(loc, L_WW).to_event(1)
-
-
-# -- inducing states ----------------------------------------------------------------
-class InducingStates:
-    """(K,) inducing state indices, chosen when first asked for (:func:`inducing_states`).
-
-    For (S, A, F) state-action features: indices ``s * A + a`` into the S * A
-    flattened state-action pairs.
-
-    Choosing them needs concrete features and demonstrations; a program asks
-    only when its parameters are created (the inducing inputs are then fixed
-    or fitted parameters), so the same program runs inside ``jit`` and on a
-    transfer world, where nothing is chosen again. ``np.asarray(states)``,
-    ``len(states)`` and ``states()`` give the indices.
-    """
-
-    def __init__(self, features: Any, demos: Any, num: int | None, seed: int, inducing: Any):
-        self._features = concrete(features)
-        self._demos, self._num, self._seed, self._inducing = demos, num, int(seed), inducing
-        self._indices: np.ndarray | None = None
-        if inducing is not None and self._features is not None:
-            X = self._features
-            check_num_inducing(None, inducing, num_points(X), points_name(X))
-
-    def __call__(self) -> np.ndarray:
-        if self._indices is None:
-            if self._features is None:
-                raise ValueError(
-                    "inducing_states: choosing inducing states needs concrete features; pass "
-                    "the fitted parameters (the inducing inputs) when features are traced"
-                )
-            X = self._features
-            num = check_num_inducing(self._num, self._inducing, num_points(X), points_name(X))
-            self._indices = choose_inducing(X, self._demos, num, self._inducing, self._seed)
-        return self._indices
-
-    def __array__(self, dtype=None, copy=None):
-        return np.asarray(self(), dtype=dtype)
-
-    def __len__(self) -> int:
-        return len(self())
-
-    def __repr__(self) -> str:
-        chosen = "not chosen yet" if self._indices is None else f"{len(self._indices)} states"
-        return f"InducingStates({chosen})"
-
-
-def inducing_states(
-    features: Any, demos: Any = None, num: int | None = None, *, seed: int = 0, inducing: Any = None
-) -> InducingStates:
-    """The states whose inputs become a GP's inducing inputs, as ``dgpirl`` chooses them.
-
-    Every demonstrated state, topped up at random to ``num`` (the toolkit's
-    "examplesplus"; when more states are demonstrated, all are kept, so K may
-    exceed ``num``). Chosen lazily (see :class:`InducingStates`).
-
-    For (S, A, F) state-action features the points are the S * A state-action
-    pairs: every demonstrated pair, topped up at random with other pairs, as
-    indices ``s * A + a`` into the flattened (S * A, F) features (what the
-    blocks flatten state-action inputs to).
-
-    Args:
-        features: (S, F) state features or (S, A, F) state-action features.
-        demos: the demonstrations (:class:`~dgpirl_ppl.mdp.Demonstrations`, an
-            (N, T, 2) array) or ``None``.
-        num: K, default ``min(64, S)`` (``min(64, S * A)`` for state-action
-            features).
-        seed: seed of the random top-up.
-        inducing: (K,) explicit state indices instead (pair indices ``s * A +
-            a`` for state-action features; checked, returned as given).
-
-    Returns:
-        :class:`InducingStates`, (K,) indices when asked for.
-    """
-    if num is not None and (isinstance(num, bool) or int(num) != num or num < 1):
-        raise ValueError(f"num must be a positive integer or None; got {num!r}")
-    if demos is not None and not hasattr(demos, "states"):
-        arr = np.asarray(demos)
-        if arr.ndim == 3 and arr.shape[-1] == 2:
-            from ..mdp import Demonstrations
-
-            demos = Demonstrations.from_array(arr)
-    return InducingStates(features, demos, num, seed, inducing)
-
-
-def _indices(inducing: Any) -> np.ndarray:
-    idx = inducing() if callable(inducing) else inducing
-    idx = np.asarray(idx)
-    if idx.ndim != 1 or idx.size < 1 or not np.issubdtype(idx.dtype, np.integer):
-        raise ValueError("inducing must be a non-empty 1-d array of state indices")
-    return idx.astype(np.int64)
-
-
-def inert_points(inputs: np.ndarray, num: int) -> np.ndarray:
-    """(num, d) inducing inputs that no state's kernel reaches.
-
-    Point j sits ``1000 (j + 1)`` input ranges beyond the inputs' maximum in
-    every dimension: with the data-driven inverse squared lengthscales
-    (10 / range^2) its covariance with every state and with every other point
-    underflows to exactly 0, so its column of A = K_XW K_WW^-1 is 0, its
-    inducing output stays at 0 (no gradient reaches it) and the reward and
-    every other parameter are those of the unpadded model. What changes is
-    the bound, by a constant: the padded f's prior normaliser. Exact for fixed
-    kernel hyperparameters (the default); a learned reward-kernel variance
-    would feel that normaliser.
-    """
-    span = np.maximum(np.ptp(inputs, axis=0), 1.0)
-    steps = 1000.0 * np.arange(1, num + 1)[:, None]
-    return inputs.max(0)[None, :] + steps * span[None, :]
-
-
-def _padding(idx: np.ndarray, inducing_size: int | None) -> int:
-    if inducing_size is None:
-        return 0
-    if inducing_size < len(idx):
-        raise ValueError(
-            f"inducing_size={inducing_size} is below the {len(idx)} inducing states chosen "
-            "(every demonstrated state is kept); pad to at least that many"
-        )
-    return int(inducing_size) - len(idx)
-
-
-def _rows(inputs: Any, inducing: Any, inducing_size: int | None, dtype: Any) -> jax.Array:
-    """(K + pad, d) the inputs at the inducing states, then the inert points."""
-    idx = _indices(inducing)
-    pad = _padding(idx, inducing_size)
-    x = concrete(inputs)
-    if x is None:  # traced inputs (a trace for shapes only): the same rows, in jnp
-        x = jnp.asarray(inputs)
-        if pad:
-            raise ValueError("inducing_size: padding needs concrete inputs")
-        return x[jnp.asarray(idx)].astype(dtype)
-    return jnp.asarray(np.concatenate([x[idx], inert_points(x, pad)]), dtype)
 
 
 # -- starts -------------------------------------------------------------------------
@@ -312,44 +170,6 @@ def _one_of(inducing: Any, given: Any, name: str, block_name: str) -> None:
             f"{block_name}: give exactly one of inducing= ((K,) state indices, e.g. "
             f"inducing_states(features, demos)) and {name}= ((K, d) inducing inputs)"
         )
-
-
-def make_kernel(
-    prefix: str,
-    kernel: Any,
-    inputs: Any,
-    dtype: Any,
-    *,
-    learn: bool = False,
-    noise: bool = True,
-    lengthscale_factor: float = 10.0,
-    variance_factor: float = 1.0,
-) -> Any:
-    """A block's kernel: an instance as given, or a class (default the squared
-    exponential) built with the data-driven defaults of ``inputs`` (see
-    :func:`~dgpirl_ppl.models.common.se_kernel`; a class without a ``noise_var``
-    argument gets no noise term), fixed or with ``learn`` log-normal sites."""
-    if kernel is not None and not isinstance(kernel, type):
-        if not callable(kernel) or not hasattr(kernel, "variance"):
-            raise TypeError(
-                "kernel must be a kernel instance (kernel(x1, x2), .gram, .diag, .variance) or "
-                f"a kernel class such as dgpirl_ppl.gp.ARDMatern52; got {kernel!r}"
-            )
-        return kernel
-
-    def start_inputs():
-        x = concrete(inputs)
-        return inputs if x is None else x
-
-    se = se_kernel(
-        prefix, start_inputs, dtype, learn=learn, noise=noise,
-        lengthscale_factor=lengthscale_factor, variance_factor=variance_factor,
-    )  # fmt: skip
-    if kernel is None or kernel is gp.ARDSquaredExponential:
-        return se
-    if "noise_var" in inspect.signature(kernel).parameters:
-        return kernel(se.variance, se.inv_lengthscales, se.noise_var)
-    return kernel(se.variance, se.inv_lengthscales)
 
 
 def _check_factor(name: str, value: Any) -> float:

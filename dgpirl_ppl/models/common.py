@@ -238,6 +238,15 @@ def frozen_param(name: str, init: Any, **kwargs: Any) -> jax.Array:
     The site is marked ``frozen=True``, which
     :func:`~dgpirl_ppl.inference.fit` reads to keep it out of the optimiser
     state (so that no weight decay or momentum moves it).
+
+    Args:
+        name: the parameter's site name.
+        init: its initial value, or a callable taking a PRNG key that returns it.
+        **kwargs: passed to ``numpyro.param`` (e.g. ``constraint``).
+
+    Returns:
+        The parameter's value (its first value, or a fit's), with its gradient
+        stopped.
     """
     return jax.lax.stop_gradient(numpyro.param(name, init, frozen=True, **kwargs))
 

@@ -224,7 +224,29 @@ def structure(layers: Any = (2,), **_options: Any) -> Structure:
     )
 
 
-def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
+def dgpirl(
+    features: Any,
+    mdp: Any,
+    demos: Any = None,
+    *,
+    layers: Any = (2,),
+    num_inducing: int | None = None,
+    inducing_size: int | None = None,
+    inducing: Any = None,
+    input_connected: bool = False,
+    learn_kernel: bool = False,
+    learn_lambda: bool = False,
+    noise: bool = True,
+    lambda_factor: float = 50.0,
+    latent_lengthscale_factor: float = 10.0,
+    reward_lengthscale_factor: float = 10.0,
+    reward_variance_factor: float | None = None,
+    seed: int = 0,
+    num_demos: int | None = None,
+    length: int | None = None,
+    planner_tol: float | None = None,
+    rationality: Any = 1.0,
+) -> None:
     """The DGP-IRL reward model (the paper's eq. 5), of any depth.
 
     State features (S, F) give a state reward (S,); state-action features
@@ -254,7 +276,7 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
             state-action features, indices ``s * A + a`` of pairs).
         inducing_size: pad the inducing set to this many points with inert
             ones that no state's kernel reaches
-            (:func:`~dgpirl_ppl.models.blocks.inert_points`): the
+            (:func:`~dgpirl_ppl.models.inducing.inert_points`): the
             same reward as without them, and one shape for problems whose
             demonstrations visit different numbers of states, so that
             :func:`~dgpirl_ppl.inference.fit_batch` runs them as one program.
@@ -290,6 +312,7 @@ def dgpirl(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None:
             (default 1, the paper's), or ``"learned"``: the site
             ``"rationality"`` ~ LogNormal(0, 1), sampled after the reward.
     """
+    options = {k: v for k, v in locals().items() if k not in ("features", "mdp", "demos")}
     # Its parameters are created at its starts, however it is run (a trace, Predictive).
     create_at_starts(_program)(features, mdp, demos, **options)
 

@@ -159,6 +159,11 @@ def starts_run(model: Callable, *args: Any, **kwargs: Any) -> Starts:
     hidden from any handler outside it, so its parameters are concrete arrays
     computed as numpy computes them.
 
+    Args:
+        model: the program.
+        *args: its positional arguments (features, mdp, demos).
+        **kwargs: its keyword options.
+
     Returns:
         :class:`Starts`: the parameters created, every latent site's start.
     """

@@ -169,6 +169,10 @@ def structure_of(model: Any, *args: Any, params: dict | None = None, **options: 
         params: parameter values to run it with (a fit's; otherwise the
             parameters are created as a fit would create them).
         **options: its keyword options.
+
+    Returns:
+        The declared or marked :class:`Structure` (``Structure()`` for an
+        undeclared program called without arguments).
     """
     declared = declared_structure(model, **options)
     if declared is not None:

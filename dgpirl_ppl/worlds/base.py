@@ -78,7 +78,7 @@ class World:
 
     @property
     def reward_sa(self) -> np.ndarray:
-        """(S, A) float64: the true reward per state-action pair (the toolkit's ``r``)."""
+        """The true reward per state-action pair, (S, A) float64 (the toolkit's ``r``)."""
         if self.reward.ndim == 2:
             return self.reward
         return np.repeat(self.reward[:, None], self.mdp.num_actions, axis=1)

@@ -136,3 +136,53 @@ def test_run_method_averages_the_tail_it_is_asked_to(tiny):
             run_method("maxent", world.features, world.mdp, demos, steps=8, average_tail=bad)
     with pytest.raises(ValueError, match=r"\['average_tail'\] are SVI settings"):
         run_method("gpirl", world.features, world.mdp, demos, average_tail=0.5)
+
+
+@pytest.mark.parametrize(
+    "method, option, near",
+    [("dgpirl", "layer", "layers"), ("maxent", "priors", "prior"), ("mwal", "iteration", "iterations"),
+     ("gpirl", "num_inducng", "num_inducing")],
+)  # fmt: skip
+def test_an_unknown_option_is_refused_with_the_known_ones(tiny, method, option, near):
+    world, demos = tiny
+    with pytest.raises(TypeError, match=rf"unknown option \['{option}'\] for {method}.*'{near}'"):
+        run_method(method, world.features, world.mdp, demos, **{option: 1})
+
+
+def test_an_unknown_option_of_a_users_model_is_refused_and_kwargs_models_take_any(tiny):
+    world, demos = tiny
+
+    def model(features, mdp, demos=None, *, scale=1.0):
+        dp.models.maxent(features, mdp, demos, prior_scale=scale)
+
+    with pytest.raises(TypeError, match=r"unknown option \['scael'\].*'scale'.*'steps'"):
+        run_method(model, world.features, world.mdp, demos, scael=2.0)
+    rm = run_method(model, world.features, world.mdp, demos, scale=2.0, steps=2, warn=False)
+    assert rm.fit.model_kwargs == {"scale": 2.0}
+
+
+def test_model_seed_is_the_models_seed_and_seed_the_fits(tiny):
+    """run_method's ``seed`` is the fit's; the model's own ``seed`` (dgpirl's inducing
+    top-up) is ``model_seed``, so the two never shadow each other."""
+    world, demos = tiny
+    opts = dict(steps=1, warn=False, num_inducing=12)
+    a = run_method("dgpirl", world.features, world.mdp, demos, seed=1, **opts)
+    b = run_method("dgpirl", world.features, world.mdp, demos, seed=1, model_seed=5, **opts)
+    assert "seed" not in a.fit.model_kwargs and b.fit.model_kwargs["seed"] == 5
+    assert a.fit.seed == b.fit.seed == 1
+    # W, the inducing inputs: the demonstrated states topped up at random by the model's seed
+    assert not np.array_equal(np.asarray(a.fit.params["W"]), np.asarray(b.fit.params["W"]))
+
+
+def test_dgpirl_shows_every_option_in_its_signature():
+    import inspect
+
+    from dgpirl_ppl.models.deepgp import configure
+
+    ours = inspect.signature(dp.models.dgpirl).parameters
+    theirs = inspect.signature(configure).parameters
+    assert list(ours) == list(theirs)
+    assert all(ours[k].default == theirs[k].default for k in ours)
+    assert all(
+        p.kind is p.KEYWORD_ONLY for k, p in ours.items() if k not in ("features", "mdp", "demos")
+    )

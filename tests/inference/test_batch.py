@@ -175,7 +175,7 @@ def test_lanes_share_one_program_and_change_no_bit(world):
 def test_a_failing_lane_stops_the_others_and_its_error_is_raised(world, monkeypatch):
     """Two lanes: when one lane's block fails, the other stops at its next chunk
     and fit_batch raises the failure itself, not the other lane's stop."""
-    from dgpirl_ppl.inference import batch
+    from dgpirl_ppl.inference import scheduling as batch
 
     seen, original = [], batch._run_block
 
@@ -240,7 +240,7 @@ _SHARDED = textwrap.dedent(
         np.testing.assert_array_equal(a.losses, b.losses)
     # a block failing on device 1 stops device 0's at its next chunk, and the
     # failure itself is what fit_batch raises
-    from dgpirl_ppl.inference import batch
+    from dgpirl_ppl.inference import scheduling as batch
     run = batch._run_block
     def failing(block, *args, **kw):
         if block.device.id == 1:
@@ -329,7 +329,7 @@ def test_the_batched_program_makes_no_batched_lapack_call(world):
     loop of unbatched calls, and the batched step gives the unbatched values."""
     from numpyro.infer import SVI
 
-    from dgpirl_ppl.inference.batch import lapack_unbatched
+    from dgpirl_ppl._compat import lapack_unbatched
 
     from .test_bound import _batched_lapack_calls
 

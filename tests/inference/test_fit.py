@@ -575,7 +575,7 @@ def _fit_start(model, guide, X, mdp, demos):
     from numpyro.infer import SVI
 
     from dgpirl_ppl.inference import PaperBound
-    from dgpirl_ppl.inference.fit import _start
+    from dgpirl_ppl.inference.restarts import _start
 
     svi = SVI(model, guide, numpyro.optim.SGD(1.0), PaperBound())
     params, frozen = _start(svi, jax.random.PRNGKey(3), (X, mdp, demos), None, {})

@@ -4,7 +4,6 @@ the warnings are those a user saw before, and a second process compiles nothing.
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import subprocess
@@ -25,9 +24,8 @@ import dgpirl_ppl as dp
 from dgpirl_ppl.inference import fit, fit_batch
 from dgpirl_ppl.inference._steps import _chunk_inputs, _make_chunk_fn, _restart_keys
 from dgpirl_ppl.inference.optimizers import _adapter
+from dgpirl_ppl.inference.restarts import _initial_carry, _start
 from dgpirl_ppl.likelihood import maxent_log_likelihood
-
-fit_module = importlib.import_module("dgpirl_ppl.inference.fit")
 
 UNCONVERGED = "soft_value_iteration did not converge: stopped after 3 iterations"
 
@@ -64,8 +62,8 @@ def test_a_fit_warns_for_each_unconverged_step_without_a_callback(world, demos):
     init_key, run_key = _restart_keys(0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", dp.ConvergenceWarning)  # the eager initialisation
-        start, frozen = fit_module._start(svi, init_key, args, None, kwargs)
-    carry = fit_module._initial_carry(opt, start, frozen)
+        start, frozen = _start(svi, init_key, args, None, kwargs)
+    carry = _initial_carry(opt, start, frozen)
     chunk = _make_chunk_fn(opt, loss, capped, guide, args, kwargs, svi.constrain_fn)
     assert "callback" not in chunk.trace(carry, run_key, _chunk_inputs(0, 2, 2)).lower().as_text()
     planner = jax.jit(lambda r: dp.soft_value_iteration(world.mdp, r, max_iter=3).v)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,8 +18,7 @@ from dgpirl_ppl.experiments import run_method, run_method_batch
 from dgpirl_ppl.inference import _steps, fit, fit_batch
 from dgpirl_ppl.inference._steps import _chunk_inputs, _make_chunk_fn, _warm_starts
 from dgpirl_ppl.inference.optimizers import _adapter
-
-fit_module = importlib.import_module("dgpirl_ppl.inference.fit")
+from dgpirl_ppl.inference.restarts import _initial_carry, _start
 
 
 @pytest.fixture(scope="module")
@@ -66,8 +63,8 @@ def test_each_step_starts_from_the_last_good_points_solution(world, demos):
     opt, loss = _adapter(optax.adam(0.05)), Trace_ELBO()
     svi = SVI(model, guide, numpyro.optim.SGD(1.0), loss)
     init_key, run_key = jax.random.split(jax.random.PRNGKey(0))
-    start, frozen = fit_module._start(svi, init_key, args, None, {})
-    carry = fit_module._initial_carry(opt, start, frozen)
+    start, frozen = _start(svi, init_key, args, None, {})
+    carry = _initial_carry(opt, start, frozen)
     starts = _warm_starts(opt, loss, model, guide, args, {}, svi.constrain_fn, start, run_key,
                           True)  # fmt: skip
     assert len(starts) == 1 and starts[0].shape == (world.mdp.num_states,)
