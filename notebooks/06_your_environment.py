@@ -96,12 +96,12 @@ print("quick run (DGPIRL_SMALL=1)" if SMALL else "full run")
 # for scoring.
 #
 # Two sets of state features, both computed from the map alone so that they
-# exist on any other map too: the README's, which `gymnasium_features(env)`
+# exist on any other map too: "tiles, row, col", which `gymnasium_features(env)`
 # gives for FrozenLake (the tile's one-hot S/F/H/G next to the cell's row and
 # column scaled to [0, 1]), and the tiles alone. On the
 # tiles every feature is 0 or 1, and `run_method("dgpirl", ...)` then uses the
 # DGP-IRL authors' structure for binary features
-# (`recommended_options` below); on the README's mixed features it keeps the
+# (`recommended_options` below); on the mixed "tiles, row, col" features it keeps the
 # input-connected model with a tighter reward prior.
 
 
@@ -114,7 +114,7 @@ def lake(desc=None):
 
 
 def lake_features(env):
-    """``{name: (S, F)}``: the README's features (tiles, row, column) and the tiles alone."""
+    """``{name: (S, F)}``: "tiles, row, col" (the tile, its row and column) and the tiles alone."""
     X = gymnasium_features(env)  # (S, 6): the S/F/H/G one-hot, the row and column in [0, 1]
     return {"tiles, row, col": X, "tiles": X[:, :4]}
 
@@ -260,8 +260,8 @@ table = pd.DataFrame(rows).set_index(["features", "method"])
 rounded(table, {"EVD": 4, "agreement": 3, "chance": 3, "seconds": 1})
 
 # %% [markdown]
-# The same methods on the logs of the expert of scale 10, with the README's
-# features, for comparison (the scale-100 columns repeat the table above).
+# The same methods on the logs of the expert of scale 10, with the "tiles, row,
+# col" features, for comparison (the scale-100 columns repeat the table above).
 
 # %%
 weak = logs[10.0].demonstrations
@@ -501,13 +501,13 @@ pd.DataFrame([{"reward": label.replace("\n", ", "),
 #   the 100-step limit (6), from 5 to 100 steps long (median 40), 2833
 #   demonstrated steps in all, which `from_episodes` pads to 100.
 # * **Which methods learned, with the true model.** MaxEnt, GPIRL and DGP-IRL
-#   score EVD 0.0000 on both feature sets, DGP-IRL 0.0075 on the README's,
+#   score EVD 0.0000 on both feature sets, DGP-IRL 0.0075 on "tiles, row, col",
 #   against 0.4146 for the zero reward; their rewards are largest on the goal.
 #   MMP, MWAL and LEARCH score the zero reward's 0.4146, except MWAL on the
 #   tiles (0.3906); their rewards are largest on the start or the cell next to
 #   it, and rank the goal 50th to 57th of 64 states (MWAL on the tiles: 2nd).
 #   The tiles alone, where DGP-IRL uses the authors' structure for binary
-#   features, score as the README's features do for MaxEnt, GPIRL, MMP and
+#   features, score as "tiles, row, col" does for MaxEnt, GPIRL, MMP and
 #   LEARCH, a little better for DGP-IRL (0.0000 against 0.0075) and MWAL.
 # * **Which warned.** No check fired on any FrozenLake fit: not on the
 #   baselines, five of whose six fits score the zero reward's EVD (their
@@ -538,6 +538,6 @@ pd.DataFrame([{"reward": label.replace("\n", ", "),
 #   episodes falls into the cliff; 58 reach the goal.
 # * **Transfer.** On 8 new maps (zero reward: 0.056 to 0.552, mean 0.299)
 #   MaxEnt and GPIRL score 0.000 on every map with both feature sets, DGP-IRL
-#   at most 0.005; MMP, LEARCH and MWAL on the README's features score the zero
+#   at most 0.005; MMP, LEARCH and MWAL on "tiles, row, col" score the zero
 #   reward's EVD on every map, MMP and LEARCH on the tiles about the same (mean
 #   0.298 and 0.299), MWAL on the tiles 0.089 on average.
