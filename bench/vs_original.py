@@ -12,7 +12,13 @@ beside the original's EVDs and seconds, and whether ours is *no worse*
 (training and mean transfer EVD each <= max(1.1 x original, original + 0.5)).
 
     python bench/vs_original.py [--methods maxent,gpirl,dgpirl,mwal,learch]
-        [--only objectworld32] [--out vs_original.jsonl] [--float32]
+        [--only objectworld32] [--out vs_original.jsonl] [--float32] [--cache DIR]
+
+Each row records whether it was its method's first fit of that world size in
+the process (``first``: compilation included); the summary gives the median
+seconds of first and later fits beside the original's. ``--cache DIR`` turns
+JAX's persistent compilation cache on in DIR: run a command twice with it, in
+two processes, for the seconds of a fresh process with the cache warm.
 
 Rows stream to ``--out`` (one JSON line per fit) and a rerun skips the rows
 already there, so an interrupted run resumes.
@@ -105,8 +111,13 @@ def main(argv=None) -> int:
         default="{}",
         help='JSON of per-method options, e.g. \'{"learch": {"visitation": "toolkit"}}\'',
     )
+    p.add_argument("--cache", default=None, help="JAX persistent compilation cache folder")
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", not args.float32)
+    if args.cache:
+        jax.config.update("jax_compilation_cache_dir", args.cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
     methods = [m for m in args.methods.split(",") if m]
     options = json.loads(args.options)
     unknown = sorted(set(methods) - set(METHODS))
@@ -122,7 +133,7 @@ def main(argv=None) -> int:
                 continue
             done[(row["world"], row["n"], row["demos"], row["method"], _key(row["options"]))] = row
     print(header("float32" if args.float32 else "float64"), flush=True)
-    rows = []
+    rows, fitted = [], set()  # (method, world, n) fitted in this process
     for (world, n, N), entry in load_datasets(args.only).items():
         mdp = grid_mdp(entry["data"])
         for method in methods:
@@ -131,6 +142,8 @@ def main(argv=None) -> int:
             if key not in done:
                 row = dict(world=world, n=n, demos=N, method=method, options=opts)
                 row.update(evaluate(method, entry["data"], mdp, **opts))
+                row.update(first=(method, world, n) not in fitted, cache=bool(args.cache))
+                fitted.add((method, world, n))
                 orig = entry["originals"].get(method)
                 if orig is not None:
                     row.update(
@@ -163,7 +176,7 @@ def _line(r: dict) -> str:
     return (
         f"{r['world']}{r['n']} N={r['demos']:<3d} {r['method']:<7s} "
         f"train {r['evd_train']:.2f} transfer {np.mean(r['evd_transfer']):.2f} "
-        f"({r['seconds']:.1f} s){orig}"
+        f"({r['seconds']:.1f} s{', first of its size' if r.get('first') else ''}){orig}"
     )
 
 
@@ -200,8 +213,9 @@ def summary(rows: list[dict]) -> str:
         if "orig_train" in r:
             by[r["method"]].append(r)
     lines = [
-        "| method | no worse | mean train ours / original | mean transfer ours / original | max seconds ours/original |",
-        "|---|---|---|---|---|",
+        "| method | no worse | mean train ours / original | mean transfer ours / original "
+        "| max seconds ours/original | median s: first of a size / later / original |",
+        "|---|---|---|---|---|---|",
     ]
     for m in METHODS:
         rs = by.get(m)
@@ -219,8 +233,15 @@ def summary(rows: list[dict]) -> str:
         )
         ratio = max(r["seconds"] / r["orig_seconds"] for r in rs)
         ratio = f"1/{1 / ratio:.0f}" if ratio < 0.5 else f"{ratio:.2f}"
+        first = [r["seconds"] for r in rs if r.get("first")]
+        later = [r["seconds"] for r in rs if r.get("first") is False]
+        med = " / ".join(
+            f"{np.median(x):.1f}" if x else "-"
+            for x in (first, later, [r["orig_seconds"] for r in rs])
+        )
         lines.append(
-            f"| {m} | {ok} of {len(rs)} | {tr[0]:.2f} / {tr[1]:.2f} | {tt[0]:.2f} / {tt[1]:.2f} | {ratio} |"
+            f"| {m} | {ok} of {len(rs)} | {tr[0]:.2f} / {tr[1]:.2f} | {tt[0]:.2f} / {tt[1]:.2f} "
+            f"| {ratio} | {med} |"
         )
     return "\n".join(lines)
 

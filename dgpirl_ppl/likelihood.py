@@ -77,7 +77,10 @@ def maxent_log_likelihood(
         reward: (S,) or (S, A) array; differentiable (any order).
         demos: :class:`Demonstrations`, or an (N, T, 2) array of (state, action)
             pairs with -1 marking padding.
-        tol, max_iter: passed to :func:`soft_value_iteration`.
+        tol: the soft value iteration's absolute tolerance, passed to
+            :func:`soft_value_iteration` (``None``: its default).
+        max_iter: the soft value iteration's iteration cap, passed to
+            :func:`soft_value_iteration` (``None``: its default).
 
     Returns:
         () array of the reward's dtype.
@@ -136,7 +139,10 @@ class MaxEntIRL(Distribution):
         length: T, the trajectory length for sampling and the event shape.
         start: (S,) start distribution for sampling (default the MDP's ``mdp.start``,
             uniform where it has none).
-        tol, max_iter: passed to :func:`soft_value_iteration`.
+        tol: the soft value iteration's absolute tolerance, passed to
+            :func:`soft_value_iteration` (``None``: its default).
+        max_iter: the soft value iteration's iteration cap, passed to
+            :func:`soft_value_iteration` (``None``: its default).
         validate_args: NumPyro's argument validation flag.
     """
 
@@ -189,15 +195,18 @@ class MaxEntIRL(Distribution):
 
     @constraints.dependent_property(is_discrete=True, event_dim=2)
     def support(self):
+        """(T, 2) integer (state, action) pairs of the MDP, state -1 marking padding."""
         return _Trajectories(self.mdp.num_states, self.mdp.num_actions)
 
     def log_prob(self, value):
+        """``sum_t Q(s_t, a_t) - V(s_t)`` of (..., T, 2) trajectories: (...) array."""
         value = jnp.asarray(value)
         if value.shape[-1:] != (2,) or value.ndim < 2:
             raise ValueError(f"value must have shape (..., T, 2); got {value.shape}")
         return _trajectory_log_prob(self.log_policy, value.astype(jnp.int32))
 
     def sample(self, key, sample_shape=()):
+        """Roll the soft policy out from ``start``: ``sample_shape + (T, 2)`` pairs."""
         n = 1
         for d in sample_shape:
             n *= int(d)
@@ -221,7 +230,10 @@ def maxent_irl_factor(
 
     Args:
         name: the factor's site name.
-        mdp, reward, demos: as for :func:`maxent_log_likelihood`.
+        mdp: the MDP.
+        reward: (S,) or (S, A) array, as for :func:`maxent_log_likelihood`.
+        demos: :class:`Demonstrations`, or an (N, T, 2) array of (state,
+            action) pairs with -1 marking padding.
         **solver_options: as for :func:`maxent_log_likelihood` (``tol``,
             ``max_iter``).
 

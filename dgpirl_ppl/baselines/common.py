@@ -343,9 +343,9 @@ class VisitationMatch:
         mdp: the MDP.
         demos: the expert's demonstrations.
         visitation: one of :data:`VISITATIONS`.
-        start: the learner's start distribution for ``"toolkit"`` and
-            ``"normalized"`` (see :func:`resolve_start`); must be ``None`` for
-            ``"matched"``, which starts where the demonstrations start.
+        start: the learner's start for ``"toolkit"`` and ``"normalized"``
+            (:func:`resolve_start`; ``None``: ``mdp.start``, else uniform); must
+            be ``None`` for ``"matched"``, which starts where the demonstrations start.
         state_action: compare state-action visitations (S, A) instead (for
             state-action features): the expert's ``mu_E(s, a)``, the
             learner's ``D(s) pi(a|s)``.
@@ -382,8 +382,8 @@ class VisitationMatch:
                 raise ValueError("start must be None with visitation='matched'")
             self._matched = MatchedVisitation(mdp, demos)
             self.start = empirical_start(demos, S)
-        else:
-            self.start = resolve_start(start, demos, S)
+        else:  # None: the MDP's own start distribution where it has one (the toolkit's: uniform)
+            self.start = resolve_start(mdp.start if start is None else start, demos, S)
 
     def plan(self, reward_sa: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Greedy plan on ``reward_sa`` (S, A) and the learner's visitation.

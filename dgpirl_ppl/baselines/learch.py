@@ -95,8 +95,9 @@ def learch(
             (``mu_E`` rescaled to the learner's mass ``1/(1-gamma)``) or
             ``"matched"``; see :data:`~dgpirl_ppl.baselines.common.VISITATIONS`.
         start: the learner's start distribution for ``"toolkit"`` and
-            ``"normalized"``: ``None``/``"uniform"`` (the toolkit),
-            ``"empirical"`` or an (S,) array.
+            ``"normalized"``: ``None`` (the MDP's ``start`` where it has one,
+            else uniform, the toolkit's), ``"uniform"``, ``"empirical"`` or an
+            (S,) array.
 
     Returns:
         :class:`~dgpirl_ppl.baselines.common.LinearRewardModel` with the

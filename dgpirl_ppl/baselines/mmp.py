@@ -107,8 +107,9 @@ def mmp(
         visitation: ``"normalized"`` (default: ``mu_E`` rescaled to the
             learner's mass ``1/(1-gamma)``) or ``"toolkit"`` (``mu_E`` as
             published); see :data:`~dgpirl_ppl.baselines.common.VISITATIONS`.
-        start: the start distribution of the margin term: ``None``/``"uniform"``
-            (the toolkit's ``sum(V)/S``), ``"empirical"`` or an (S,) array.
+        start: the start distribution of the margin term: ``None`` (the MDP's
+            ``start`` where it has one, else uniform, the toolkit's ``sum(V)/S``),
+            ``"uniform"``, ``"empirical"`` or an (S,) array.
 
     Returns:
         :class:`~dgpirl_ppl.baselines.common.LinearRewardModel` with the

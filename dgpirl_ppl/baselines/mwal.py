@@ -151,8 +151,9 @@ def mwal(
             constant is never returned, unless every round's is) or
             ``"keep"`` (the toolkit's rule).
         start: the learner's start distribution for ``"toolkit"`` and
-            ``"normalized"``: ``None``/``"uniform"`` (the toolkit),
-            ``"empirical"`` or an (S,) array.
+            ``"normalized"``: ``None`` (the MDP's ``start`` where it has one,
+            else uniform, the toolkit's), ``"uniform"``, ``"empirical"`` or an
+            (S,) array.
         scaling: ``"none"`` (default, the toolkit: the features as given) or
             ``"unit"`` (columns outside [0, 1] min-max scaled first,
             :func:`unit_scaling`); :data:`SCALINGS`.

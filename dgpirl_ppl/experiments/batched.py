@@ -87,10 +87,13 @@ def run_method_batch(
         problems: a sequence of ``(features, mdp, demos)``.
         seeds: one seed for all problems or one per problem (the fit's seed,
             as ``run_method(..., seed=)``).
-        devices, block_size, lanes: run each group in blocks of at most
-            ``block_size`` fits, spread over these devices (``"all"``: every
-            local device), ``lanes`` of them side by side on each; see
+        devices: the devices each group's blocks are spread over (``None``:
+            the default device; ``"all"``: every local device), as for
             :func:`~dgpirl_ppl.inference.fit_batch`.
+        block_size: the most fits one block of a group runs (``None``:
+            :func:`~dgpirl_ppl.inference.fit_batch`'s default).
+        lanes: how many blocks each device runs side by side (``None``:
+            :func:`~dgpirl_ppl.inference.fit_batch`'s default).
         **options: as for :func:`run_method`.
 
     Returns:

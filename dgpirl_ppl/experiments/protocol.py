@@ -231,8 +231,20 @@ def evaluate_setting(
     """Run one setting and keep the fitted model and worlds (see :func:`run_setting`).
 
     Args:
-        world, size, method, num_demos, seed, transfer, length, world_options, label:
-            as for :func:`run_setting`.
+        world: ``"objectworld"``, ``"binaryworld"`` or ``"highway"``, as for
+            :func:`run_setting`.
+        size: grid side / road length (``None``: the paper's 32), as for
+            :func:`run_setting`.
+        method: a method name of :func:`run_method` or a NumPyro model (then
+            pass ``guide=``), as for :func:`run_setting`.
+        num_demos: N, the number of demonstrations.
+        seed: the restart: world placement, demonstration key and fit seed.
+        transfer: the number of transfer worlds.
+        length: T, the steps per demonstration.
+        world_options: the world constructor's options, as for
+            :func:`run_setting`.
+        label: the row's method name (default the method's name), as for
+            :func:`run_setting`.
         **options: passed to :func:`run_method`, as for :func:`run_setting`.
 
     Returns:

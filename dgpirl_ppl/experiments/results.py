@@ -43,6 +43,14 @@ def jsonable(value: Any) -> Any:
 
 
 def recorded_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """The method options a row records: JSON-able, without those that only change reporting.
+
+    Args:
+        options: the method options of a setting (``steps``, ``progress``, ...).
+
+    Returns:
+        dict: :func:`jsonable` of ``options`` without ``progress``.
+    """
     return jsonable({k: v for k, v in options.items() if k not in _UNRECORDED})
 
 

@@ -266,7 +266,13 @@ def select_inducing_pairs(
         demos: the demonstrations (``states``, ``actions`` and optional
             ``lengths`` attributes), or ``None``.
         num: K, 1 <= num <= S * A.
-        method, overflow, kmeans_iterations: as for :func:`select_inducing`.
+        method: ``"examplesplus"``, ``"random"`` or ``"kmeans"`` (over the
+            S * A pairs), as for :func:`select_inducing`.
+        overflow: for ``"examplesplus"`` when more than ``num`` distinct
+            pairs are demonstrated: ``"keep"`` all of them, or cap at ``num``
+            with a ``"random"`` subset or the most-``"visits"``-ed pairs, as
+            for :func:`select_inducing`.
+        kmeans_iterations: the most Lloyd iterations for ``"kmeans"``.
 
     Returns:
         (K,) int64 array of distinct indices into the S * A flattened pairs,

@@ -252,10 +252,12 @@ class ARDSquaredExponential:
         self.noise_var = noise_var
 
     def tree_flatten(self):
+        """The pytree leaves ``(variance, inv_lengthscales, noise_var)`` and no aux data."""
         return (self.variance, self.inv_lengthscales, self.noise_var), None
 
     @classmethod
     def tree_unflatten(cls, aux, children):
+        """The kernel rebuilt from :meth:`tree_flatten`'s leaves (``aux`` is unused)."""
         del aux
         return cls(*children)
 
@@ -305,10 +307,12 @@ class ARDMatern52:
         self.inv_lengthscales = inv_lengthscales
 
     def tree_flatten(self):
+        """The pytree leaves ``(variance, inv_lengthscales)`` and no aux data."""
         return (self.variance, self.inv_lengthscales), None
 
     @classmethod
     def tree_unflatten(cls, aux, children):
+        """The kernel rebuilt from :meth:`tree_flatten`'s leaves (``aux`` is unused)."""
         del aux
         return cls(*children)
 

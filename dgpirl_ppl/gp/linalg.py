@@ -298,7 +298,10 @@ def kl_gaussians_sum(means: Any, cov_chols_q: Any, L_p: Any) -> jax.Array:
     sharing the prior ``N(0, K_WW)``.
 
     Args:
-        means, cov_chols_q, L_p: as for :func:`kl_gaussians_columns`.
+        means: (N, M) column means.
+        cov_chols_q: (N, N) lower factor shared by all columns, or (M, N, N)
+            one factor per column, as for :func:`kl_gaussians_columns`.
+        L_p: (N, N) lower Cholesky factor of the shared prior covariance.
 
     Returns:
         scalar.

@@ -213,11 +213,19 @@ def to_inference_data(
             ``model_args`` are needed).
         num_samples: draws from each FitResult's guide.
         seed: seed of those draws (``seed + c`` for fit ``c`` of a restart set).
-        features, mdp, demos: override the training world's features (S, F),
-            MDP and demonstrations taken from the result's model arguments
-            (``fits[0]``'s for a restart set; ``demos`` as
-            :class:`~dgpirl_ppl.mdp.Demonstrations` or (N, T, 2)).
-        model, model_args, model_kwargs: the model for a dict of samples
+        features: (S, F) state features overriding the training world's,
+            taken from the result's model arguments (``fits[0]``'s for a
+            restart set) when ``None``.
+        mdp: the MDP overriding the one taken from the result's model
+            arguments, likewise.
+        demos: the demonstrations overriding those taken from the result's
+            model arguments, likewise, as
+            :class:`~dgpirl_ppl.mdp.Demonstrations` or (N, T, 2).
+        model: the model of a dict of samples (for other results it
+            overrides the stored one).
+        model_args: the model's positional arguments for a dict of samples
+            (for other results they override the stored ones).
+        model_kwargs: the model's keyword arguments for a dict of samples
             (for other results they override the stored ones).
         group_by_chain: whether dict samples are (chains, draws, ...) rather
             than (draws, ...).

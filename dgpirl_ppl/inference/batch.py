@@ -153,8 +153,10 @@ def fit_batch(
     """:func:`~dgpirl_ppl.inference.fit` of every problem, batched.
 
     Args:
-        model, guide: as for :func:`fit` (an AutoGuide is re-initialised for
-            every problem and restart, as :func:`fit` does for its restarts).
+        model: a NumPyro program, as for :func:`fit`.
+        guide: its guide, as for :func:`fit` (an AutoGuide is re-initialised
+            for every problem and restart, as :func:`fit` does for its
+            restarts).
         problems: a sequence of the model's positional arguments, one tuple
             per problem, e.g. ``[(features, mdp, demos_1), (features, mdp,
             demos_2)]``.
@@ -180,8 +182,26 @@ def fit_batch(
             (``None``: :func:`default_lanes`, one per core on CPU devices,
             shared out over the devices; 1 on accelerators, whose programs
             queue on one stream). Only the wall time depends on it.
-        steps, optimizer, loss, restarts, progress, tol, window, chunk_size, warm_start, average_from, model_kwargs:
-            as for :func:`fit`, the same for every problem.
+        steps: the maximum number of optimisation steps per restart, as for
+            :func:`fit`, the same for every problem.
+        optimizer: an optax ``GradientTransformation`` or a ``numpyro.optim``
+            optimiser (default ``optax.adam(1e-2)``), as for :func:`fit`.
+        loss: the objective (default ``numpyro.infer.Trace_ELBO()``), as for
+            :func:`fit`.
+        restarts: independent runs per problem, the best of each problem's
+            kept, as for :func:`fit`.
+        progress: show a progress bar, as for :func:`fit`.
+        tol: the relative change of the window-averaged loss below which a
+            restart stops early, as for :func:`fit`.
+        window: steps per averaging window, as for :func:`fit`.
+        chunk_size: steps per compiled chunk, as for :func:`fit`.
+        warm_start: ``"auto"``, ``True`` or ``False``: start each step's soft
+            value iterations from the previous step's solutions, as for
+            :func:`fit`.
+        average_from: the step index from which the iterates are averaged
+            (``None``: the last iterate), as for :func:`fit`.
+        model_kwargs: keyword arguments of model and guide as a dict, merged
+            with ``**kwargs``, as for :func:`fit`, the same for every problem.
         **kwargs: as for :func:`fit`, the same for every problem.
 
     Returns:

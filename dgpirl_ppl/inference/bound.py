@@ -239,6 +239,7 @@ class PaperBound(ELBO):
     def loss_with_mutable_state(
         self, rng_key, param_map, model, guide, *args, **kwargs
     ) -> dict[str, Any]:
+        """NumPyro's ELBO hook: ``{"loss": -bound (or its terms), "mutable_state": None}``."""
         key_g, key_m = jax.random.split(rng_key)
         guide_tr = trace(seed(_AtPointValues(substitute(guide, data=param_map)), key_g)).get_trace(
             *args, **kwargs
@@ -266,13 +267,21 @@ class PaperBound(ELBO):
 
 
 def bound_terms(
-    rng_key: jax.Array, param_map: dict, model: Any, guide: Any, *args: Any, **kwargs: Any
+    rng_key: Any,
+    param_map: dict | None = None,
+    model: Any = None,
+    guide: Any = None,
+    *args: Any,
+    **kwargs: Any,
 ) -> dict[str, jax.Array]:
     """The bound's terms by site, positive (adds to the bound): ``-PaperBound(sum_sites=False)``.
 
+    ``bound_terms(result)`` takes them at a :class:`~dgpirl_ppl.inference.FitResult`
+    (its parameters, model, guide and training arguments).
+
     Args:
         rng_key: a PRNG key (the bound is deterministic; NumPyro's loss
-            signature wants one).
+            signature wants one), or a ``FitResult`` (then nothing else).
         param_map: the parameters of model and guide (e.g. ``FitResult.params``).
         model: the model, e.g. :func:`~dgpirl_ppl.models.dgpirl`.
         guide: its :class:`PaperGuide` (or a guide of point masses).
@@ -284,5 +293,12 @@ def bound_terms(
         model: ``"demos"`` = L_M, ``"f"`` = L_G, ``"V"`` = -L_KL, ``"D"`` =
         L_B - (n m1 / 2) log(2 pi / lambda), ``"B"`` = 0.
     """
+    if hasattr(rng_key, "params") and hasattr(rng_key, "model_args"):  # a FitResult
+        fit = rng_key
+        if param_map is not None or model is not None or guide is not None or args or kwargs:
+            raise TypeError("bound_terms(result) takes the FitResult alone")
+        rng_key, param_map, model, guide = jax.random.PRNGKey(0), fit.params, fit.model, fit.guide
+        args, kwargs = tuple(fit.model_args or ()), dict(fit.model_kwargs or {})
+        param_map = {k: jnp.asarray(v) for k, v in param_map.items()}
     loss = PaperBound(sum_sites=False).loss(rng_key, param_map, model, guide, *args, **kwargs)
     return {name: -value for name, value in loss.items()}

@@ -122,7 +122,9 @@ def minimize_lbfgs(
         x0: (n,) starting point.
         tol_fun: minFunc's ``TolFun``: stop when ``sum|g| <= tol_fun``.
         tol_x: minFunc's ``TolX`` (step and function-change tolerance).
-        max_iter, max_evals: minFunc's ``MaxIter`` and ``MaxFunEvals``.
+        max_iter: minFunc's ``MaxIter``: the most iterations.
+        max_evals: minFunc's ``MaxFunEvals``: stop once more than this many
+            evaluations of ``fun`` were made.
         memory: stored corrections (minFunc's ``Corr``).
         c1: Armijo sufficient-decrease constant.
 
@@ -287,7 +289,10 @@ def fit_gpirl(
             ``restart_tolerance``, 10; an L1 norm of the gradient).
         tol: ``TolFun`` of the finalisation run (1e-5).
         tol_x: ``TolX`` of every run (1e-9, minFunc's default and the final run's).
-        max_iter, max_evals, memory: minFunc's ``MaxIter``, ``MaxFunEvals``, ``Corr``.
+        max_iter: minFunc's ``MaxIter``, the most L-BFGS iterations of every run.
+        max_evals: minFunc's ``MaxFunEvals``, the most objective evaluations
+            of every run.
+        memory: minFunc's ``Corr``, the stored L-BFGS corrections.
         **model_kwargs: options of ``gpirl`` (``inducing``, ``num_inducing``,
             ``ard_init``, ``rbf_init``, ``noise_var``, ``learn_kernel``,
             ``sparsity_prior``, ``noise``, ``planner_tol``, ``rationality``).

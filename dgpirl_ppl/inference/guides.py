@@ -115,6 +115,7 @@ class PaperGuide:
         self.prefix = "paper"
 
     def __call__(self, *args: Any, **options: Any) -> dict:
+        """Run the guide on the model's arguments: a ``{site: value}`` dict of its latent sites."""
         declared = declared_structure(self.model, **options)
         program = create_at_starts(self.model)
         read = _ReadLayers(self.prefix, declared, program)

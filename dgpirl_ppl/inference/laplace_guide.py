@@ -94,6 +94,7 @@ class LaplaceGuide:
         return {name: (mean[name], cov[part, part]) for name, part in self._slices().items()}
 
     def __call__(self, *args: Any, **kwargs: Any) -> dict[str, jax.Array]:
+        """One draw of the Gaussian: every site's value (the model's arguments are unused)."""
         z = numpyro.sample(
             "_laplace_latent",
             dist.MultivariateNormal(self.loc, scale_tril=self.scale_tril),
@@ -154,6 +155,7 @@ class LinearizedReward:
         return tr[self.sites.reward]["value"]
 
     def __call__(self, features: Any, mdp: Any = None, demos: Any = None, *args, **kwargs):
+        """Draw ``z ~ N(mode, Sigma)`` and record the linearised ``reward`` on ``features``."""
         g = self.guide
         z = numpyro.sample(
             "_laplace_latent", dist.MultivariateNormal(g.loc, scale_tril=g.scale_tril)

@@ -79,6 +79,7 @@ class MCMCResult:
 
     @property
     def num_chains(self) -> int:
+        """The number of chains."""
         return int(next(iter(self.samples.values())).shape[0])
 
     @property
@@ -216,8 +217,8 @@ def run_nuts(
     """Sample a reward model's posterior with NUTS (NumPyro's ``MCMC``).
 
     Args:
-        model: the NumPyro program; ``*args, **kwargs`` are its arguments
-            (e.g. ``features, mdp, demos``).
+        model: the NumPyro program.
+        *args: the model's positional arguments (e.g. ``features, mdp, demos``).
         num_warmup: adaptation steps per chain (>= 0).
         num_samples: kept draws per chain (>= 1).
         num_chains: chains (>= 1).
@@ -245,6 +246,7 @@ def run_nuts(
             unit Gaussian; on a 4x4 grid this cut NUTS's leapfrog steps per
             draw from ~540 to ~64. The samples then also hold ``B_decentered``
             etc.; ``B`` and ``D`` are kept as deterministic sites.
+        **kwargs: the model's keyword arguments.
 
     Returns:
         :class:`MCMCResult`.
@@ -340,7 +342,8 @@ def laplace(
     the model on the draws for its deterministic sites (``"reward"``).
 
     Args:
-        model: the NumPyro program; ``*args, **kwargs`` are its arguments.
+        model: the NumPyro program.
+        *args: the model's positional arguments (e.g. ``features, mdp, demos``).
         steps: maximum optimisation steps.
         seed: the seed of the fit (restart ``r`` uses ``seed + r``) and draws.
         num_samples: posterior draws (>= 1).
@@ -351,6 +354,7 @@ def laplace(
         progress: progress bar.
         init_loc_fn: the guide's initialisation strategy (default ``init_to_uniform``).
         hessian_fn: the guide's Hessian function, e.g. to add jitter.
+        **kwargs: the model's keyword arguments.
 
     Returns:
         :class:`LaplaceResult`.

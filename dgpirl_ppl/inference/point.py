@@ -25,10 +25,13 @@ def point_fit(
     (Adam at 0.05) where it has latent layers, AutoDelta (Adam at 0.02) otherwise.
 
     Args:
-        model: the program; ``*args, **kwargs`` its arguments (features, mdp, demos).
+        model: the program.
+        *args: the program's positional arguments (features, mdp, demos).
         steps: Adam steps.
         seed: the fit's seed.
         progress: a progress bar.
+        **kwargs: the program's keyword arguments (passed to :func:`fit` as
+            model keyword arguments).
     """
     if structure_of(model, *args, **kwargs).deep_gp:
         guide, loss, lr = PaperGuide(model), PaperBound(), 0.05

@@ -43,16 +43,18 @@ def _in_plate(site, plate: str) -> bool:
     return any(f.name == plate for f in site["cond_indep_stack"])
 
 
-def point_values(guide: Any, params: dict, *args: Any, **kwargs: Any) -> dict:
+def point_values(guide: Any, params: Any = None, *args: Any, **kwargs: Any) -> dict:
     """The guide's point estimate of each latent site that does not depend on the states.
 
     PaperGuide: v~, f~ and, on the world of ``args``, D* = A* v~ (its q(D)).
     Autoguides: their ``median`` of the global sites (V, f, u, w, hyperparameters);
     the state-indexed sites (B, D) are left to the model's conditional means.
+    ``point_values(result)`` takes them at a :class:`~dgpirl_ppl.inference.FitResult`
+    on its training world; ``point_values(result, features, mdp)`` on another.
 
     Args:
         guide: a fitted :class:`PaperGuide` or NumPyro autoguide (it must know
-            its model).
+            its model), or a ``FitResult`` (then the world's arguments follow).
         params: the fitted parameters (``FitResult.params``).
         *args: the model's positional arguments, ``(features, mdp, demos)``, on
             the world to evaluate (PaperGuide's D* is computed there).
@@ -62,6 +64,12 @@ def point_values(guide: Any, params: dict, *args: Any, **kwargs: Any) -> dict:
         dict: site name -> point value (e.g. ``"V"`` (m1, K), ``"f"`` (K,),
         PaperGuide's ``"D"`` (S, m1)).
     """
+    if hasattr(guide, "params") and hasattr(guide, "model_args"):  # a FitResult
+        fit = guide
+        world = (params, *args) if params is not None else tuple(fit.model_args or ())
+        kwargs = {**(fit.model_kwargs or {}), **kwargs}
+        guide, args = fit.guide, world
+        params = {k: jax.numpy.asarray(v) for k, v in fit.params.items()}
     if isinstance(guide, PaperGuide):
         return guide.median(params, *args, **kwargs)
     med = guide.median(params)
@@ -81,9 +89,11 @@ def global_latents(model: Any, params: dict, args: tuple, kwargs: dict) -> list[
     """The model's latent sample sites outside its state plate, in trace order.
 
     Args:
-        model: the program; ``args``, ``kwargs`` its call.
+        model: the program.
         params: param values to substitute (e.g. a fit's: frozen inputs keep
             their fitted shapes).
+        args: the program's positional arguments (a tuple).
+        kwargs: the program's keyword arguments (a dict).
     """
     plate = structure_of(model, *args, params=params, **kwargs).state_plate
     with block():
@@ -135,7 +145,8 @@ def predict_reward(
             count is checked against it. A user's model is passed it (and
             may need it) unless its :class:`~dgpirl_ppl.models.Structure`
             says ``predicts_without_mdp=True``, as the library's models' do.
-        model, guide: override the fit's.
+        model: the model, overriding the fit's (needed with a params dict).
+        guide: the guide, overriding the fit's (needed with a params dict).
         **model_kwargs: override the training keyword arguments.
 
     Returns:

@@ -75,6 +75,7 @@ class _EagerInits(Messenger):
 
 
 def positive_int(name: str, value: Any) -> int:
+    """``value`` as an ``int``, checked positive (``ValueError`` naming ``name``)."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ValueError(f"{name} must be a positive integer; got {value!r}")
     return int(value)

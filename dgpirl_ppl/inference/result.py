@@ -160,9 +160,13 @@ class FitResult:
 
         Args:
             path: the file.
-            model, guide: reattached (needed to sample the posterior).
-            model_args, model_kwargs: override the saved arguments (needed when
-                they could not be saved, ``info["args_saved"] == False``).
+            model: the model, reattached (needed to sample the posterior).
+            guide: the guide, reattached (needed to sample the posterior).
+            model_args: the model's positional arguments, overriding the saved
+                ones (needed when they could not be saved,
+                ``info["args_saved"] == False``).
+            model_kwargs: the model's keyword arguments, overriding the saved
+                ones (likewise).
         """
         meta, arrays = _read(path)
         params = {n: arrays[f"params/{i}"] for i, n in enumerate(meta["param_names"])}

@@ -17,10 +17,12 @@ from .tabular import TabularMDP
 
 
 def is_tracer(x: Any) -> bool:
+    """Whether ``x`` is a JAX tracer (a value inside ``jit``, ``grad``, ...), not a concrete one."""
     return isinstance(x, jax.core.Tracer)
 
 
 def check_mdp(mdp: Any) -> None:
+    """Raise ``TypeError`` unless ``mdp`` is a :class:`TabularMDP`."""
     if not isinstance(mdp, TabularMDP):
         raise TypeError(f"mdp must be a TabularMDP; got {type(mdp).__name__}")
 
@@ -35,6 +37,7 @@ def _float_array(x: Any, name: str) -> jax.Array:
 
 
 def check_reward(mdp: TabularMDP, reward: Any, name: str = "reward") -> jax.Array:
+    """``reward`` as a float (S,) or (S, A) array, checked finite (errors name ``name``)."""
     reward = _float_array(reward, name)
     S, A = mdp.num_states, mdp.num_actions
     if reward.shape not in ((S,), (S, A)):
@@ -49,6 +52,7 @@ def check_reward(mdp: TabularMDP, reward: Any, name: str = "reward") -> jax.Arra
 
 
 def check_policy(mdp: TabularMDP, policy: Any) -> jax.Array:
+    """(S, A) action probabilities, checked, from (S, A) probabilities or (S,) integer actions."""
     policy = jnp.asarray(policy)
     S, A = mdp.num_states, mdp.num_actions
     if policy.shape == (S,) and jnp.issubdtype(policy.dtype, jnp.integer):
@@ -77,6 +81,7 @@ def default_start(mdp: TabularMDP, start: Any) -> Any:
 
 
 def check_start(mdp: TabularMDP, start: Any, dtype) -> jax.Array:
+    """(S,) start distribution in ``dtype``, checked (uniform where ``start`` is None)."""
     S = mdp.num_states
     if start is None:
         return jnp.full((S,), 1.0 / S, dtype)

@@ -70,10 +70,12 @@ class Demonstrations:
         self.lengths = jnp.asarray(lengths_np, jnp.int32)
 
     def tree_flatten(self):
+        """The pytree leaves ``(states, actions, lengths)`` and no aux data."""
         return (self.states, self.actions, self.lengths), None
 
     @classmethod
     def tree_unflatten(cls, _, children):
+        """Demonstrations rebuilt from :meth:`tree_flatten`'s leaves, unchecked."""
         obj = object.__new__(cls)
         obj.states, obj.actions, obj.lengths = children
         return obj
@@ -188,7 +190,8 @@ def state_action_counts(demos: Demonstrations, num_states: int, num_actions: int
 
     Args:
         demos: the demonstrations.
-        num_states, num_actions: S and A.
+        num_states: S, the number of states.
+        num_actions: A, the number of actions.
 
     Returns:
         (S, A) float array: how many valid steps took action a in state s.

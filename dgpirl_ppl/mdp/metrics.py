@@ -67,8 +67,14 @@ def value_score(
     """The EVD with both values it is the difference of.
 
     Args:
-        mdp, true_reward, learned_reward, planner, start: as for
-            :func:`expected_value_difference`.
+        mdp: the MDP.
+        true_reward: (S,) or (S, A) array.
+        learned_reward: (S,) or (S, A) array.
+        planner: ``"standard"`` (greedy value iteration, ties to the first
+            action) or ``"soft"`` (soft value iteration's stochastic policy),
+            as for :func:`expected_value_difference`.
+        start: (S,) start distribution (default: ``mdp.start``, uniform where
+            it is None).
 
     Returns:
         :class:`ValueScore` of () float arrays ``(evd, learned, optimal)``.

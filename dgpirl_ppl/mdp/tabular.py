@@ -85,6 +85,8 @@ class TabularMDP:
 
     # -- pytree protocol ---------------------------------------------------
     def tree_flatten(self):
+        """The leaves ``(successors, probs, predecessors, start)`` and the aux data
+        ``(discount, shared_successors)``."""
         children = (self.successors, self.probs, self.predecessors, self.start)
         return children, (self.discount, self.shared_successors)
 
@@ -224,13 +226,18 @@ class TabularMDP:
         states, so the model stays as sparse as the data.
 
         Args:
-            states, actions, next_states: the transitions: either 1-d integer
-                arrays of equal length (one entry per transition, in any
-                order), or sequences of 1-d integer arrays, one per episode
+            states: the transitions' states: either a 1-d integer array (one
+                entry per transition, in any order), or a sequence of 1-d
+                integer arrays, one per episode (e.g.
+                :func:`~dgpirl_ppl.mdp.gymnasium.record`'s ``Episodes``).
+            actions: the actions taken, in the same layout and of the same
+                lengths as ``states``.
+            next_states: the states that followed, in the same layout
                 (``next_states[i][t]`` the state after ``actions[i][t]`` in
-                ``states[i][t]``; e.g. :func:`~dgpirl_ppl.mdp.gymnasium.record`'s
-                ``Episodes``).
-            num_states, num_actions: S and A; every entry must lie in range.
+                ``states[i][t]``).
+            num_states: S; every entry of ``states`` and ``next_states`` must
+                lie in [0, S).
+            num_actions: A; every entry of ``actions`` must lie in [0, A).
             discount: the discount factor, in [0, 1).
             prior: the Dirichlet pseudo-count per observed successor, finite
                 and >= 0.
@@ -251,14 +258,17 @@ class TabularMDP:
     # -- views -------------------------------------------------------------
     @property
     def num_states(self) -> int:
+        """S, the number of states."""
         return int(self.successors.shape[-3])
 
     @property
     def num_actions(self) -> int:
+        """A, the number of actions."""
         return int(self.successors.shape[-2])
 
     @property
     def num_successors(self) -> int:
+        """K, the width of the successor lists."""
         return int(self.successors.shape[-1])
 
     def without_predecessors(self) -> TabularMDP:

@@ -405,8 +405,15 @@ def reward_gp(
         reward: the name of the deterministic reward site.
         learn_inducing: whether Z (from ``inducing``) is fitted (default, as
             ``dgpirl``) or fixed.
-        learn_kernel, noise, lengthscale_factor, inducing_size: as for
-            :func:`latent_layer`.
+        learn_kernel: the default kernel's variance and inverse squared
+            lengthscales as log-normal sites centred on their defaults, as
+            for :func:`latent_layer`.
+        noise: the default squared exponential's toolkit noise term.
+        lengthscale_factor: the default inverse squared lengthscales are
+            ``lengthscale_factor / range^2`` of the inputs.
+        inducing_size: pad the inducing set to this many points with inert
+            ones no state's kernel reaches (one shape for many problems), as
+            for :func:`latent_layer`.
         variance_factor: the default kernel's variance is ``variance_factor``
             times the largest variance of the inputs (default 1, the authors';
             ``dgpirl`` passes its ``reward_variance_factor``).

@@ -171,7 +171,8 @@ def observe_demonstrations(
             policy: a number, or a sampled value (e.g.
             ``numpyro.sample("rationality", dist.LogNormal(0, 1))``); 1 is the
             plain MaxEnt likelihood.
-        num_demos, length: trajectory count and length when simulating.
+        num_demos: N, the number of trajectories when simulating (default 16).
+        length: T, the steps per trajectory when simulating (default 8).
         site: the site's name.
         **likelihood_options: :class:`~dgpirl_ppl.MaxEntIRL`'s (``tol``,
             ``max_iter``, ``start``).

@@ -140,6 +140,7 @@ class DGPConfig:
 
     @property
     def num_states(self) -> int:
+        """S, the number of states (the rows of ``X``)."""
         return int(self.X.shape[0])
 
     @functools.cached_property
@@ -302,7 +303,8 @@ def dgpirl(
             cell's row and column), where the authors' variance leaves the
             reward free to fit the noise of weak demonstrations.
         seed: seed of the random parts of the initialisation.
-        num_demos, length: trajectory count and length when simulating.
+        num_demos: N, the number of trajectories when simulating (default 16).
+        length: T, the steps per trajectory when simulating (default 8).
         planner_tol: the soft value iteration's tolerance on ``max|V_{k+1} - V_k|``, also
             of its derivative's linear solve (relative to the right-hand side);
             default :func:`~dgpirl_ppl.mdp.soft_value_iteration`'s (1e-8 in

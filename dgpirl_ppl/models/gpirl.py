@@ -79,6 +79,7 @@ class Flat(dist.ImproperUniform):
         super().__init__(constraints.real, shape[:cut], shape[cut:], validate_args=validate_args)
 
     def sample(self, key, sample_shape=()):
+        """``reference`` broadcast to ``sample_shape + shape`` (a flat measure has no draws)."""
         return jnp.broadcast_to(self.reference, tuple(sample_shape) + self.shape())
 
 
@@ -186,9 +187,14 @@ def gpirl(
         noise: use the toolkit's uniform-noise kernel variant (toolkit mode:
             ``noise=False`` sets s = 0, which leaves K_uu unregularised).
         seed: seed of the random inducing-state top-up.
-        num_demos, length: trajectory count and length when simulating.
-        ard_init, rbf_init, noise_var: toolkit mode's defaults for Lambda_d,
-            beta and s (the toolkit's ``ard_init``, ``rbf_init``, ``noise_init``).
+        num_demos: N, the number of trajectories when simulating (default 16).
+        length: T, the steps per trajectory when simulating (default 8).
+        ard_init: toolkit mode's default for every Lambda_d, the inverse
+            squared lengthscales (the toolkit's ``ard_init``).
+        rbf_init: toolkit mode's default for beta, the kernel variance (the
+            toolkit's ``rbf_init``).
+        noise_var: toolkit mode's fixed input noise s (the toolkit's
+            ``noise_init``).
         planner_tol: tolerance of the soft value iteration in the likelihood
             (default: the planner's, 1e-8 in float64); the toolkit stops at 1e-4.
         rationality: the expert's inverse temperature rho (the likelihood

@@ -53,6 +53,7 @@ class InducingStates:
             check_num_inducing(None, inducing, num_points(X), points_name(X))
 
     def __call__(self) -> np.ndarray:
+        """The (K,) int indices, chosen on the first call and kept."""
         if self._indices is None:
             if self._features is None:
                 raise ValueError(

@@ -74,7 +74,8 @@ def maxent(
         prior_scale: s, the prior's scale (the horseshoe's global scale's:
             ``w_tau ~ HalfCauchy(s)``).
         bias: include the offset ``b``.
-        num_demos, length: trajectory count and length when simulating.
+        num_demos: N, the number of trajectories when simulating (default 16).
+        length: T, the steps per trajectory when simulating (default 8).
         planner_tol: tolerance of the soft value iteration in the likelihood
             (default: the planner's, 1e-8 in float64, 1e-5 in float32).
         rationality: the expert's inverse temperature beta (the likelihood

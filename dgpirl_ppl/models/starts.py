@@ -196,6 +196,7 @@ class create_at_starts(Messenger):
         super().__init__(fn)
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        """Run the program on these arguments, its parameters created at their starts."""
         self._starts, self._call = None, (args, kwargs)
         try:
             return super().__call__(*args, **kwargs)
@@ -203,12 +204,14 @@ class create_at_starts(Messenger):
             self._starts, self._call = None, None
 
     def starts(self) -> Starts:
+        """The :class:`Starts` of this call's arguments, from one starts run (kept for the call)."""
         if self._starts is None:
             args, kwargs = self._call
             self._starts = starts_run(self.fn, *args, **kwargs)
         return self._starts
 
     def process_message(self, msg):
+        """Make a parameter's lazy initial value its value in the starts run."""
         if msg["type"] != "param" or msg["args"] or self._call is None:
             return  # only a lazy initial value (numpyro.param with a callable init)
         name = msg["name"]

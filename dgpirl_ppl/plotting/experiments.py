@@ -156,7 +156,8 @@ def plot_latent(
         inputs: (S, 2) the states' coordinates in two input dimensions.
         latent: (S, 2) their coordinates in two latent dimensions.
         reward: (S,) the true reward (the colour).
-        input_labels, latent_labels: the axes' labels.
+        input_labels: the input panel's x and y axis labels.
+        latent_labels: the latent panel's x and y axis labels.
         titles: the two panels' titles.
         cmap: the colour map.
 

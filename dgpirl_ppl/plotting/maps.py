@@ -115,7 +115,8 @@ def plot_reward(
             axes (the highway); a new figure by default.
         title: the panel's title; by default the world's name.
         cmap: the colour map (grey-scale by default, as the toolkit's).
-        vmin, vmax: the colour scale; by default the reward's range.
+        vmin: the colour scale's lower end; by default the reward's minimum.
+        vmax: the colour scale's upper end; by default the reward's maximum.
         colorbar: whether to add a colour bar.
 
     Returns:
@@ -167,7 +168,10 @@ def plot_rewards(
         ncols: panels per row for the grid worlds (default: all in one row);
             the highway draws each reward as a group of per-speed panels in one row.
         cmap: the colour map.
-        vmin, vmax: the shared colour scale; by default the range of all rewards.
+        vmin: the shared colour scale's lower end; by default the least value
+            of all rewards.
+        vmax: the shared colour scale's upper end; by default the greatest
+            value of all rewards.
         colorbar: whether to add one colour bar for the figure.
 
     Returns:

@@ -40,7 +40,8 @@ def place_objects(
 
     Args:
         size: n.
-        c1, c2: numbers of primary and secondary colours.
+        c1: the number of primary colours.
+        c2: the number of secondary colours.
         placement_prob: probability of an object in a cell, per round.
         rng: the numpy generator to draw from.
 
@@ -70,8 +71,11 @@ def objectworld_features(
 
     Args:
         size: n.
-        c1, c2: numbers of primary and secondary colours.
-        primary, secondary: (n*n,) int arrays of colours (0 = no object).
+        c1: the number of primary colours.
+        c2: the number of secondary colours.
+        primary: (n*n,) int array of the cells' primary colours (0 = no object).
+        secondary: (n*n,) int array of the cells' secondary colours (0 = no
+            object).
 
     Returns:
         continuous: (S, c1 + c2) distances ``[d(p_1)..d(p_c1), d(s_1)..d(s_c2)]``

@@ -335,3 +335,18 @@ def test_baselines_import_only_the_mdp_layer():
             for name in names:
                 ok = any(name == a or name.startswith(a + ".") for a in allowed)
                 assert ok, f"{path.name} imports {name}"
+
+
+def test_the_learner_starts_where_the_mdp_does(small):
+    """With ``start=None`` the learner's start is the MDP's own where it has one
+    (a gymnasium MDP's), else uniform (the toolkit's, on the paper's worlds)."""
+    mdp, _, _, demos = small
+    S = mdp.num_states
+    assert_allclose(VisitationMatch(mdp, demos, "toolkit").start, np.full(S, 1.0 / S))
+    d0 = np.zeros(S)
+    d0[[0, 5]] = 0.5
+    started = dp.TabularMDP(mdp.successors, mdp.probs, mdp.discount, start=d0)
+    assert_allclose(VisitationMatch(started, demos, "toolkit").start, d0)
+    assert_allclose(
+        VisitationMatch(started, demos, "toolkit", "uniform").start, np.full(S, 1.0 / S)
+    )

@@ -273,6 +273,33 @@ def test_bound_terms_name_the_paper_terms(setting):
     )
 
 
+def test_bound_terms_and_point_values_of_a_fit_result(setting):
+    """``bound_terms(result)`` and ``point_values(result)``: the long calls, at the fit."""
+    from dgpirl_ppl.inference import bound_terms, fit, point_values
+
+    w, demos = setting
+    guide = PaperGuide(dp.models.dgpirl)
+    res = fit(dp.models.dgpirl, guide, w.features, w.mdp, demos, steps=3, progress=False,
+              optimizer=optax.adam(0.05), loss=PaperBound(), layers=(2,))  # fmt: skip
+    params = {k: jax.numpy.asarray(v) for k, v in res.params.items()}
+    args = (w.features, w.mdp, demos)
+    long = bound_terms(jax.random.PRNGKey(0), params, res.model, guide, *args, layers=(2,))
+    short = bound_terms(res)
+    assert set(short) == set(long)
+    for name in long:
+        assert_allclose(short[name], long[name], rtol=1e-12)
+    assert_allclose(-sum(short.values()), res.final_losses[res.best_restart], rtol=1e-9)
+    with pytest.raises(TypeError, match="FitResult alone"):
+        bound_terms(res, params)
+    long_pv = point_values(guide, params, *args, layers=(2,))
+    short_pv = point_values(res)
+    assert set(short_pv) == set(long_pv)
+    for name in long_pv:
+        assert_allclose(short_pv[name], long_pv[name], rtol=1e-12)
+    other = dp.worlds.objectworld(size=5, seed=4)
+    assert point_values(res, other.features, other.mdp, None)["D"].shape == (25, 2)
+
+
 def test_a_guide_site_the_model_lacks_is_refused(setting):
     w, demos = setting
     paper = PaperGuide(dp.models.dgpirl)
