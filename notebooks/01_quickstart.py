@@ -149,7 +149,11 @@ print(result)
 dp.plotting.plot_loss_trace(result, label="−bound").figure
 
 # %% [markdown]
-# The trace is −𝓛 at each step; it should flatten out. `result.params` holds the
+# The trace is −𝓛 at each step. `converged=False` in the line above says the
+# fit ran its full 500 steps rather than stopping early: early stopping is off
+# unless `fit(..., tol=...)` asks for it (the recommended settings are a fixed
+# number of steps), so it is not a failure; `run_method` warns
+# (`ConvergenceWarning`) when the loss is still clearly falling at the end. `result.params` holds the
 # learned ṽ (`paper_V_loc`), f̃ (`paper_f_loc`) and Z, and the frozen data-driven
 # constants (W, kernel defaults, λ), so the fit can be applied to other worlds.
 

@@ -35,7 +35,7 @@
 # its expected value difference (EVD) on the training world and on a transfer
 # world it has not seen.
 #
-# We switch JAX to float64 first. That is a choice for your own session: the GP algebra (Cholesky factors of kernel matrices with a jitter of 1e-6 of the kernel variance) is reliable in float64, and the library never flips this global switch behind your back. `DGPIRL_SMALL=1` in the environment runs everything on tiny worlds with few steps (the test suite does this); the stored outputs come from the full run.
+# Float64 first, as in notebook 01 (the library never switches it itself). `DGPIRL_SMALL=1` runs everything on tiny worlds with few steps (the tests do); the stored outputs are the full run's.
 
 # %%
 import os

@@ -24,7 +24,7 @@
 # reward is uncertain, how the library's fast posterior compares with NUTS, and
 # whether the credible intervals are calibrated.
 #
-# We switch JAX to float64 first. That is a choice for your own session: the GP algebra (Cholesky factors of kernel matrices with a jitter of 1e-6 of the kernel variance) is reliable in float64, and the library never flips this global switch behind your back. `DGPIRL_SMALL=1` in the environment runs everything on tiny worlds with few steps (the test suite does this); the stored outputs come from the full run.
+# Float64 first, as in notebook 01 (the library never switches it itself). `DGPIRL_SMALL=1` runs everything on tiny worlds with few steps (the tests do); the stored outputs are the full run's.
 
 # %%
 import os
@@ -352,8 +352,9 @@ pd.DataFrame(
 # most states: a median of 0.72 against 0.67, and up to 1.27 where NUTS has 0.79.
 # On the reward itself the gap is larger (median 1.46 against 1.19): the Gaussian
 # leaves the reward's level, which only the prior informs, wider than NUTS does.
-# Wider errs on the side of caution; the calibration below measures it against the
-# truth.
+# Wider than NUTS is not the same as calibrated: the calibration below measures
+# both against the truth, and there the fast posterior's intervals still cover a
+# little less than their level.
 
 # %% [markdown]
 # ## Calibration

@@ -24,7 +24,7 @@
 # latent space the +5 states separate from the rest. Then it asks the same question
 # of GPIRL, whose GP works on the inputs directly.
 #
-# We switch JAX to float64 first. That is a choice for your own session: the GP algebra (Cholesky factors of kernel matrices with a jitter of 1e-6 of the kernel variance) is reliable in float64, and the library never flips this global switch behind your back. `DGPIRL_SMALL=1` in the environment runs everything on tiny worlds with few steps (the test suite does this); the stored outputs come from the full run.
+# Float64 first, as in notebook 01 (the library never switches it itself). `DGPIRL_SMALL=1` runs everything on tiny worlds with few steps (the tests do); the stored outputs are the full run's.
 
 # %%
 import functools
@@ -112,14 +112,15 @@ print(result)
 print(f"training EVD {float(dp.expected_value_difference(mdp, world.reward, reward)):.2f}")
 
 # %% [markdown]
-# `point_values` returns the guide's point estimate of every latent site on the
+# (`converged=False`: the fit ran its fixed number of steps, with no `tol=` to
+# stop it early; it is not a failure.) `point_values` returns the guide's point estimate of every latent site on the
 # world it is given, here the training world: ṽ, f̃ and D̃ = A ṽ (the paper's
 # q(D)), an (S, 2) array. For the input space we take the first two principal
 # components of the nine binary features, with a little jitter, since the binary
 # features put many states on the same point.
 
 # %%
-values = point_values(result.guide, result.params, X, mdp, None, **result.model_kwargs)
+values = point_values(result)  # the guide's point values on the training world
 D = np.asarray(values["D"])
 
 centred = X - X.mean(axis=0)
