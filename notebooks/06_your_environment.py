@@ -39,7 +39,7 @@
 # of the learned reward does from the environment's start than the optimal
 # policy; 0 is as good as the truth).
 #
-# We switch JAX to float64 first. That is a choice for your own session: the GP algebra (Cholesky factors of kernel matrices with a jitter of 1e-6 of the kernel variance) is reliable in float64, and the library never flips this global switch behind your back. `DGPIRL_SMALL=1` in the environment runs everything on the 4x4 lake with few steps (the test suite does this); the stored outputs come from the full run.
+# Float64 first, as in notebook 01 (the library never switches it itself). `DGPIRL_SMALL=1` runs everything on the 4x4 lake with few steps (the tests do); the stored outputs are the full run's.
 
 # %%
 import os
@@ -496,30 +496,35 @@ pd.DataFrame([{"reward": label.replace("\n", ", "),
 #
 # * **The logs.** The expert of scale 10 is close to uniform on slippery
 #   FrozenLake: none of its 64 episodes reaches the goal, and no method learns
-#   from them (every EVD 0.4146, the zero reward's). The expert of scale 100
+#   from them (EVD 0.4060 to 0.4146, the zero reward's 0.4146). The expert of scale 100
 #   reaches the goal in 14 of 64 episodes; the others end in a hole (44) or at
 #   the 100-step limit (6), from 5 to 100 steps long (median 40), 2833
 #   demonstrated steps in all, which `from_episodes` pads to 100.
 # * **Which methods learned, with the true model.** MaxEnt, GPIRL and DGP-IRL
 #   score EVD 0.0000 on both feature sets, DGP-IRL 0.0075 on "tiles, row, col",
 #   against 0.4146 for the zero reward; their rewards are largest on the goal.
-#   MMP, MWAL and LEARCH score the zero reward's 0.4146, except MWAL on the
-#   tiles (0.3906); their rewards are largest on the start or the cell next to
-#   it, and rank the goal 50th to 57th of 64 states (MWAL on the tiles: 2nd).
-#   The tiles alone, where DGP-IRL uses the authors' structure for binary
-#   features, score as "tiles, row, col" does for MaxEnt, GPIRL, MMP and
-#   LEARCH, a little better for DGP-IRL (0.0000 against 0.0075) and MWAL.
-# * **Which warned.** No check fired on any FrozenLake fit: not on the
-#   baselines, five of whose six fits score the zero reward's EVD (their
-#   greedy policies take the demonstrated action 0.268 to 0.377 of the time,
-#   chance 0.250 to 0.288), nor on any fit of the scale-10 logs (agreement at
-#   most 0.02 above chance). The `reach` check, which tests where the
-#   demonstrations end, is skipped on a slippery map. The only warnings are
-#   `loss` on MaxEnt's two CliffWalking fits, its loss still falling at 300
-#   steps: its state-feature fit scores 97.06, its state-action fit 0.00. The
-#   `agreement` check fired on none of the fits that failed here, so a look at
-#   the learned reward itself (its EVD where a truth is known, its map) is
-#   still needed.
+#   The baselines, which start the learner where the MDP starts, learn less:
+#   on "tiles, row, col" MMP scores 0.1200, LEARCH 0.3632 and MWAL 0.4008, all
+#   three with their rewards largest on the goal; on the tiles alone MWAL
+#   scores 0.1869 (its reward largest on the start, the goal 2nd), LEARCH
+#   0.4138 (a hole level with the goal) and MMP the zero reward's 0.4146 (the
+#   goal 53rd of 64 states). The tiles alone, where DGP-IRL uses the authors'
+#   structure for binary features, score as "tiles, row, col" does for MaxEnt
+#   and GPIRL, a little better for DGP-IRL (0.0000 against 0.0075) and MWAL,
+#   worse for MMP and LEARCH.
+# * **Which warned.** On FrozenLake one check fired, `agreement`, on LEARCH
+#   with the tiles: its greedy policy takes the demonstrated action 0.249 of
+#   the time against chance's 0.286 (EVD 0.4138), and on its fit of the
+#   scale-10 logs (0.2450 against 0.2504). The other fits' policies agree more
+#   often than chance, the other scale-10 fits by at most 0.02, so MMP on the
+#   tiles (0.343 against 0.291) and MWAL on "tiles, row, col" (0.350 against
+#   0.250) pass although they score about the zero reward's EVD. The `reach`
+#   check, which tests where the demonstrations end, is skipped on a slippery
+#   map. The other warnings are `loss` on MaxEnt's two CliffWalking fits, its
+#   loss still falling at 300 steps: its state-feature fit scores 97.06, its
+#   state-action fit 0.00. So the checks catch some failed fits, not all, and
+#   a look at the learned reward itself (its EVD where a truth is known, its
+#   map) is still needed.
 # * **Learned against true transitions.** The logs try 155 of the 212
 #   state-action pairs of non-terminal states; the learned model is 0.211 from
 #   the true one in total variation on those (0.392 over all pairs, where an
@@ -538,6 +543,6 @@ pd.DataFrame([{"reward": label.replace("\n", ", "),
 #   episodes falls into the cliff; 58 reach the goal.
 # * **Transfer.** On 8 new maps (zero reward: 0.056 to 0.552, mean 0.299)
 #   MaxEnt and GPIRL score 0.000 on every map with both feature sets, DGP-IRL
-#   at most 0.005; MMP, LEARCH and MWAL on "tiles, row, col" score the zero
-#   reward's EVD on every map, MMP and LEARCH on the tiles about the same (mean
-#   0.298 and 0.299), MWAL on the tiles 0.089 on average.
+#   at most 0.005; on "tiles, row, col" MMP scores 0.116 on average, LEARCH
+#   0.249 and MWAL the zero reward's EVD on every map; on the tiles MMP and
+#   LEARCH score the zero reward's (mean 0.299), MWAL 0.061 on average.
