@@ -70,3 +70,22 @@ def recommended_steps(method: str = "dgpirl") -> int:
     from dgpirl_ppl.experiments import METHODS
 
     return int(METHODS[method]["steps"])
+
+
+def write_section(path, name: str, text: str) -> bool:
+    """Replace the text between ``<!-- bench:NAME -->`` and ``<!-- /bench:NAME -->``
+    in the Markdown file ``path`` with ``text``; False (nothing written) where the
+    file has no such markers. How a page's tables come from the bench that makes
+    them, not typed."""
+    import re
+    from pathlib import Path
+
+    path = Path(path)
+    page = path.read_text()
+    pattern = re.compile(
+        rf"(<!-- bench:{re.escape(name)} -->\n).*?(<!-- /bench:{re.escape(name)} -->)", re.S
+    )
+    if not pattern.search(page):
+        return False
+    path.write_text(pattern.sub(lambda m: m.group(1) + text.rstrip() + "\n" + m.group(2), page))
+    return True

@@ -38,7 +38,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import header  # noqa: E402
+from _common import header, write_section  # noqa: E402
 
 RUNS = Path(__file__).resolve().parent / "data" / "runs"
 #: Our method name for the original's.
@@ -112,6 +112,13 @@ def main(argv=None) -> int:
         help='JSON of per-method options, e.g. \'{"learch": {"visitation": "toolkit"}}\'',
     )
     p.add_argument("--cache", default=None, help="JAX persistent compilation cache folder")
+    p.add_argument(
+        "--page",
+        action="append",
+        default=[],
+        help="a Markdown file whose <!-- bench:vs_original_summary --> and "
+        "<!-- bench:vs_original_runs --> sections to rewrite with the tables (repeatable)",
+    )
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", not args.float32)
     if args.cache:
@@ -132,7 +139,8 @@ def main(argv=None) -> int:
             except json.JSONDecodeError:
                 continue
             done[(row["world"], row["n"], row["demos"], row["method"], _key(row["options"]))] = row
-    print(header("float32" if args.float32 else "float64"), flush=True)
+    machine = header("float32" if args.float32 else "float64")
+    print(machine, flush=True)
     rows, fitted = [], set()  # (method, world, n) fitted in this process
     for (world, n, N), entry in load_datasets(args.only).items():
         mdp = grid_mdp(entry["data"])
@@ -160,6 +168,17 @@ def main(argv=None) -> int:
     print(table(rows))
     print()
     print(summary(rows))
+    command = "python bench/vs_original.py" + (
+        f" --methods {args.methods}" if args.methods != ",".join(METHODS) else ""
+    )
+    undated = machine.split(" | ", 1)[1]  # pages carry no dates: the CHANGELOG does
+    stamp = f"`{command}` ({undated})"
+    for page in args.page:
+        wrote = [
+            write_section(page, "vs_original_summary", f"{stamp}:\n\n{summary(rows)}"),
+            write_section(page, "vs_original_runs", f"{stamp}:\n\n{table(rows)}"),
+        ]
+        print(f"{page}: {'rewrote its tables' if any(wrote) else 'no bench:vs_original_* markers'}")
     return 0
 
 
