@@ -92,6 +92,22 @@ visits = np.bincount(np.asarray(demos.states).ravel(), minlength=world.num_state
 print(f"{(visits > 0).sum()} of {world.num_states} states visited at least once")
 
 # %% [markdown]
+# ## The short way
+#
+# `run_method` fits any method at its recommended settings and returns a
+# `RewardModel`: the learned reward on the training states, `predict` for new
+# ones, the seconds, and the fit itself. One line gives DGP-IRL's reward:
+
+# %%
+rm = dp.experiments.run_method("dgpirl", world.features, world.mdp, demos, steps=STEPS)
+evd = float(dp.expected_value_difference(world.mdp, world.reward, rm.reward))
+print(f"DGP-IRL by run_method: training EVD {evd:.2f}, {rm.seconds:.1f} s")
+print(dp.experiments.recommended_options("dgpirl", world.features))
+
+# %% [markdown]
+# The rest of this notebook opens that line up: the model, the guide and the
+# bound it uses, the fit written out with them, and what to read in the result.
+#
 # ## Model, guide and bound
 #
 # `dp.models.dgpirl` is a NumPyro program (the paper's eq. 5). With one latent
@@ -262,10 +278,10 @@ dp.plotting.plot_rewards(world, learned, ncols=4)
 # its EVD stays high. The GP models represent it; DGP-IRL learns a latent
 # representation D in which the reward is simple (notebook 05 shows this on binary
 # world). Here both GP models fit the training world well, DGP-IRL slightly better
-# than GPIRL (1.89 against 2.11 training EVD). Transfer is where one run says
-# little: the EVD printed above moves by a factor of six from one fresh world to
-# the next (2.66 to 16.25), so although DGP-IRL's mean over the three is below
-# GPIRL's (10.86 against 19.78), three worlds do not rank the two GP models. The
+# than GPIRL (1.67 against 2.11 training EVD, run_method's 1.67). Transfer is where one run says
+# little: the EVD printed above moves by a factor of ten from one fresh world to
+# the next (2.38 to 23.89), so although DGP-IRL's mean over the three is below
+# GPIRL's (12.87 against 19.78), three worlds do not rank the two GP models. The
 # protocol with restarts, several demonstration counts and fresh worlds per restart
 # is `dgpirl-ppl sweep`; `REPRODUCTION.md` has its numbers, and every method beside
 # the original MATLAB code on the original's own 32×32 runs.

@@ -242,7 +242,10 @@ dp.inference.identified_diagnostics(nuts, mdp).round(3)
 # The table gives each scheme's wall time (compilation included: on a world this
 # small it is most of the time for the SVI schemes), the EVD of its posterior-mean
 # reward, and how far its mean and standard deviation are from NUTS's, averaged
-# over states.
+# over states. The means are compared centred (each draw's mean over states
+# subtracted): the likelihood cannot see a constant added to the reward, so the
+# reward's level is the prior's alone, and only the centred reward is what the
+# demonstrations identify.
 
 
 # %%
@@ -250,7 +253,8 @@ def centred(draws):
     return draws - draws.mean(1, keepdims=True)
 
 
-ref_mean, ref_std = results["NUTS"][0].mean(0), centred(results["NUTS"][0]).std(0)
+ref_mean = centred(results["NUTS"][0]).mean(0)
+ref_std = centred(results["NUTS"][0]).std(0)
 rows = []
 for name, (draws, seconds) in results.items():
     mean = draws.mean(0)
@@ -259,7 +263,7 @@ for name, (draws, seconds) in results.items():
             "scheme": name,
             "seconds": seconds,
             "EVD of mean": float(dp.expected_value_difference(mdp, world.reward, mean)),
-            "mean |Δ mean| vs NUTS": np.abs(mean - ref_mean).mean(),
+            "mean |Δ centred mean| vs NUTS": np.abs(centred(draws).mean(0) - ref_mean).mean(),
             "mean std": draws.std(0).mean(),
             "mean std, centred": centred(draws).std(0).mean(),
         }
@@ -270,24 +274,28 @@ pd.DataFrame(rows).set_index("scheme").round(3)
 # Read out: Laplace (over every latent) and NUTS give the best posterior-mean
 # rewards (EVD 0.39 and 0.37); the paper's guide and the fast posterior (a Laplace
 # approximation a few Newton steps from the paper fit's point) both reach 1.31,
-# and AutoNormal 1.40. So NUTS at
-# the paper fit's hyperparameters finds a better posterior-mean reward than the
-# fit's own point. The fast posterior costs 13 s on top of the 12 s fit, NUTS 275 s.
-# Laplace's MAP fit ran to its 1000-step limit without meeting its stopping
-# tolerance (`converged=False` above), so its mode, and the curvature it takes
-# there, are approximate. The standard deviations of the centred reward, averaged
-# over states: 0 for the paper's guide, 0.42 for AutoNormal, 1.04 for Laplace, 0.74
-# for the fast posterior and 0.60 for NUTS. On the reward itself every family is
-# wider (1.18 for NUTS), the reward's level being left to the prior.
+# and AutoNormal 1.59. So NUTS at the paper fit's hyperparameters finds a better
+# posterior-mean reward than the fit's own point. The fast posterior costs 18 s on
+# top of the 10 s fit, NUTS 167 s. Laplace's MAP fit ran to its 1000-step limit
+# without meeting its stopping tolerance (`converged=False` above; AutoNormal's
+# too, at its 2000 steps), so its mode, and the curvature it takes there, are
+# approximate. The centred means are closest to NUTS's for AutoNormal (0.20 on
+# average) and Laplace (0.37); the paper's guide and the fast posterior are 0.59
+# and 0.64 away. The standard deviations of the centred reward, averaged over
+# states: 0 for the paper's guide, 0.40 for AutoNormal, 1.00 for Laplace, 0.74
+# for the fast posterior and 0.60 for NUTS. On the reward itself every family
+# with a spread is wider (1.18 for NUTS), the reward's level being left to the
+# prior.
 
 # %% [markdown]
-# Posterior means on one colour scale (top) and standard deviations of the centred
-# reward on another (bottom): zero everywhere for the paper's point-mass reward,
-# about 70% of NUTS's for mean-field AutoNormal, about 1.7 times NUTS's for Laplace
-# over every latent, and about a fifth above NUTS's for the fast posterior.
+# Centred posterior means on one colour scale (top) and standard deviations of the
+# centred reward on another (bottom): zero everywhere for the paper's point-mass
+# reward, about two thirds of NUTS's for mean-field AutoNormal, about 1.7 times
+# NUTS's for Laplace over every latent, and about a fifth above NUTS's for the fast
+# posterior.
 
 # %%
-means = {name: draws.mean(0) for name, (draws, _) in results.items()}
+means = {name: centred(draws).mean(0) for name, (draws, _) in results.items()}
 stds = {name: centred(draws).std(0) for name, (draws, _) in results.items()}
 display(dp.plotting.plot_rewards(world, means))
 dp.plotting.plot_rewards(world, stds, cmap="magma", vmin=0.0)
@@ -298,7 +306,7 @@ for name in results:
     if name != "NUTS":
         axes[0].plot(ref_mean, means[name], "o", ms=4, label=name)
         axes[1].plot(ref_std, stds[name], "o", ms=4, label=name)
-for ax, what in zip(axes, ["posterior mean", "std of the centred reward"], strict=True):
+for ax, what in zip(axes, ["mean of the centred reward", "std of the centred reward"], strict=True):
     lo, hi = ax.get_xlim()
     ax.plot([lo, hi], [lo, hi], "--", color="0.5", lw=1)
     ax.set_xlabel(f"NUTS: {what}")
@@ -307,15 +315,15 @@ axes[0].legend(fontsize="small", frameon=False)
 plt.show()
 
 # %% [markdown]
-# Reading the comparison: points on the diagonal agree with NUTS. The means of
-# Laplace, the paper's guide and the fast posterior lie along steeper lines than
-# the diagonal (more extreme rewards than NUTS's mean), the fast posterior's
-# shifted above the paper's and Laplace's nearest the diagonal at the top;
-# AutoNormal's fall below it for the most rewarding states, a shrunken reward. On
-# the right, the fast posterior lies closest to the diagonal, above it in most
-# states (wider than NUTS); Laplace is wider still, and both rise with NUTS's
-# standard deviation; AutoNormal's is narrower and nearly the same in every state;
-# the paper's guide has none. The paper's guide is built for speed and transfer (its
+# Reading the comparison: points on the diagonal agree with NUTS. The centred means
+# of Laplace, the paper's guide and the fast posterior lie along steeper lines
+# than the diagonal (more extreme rewards than NUTS's mean: up to 2.5 where NUTS
+# has 1.9, down to −3.1 where it has −1.3); AutoNormal's lie nearest the
+# diagonal, yet its reward's EVD is the worst of the five (1.59): a mean reward
+# close to NUTS's state by state is not one that makes the agent act as NUTS's
+# does. On the right, the fast posterior lies above the diagonal in most states
+# (wider than NUTS); Laplace is wider still; AutoNormal's is narrower and nearly
+# the same in every state; the paper's guide has none. The paper's guide is built for speed and transfer (its
 # q(D) is recomputed on any new world's features) and gives a point reward;
 # `laplace_posterior` (what `run_method(..., posterior="auto")` runs) adds reward
 # uncertainty to it in seconds, and NUTS at the same fit is the reference on a small

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
 from typing import Any
 
 import jax
@@ -151,48 +152,42 @@ class DGPConfig:
         )
 
 
-def configure(
-    features: Any,
-    mdp: Any,
-    demos: Any = None,
-    *,
-    layers: Any = (2,),
-    num_inducing: int | None = None,
-    inducing_size: int | None = None,
-    inducing: Any = None,
-    input_connected: bool = False,
-    learn_kernel: bool = False,
-    learn_lambda: bool = False,
-    noise: bool = True,
-    lambda_factor: float = 50.0,
-    latent_lengthscale_factor: float = 10.0,
-    reward_lengthscale_factor: float = 10.0,
-    reward_variance_factor: float | None = None,
-    seed: int = 0,
-    num_demos: int | None = None,
-    length: int | None = None,
-    planner_tol: float | None = None,
-    rationality: Any = 1.0,
-) -> DGPConfig:
-    """Validate :func:`dgpirl`'s arguments (eagerly, before any compilation)."""
+def configure(features: Any, mdp: Any, demos: Any = None, **options: Any) -> DGPConfig:
+    """Validate :func:`dgpirl`'s arguments (eagerly, before any compilation).
+
+    Args:
+        features: (S, F) or (S, A, F) features, as for :func:`dgpirl`.
+        mdp: the MDP, or ``None``.
+        demos: the demonstrations, or ``None``.
+        **options: :func:`dgpirl`'s keyword options; the ones not given take
+            its defaults (its signature is the one list of them).
+
+    Returns:
+        :class:`DGPConfig`.
+
+    Raises:
+        TypeError: an option :func:`dgpirl` does not take.
+    """
+    o = _with_defaults(options)
     X = check_features(features, mdp)
     demos = check_demos(demos, mdp)
-    layers = check_layers(layers)
-    num_inducing = check_num_inducing(num_inducing, inducing, num_points(X), points_name(X))
+    layers = check_layers(o["layers"])
+    num_inducing = check_num_inducing(
+        o["num_inducing"], o["inducing"], num_points(X), points_name(X)
+    )
+    inducing_size = o["inducing_size"]
     if inducing_size is not None and (
         isinstance(inducing_size, bool)
         or not isinstance(inducing_size, int | np.integer)
         or inducing_size < 1
     ):
         raise ValueError(f"inducing_size must be a positive integer or None; got {inducing_size!r}")
-    if not lambda_factor > 0:
-        raise ValueError(f"lambda_factor must be positive; got {lambda_factor}")
-    for name, factor in (
-        ("latent_lengthscale_factor", latent_lengthscale_factor),
-        ("reward_lengthscale_factor", reward_lengthscale_factor),
-    ):
-        if not factor > 0:
-            raise ValueError(f"{name} must be positive; got {factor}")
+    if not o["lambda_factor"] > 0:
+        raise ValueError(f"lambda_factor must be positive; got {o['lambda_factor']}")
+    for name in ("latent_lengthscale_factor", "reward_lengthscale_factor"):
+        if not o[name] > 0:
+            raise ValueError(f"{name} must be positive; got {o[name]}")
+    reward_variance_factor = o["reward_variance_factor"]
     if reward_variance_factor is None:
         reward_variance_factor = default_reward_variance_factor(features)
     elif (
@@ -203,15 +198,27 @@ def configure(
         raise ValueError(
             f"reward_variance_factor must be a positive number or None; got {reward_variance_factor!r}"
         )
-    rationality = check_rationality(rationality)
     return DGPConfig(
-        X, mdp, demos, layers, num_inducing, inducing,
-        None if inducing_size is None else int(inducing_size), bool(input_connected),
-        bool(learn_kernel), bool(learn_lambda), bool(noise), float(lambda_factor),
-        float(latent_lengthscale_factor), float(reward_lengthscale_factor),
-        float(reward_variance_factor), int(seed),
-        num_demos, length, check_planner_tol(planner_tol), rationality, features,
+        X, mdp, demos, layers, num_inducing, o["inducing"],
+        None if inducing_size is None else int(inducing_size), bool(o["input_connected"]),
+        bool(o["learn_kernel"]), bool(o["learn_lambda"]), bool(o["noise"]),
+        float(o["lambda_factor"]), float(o["latent_lengthscale_factor"]),
+        float(o["reward_lengthscale_factor"]), float(reward_variance_factor), int(o["seed"]),
+        o["num_demos"], o["length"], check_planner_tol(o["planner_tol"]),
+        check_rationality(o["rationality"]), features,
     )  # fmt: skip
+
+
+def _with_defaults(options: dict) -> dict:
+    """``options`` with :func:`dgpirl`'s defaults for the ones not given."""
+    params = {n: p for n, p in inspect.signature(dgpirl).parameters.items()
+              if p.kind is p.KEYWORD_ONLY}  # fmt: skip
+    unknown = sorted(set(options) - set(params))
+    if unknown:
+        raise TypeError(
+            f"dgpirl() got unexpected keyword arguments {unknown}; it takes {list(params)}"
+        )
+    return {n: options.get(n, p.default) for n, p in params.items()}
 
 
 def structure(layers: Any = (2,), **_options: Any) -> Structure:

@@ -179,10 +179,11 @@ def test_dgpirl_shows_every_option_in_its_signature():
 
     from dgpirl_ppl.models.deepgp import configure
 
-    ours = inspect.signature(dp.models.dgpirl).parameters
-    theirs = inspect.signature(configure).parameters
-    assert list(ours) == list(theirs)
-    assert all(ours[k].default == theirs[k].default for k in ours)
-    assert all(
-        p.kind is p.KEYWORD_ONLY for k, p in ours.items() if k not in ("features", "mdp", "demos")
-    )
+    params = inspect.signature(dp.models.dgpirl).parameters
+    options = [k for k in params if k not in ("features", "mdp", "demos")]
+    assert options and all(params[k].kind is params[k].KEYWORD_ONLY for k in options)
+    world = dp.worlds.objectworld(size=4, seed=0)
+    cfg = configure(world.features, world.mdp)  # configure takes dgpirl's defaults
+    assert cfg.layers == params["layers"].default and cfg.lambda_factor == 50.0
+    with pytest.raises(TypeError, match=r"unexpected keyword arguments \['layer'\]"):
+        configure(world.features, world.mdp, layer=(2,))
