@@ -106,3 +106,33 @@ def test_modules_stay_small():
         if (n := len(p.read_text().splitlines())) > 450
     }
     assert not big, f"modules over 450 lines: {big}"
+
+
+#: The rooms of ``inference`` and the rooms each may import: the paper's
+#: variational family at the bottom, the SVI engine on it, the posteriors on both.
+INFERENCE_ROOMS = {
+    "variational": set(),
+    "engine": {"variational"},
+    "posteriors": {"variational", "engine"},
+}
+
+
+def test_inference_rooms_flow_one_way():
+    """Within ``inference``: variational <- engine <- posteriors (DESIGN-NOTES.md, "Modules by job")."""
+    inference = PACKAGE / "inference"
+    rooms = {p.name for p in inference.iterdir() if p.is_dir() and not p.name.startswith("_")}
+    assert rooms == set(INFERENCE_ROOMS)
+    loose = sorted(p.name for p in inference.glob("*.py") if p.name != "__init__.py")
+    assert not loose, f"modules of inference outside its rooms: {loose}"
+    wrong = []
+    for part, path, module, _names in _imports():
+        rel = path.relative_to(inference).parts if part == "inference" else ()
+        if len(rel) < 2:
+            continue  # inference/__init__.py gathers the public names of every room
+        parts = module.split(".")
+        if parts[:2] != ["dgpirl_ppl", "inference"] or len(parts) < 3:
+            continue
+        room, target = rel[0], parts[2]
+        if target != room and target not in INFERENCE_ROOMS[room]:
+            wrong.append(f"inference/{'/'.join(rel)}: {room} imports {target}")
+    assert not wrong, wrong

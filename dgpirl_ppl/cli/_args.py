@@ -340,7 +340,7 @@ def resolve_batching(args: argparse.Namespace) -> None:
     before the backend starts)."""
     if args.one_at_a_time:
         return
-    from ..inference.batch import default_block_size, default_lanes
+    from ..inference.engine.batch import default_block_size, default_lanes
 
     if args.block_size is None:
         args.block_size = default_block_size(batch_devices(args))

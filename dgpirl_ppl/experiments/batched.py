@@ -9,7 +9,7 @@ from typing import Any
 
 from .. import baselines, models
 from ..inference import fit_batch
-from ..inference.batch import per_problem_seeds
+from ..inference.engine.batch import per_problem_seeds
 from ..models import deepgp
 from .methods import RewardModel, _reward_model, _to_demos, run_method
 from .settings import _restart_starts, _svi_plan, binary_features

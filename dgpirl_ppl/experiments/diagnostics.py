@@ -32,7 +32,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from ..inference.fit import REPORT_TOL
+from ..inference.engine.fit import REPORT_TOL
 from ..mdp import Demonstrations, value_iteration
 
 __all__ = [

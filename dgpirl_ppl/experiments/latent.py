@@ -33,7 +33,7 @@ def load_fit(fit_dir: str | os.PathLike) -> tuple[dict[str, Any], Any, Any]:
     Returns:
         ``(result, fit_result, world)``.
     """
-    from ..inference.fit import FitResult
+    from ..inference.engine.fit import FitResult
 
     fit_dir = Path(fit_dir)
     result_file, fit_file = fit_dir / "result.json", fit_dir / "fit.npz"

@@ -26,7 +26,8 @@ from numpyro.infer.autoguide import AutoDelta, AutoNormal
 
 from .. import baselines, models
 from ..inference import PaperBound, PaperGuide
-from ..inference.fit import positive_int
+from ..inference.engine.fit import positive_int
+from ..models.common import keyword_options
 from ..models.deepgp import MIXED_REWARD_VARIANCE_FACTOR, mixed_features
 from ..models.structure import structure_of
 
@@ -217,18 +218,11 @@ SVI_OPTIONS = frozenset(
      "init_params", "warm_start", "average_from", "average_tail", "loss", "guide", "warn",
      "model_seed"}
 )  # fmt: skip
-_PLAN_KEYS = SVI_OPTIONS
 
 
 def model_option_names(fn: Callable) -> frozenset[str]:
     """The keyword options ``fn(features, mdp, demos, **options)`` names in its signature."""
-    params = _parameters(fn) or []
-    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-    data = {p.name for p in positional[:3]}  # features, mdp, demos
-    return frozenset(
-        p.name for p in params
-        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in data
-    )  # fmt: skip
+    return frozenset(keyword_options(fn) or ())
 
 
 def takes_any_option(fn: Callable) -> bool:
@@ -298,7 +292,7 @@ def _svi_plan(method, options, features=None, mdp=None, demos=None) -> _Plan:
         settings["seed"] = settings.pop("model_seed")
     guide = settings.pop("guide", None)
     if guide is None:  # a user's model: the paper's family where it has latent layers
-        model_options = {k: v for k, v in settings.items() if k not in _PLAN_KEYS}
+        model_options = {k: v for k, v in settings.items() if k not in SVI_OPTIONS}
         deep = structure_of(model, features, mdp, demos, **model_options).deep_gp
         guide = "paper" if deep else "autodelta"
     settings.setdefault("lr", 0.05 if _is_paper(guide) else 0.02)

@@ -32,8 +32,8 @@ from typing import Any
 import jax
 import numpy as np
 
-from ..inference.fit import positive_int
-from ..inference.scheduling import broadcast_bytes
+from ..inference.engine.fit import positive_int
+from ..inference.engine.scheduling import broadcast_bytes
 from . import protocol
 from .batched import batchable, run_method_batch
 from .results import append_row, load_results, recorded_options, row_key

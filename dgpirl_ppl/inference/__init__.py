@@ -20,19 +20,19 @@
 
 from __future__ import annotations
 
-from ._threads import get_blas_threads, set_blas_threads
-from .arviz_io import identified_diagnostics, to_inference_data
-from .batch import fit_batch
-from .bound import PaperBound, bound_terms
-from .fit import FitResult, fit
-from .gpirl_scheme import fit_gpirl
-from .guides import PaperGuide
-from .initialization import init_to_declared
-from .mcmc import LaplaceResult, MCMCResult, init_to_gaussian, laplace, run_nuts
-from .posterior import sample_posterior
-from .predict import point_values, predict_reward
-from .reward_draws import nuts_posterior, posterior_rewards
-from .reward_posterior import LaplaceGuide, LinearizedReward, laplace_posterior
+from .engine._threads import get_blas_threads, set_blas_threads
+from .engine.batch import fit_batch
+from .engine.fit import FitResult, fit
+from .engine.gpirl_scheme import fit_gpirl
+from .engine.initialization import init_to_declared
+from .posteriors.arviz_io import identified_diagnostics, to_inference_data
+from .posteriors.mcmc import LaplaceResult, MCMCResult, init_to_gaussian, laplace, run_nuts
+from .posteriors.posterior import sample_posterior
+from .posteriors.predict import bound_terms, point_values, predict_reward
+from .posteriors.reward_draws import nuts_posterior, posterior_rewards
+from .posteriors.reward_posterior import LaplaceGuide, LinearizedReward, laplace_posterior
+from .variational.bound import PaperBound
+from .variational.guides import PaperGuide
 
 __all__ = [
     "FitResult",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any
 
@@ -28,6 +29,7 @@ __all__ = [
     "frozen_param",
     "lognormal_site",
     "se_kernel",
+    "keyword_options",
 ]
 
 #: Defaults used when a model simulates demonstrations (``demos=None``).
@@ -315,3 +317,28 @@ def se_kernel(
 
 def as_numpy(x: Any) -> np.ndarray:
     return np.asarray(x, dtype=np.float64)
+
+
+def keyword_options(fn: Callable) -> dict[str, Any] | None:
+    """The options a reward model ``fn(features, mdp, demos, ..., **options)`` names.
+
+    Args:
+        fn: a model (or any function whose first three positional parameters
+            are the data).
+
+    Returns:
+        dict option name -> its default (``inspect.Parameter.empty`` when it
+        has none), in the signature's order: the keyword parameters after the
+        first three positional ones; None when the signature cannot be read.
+        A ``**kwargs`` is not listed (it takes any name).
+    """
+    try:
+        params = list(inspect.signature(fn).parameters.values())
+    except (TypeError, ValueError):
+        return None
+    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    data = {p.name for p in positional[:3]}  # features, mdp, demos
+    return {
+        p.name: p.default for p in params
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in data
+    }  # fmt: skip

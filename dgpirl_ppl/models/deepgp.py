@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import inspect
 from typing import Any
 
 import jax
@@ -61,6 +60,7 @@ from .common import (
     check_features,
     check_planner_tol,
     check_rationality,
+    keyword_options,
     observe_demonstrations,
     rationality_value,
 )
@@ -209,16 +209,20 @@ def configure(features: Any, mdp: Any, demos: Any = None, **options: Any) -> DGP
     )  # fmt: skip
 
 
+@functools.cache
+def _dgpirl_defaults() -> dict[str, Any]:
+    return keyword_options(dgpirl)
+
+
 def _with_defaults(options: dict) -> dict:
     """``options`` with :func:`dgpirl`'s defaults for the ones not given."""
-    params = {n: p for n, p in inspect.signature(dgpirl).parameters.items()
-              if p.kind is p.KEYWORD_ONLY}  # fmt: skip
-    unknown = sorted(set(options) - set(params))
+    defaults = _dgpirl_defaults()
+    unknown = sorted(set(options) - set(defaults))
     if unknown:
         raise TypeError(
-            f"dgpirl() got unexpected keyword arguments {unknown}; it takes {list(params)}"
+            f"dgpirl() got unexpected keyword arguments {unknown}; it takes {list(defaults)}"
         )
-    return {n: options.get(n, p.default) for n, p in params.items()}
+    return {**defaults, **options}
 
 
 def structure(layers: Any = (2,), **_options: Any) -> Structure:

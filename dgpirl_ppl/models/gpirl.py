@@ -12,7 +12,7 @@ Two parameterisations of the kernel hyperparameters:
   ``gpirldefaultparams.m``). The latent sites live in the toolkit's
   optimisation space (u, log Lambda, log beta) with a flat base measure, so
   the MAP objective of ``AutoDelta`` -- and
-  :func:`~dgpirl_ppl.inference.gpirl_scheme.fit_gpirl`, the toolkit's restart
+  :func:`~dgpirl_ppl.inference.engine.gpirl_scheme.fit_gpirl`, the toolkit's restart
   scheme -- is ``gpirlopt``.
 * ``hyperparameters="data"``: the data-driven variant (kernel defaults from
   the feature ranges, log-normal priors, jitter).
@@ -141,7 +141,7 @@ def gpirl(
     the toolkit's optimisation vector is ``concat(u, log Lambda, [log beta])``.
     ``Flat`` priors make the posterior improper in general: use it for MAP,
     e.g. by the toolkit's scheme,
-    :func:`dgpirl_ppl.inference.gpirl_scheme.fit_gpirl`, or ``AutoDelta``
+    :func:`dgpirl_ppl.inference.engine.gpirl_scheme.fit_gpirl`, or ``AutoDelta``
     with :func:`~dgpirl_ppl.inference.fit` (``AutoDelta``'s default
     ``init_to_median`` starts the hyperparameters at the defaults). The
     toolkit's scheme takes a fixed ``rationality`` but not

@@ -418,7 +418,7 @@ def _merge(app, env, docnames, other) -> None:
 # -- references: a name in a docstring, resolved through the object it names ----
 #
 # Docstrings name objects as their module sees them: ``:func:`warm_starts``` in
-# a module of ``dgpirl_ppl.mdp``, ``:class:`~dgpirl_ppl.inference.fit.FitResult```
+# a module of ``dgpirl_ppl.mdp``, ``:class:`~dgpirl_ppl.inference.engine.fit.FitResult```
 # by its defining module's path. The reference pages index each object once, at
 # its public package. A reference Sphinx cannot resolve is looked up as Python
 # would from the docstring's own module (then from the documented class, the

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from dgpirl_ppl.experiments.results import append_row, load_results, row_key
-from dgpirl_ppl.inference.result import FitResult
+from dgpirl_ppl.inference.engine.result import FitResult
 
 ROW = dict(world="objectworld", size=5, method="maxent", demos=4, seed=0, length=8, transfer=1)
 

@@ -15,9 +15,9 @@ from numpy.testing import assert_allclose
 from numpyro.infer.autoguide import AutoDiagonalNormal, AutoNormal
 
 import dgpirl_ppl as dp
-from dgpirl_ppl.inference.arviz_io import to_inference_data
-from dgpirl_ppl.inference.fit import fit
-from dgpirl_ppl.inference.posterior import sample_posterior
+from dgpirl_ppl.inference.engine.fit import fit
+from dgpirl_ppl.inference.posteriors.arviz_io import to_inference_data
+from dgpirl_ppl.inference.posteriors.posterior import sample_posterior
 
 from .test_mcmc import laplace_result, linear_model, nuts_result, problem
 

@@ -16,7 +16,7 @@ from numpyro.infer.autoguide import AutoDelta
 
 import dgpirl_ppl as dp
 from dgpirl_ppl.inference import PaperBound, PaperGuide, fit, fit_batch, predict_reward
-from dgpirl_ppl.inference.batch import (
+from dgpirl_ppl.inference.engine.batch import (
     BLOCK_SIZE,
     CPU_BLOCK_SIZE,
     default_block_size,
@@ -80,7 +80,7 @@ def test_mdps_of_one_size_with_unequal_predecessor_indices_share_a_group(world):
     """Two MDPs of 36 states whose predecessor indices differ in depth run as one
     group, their transposed maps scattering, and give the one-at-a-time fits'
     results (which gather) up to the batched program's roundoff."""
-    from dgpirl_ppl.inference.batch import _one_index_depth
+    from dgpirl_ppl.inference.engine.batch import _one_index_depth
 
     succ = np.asarray(world.mdp.successors).copy()
     succ[1:3, :, 1] = 0  # two more entries lead to state 0: a deeper index
@@ -175,7 +175,7 @@ def test_lanes_share_one_program_and_change_no_bit(world):
 def test_a_failing_lane_stops_the_others_and_its_error_is_raised(world, monkeypatch):
     """Two lanes: when one lane's block fails, the other stops at its next chunk
     and fit_batch raises the failure itself, not the other lane's stop."""
-    from dgpirl_ppl.inference import scheduling as batch
+    from dgpirl_ppl.inference.engine import scheduling as batch
 
     seen, original = [], batch._run_block
 
@@ -231,7 +231,7 @@ _SHARDED = textwrap.dedent(
                          **opts) for d in (None, "all")}
     assert [r.info["batch"]["devices"] for r in fits["all"]] == [2, 2, 2]
     import os
-    from dgpirl_ppl.inference.batch import default_lanes
+    from dgpirl_ppl.inference.engine.batch import default_lanes
     assert default_lanes("all") == max(1, len(os.sched_getaffinity(0)) // 2)  # shared out
     assert [r.info["batch"]["blocks"] for r in fits[None]] == [2, 2, 2]
     for a, b in zip(fits["all"], fits[None]):
@@ -240,7 +240,7 @@ _SHARDED = textwrap.dedent(
         np.testing.assert_array_equal(a.losses, b.losses)
     # a block failing on device 1 stops device 0's at its next chunk, and the
     # failure itself is what fit_batch raises
-    from dgpirl_ppl.inference import scheduling as batch
+    from dgpirl_ppl.inference.engine import scheduling as batch
     run = batch._run_block
     def failing(block, *args, **kw):
         if block.device.id == 1:

@@ -17,8 +17,8 @@ from numpyro.infer import Trace_ELBO, init_to_sample, init_to_value
 from numpyro.infer.autoguide import AutoDelta, AutoMultivariateNormal, AutoNormal
 
 import dgpirl_ppl as dp
-from dgpirl_ppl.inference.fit import FitResult, fit
-from dgpirl_ppl.inference.posterior import sample_posterior
+from dgpirl_ppl.inference.engine.fit import FitResult, fit
+from dgpirl_ppl.inference.posteriors.posterior import sample_posterior
 from dgpirl_ppl.worlds import gridworld
 
 
@@ -414,8 +414,8 @@ def test_bad_input():
 def test_with_the_paper_guide():
     """The library's own guide and bound, with L-BFGS (skipped until they exist)."""
     try:
-        from dgpirl_ppl.inference.bound import PaperBound
-        from dgpirl_ppl.inference.guides import PaperGuide
+        from dgpirl_ppl.inference.variational.bound import PaperBound
+        from dgpirl_ppl.inference.variational.guides import PaperGuide
         from dgpirl_ppl.models import dgpirl
     except Exception as err:  # the modules are being written alongside
         pytest.skip(f"PaperGuide/PaperBound/models not importable: {err}")
@@ -494,7 +494,7 @@ def test_restart_keys_are_the_documented_split(seed):
     # fit documents restart r's keys as jax.random.split(PRNGKey(seed + r));
     # they are computed by one compiled program where the seed fits in int32,
     # eagerly beyond (a traced seed is int32 without x64).
-    from dgpirl_ppl.inference._steps import _restart_keys
+    from dgpirl_ppl.inference.engine._steps import _restart_keys
 
     expected = jax.random.split(jax.random.PRNGKey(seed))
     got = _restart_keys(seed)
@@ -509,7 +509,7 @@ def test_fits_run_with_one_blas_thread(monkeypatch, setting):
     # them back afterwards; None leaves them alone.
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    from dgpirl_ppl.inference import _threads
+    from dgpirl_ppl.inference.engine import _threads
 
     def blas_threads():
         return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
@@ -563,7 +563,7 @@ def _eager_start(model, guide, X, mdp, demos):
     from numpyro.infer import SVI
 
     from dgpirl_ppl.inference import PaperBound
-    from dgpirl_ppl.inference.bound import _AtPointValues
+    from dgpirl_ppl.inference.variational.bound import _AtPointValues
 
     svi = SVI(model, guide, numpyro.optim.SGD(1.0), PaperBound())
     with _AtPointValues():
@@ -575,7 +575,7 @@ def _fit_start(model, guide, X, mdp, demos):
     from numpyro.infer import SVI
 
     from dgpirl_ppl.inference import PaperBound
-    from dgpirl_ppl.inference.restarts import _start
+    from dgpirl_ppl.inference.engine.restarts import _start
 
     svi = SVI(model, guide, numpyro.optim.SGD(1.0), PaperBound())
     params, frozen = _start(svi, jax.random.PRNGKey(3), (X, mdp, demos), None, {})

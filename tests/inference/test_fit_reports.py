@@ -22,9 +22,9 @@ from numpyro.infer.autoguide import AutoDelta
 
 import dgpirl_ppl as dp
 from dgpirl_ppl.inference import fit, fit_batch
-from dgpirl_ppl.inference._steps import _chunk_inputs, _make_chunk_fn, _restart_keys
-from dgpirl_ppl.inference.optimizers import _adapter
-from dgpirl_ppl.inference.restarts import _initial_carry, _start
+from dgpirl_ppl.inference.engine._steps import _chunk_inputs, _make_chunk_fn, _restart_keys
+from dgpirl_ppl.inference.engine.optimizers import _adapter
+from dgpirl_ppl.inference.engine.restarts import _initial_carry, _start
 from dgpirl_ppl.likelihood import maxent_log_likelihood
 
 UNCONVERGED = "soft_value_iteration did not converge: stopped after 3 iterations"

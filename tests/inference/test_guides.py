@@ -14,7 +14,7 @@ from numpyro.handlers import seed, substitute, trace
 import dgpirl_ppl as dp
 from dgpirl_ppl.experiments import run_method
 from dgpirl_ppl.inference import PaperBound, PaperGuide, fit
-from dgpirl_ppl.inference.bound import point_value
+from dgpirl_ppl.inference.variational.bound import point_value
 
 OPTIONS = dict(layers=(2,), input_connected=True)
 

@@ -18,7 +18,7 @@ import numpyro.distributions as dist
 import pytest
 
 import dgpirl_ppl as dp
-from dgpirl_ppl.inference.mcmc import (
+from dgpirl_ppl.inference.posteriors.mcmc import (
     LaplaceResult,
     MCMCResult,
     laplace,

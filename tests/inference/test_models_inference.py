@@ -222,7 +222,7 @@ def test_paper_guide_prediction_is_compiled_once_per_shape(setting, concrete, mo
     """PaperGuide's prediction runs as one compiled program per guide and shape
     (a second transfer world of the same size runs no Python), equal to the
     eager prediction to roundoff; a model that cannot be traced runs eagerly."""
-    import dgpirl_ppl.inference.predict as predict
+    import dgpirl_ppl.inference.posteriors.predict as predict
 
     w, demos = setting
     calls = []
@@ -250,7 +250,7 @@ def test_compiled_predictions_do_not_keep_the_guide_alive(setting):
     import gc
     import weakref
 
-    import dgpirl_ppl.inference.predict as predict
+    import dgpirl_ppl.inference.posteriors.predict as predict
 
     w, demos = setting
     model, guide = dp.models.dgpirl, PaperGuide(dp.models.dgpirl)

@@ -15,10 +15,11 @@ from numpyro.infer.autoguide import AutoDelta, AutoNormal
 
 import dgpirl_ppl as dp
 from dgpirl_ppl.experiments import run_method, run_method_batch
-from dgpirl_ppl.inference import _steps, fit, fit_batch
-from dgpirl_ppl.inference._steps import _chunk_inputs, _make_chunk_fn, _warm_starts
-from dgpirl_ppl.inference.optimizers import _adapter
-from dgpirl_ppl.inference.restarts import _initial_carry, _start
+from dgpirl_ppl.inference import fit, fit_batch
+from dgpirl_ppl.inference.engine import _steps
+from dgpirl_ppl.inference.engine._steps import _chunk_inputs, _make_chunk_fn, _warm_starts
+from dgpirl_ppl.inference.engine.optimizers import _adapter
+from dgpirl_ppl.inference.engine.restarts import _initial_carry, _start
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,7 @@ from numpyro.infer.autoguide import AutoDelta, AutoNormal
 import dgpirl_ppl as dp
 from dgpirl_ppl import gp
 from dgpirl_ppl.inference import PaperBound, PaperGuide, bound_terms, fit, predict_reward
-from dgpirl_ppl.inference.initialization import init_to_declared
+from dgpirl_ppl.inference.engine.initialization import init_to_declared
 from dgpirl_ppl.models import (
     frozen_param,
     inducing_states,

@@ -21,7 +21,7 @@ from numpyro.infer.util import log_density
 import dgpirl_ppl as dp
 from dgpirl_ppl import gp
 from dgpirl_ppl.inference import predict_reward
-from dgpirl_ppl.inference.gpirl_scheme import fit_gpirl, minimize_lbfgs
+from dgpirl_ppl.inference.engine.gpirl_scheme import fit_gpirl, minimize_lbfgs
 from dgpirl_ppl.models import gpirl
 
 DATA = pathlib.Path(__file__).resolve().parents[1] / "data"

@@ -15,7 +15,7 @@ from numpyro.infer.autoguide import AutoDelta, AutoNormal
 from numpyro.infer.util import log_density
 
 import dgpirl_ppl as dp
-from dgpirl_ppl.inference.gpirl_scheme import fit_gpirl
+from dgpirl_ppl.inference.engine.gpirl_scheme import fit_gpirl
 
 MODELS = {
     "maxent": (dp.models.maxent, {}),

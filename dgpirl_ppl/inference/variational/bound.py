@@ -47,7 +47,8 @@ e.g. an ``AutoNormal`` site) is refused: the bound would not be exact.
 Every term is exact, so the loss is deterministic and equals the Monte-Carlo
 ELBO (``Trace_ELBO``) in expectation. Deeper stacks add one KL, one L_B and one
 constant per layer. ``PaperBound(sum_sites=False).loss(...)`` returns the
-(negated) terms by site, as NumPyro's ELBOs do; :func:`bound_terms` the terms.
+(negated) terms by site, as NumPyro's ELBOs do;
+:func:`~dgpirl_ppl.inference.bound_terms` gives the terms of a fit.
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ from dgpirl_ppl._compat import masked_distribution_mask
 from dgpirl_ppl.distributions import InducingGaussian, LayerConditional
 from dgpirl_ppl.models.structure import declared_structure, structure_from_trace
 
-__all__ = ["PaperBound", "bound_terms", "point_value"]
+__all__ = ["PaperBound", "point_value"]
 
 
 def _base(fn):
@@ -264,41 +265,3 @@ class PaperBound(ELBO):
         else:
             loss = {name: -t for name, t in terms.items()}
         return {"loss": loss, "mutable_state": None}
-
-
-def bound_terms(
-    rng_key: Any,
-    param_map: dict | None = None,
-    model: Any = None,
-    guide: Any = None,
-    *args: Any,
-    **kwargs: Any,
-) -> dict[str, jax.Array]:
-    """The bound's terms by site, positive (adds to the bound): ``-PaperBound(sum_sites=False)``.
-
-    ``bound_terms(result)`` takes them at a :class:`~dgpirl_ppl.inference.FitResult`
-    (its parameters, model, guide and training arguments).
-
-    Args:
-        rng_key: a PRNG key (the bound is deterministic; NumPyro's loss
-            signature wants one), or a ``FitResult`` (then nothing else).
-        param_map: the parameters of model and guide (e.g. ``FitResult.params``).
-        model: the model, e.g. :func:`~dgpirl_ppl.models.dgpirl`.
-        guide: its :class:`PaperGuide` (or a guide of point masses).
-        *args: the model's positional arguments (features, mdp, demos).
-        **kwargs: its keyword options.
-
-    Returns:
-        dict site name -> () array; their sum is the bound. For the two-layer
-        model: ``"demos"`` = L_M, ``"f"`` = L_G, ``"V"`` = -L_KL, ``"D"`` =
-        L_B - (n m1 / 2) log(2 pi / lambda), ``"B"`` = 0.
-    """
-    if hasattr(rng_key, "params") and hasattr(rng_key, "model_args"):  # a FitResult
-        fit = rng_key
-        if param_map is not None or model is not None or guide is not None or args or kwargs:
-            raise TypeError("bound_terms(result) takes the FitResult alone")
-        rng_key, param_map, model, guide = jax.random.PRNGKey(0), fit.params, fit.model, fit.guide
-        args, kwargs = tuple(fit.model_args or ()), dict(fit.model_kwargs or {})
-        param_map = {k: jnp.asarray(v) for k, v in param_map.items()}
-    loss = PaperBound(sum_sites=False).loss(rng_key, param_map, model, guide, *args, **kwargs)
-    return {name: -value for name, value in loss.items()}

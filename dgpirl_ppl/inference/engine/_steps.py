@@ -1,4 +1,4 @@
-"""The compiled chunk of safe SVI steps that :func:`~dgpirl_ppl.inference.fit.fit` runs.
+"""The compiled chunk of safe SVI steps that :func:`~dgpirl_ppl.inference.engine.fit.fit` runs.
 
 :func:`_make_chunk_fn` builds one ``jit``-compiled ``lax.scan`` over a chunk of
 steps, shared by every chunk and every restart of a call;

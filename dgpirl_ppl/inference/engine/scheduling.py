@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._compat import coordination_client, lapack_unbatched
+from ..._compat import coordination_client, lapack_unbatched
 from ._steps import _EVAL, _SKIP, _STEP, _warn_chunk
 from .restarts import _relative_change
 

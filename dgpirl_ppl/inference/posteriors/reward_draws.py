@@ -10,8 +10,8 @@ import numpy as np
 from numpyro.handlers import condition, substitute
 from numpyro.infer import Predictive
 
-from ..models.common import check_features
-from ..models.structure import structure_of
+from ...models.common import check_features
+from ...models.structure import structure_of
 from .mcmc import MCMCResult, init_to_gaussian, run_nuts
 from .point import as_fit
 from .posterior import sample_posterior
@@ -52,7 +52,7 @@ def nuts_posterior(
     :func:`~dgpirl_ppl.inference.identified_diagnostics`.
 
     ``nuts_posterior(model, features, mdp, demos)`` fits the model first
-    (:func:`~dgpirl_ppl.inference.point.point_fit`; ``model_kwargs`` its options).
+    (:func:`~dgpirl_ppl.inference.posteriors.point.point_fit`; ``model_kwargs`` its options).
 
     Args:
         fit_result: a point fit with its model, guide and arguments attached,

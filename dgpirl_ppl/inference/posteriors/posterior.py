@@ -29,8 +29,8 @@ from numpyro import handlers
 from numpyro.infer import Predictive
 from numpyro.infer.autoguide import AutoContinuous, AutoGuide
 
-from ..models.common import check_features
-from ..models.structure import structure_of
+from ...models.common import check_features
+from ...models.structure import structure_of
 
 __all__ = ["sample_posterior", "model_sites", "call_arguments"]
 
@@ -129,7 +129,7 @@ def sample_posterior(
     """Draw from the fitted guide and run the model on ``features`` and ``mdp``.
 
     Args:
-        fit_result: a :class:`~dgpirl_ppl.inference.fit.FitResult` with its
+        fit_result: a :class:`~dgpirl_ppl.inference.engine.fit.FitResult` with its
             ``model`` and ``guide`` attached.
         features: (S', F) features of the world to predict on (training or transfer).
         mdp: that world's MDP (S' states).

@@ -32,11 +32,11 @@ import optax
 from numpyro.infer import MCMC, NUTS, Predictive, Trace_ELBO, init_to_median
 from numpyro.infer.autoguide import AutoLaplaceApproximation
 
-from .._compat import autoguide_unpack_and_constrain
-from ..models.starts import starts_run
-from ..models.structure import structure_of
-from .fit import FitResult, fit
-from .initialization import has_declared_starts
+from ..._compat import autoguide_unpack_and_constrain
+from ...models.starts import starts_run
+from ...models.structure import structure_of
+from ..engine.fit import FitResult, fit
+from ..engine.initialization import has_declared_starts
 from .posterior import model_sites
 
 __all__ = ["LaplaceResult", "MCMCResult", "init_to_gaussian", "laplace", "run_nuts"]
@@ -115,7 +115,7 @@ class LaplaceResult:
     """The outcome of :func:`laplace`.
 
     Attributes:
-        fit: the :class:`~dgpirl_ppl.inference.fit.FitResult` of the MAP fit
+        fit: the :class:`~dgpirl_ppl.inference.engine.fit.FitResult` of the MAP fit
             (``fit.params``, ``fit.guide``; usable with ``sample_posterior``).
         guide: the fitted :class:`~numpyro.infer.autoguide.AutoLaplaceApproximation`.
         posterior: the Gaussian over the flattened unconstrained latents,
@@ -336,7 +336,7 @@ def laplace(
     """A Laplace approximation: the MAP point and the inverse Hessian there.
 
     Fits :class:`~numpyro.infer.autoguide.AutoLaplaceApproximation` with
-    :func:`~dgpirl_ppl.inference.fit.fit` (its loss, ``Trace_ELBO`` with a
+    :func:`~dgpirl_ppl.inference.engine.fit.fit` (its loss, ``Trace_ELBO`` with a
     point-mass guide, is deterministic, so L-BFGS is the default optimiser),
     then draws from the Gaussian in the unconstrained latent space and runs
     the model on the draws for its deterministic sites (``"reward"``).

@@ -58,7 +58,7 @@ import numpyro
 from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
-from ..models.starts import create_at_starts
+from ...models.starts import create_at_starts
 from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
 from ._steps import (
     _EVAL,

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..mdp import soft_value_iteration
+from ...mdp import soft_value_iteration
 from ._arviz import _arviz
 from .mcmc import MCMCResult
 

@@ -49,7 +49,7 @@ from numpyro.distributions import constraints
 from numpyro.distributions.transforms import biject_to
 from numpyro.handlers import block, seed, substitute, trace
 
-from ..models.structure import Structure, structure_of
+from ...models.structure import Structure, structure_of
 from .laplace_guide import LaplaceGuide as LaplaceGuide
 from .laplace_guide import LinearizedReward as LinearizedReward
 from .point import as_fit
@@ -86,7 +86,7 @@ def laplace_posterior(
     """The fit's Laplace posterior, as a copy of ``fit_result`` with a :class:`LaplaceGuide`.
 
     ``laplace_posterior(model, features, mdp, demos)`` fits the model first
-    (:func:`~dgpirl_ppl.inference.point.point_fit`: PaperGuide where it has
+    (:func:`~dgpirl_ppl.inference.posteriors.point.point_fit`: PaperGuide where it has
     latent layers, AutoDelta otherwise; ``model_kwargs`` its options).
 
     Args:

@@ -19,8 +19,8 @@ import jax.numpy as jnp
 from numpyro.infer import init_to_median, init_to_uniform
 from numpyro.infer.autoguide import AutoGuide
 
-from ..models.starts import declared_start, mark_of, starts_trace
-from ..models.structure import declared_structure
+from ...models.starts import declared_start, mark_of, starts_trace
+from ...models.structure import declared_structure
 
 __all__ = ["init_to_declared", "has_declared_starts", "with_declared_starts"]
 

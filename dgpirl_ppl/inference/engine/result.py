@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..mdp import Demonstrations, TabularMDP
+from ...mdp import Demonstrations, TabularMDP
 
 __all__ = ["FitResult"]
 
@@ -55,7 +55,7 @@ class FitResult:
         seed: the base seed; restart ``r`` used ``seed + r``.
         info: plain metadata (optimiser, loss, tol, window, ...).
         model, guide, model_args, model_kwargs: what was fitted, kept in memory
-            for :func:`~dgpirl_ppl.inference.posterior.sample_posterior`. They
+            for :func:`~dgpirl_ppl.inference.posteriors.posterior.sample_posterior`. They
             are not code that can be saved: :meth:`load` reattaches ``model`` and
             ``guide``; the arguments are saved when they are arrays,
             :class:`~dgpirl_ppl.mdp.Demonstrations`,

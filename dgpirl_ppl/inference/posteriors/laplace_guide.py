@@ -19,7 +19,7 @@ import numpyro
 import numpyro.distributions as dist
 from numpyro.handlers import block, seed, trace
 
-from ..models.structure import Structure
+from ...models.structure import Structure
 from .predict import at_point
 
 __all__ = ["LaplaceGuide", "LinearizedReward"]

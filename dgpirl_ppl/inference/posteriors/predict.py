@@ -1,4 +1,4 @@
-"""The fitted reward on the training world or a new one, through the model and guide."""
+"""The fitted reward on the training world or a new one, and the bound's terms at a fit."""
 
 from __future__ import annotations
 
@@ -11,12 +11,14 @@ import jax
 from numpyro.handlers import block, condition, seed, substitute, trace
 from numpyro.primitives import Messenger
 
-from ..models.common import check_features, check_transfer_features
-from ..models.structure import structure_of
-from ._compiled import NEEDS_CONCRETE
-from .guides import PaperGuide
+from ...models.common import check_features, check_transfer_features
+from ...models.structure import structure_of
+from ..engine._compiled import NEEDS_CONCRETE
+from ..engine.result import FitResult
+from ..variational.bound import PaperBound
+from ..variational.guides import PaperGuide
 
-__all__ = ["predict_reward", "point_values", "global_latents"]
+__all__ = ["predict_reward", "point_values", "bound_terms", "global_latents"]
 
 
 class _LocalMeans(Messenger):
@@ -43,6 +45,11 @@ def _in_plate(site, plate: str) -> bool:
     return any(f.name == plate for f in site["cond_indep_stack"])
 
 
+def _params(fit: FitResult) -> dict:
+    """A fit's parameters as JAX arrays (a restored fit keeps numpy ones)."""
+    return {k: jax.numpy.asarray(v) for k, v in fit.params.items()}
+
+
 def point_values(guide: Any, params: Any = None, *args: Any, **kwargs: Any) -> dict:
     """The guide's point estimate of each latent site that does not depend on the states.
 
@@ -64,12 +71,11 @@ def point_values(guide: Any, params: Any = None, *args: Any, **kwargs: Any) -> d
         dict: site name -> point value (e.g. ``"V"`` (m1, K), ``"f"`` (K,),
         PaperGuide's ``"D"`` (S, m1)).
     """
-    if hasattr(guide, "params") and hasattr(guide, "model_args"):  # a FitResult
+    if isinstance(guide, FitResult):
         fit = guide
         world = (params, *args) if params is not None else tuple(fit.model_args or ())
         kwargs = {**(fit.model_kwargs or {}), **kwargs}
-        guide, args = fit.guide, world
-        params = {k: jax.numpy.asarray(v) for k, v in fit.params.items()}
+        guide, args, params = fit.guide, world, _params(fit)
     if isinstance(guide, PaperGuide):
         return guide.median(params, *args, **kwargs)
     med = guide.median(params)
@@ -223,3 +229,40 @@ def _compiled_reward(model, guide, sites, kwargs):
             functools.partial(_reward, model, copy.copy(guide), sites, None, dict(kwargs))
         )
     return per_guide[key]
+
+
+def bound_terms(
+    rng_key: Any,
+    param_map: dict | None = None,
+    model: Any = None,
+    guide: Any = None,
+    *args: Any,
+    **kwargs: Any,
+) -> dict[str, jax.Array]:
+    """The bound's terms by site, positive (adds to the bound): ``-PaperBound(sum_sites=False)``.
+
+    ``bound_terms(result)`` takes them at a :class:`~dgpirl_ppl.inference.FitResult`
+    (its parameters, model, guide and training arguments).
+
+    Args:
+        rng_key: a PRNG key (the bound is deterministic; NumPyro's loss
+            signature wants one), or a ``FitResult`` (then nothing else).
+        param_map: the parameters of model and guide (e.g. ``FitResult.params``).
+        model: the model, e.g. :func:`~dgpirl_ppl.models.dgpirl`.
+        guide: its :class:`PaperGuide` (or a guide of point masses).
+        *args: the model's positional arguments (features, mdp, demos).
+        **kwargs: its keyword options.
+
+    Returns:
+        dict site name -> () array; their sum is the bound. For the two-layer
+        model: ``"demos"`` = L_M, ``"f"`` = L_G, ``"V"`` = -L_KL, ``"D"`` =
+        L_B - (n m1 / 2) log(2 pi / lambda), ``"B"`` = 0.
+    """
+    if isinstance(rng_key, FitResult):
+        if param_map is not None or model is not None or guide is not None or args or kwargs:
+            raise TypeError("bound_terms(result) takes the FitResult alone")
+        fit = rng_key
+        rng_key, param_map, model, guide = jax.random.PRNGKey(0), _params(fit), fit.model, fit.guide
+        args, kwargs = tuple(fit.model_args or ()), dict(fit.model_kwargs or {})
+    loss = PaperBound(sum_sites=False).loss(rng_key, param_map, model, guide, *args, **kwargs)
+    return {name: -value for name, value in loss.items()}

@@ -9,7 +9,7 @@ update that made the parameters non-finite) and ``linesearch`` (whether the
 optimiser's state stores the value and gradient its line search found, as
 ``optax.lbfgs()`` does). :func:`_adapter` picks the adapter for an optimiser
 (``optax.adam(1e-2)`` for ``None``); :func:`_describe` names an optimiser for the
-``info`` of a :class:`~dgpirl_ppl.inference.result.FitResult`.
+``info`` of a :class:`~dgpirl_ppl.inference.engine.result.FitResult`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import optax
 from jax import lax
 
-from .._compat import is_numpyro_optimizer
+from ..._compat import is_numpyro_optimizer
 
 
 def _scaled(updates, scale):

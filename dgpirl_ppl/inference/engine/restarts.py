@@ -24,9 +24,9 @@ import numpy as np
 from numpyro.infer import Trace_ELBO
 from numpyro.primitives import Messenger
 
+from ..variational.bound import _AtPointValues
+from ..variational.guides import PaperGuide
 from ._compiled import compiled
-from .bound import _AtPointValues
-from .guides import PaperGuide
 from .optimizers import _describe
 from .result import FitResult
 

@@ -9,11 +9,11 @@ import optax
 from numpyro.infer import Trace_ELBO
 from numpyro.infer.autoguide import AutoDelta
 
-from ..models.structure import structure_of
-from .bound import PaperBound
-from .fit import fit
-from .guides import PaperGuide
-from .result import FitResult
+from ...models.structure import structure_of
+from ..engine.fit import fit
+from ..engine.result import FitResult
+from ..variational.bound import PaperBound
+from ..variational.guides import PaperGuide
 
 __all__ = ["point_fit", "as_fit"]
 

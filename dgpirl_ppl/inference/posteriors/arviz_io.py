@@ -23,7 +23,7 @@ that installs on Python 3.11; ArviZ itself is imported on first use, by
   (dims ``("state", "feature")``).
 
 Chains: NUTS gives its chains. A single SVI fit (a
-:class:`~dgpirl_ppl.inference.fit.FitResult`) and a Laplace fit give one
+:class:`~dgpirl_ppl.inference.engine.fit.FitResult`) and a Laplace fit give one
 chain, for which ``r_hat`` is undefined (NaN). A *restart set* -- a list of
 FitResults of the same model on the same data from different seeds -- gives
 one chain per fit, and ``r_hat`` across them is a between-starts diagnostic
@@ -46,12 +46,12 @@ from numpyro.infer import Predictive
 from numpyro.infer import log_likelihood as numpyro_log_likelihood
 from numpyro.infer.util import log_density
 
-from ..mdp import Demonstrations
+from ...mdp import Demonstrations
+from ..engine.restart_sets import _check_restart_set, _check_site_shapes, _restart_set
 from ._arviz import _arviz
 from .identified import identified_diagnostics as identified_diagnostics
 from .mcmc import LaplaceResult, MCMCResult
 from .posterior import call_arguments, model_sites, sample_posterior
-from .restart_sets import _check_restart_set, _check_site_shapes, _restart_set
 
 if TYPE_CHECKING:
     import arviz
@@ -166,8 +166,8 @@ def to_inference_data(
 
     Chains and R-hat:
 
-    * NUTS (:class:`~dgpirl_ppl.inference.mcmc.MCMCResult`): its chains.
-    * One :class:`~dgpirl_ppl.inference.fit.FitResult`: one chain of
+    * NUTS (:class:`~dgpirl_ppl.inference.posteriors.mcmc.MCMCResult`): its chains.
+    * One :class:`~dgpirl_ppl.inference.engine.fit.FitResult`: one chain of
       ``num_samples`` draws from its guide. R-hat compares chains, so with one
       it is undefined: ``az.rhat`` gives NaN (and ArviZ's logger reports
       "Shape validation failed" when it is computed, after this call). A
@@ -204,9 +204,9 @@ def to_inference_data(
     * A Laplace fit: one chain (R-hat undefined, no warning).
 
     Args:
-        result: an :class:`~dgpirl_ppl.inference.mcmc.MCMCResult`, a
-            :class:`~dgpirl_ppl.inference.mcmc.LaplaceResult`, a
-            :class:`~dgpirl_ppl.inference.fit.FitResult` (``num_samples`` draws
+        result: an :class:`~dgpirl_ppl.inference.posteriors.mcmc.MCMCResult`, a
+            :class:`~dgpirl_ppl.inference.posteriors.mcmc.LaplaceResult`, a
+            :class:`~dgpirl_ppl.inference.engine.fit.FitResult` (``num_samples`` draws
             are taken from its guide on the training world), a list or tuple
             of FitResults (a restart set, one chain each), or a dict
             ``{site: array}`` of posterior samples (then ``model`` and

@@ -51,7 +51,7 @@ from tqdm.auto import tqdm
 
 from dgpirl_ppl.mdp import TabularMDP
 
-from ..models.starts import create_at_starts
+from ...models.starts import create_at_starts
 from ._starts import _first_same, _restart_inits, _same_start_message
 from ._steps import (
     _make_batched_chunk_fn,

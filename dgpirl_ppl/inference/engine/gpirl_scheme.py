@@ -52,9 +52,9 @@ from numpyro.infer import init_to_value
 from numpyro.infer.autoguide import AutoDelta
 from numpyro.infer.util import log_density
 
-from ..models.common import check_demos, check_features, check_rationality, feature_points
-from ..models.gpirl import TOOLKIT_DEFAULTS, Flat, gpirl
-from ..models.setup import check_num_inducing, choose_inducing, num_points, points_name
+from ...models.common import check_demos, check_features, check_rationality, feature_points
+from ...models.gpirl import TOOLKIT_DEFAULTS, Flat, gpirl
+from ...models.setup import check_num_inducing, choose_inducing, num_points, points_name
 from .result import FitResult
 
 __all__ = ["fit_gpirl", "minimize_lbfgs", "LBFGSInfo"]

@@ -38,11 +38,11 @@ from numpyro.distributions import constraints
 from numpyro.handlers import block, seed, substitute, trace
 from numpyro.primitives import Messenger
 
-from .. import gp
-from ..distributions import GPConditional, InducingGaussian, LayerConditional
-from ..models import deepgp as dgp
-from ..models.starts import MARK, create_at_starts, mark_of, prior_point
-from ..models.structure import (
+from ... import gp
+from ...distributions import GPConditional, InducingGaussian, LayerConditional
+from ...models import deepgp as dgp
+from ...models.starts import MARK, create_at_starts, mark_of, prior_point
+from ...models.structure import (
     STATE_PLATE,
     LatentLayer,
     Structure,
