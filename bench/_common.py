@@ -89,3 +89,51 @@ def write_section(path, name: str, text: str) -> bool:
         return False
     path.write_text(pattern.sub(lambda m: m.group(1) + text.rstrip() + "\n" + m.group(2), page))
     return True
+
+
+def add_page_argument(parser, *sections: str) -> None:
+    """``--page FILE`` (repeatable): the Markdown files whose ``sections`` the bench
+    rewrites with its table (:func:`write_pages`)."""
+    names = " and ".join(f"<!-- bench:{s} -->" for s in sections)
+    parser.add_argument(
+        "--page",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help=f"a Markdown file whose {names} section(s) to rewrite with the table (repeatable)",
+    )
+
+
+def command_line(argv=None) -> str:
+    """The bench's command as run, without ``--page``/``--out`` (what a page shows)."""
+    import sys
+    from pathlib import Path
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    kept, skip = [], False
+    for a in args:
+        if skip:
+            skip = False
+            continue
+        if a in ("--page", "--out"):
+            skip = True
+            continue
+        if a.startswith(("--page=", "--out=")):
+            continue
+        kept.append(a)
+    return " ".join(["python", f"bench/{Path(sys.argv[0]).name}", *kept])
+
+
+def write_pages(pages, section: str, machine: str, lines, about: str = "", argv=None) -> None:
+    """Write the table ``lines`` into ``section`` of each page in ``pages``, under
+    a line with the command (:func:`command_line`) and ``machine`` (:func:`header`'s
+    line without its date: pages carry no dates, the CHANGELOG does), then
+    ``about`` (what the table measures) as a sentence."""
+    undated = machine.lstrip("# ").split(" | ", 1)[1]
+    text = f"`{command_line(argv)}` ({undated}):\n\n"
+    if about:
+        text += about[0].upper() + about[1:] + ":\n\n"
+    text += "\n".join(lines)
+    for page in pages:
+        wrote = write_section(page, section, text)
+        print(f"{page}: {'rewrote' if wrote else 'has no'} <!-- bench:{section} --> section")

@@ -69,7 +69,7 @@ jax.config.update("jax_enable_x64", True)
 import arviz as az  # noqa: E402
 import numpy as np  # noqa: E402
 import optax  # noqa: E402
-from _common import header  # noqa: E402
+from _common import add_page_argument, header, write_pages  # noqa: E402
 from numpyro.infer import Predictive, Trace_ELBO  # noqa: E402
 from numpyro.infer.autoguide import AutoLowRankMultivariateNormal, AutoNormal  # noqa: E402
 from scipy.special import logsumexp  # noqa: E402
@@ -190,6 +190,7 @@ def main(argv=None):
     p.add_argument("--structure", choices=sorted(STRUCTURES), default="ic")
     p.add_argument("--fit-structure", choices=sorted(STRUCTURES), default=None)
     p.add_argument("--out", default="calibration.jsonl")
+    add_page_argument(p, "calibration_STRUCTURE[_fit_FIT_STRUCTURE]")
     args = p.parse_args(argv)
     MODEL.update(STRUCTURES[args.structure])
     FIT.clear()
@@ -204,15 +205,18 @@ def main(argv=None):
     out = Path(args.out)
     rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
     done = {(r["rep"], r["method"]) for r in rows}
-    print(header("float64"))
+    machine = header("float64")
+    print(machine)
 
     def describe(m):
         return f"dgpirl {m['layers']}{'' if m['input_connected'] else ' not'} input-connected"
 
     fitted = "" if FIT == MODEL else f", fitted with {describe(FIT)} (misspecified)"
-    print(f"# {N}x{N} grid, 3 random features, {DEMOS} demonstrations of length {LENGTH}, truth from "
-          f"{describe(MODEL)}{fitted}, every state inducing; NUTS {args.chains} chains x "
-          f"{args.warmup}+{args.samples}")  # fmt: skip
+    about = (f"{N}x{N} grid, 3 random features, {DEMOS} demonstrations of length {LENGTH}, truth "
+             f"from {describe(MODEL)}{fitted}, every state inducing")  # fmt: skip
+    if set(methods) & set(NUTS_LIKE):
+        about += f"; NUTS {args.chains} chains x {args.warmup}+{args.samples}"
+    print(f"# {about}")
     for rep in range(args.reps):
         X, mdp, truth, demos, heldout = problem(rep)
         nuts_path = out.with_name(f"{out.stem}_nuts{rep}.npy")  # NUTS's draws: the KS reference
@@ -235,6 +239,10 @@ def main(argv=None):
             print(f"#   rep {rep} {method}: cover {np.round(row['cover'], 2).tolist()} centred "
                   f"{np.round(row['cover_centred'], 2).tolist()} ({seconds:.1f} s)", flush=True)  # fmt: skip
     print(table(rows, methods))
+    section = f"calibration_{args.structure}" + (
+        f"_fit_{args.fit_structure}" if args.fit_structure not in (None, args.structure) else ""
+    )
+    write_pages(args.page, section, machine, table(rows, methods).splitlines(), about)
 
 
 def table(rows: list[dict], methods) -> str:

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
-from _common import header  # noqa: E402
+from _common import add_page_argument, header, write_pages  # noqa: E402
 
 import dgpirl_ppl as dp  # noqa: E402
 from dgpirl_ppl.experiments import run_method  # noqa: E402
@@ -33,11 +33,15 @@ def main(argv=None):
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--transfer", type=int, default=2)
     p.add_argument("--methods", default="maxent,gpirl,dgpirl")
+    add_page_argument(p, "fit_quality")
     args = p.parse_args(argv)
     methods = args.methods.split(",")
-    print(header("float64"))
-    print(f"# object world {args.size}x{args.size}, continuous features, determinism 0.7, length 8, "
-          f"{args.seeds} seeds, {args.transfer} transfer worlds per seed, greedy EVD")  # fmt: skip
+    machine = header("float64")
+    print(machine)
+    about = (f"object world {args.size}x{args.size}, continuous features, determinism 0.7, "
+             f"length 8, {args.seeds} seeds, {args.transfer} transfer worlds per seed, greedy "
+             "EVD (mean ± sd over seeds), median seconds of a fit")  # fmt: skip
+    print(f"# {about}")
     rows = {}
     for n in [int(x) for x in args.demos.split(",")]:
         for seed in range(args.seeds):
@@ -62,12 +66,13 @@ def main(argv=None):
                     f"#   N={n} seed={seed} {method}: EVD {evd:.2f}, transfer {np.mean(evd_t):.2f}, {rm.seconds:.1f} s",
                     flush=True,
                 )
-    print("| demos | method | train EVD | transfer EVD | fit s |")
-    print("|---|---|---|---|---|")
+    lines = ["| demos | method | train EVD | transfer EVD | fit s |", "|---|---|---|---|---|"]
     for (n, method), vals in rows.items():
         v = np.asarray(vals)
-        print(f"| {n} | {method} | {v[:, 0].mean():.2f} ± {v[:, 0].std():.2f} | "
-              f"{v[:, 1].mean():.2f} ± {v[:, 1].std():.2f} | {np.median(v[:, 2]):.1f} |")  # fmt: skip
+        lines.append(f"| {n} | {method} | {v[:, 0].mean():.2f} ± {v[:, 0].std():.2f} | "
+                     f"{v[:, 1].mean():.2f} ± {v[:, 1].std():.2f} | {np.median(v[:, 2]):.1f} |")  # fmt: skip
+    print("\n".join(lines))
+    write_pages(args.page, "fit_quality", machine, lines, about)
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ import jax
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 jax.config.update("jax_enable_x64", True)
 
-from _common import header, median_ms, recommended_steps  # noqa: E402
+from _common import add_page_argument, header, median_ms, recommended_steps, write_pages  # noqa: E402
 
 
 def job(size: int, steps: int, warm: bool) -> dict:
@@ -61,19 +61,23 @@ def main(argv=None) -> int:
     p.add_argument("--warm-start", default="both", choices=["both", "off", "on"])
     p.add_argument("--job", type=int, help=argparse.SUPPRESS)
     p.add_argument("--warm", action="store_true", help=argparse.SUPPRESS)
+    add_page_argument(p, "fit_speed")
     args = p.parse_args(argv)
     if args.steps is None:
         args.steps = recommended_steps("dgpirl")
     if args.job is not None:
         print(json.dumps(job(args.job, args.steps, args.warm)))
         return 0
-    print(header("float64"))
-    print(
-        "# object world, 16 demonstrations of length 8, DGP-IRL recommended; a fresh process each"
-    )
-    print("| grid | S | warm start | wall s (fresh process) | fit s | steps | EVD "
-          "| planner value+grad ms | planner x steps / fit |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|")
+    machine = header("float64")
+    print(machine)
+    about = "object world, 16 demonstrations of length 8, DGP-IRL recommended; a fresh process each"
+    print(f"# {about}")
+    lines = [
+        "| grid | S | warm start | wall s (fresh process) | fit s | steps | EVD "
+        "| planner value+grad ms | planner x steps / fit |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    print("\n".join(lines))
     warms = {"both": [False, True], "off": [False], "on": [True]}[args.warm_start]
     for n in [int(v) for v in args.sizes.split(",")]:
         for warm in warms:
@@ -84,9 +88,11 @@ def main(argv=None) -> int:
             wall = time.perf_counter() - t
             r = json.loads(out.stdout.strip().splitlines()[-1])
             share = r["planner_ms"] * r["steps"] / 1e3 / r["fit_seconds"]
-            print(f"| {n}x{n} | {n * n} | {'yes' if warm else 'no'} | {wall:.1f} | "
-                  f"{r['fit_seconds']:.1f} | {r['steps']} | {r['evd']:.2f} | {r['planner_ms']:.2f} "
-                  f"| {share:.0%} |", flush=True)  # fmt: skip
+            lines.append(f"| {n}x{n} | {n * n} | {'yes' if warm else 'no'} | {wall:.1f} | "
+                         f"{r['fit_seconds']:.1f} | {r['steps']} | {r['evd']:.2f} | "
+                         f"{r['planner_ms']:.2f} | {share:.0%} |")  # fmt: skip
+            print(lines[-1], flush=True)
+    write_pages(args.page, "fit_speed", machine, lines, about)
     return 0
 
 

@@ -40,7 +40,7 @@ jax.config.update("jax_enable_x64", True)  # float64 rows need it; float32 rows 
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import alternating_ms, header, median_ms  # noqa: E402
+from _common import add_page_argument, alternating_ms, header, median_ms, write_pages  # noqa: E402
 
 import dgpirl_ppl as dp  # noqa: E402
 from dgpirl_ppl.mdp import planning  # noqa: E402
@@ -123,12 +123,16 @@ def main(argv=None):
     p.add_argument("--dense-max", type=int, default=4096, help="largest S for dense numpy")
     p.add_argument("--imitation", default="auto", choices=["auto", "off"],
                    help="time imitation's mce_occupancy_measures where it is installed")  # fmt: skip
+    add_page_argument(p, "planning")
     args = p.parse_args(argv)
     dtypes = ["float64", "float32"] if args.dtype == "both" else [args.dtype]
-    print(header("/".join(dtypes)))
-    print(
-        f"# {args.demos} demonstrations of length 8; determinism 0.7, discount 0.9, 5 actions x 5 successors"
+    machine = header("/".join(dtypes))
+    print(machine)
+    about = (
+        f"{args.demos} demonstrations of length 8; determinism 0.7, discount 0.9, "
+        "5 actions x 5 successors; milliseconds of one value and gradient, medians"
     )
+    print(f"# {about}")
     cols = (
         "grid",
         "S",
@@ -145,8 +149,8 @@ def main(argv=None):
         "imitation/ours",
         "ours ns/(S*A*K)",
     )
-    print("| " + " | ".join(cols) + " |")
-    print("|" + "---|" * len(cols))
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    print("\n".join(lines))
     rows = []
     for n in [int(s) for s in args.sizes.split(",")]:
         succ, probs = grid_transitions(n, 0.7)
@@ -168,7 +172,9 @@ def main(argv=None):
         if step is not None:
             t_im = median_ms(step, repeats=3)
             cells["imitation"] = f"{t_im:.1f} | {t_im / t_ours:.0f}x"
-        print("| " + " | ".join(cells.values()) + " |", flush=True)
+        lines.append("| " + " | ".join(cells.values()) + " |")
+        print(lines[-1], flush=True)
+    write_pages(args.page, "planning", machine, lines, about)
 
 
 def row(n, mdp, demos, dtype, rng, dense_max, imitation) -> dict:

@@ -24,12 +24,12 @@ batch over the devices of all of them (``jax.distributed``, as
 ``dgpirl-ppl sweep --distributed``); process 0 writes the results and the
 report.
 
-Wall time, measured on 2 idle CPU cores in float64 (2026-12-18, the record in
-REPRODUCTION.md): the default run (162 settings) took 758 s one at a time and
-636 s batched; object world 32x32 (``--worlds objectworld --grid-size 32``, 54
-settings) 372 s one at a time. Mean seconds per fit on the 16x16 worlds:
-DGP-IRL 6.3-13.5 and GPIRL 3.0-14.4, on highway 8.8-19.5 and 4.0-25.3, on
-object world 32x32 9.8-23.3 and 4.4-29.3; the other methods under 9. More
+Wall time, measured on 2 idle CPU cores in float64 (2026-12-24, the record in
+REPRODUCTION.md): the default run (162 settings) took 552 s one at a time,
+object world 32x32 (``--worlds objectworld --grid-size 32``, 54 settings)
+247 s. Mean seconds per fit on the 16x16 worlds: DGP-IRL 4.7-6.1 and GPIRL
+2.1-9.7, on highway 6.6-12.3 and 3.2-23.2, on object world 32x32 6.1-12.1
+and 3.3-25.2; the other methods under 8. More
 demonstrations cost more (more inducing states). ``--worlds`` and ``--seeds`` split the
 run; finished rows are never redone.
 """
@@ -45,7 +45,7 @@ import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import header  # noqa: E402
+from _common import add_page_argument, header, write_pages  # noqa: E402
 
 from dgpirl_ppl.cli._args import (  # noqa: E402
     add_batching,
@@ -76,28 +76,31 @@ _SHORT = {"objectworld": "OW", "binaryworld": "BW", "highway": "HW"}
 
 
 def paper_table(summary) -> str:
-    """Markdown: ours (mean ± std over seeds) beside the paper's, training (transfer)."""
-    ours = {(r["world"], r["method"], r["demos"]): r for r in summary}
+    """Markdown: ours (mean ± std over seeds) beside the paper's, training (transfer);
+    a setting is the world's short name and size (OW 16: object world 16x16)."""
+    ours = {(r["world"], r["method"], r["demos"], r["size"]): r for r in summary}
+    sizes = sorted({(r["world"], r["size"]) for r in summary})
     lines = [
         "| setting | demos | ours: training EVD | paper | ours: transfer EVD | paper |",
         "|---|---|---|---|---|---|",
     ]
     for (world, method), by_demos in PAPER.items():
-        for n, (train, transfer) in by_demos.items():
-            r = ours.get((world, method, n))
-            if r is None:
-                continue
-            ours_t = f"{r['evd_train_mean']:.2f} ± {r['evd_train_std']:.2f}"
-            ours_x = (
-                "–"
-                if r["evd_transfer_mean"] is None
-                else f"{r['evd_transfer_mean']:.2f} ± {r['evd_transfer_std']:.2f}"
-            )
-            paper_x = "–" if transfer is None else f"{transfer}"
-            lines.append(
-                f"| {_SHORT[world]} {_LABELS[method]} | {n} | {ours_t} | {train} | {ours_x} "
-                f"| {paper_x} |"
-            )
+        for size in [s for w, s in sizes if w == world]:
+            for n, (train, transfer) in by_demos.items():
+                r = ours.get((world, method, n, size))
+                if r is None:
+                    continue
+                ours_t = f"{r['evd_train_mean']:.2f} ± {r['evd_train_std']:.2f}"
+                ours_x = (
+                    "–"
+                    if r["evd_transfer_mean"] is None
+                    else f"{r['evd_transfer_mean']:.2f} ± {r['evd_transfer_std']:.2f}"
+                )
+                paper_x = "–" if transfer is None else f"{transfer}"
+                lines.append(
+                    f"| {_SHORT[world]} {size} {_LABELS[method]} | {n} | {ours_t} | {train} "
+                    f"| {ours_x} | {paper_x} |"
+                )
     return "\n".join(lines)
 
 
@@ -119,6 +122,12 @@ def main(argv=None) -> int:
     p.add_argument("--highway-length", type=int, default=32, help="highway road length (32)")
     p.add_argument("--float32", action="store_true", help="keep JAX's float32 default")
     p.add_argument("--toy", action="store_true", help="tiny sizes and few steps (a smoke test)")
+    p.add_argument(
+        "--section",
+        default="reproduce",
+        help="the pages' sections to write: SECTION_methods and SECTION_paper (default reproduce)",
+    )
+    add_page_argument(p, "SECTION_methods", "SECTION_paper")
     add_batching(p)
     add_distributed(p, "reproduction")
     args = p.parse_args(argv)
@@ -155,13 +164,15 @@ def main(argv=None) -> int:
     out = Path(args.out)
     results = out / "results.jsonl"
     say = lead_print()
-    say(header("float32" if args.float32 else "float64"))
+    machine = header("float32" if args.float32 else "float64")
+    say(machine)
     how = batching(args)
-    say(
-        f"# worlds {sizes}, methods {args.methods}, demos {args.demos}, {args.seeds} seeds, "
-        f"{args.transfer} transfer worlds, length {length}, {how} -> {results}",
-        flush=True,
+    about = (
+        f"worlds {', '.join(f'{w} {sizes[w]}' for w in args.worlds)}; methods "
+        f"{', '.join(args.methods)}; {', '.join(map(str, args.demos))} demonstrations of length "
+        f"{length}; {args.seeds} seeds, {args.transfer} transfer worlds each; {how}"
     )
+    say(f"# {about} -> {results}", flush=True)
     t_all = time.perf_counter()
     for world in args.worlds:
         t0 = time.perf_counter()
@@ -188,12 +199,19 @@ def main(argv=None) -> int:
     written = report(results, out / "report")
     print(f"# report: {', '.join(sorted(written))} in {out / 'report'}")
     print(f"# total {time.perf_counter() - t_all:.0f} s")
+    methods_text = markdown_table(results)
+    paper_text = paper_table(aggregate(load_results(results)))
     print()
-    print(markdown_table(results))
+    print(methods_text)
     print()
     print("## Beside the paper")
     print()
-    print(paper_table(aggregate(load_results(results))))
+    print(paper_text)
+    total = time.perf_counter() - t_all
+    about += f"; {total:.0f} s in all (a world's first fits compile)"
+    write_pages(args.page, f"{args.section}_methods", machine, methods_text.splitlines(), about)
+    if "|---" in paper_text:
+        write_pages(args.page, f"{args.section}_paper", machine, paper_text.splitlines(), about)
     return 0
 
 

@@ -52,11 +52,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
-from _common import header, recommended_steps  # noqa: E402
+from _common import add_page_argument, header, recommended_steps, write_pages  # noqa: E402
 
 import dgpirl_ppl as dp  # noqa: E402
 from dgpirl_ppl.experiments import protocol, run_method, run_method_batch  # noqa: E402
-from dgpirl_ppl.inference.batch import default_block_size  # noqa: E402
+from dgpirl_ppl.inference.engine.batch import default_block_size  # noqa: E402
 
 
 def problems(size: int, seeds: int, num_demos: int) -> list:
@@ -178,6 +178,7 @@ def main() -> None:
     ap.add_argument("--job", choices=["one", "batch"], help=argparse.SUPPRESS)
     ap.add_argument("--join", help=argparse.SUPPRESS)  # coordinator,processes of a job
     ap.add_argument("--rank", type=int, default=0, help=argparse.SUPPRESS)
+    add_page_argument(ap, "sweep_speed")
     args = ap.parse_args()
     if args.steps is None:
         args.steps = recommended_steps("dgpirl")
@@ -189,36 +190,50 @@ def main() -> None:
         print(json.dumps(job(args.job, args.size, args.seeds, counts, args.steps, args.devices,
                              args.block_size, args.lanes)))  # fmt: skip
         return
-    print(header("float64"), f"| {len(jax.local_devices())} device(s) | each row a fresh process",
-          f"| blocks of {args.block_size or default_block_size()}"
-          + (f", {args.lanes} lane(s)" if args.lanes else ""))  # fmt: skip
+    machine = header("float64")
+    blocks = f"blocks of {args.block_size or default_block_size()}" + (
+        f", {args.lanes} lane(s)" if args.lanes else ""
+    )
+    print(machine, f"| {len(jax.local_devices())} device(s) | each row a fresh process | {blocks}")
+    lines = ["| measurement | seconds | against one at a time | EVD |", "|---|---|---|---|"]
+
+    def say(line):
+        lines.append(line)
+        print(line, flush=True)
+
     mid = [counts[len(counts) // 2]]
     w1, _ = fresh("one", args, 1, mid)
     w8, r8 = fresh("batch", args, args.seeds, mid)
-    print(f"{mid[0]} demonstrations: 1 seed {w1:.1f} s; {args.seeds} seeds batched {w8:.1f} s "
-          f"= {w8 / w1:.2f}x the wall time ({args.seeds * w1 / w8:.1f}x throughput)")  # fmt: skip
+    say(f"| 1 seed, {mid[0]} demonstrations | {w1:.1f} | | |")
+    say(f"| {args.seeds} seeds, {mid[0]} demonstrations, batched | {w8:.1f} | {w8 / w1:.2f}x one "
+        f"seed's wall time, {args.seeds * w1 / w8:.1f}x the throughput | |")  # fmt: skip
     if args.sharded:
         ws, rs = fresh("batch", args, args.seeds, mid, devices=args.sharded)
         diff = np.max(np.abs(np.subtract(rs[mid[0]]["evd"], r8[mid[0]]["evd"])))
-        print(f"{mid[0]} demonstrations, {args.seeds} seeds batched over {args.sharded} CPU devices: "
-              f"{ws:.1f} s; max |EVD difference| from 1 device {diff:.3g}")  # fmt: skip
+        say(f"| the same on {args.sharded} CPU devices of one process | {ws:.1f} | | max "
+            f"difference from 1 device {diff:.3g} |")  # fmt: skip
     if args.processes:
         wp, rp = fresh("batch", args, args.seeds, mid, processes=args.processes)
         diff = np.max(np.abs(np.subtract(rp[mid[0]]["evd"], r8[mid[0]]["evd"])))
-        print(f"{mid[0]} demonstrations, {args.seeds} seeds batched over {args.processes} "
-              f"processes of 1 CPU device (jax.distributed): {wp:.1f} s; "
-              f"max |EVD difference| from 1 device {diff:.3g}")  # fmt: skip
+        say(f"| the same over {args.processes} processes of 1 CPU device (jax.distributed) | "
+            f"{wp:.1f} | | max difference from 1 device {diff:.3g} |")  # fmt: skip
     w_one, r_one = fresh("one", args, args.seeds, counts)
     w_batch, r_batch = fresh("batch", args, args.seeds, counts)
     total = args.seeds * len(counts)
     for n in counts:
         a, b = r_one[n], r_batch[n]
-        print(f"{n:>3} demos x {args.seeds} seeds: one at a time {a['seconds']:6.1f} s, batched "
-              f"{b['seconds']:6.1f} s; mean EVD {np.mean(a['evd']):.2f} / {np.mean(b['evd']):.2f}, "
-              f"max |difference| {np.max(np.abs(np.subtract(a['evd'], b['evd']))):.3g}")  # fmt: skip
-    print(f"all {total} settings (fresh process each way): one at a time {w_one:.1f} s "
-          f"({60 * total / w_one:.1f} settings/min), batched {w_batch:.1f} s "
-          f"({60 * total / w_batch:.1f} settings/min), {w_one / w_batch:.1f}x")  # fmt: skip
+        say(f"| {n} demonstrations x {args.seeds} seeds, the fits alone: one at a time / batched | "
+            f"{a['seconds']:.1f} / {b['seconds']:.1f} | {a['seconds'] / b['seconds']:.1f}x | mean "
+            f"{np.mean(a['evd']):.2f} / {np.mean(b['evd']):.2f}, max difference "
+            f"{np.max(np.abs(np.subtract(a['evd'], b['evd']))):.3g} |")  # fmt: skip
+    say(f"| all {total} settings, a fresh process each way: one at a time / batched | "
+        f"{w_one:.1f} / {w_batch:.1f} | {w_one / w_batch:.1f}x ({60 * total / w_one:.1f} / "
+        f"{60 * total / w_batch:.1f} settings a minute) | |")  # fmt: skip
+    about = (f"DGP-IRL at its recommended settings on object world {args.size}x{args.size}, "
+             f"seeds 0-{args.seeds - 1} x {args.demos} demonstrations; "
+             f"{len(jax.local_devices())} device(s), {blocks}; seconds of wall time, each row a "
+             "fresh process (imports and compilation count) unless it says the fits alone")  # fmt: skip
+    write_pages(args.page, "sweep_speed", machine, lines, about)
 
 
 if __name__ == "__main__":

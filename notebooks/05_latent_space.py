@@ -260,4 +260,4 @@ pd.DataFrame.from_dict(rows, orient="index", columns=["training EVD", "transfer 
 # `bench/reproduce.py` (REPRODUCTION.md, binary world 16×16 with 64
 # demonstrations), where `run_method("dgpirl")` fits binary features with the
 # authors' `layers=(6,)` and the reward GP on D alone, DGP-IRL's mean training EVD
-# is 1.44 against GPIRL's 1.79 and its transfer 6.0 against 7.6.
+# is 1.49 against GPIRL's 1.79 and its transfer 6.0 against 7.6.
