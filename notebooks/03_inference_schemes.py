@@ -327,6 +327,6 @@ plt.show()
 # q(D) is recomputed on any new world's features) and gives a point reward;
 # `laplace_posterior` (what `run_method(..., posterior="auto")` runs) adds reward
 # uncertainty to it in seconds, and NUTS at the same fit is the reference on a small
-# world once its diagnostics pass. Notebook 04 runs the diagnostics in full and
-# checks the calibration of both; `bench/calibration.py` repeats that check over
-# worlds.
+# world once its diagnostics pass. Notebook 04 runs the diagnostics in full;
+# `bench/calibration.py` checks the calibration of the fast posterior and NUTS over
+# 20 worlds drawn from the prior (its table is on the benchmarks page).

@@ -20,15 +20,14 @@
 # believed: convergence (`az.summary`, R-hat, effective sample sizes, trace and rank
 # plots), which demonstrations the posterior leans on (per-demonstration PSIS-LOO
 # and its Pareto k), whether the fitted model reproduces the behaviour it was fitted
-# to (posterior predictive demonstrations against the observed ones), where the
-# reward is uncertain, how the library's fast posterior compares with NUTS, and
-# whether the credible intervals are calibrated.
+# to (posterior predictive demonstrations against the observed ones), and where the
+# reward is uncertain. What it teaches: reading an IRL posterior with ArviZ, and
+# which of its quantities the demonstrations identify.
 #
 # Float64 first, as in notebook 01 (the library never switches it itself). `DGPIRL_SMALL=1` runs everything on tiny worlds with few steps (the tests do); the stored outputs are the full run's.
 
 # %%
 import os
-import time
 import warnings
 
 warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm, no ipywidgets
@@ -43,17 +42,11 @@ import arviz as az
 import matplotlib as mpl
 import matplotlib.pyplot as plt
 import numpy as np
-import optax
 import pandas as pd
 from numpyro.infer import Predictive
 
 import dgpirl_ppl as dp
-from dgpirl_ppl.inference import (
-    identified_diagnostics,
-    laplace_posterior,
-    posterior_rewards,
-    to_inference_data,
-)
+from dgpirl_ppl.inference import identified_diagnostics, to_inference_data
 
 # %matplotlib inline
 # %config InlineBackend.figure_format = "png"
@@ -70,17 +63,13 @@ print("quick run (DGPIRL_SMALL=1)" if SMALL else "full run")
 # latent layer of width 2 and every second state as an inducing state.
 # `run_method(..., posterior="nuts")` fits the model (the paper's guide and bound)
 # and then runs NUTS on it with the fit's params and learned kernel hyperparameters
-# held (an empirical-Bayes posterior over V, B, D and f). Three things make these
-# chains mix (notebook 03 shows the same): B and D are non-centred, the mass matrix
-# is dense over V and f, and each chain starts at its own draw from the fast
-# Laplace posterior at the fit, whose covariance is also the warm-up's first mass
-# matrix.
+# held (an empirical-Bayes posterior over V, B, D and f), with the choices that
+# make its chains mix (notebook 03, section 5, says what they are and why).
 
 # %%
 world = dp.worlds.objectworld(size=SIZE, seed=SEED, placement_prob=0.1)
 demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=NUM_DEMOS, length=8)
 X, mdp, n = world.features, world.mdp, world.shape[1]
-model = dp.models.dgpirl
 OPTIONS = dict(layers=(2,), inducing=np.arange(0, world.num_states, 2), input_connected=False)
 
 fitted = dp.experiments.run_method(
@@ -315,126 +304,12 @@ ax.legend(frameon=False)
 plt.show()
 
 # %% [markdown]
-# ## The fast posterior beside NUTS
+# ## Where to go next
 #
-# `run_method(..., posterior="auto")` is the library's fast posterior:
-# `laplace_posterior` at the fit, a Gaussian over V and f at the (Newton-refined)
-# mode with the exact Hessian through the planner, the reward linearised around the
-# mode. Here it is computed at the very fit NUTS started from, so the two differ
-# only in the approximation.
-
-# %%
-fast = laplace_posterior(fitted.fit)
-fast_draws = posterior_rewards(fast, len(reward_draws), seed=0)
-fast_centred = fast_draws - fast_draws.mean(1, keepdims=True)
-info = fast.info["laplace"]
-print(f"Laplace: {info['seconds']:.1f} s, {info['dimension']} dimensions, "
-      f"{info['newton_steps']} Newton steps, {info['clipped']} clipped directions")  # fmt: skip
-fig, ax = plt.subplots(figsize=(4.2, 3.6), layout="constrained")
-ax.plot(centred_std, fast_centred.std(0), "o", ms=4)
-top = max(centred_std.max(), fast_centred.std(0).max()) * 1.05
-ax.plot([0, top], [0, top], "--", color="0.5", lw=1)
-ax.set_xlabel("NUTS: std of the centred reward")
-ax.set_ylabel('posterior="auto": std')
-plt.show()
-pd.DataFrame(
-    {
-        "NUTS": [nuts.seconds, np.median(centred_std), np.median(std)],
-        'posterior="auto"': [info["seconds"], np.median(fast_centred.std(0)), np.median(fast_draws.std(0))],
-    },
-    index=["seconds beyond the fit", "median std, centred reward", "median std, reward"],
-).round(2)  # fmt: skip
-
-# %% [markdown]
-# The fast posterior took 9 s beyond the fit (5 Newton steps, no direction of
-# non-positive curvature), NUTS 316 s, 36 times as long. State by state its
-# standard deviation of the centred reward rises with NUTS's, but it is wider in
-# most states: a median of 0.72 against 0.67, and up to 1.27 where NUTS has 0.79.
-# On the reward itself the gap is larger (median 1.46 against 1.19): the Gaussian
-# leaves the reward's level, which only the prior informs, wider than NUTS does.
-# Wider than NUTS is not the same as calibrated: the calibration below measures
-# both against the truth, and there the fast posterior's intervals still cover a
-# little less than their level.
-
-# %% [markdown]
-# ## Calibration
-#
-# Are the 50% and 90% credible intervals right 50% and 90% of the time? Against the
-# object world's reward the question is ill-posed (that reward is not a draw from
-# the model's prior, and IRL fixes a reward only up to a shift). Simulation-based
-# calibration asks it properly: draw a reward *from the model's prior* on a grid
-# with random features, simulate demonstrations from it with the same model, infer
-# the posterior, and count how often the true reward lies in each central interval.
-# NUTS runs on one such world; the fast posterior, at seconds a world, on several.
-# The states of one world are correlated, so one repetition shows gross
-# miscalibration only; `bench/calibration.py` repeats it 20 times and compares the
-# variational families.
-
-# %%
-levels = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
-REPS = 3 if SMALL else 12
-
-
-def simulate(rep):
-    """A grid with random features, a reward from the prior, demonstrations from it."""
-    features = np.random.default_rng(rep).normal(size=(SIZE * SIZE, 3))
-    grid = dp.worlds.gridworld(SIZE, features=features)
-    prior = Predictive(model, num_samples=1)(
-        jax.random.PRNGKey(100 + rep), grid.features, grid.mdp, None, num_demos=NUM_DEMOS,
-        length=8, **OPTIONS,
-    )  # fmt: skip
-    sim_demos = dp.Demonstrations.from_array(np.asarray(prior["demos"][0]))
-    return grid, np.asarray(prior["reward"][0]), sim_demos
-
-
-def coverage(draws, truth):
-    """The share of states whose true value lies in each central interval."""
-    bounds = np.quantile(draws, np.stack([(1 - levels) / 2, (1 + levels) / 2]), axis=0)
-    return np.mean((truth >= bounds[0]) & (truth <= bounds[1]), axis=-1)
-
-
-grid, truth, sim_demos = simulate(0)
-sim = dp.experiments.run_method(
-    "dgpirl", grid.features, grid.mdp, sim_demos, seed=1, posterior="nuts",
-    posterior_options=dict(num_chains=NUM_CHAINS, **NUTS), **OPTIONS,
-)  # fmt: skip
-print(f"NUTS: {int(sim.posterior.extra_fields['diverging'].sum())} divergences, "
-      f"{sim.posterior.extra_fields['num_steps'].mean():.0f} leapfrog steps per draw")  # fmt: skip
-display(identified_diagnostics(sim.posterior, grid.mdp).round(3))
-coverage_nuts = coverage(sim.sample(2000, seed=1), truth)
-coverage_fast = [coverage(posterior_rewards(laplace_posterior(sim.fit), 2000, seed=1), truth)]
-for rep in range(1, REPS):
-    grid, truth, sim_demos = simulate(rep)
-    fast_rep = dp.experiments.run_method(
-        "dgpirl", grid.features, grid.mdp, sim_demos, seed=1, posterior="auto", **OPTIONS
-    )
-    coverage_fast.append(coverage(fast_rep.sample(2000, seed=1), truth))
-coverage_fast = np.array(coverage_fast)
-pd.DataFrame(
-    {
-        "NUTS (1 world)": coverage_nuts,
-        f'"auto" ({REPS} worlds)': coverage_fast.mean(0),
-        '"auto" standard error': coverage_fast.std(0, ddof=1) / np.sqrt(REPS),
-    },
-    index=pd.Index(levels, name="level"),
-).round(2)
-
-# %%
-dp.plotting.plot_calibration(
-    levels, [coverage_nuts, coverage_fast.mean(0)], labels=["NUTS", '"auto"']
-).figure
-
-# %% [markdown]
-# Points below the diagonal are over-confident intervals, above it too wide ones.
-# NUTS's chains on the simulated world pass their diagnostics (R-hat at most 1.006,
-# bulk ESS at least 629 on the reward, the centred reward and the soft policy, no
-# divergences), and on this one world its intervals cover more than their share at
-# every level (0.72 at 50%, 0.94 at 70%, every state at 90%). That is not a sign of
-# unconverged chains: calibration is a property of the average over worlds drawn
-# from the prior, and the 36 states of one world share one reward draw, so one
-# world's coverage scatters widely. The fast posterior, averaged over 12 worlds,
-# covers 0.44 ± 0.10 at 50% and 0.89 ± 0.05 at 90% (± one standard error): below
-# the diagonal at every level, but within about one standard error of it at each
-# (at 10%, 0.07 ± 0.03). With 12 worlds that is all it can show;
-# `bench/calibration.py` measures both over 20 worlds, with the variational
-# families beside them.
+# How the library's other posteriors compare with NUTS on this world (the fast
+# `posterior="auto"`, Laplace over every latent, AutoNormal and the paper's guide,
+# their means and spreads state by state) is notebook 03's subject. Whether credible intervals are *calibrated*, right 50% and 90% of the
+# time against rewards drawn from the model's prior, is a question over many
+# worlds, not one; `bench/calibration.py` asks it (simulation-based calibration
+# over 20 worlds), and its current table is on the documentation's benchmarks
+# page, "Calibration of reward posteriors".
