@@ -18,9 +18,9 @@ the two former differences from the toolkit by far more (checked below):
 min-max scaling object world's distances 0.83-0.98, planning binary world to
 convergence instead of the toolkit's 1e-4 value-iteration tolerance 0.42-4.1.
 
-LEARCH and MaxEnt are not tested here: their rewards differ from the
-original's beyond a tight tolerance (LEARCH by up to 2e-4 of the largest
-cost, MaxEnt, fitted by SVI rather than L-BFGS, by 1% to 92%).
+LEARCH and MaxEnt are tested in ``test_original_rewards.py``: LEARCH's reward
+to 5e-4 of the largest cost, MaxEnt's EVDs by the no-worse rule (its reward
+is a MAP under a prior, the toolkit's an unregularised maximum likelihood).
 """
 
 from __future__ import annotations

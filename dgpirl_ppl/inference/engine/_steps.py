@@ -37,6 +37,8 @@ from dgpirl_ppl.mdp.planning import (
     warn_unconverged,
 )
 
+from ._programs import Reusing
+
 #: Step modes: padding of the last chunk, an optimisation step, an evaluation only.
 _SKIP, _STEP, _EVAL = 0, 1, 2
 #: The smallest step scale (2**-64): halving stops there.
@@ -192,7 +194,7 @@ def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn, average_
     def chunk_fn(carry, base_key, xs):
         return scan(carry, base_key, xs, args)
 
-    return chunk_fn
+    return Reusing(chunk_fn)  # a repeat of the same fit runs the first one's program
 
 
 def _make_batched_chunk_fn(opt, loss, model, guide, kwargs, constrain_fn, average_from=None):

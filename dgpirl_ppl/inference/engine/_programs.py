@@ -1,0 +1,93 @@
+"""Compiled programs reused across fits, by what they compute.
+
+A fit's chunk of steps is a fresh ``jax.jit`` of a closure over its problem, so
+JAX's in-memory cache (keyed by the function) never sees a repeat: fitting the
+same model on the same problem again (another seed, a rerun in a notebook, a
+sweep's next seed) traced, lowered and compiled the same program again, 2.5 s
+of a 4.2 s MaxEnt fit on a 32x32 world. :class:`Reusing` lowers on first call
+and looks the program up by its StableHLO text and backend; a program seen
+before is run by the *first* fit's jitted function, which JAX has compiled
+already. Two programs share one only when their texts are equal, i.e. they are
+the same computation with the same constants, so a reused program gives the
+bits a fresh compilation gives. Nothing is compiled outside ``jax.jit``'s own
+dispatch (no ``Lowered.compile()``), so JAX's persistent cache, when on, is
+read and written exactly as without reuse (DESIGN-NOTES.md, "Compiled programs
+reused by their StableHLO text").
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import threading
+from typing import Any
+
+import jax
+import numpy as np
+
+__all__ = ["Reusing", "clear", "size"]
+
+#: The first jitted function of each program, by ``(sha256 of its text, backend)``,
+#: least recently used first.
+_FIRST: collections.OrderedDict[tuple[str, str], Any] = collections.OrderedDict()
+#: How many programs are kept (each holds its closure, e.g. a world's arrays).
+MAX_PROGRAMS = 8
+_LOCK = threading.Lock()
+
+
+class Reusing:
+    """``jitted(*args)``, run by the first jitted function of the same program.
+
+    Args:
+        jitted: a ``jax.jit``-wrapped function.
+    """
+
+    def __init__(self, jitted: Any):
+        self.jitted = jitted
+        self._runners: dict[tuple, Any] = {}  # by the arguments' tree and avals
+
+    def __call__(self, *args: Any) -> Any:
+        """Run the program for these arguments' shapes (looked up once per shape)."""
+        leaves, tree = jax.tree.flatten(args)
+        sig = (
+            tree,
+            tuple((np.shape(x), _dtype(x), getattr(x, "weak_type", False)) for x in leaves),
+        )
+        runner = self._runners.get(sig)
+        if runner is None:
+            runner = self._runners[sig] = _first(self.jitted, self.jitted.lower(*args))
+        return runner(*args)
+
+
+def _dtype(x: Any) -> str:
+    dtype = getattr(x, "dtype", None)
+    return str(dtype) if dtype is not None else type(x).__name__
+
+
+def _first(jitted: Any, lowered: Any) -> Any:
+    """The first jitted function seen with ``lowered``'s program (``jitted`` if none)."""
+    key = (hashlib.sha256(lowered.as_text().encode()).hexdigest(), jax.default_backend())
+    with _LOCK:
+        found = _FIRST.get(key)
+        if found is None:
+            found = _FIRST[key] = jitted
+            while len(_FIRST) > MAX_PROGRAMS:
+                _FIRST.popitem(last=False)
+        else:
+            _FIRST.move_to_end(key)
+        return found
+
+
+def size() -> int:
+    """How many programs are kept.
+
+    Returns:
+        The number of distinct programs whose first function is kept.
+    """
+    return len(_FIRST)
+
+
+def clear() -> None:
+    """Forget every kept program."""
+    with _LOCK:
+        _FIRST.clear()
