@@ -51,7 +51,7 @@ from _common import header  # noqa: E402
 
 import dgpirl_ppl as dp  # noqa: E402
 from dgpirl_ppl.experiments import ConvergenceWarning, run_method  # noqa: E402
-from dgpirl_ppl.mdp import TabularMDP, gymnasium_reward  # noqa: E402
+from dgpirl_ppl.mdp import TabularMDP, gymnasium_reward, state_action_features  # noqa: E402
 
 METHODS = ("maxent", "gpirl", "dgpirl", "mmp", "mwal", "learch")
 
@@ -102,14 +102,6 @@ def features(env) -> np.ndarray:
             [dec[:, 0] / (n_rows - 1), dec[:, 1] / (n_cols - 1), place, dest]
         ).astype(float)
     raise ValueError(f"no features for {name}")
-
-
-def state_action_features(X: np.ndarray, num_actions: int) -> np.ndarray:
-    """(S, A, S + A): the state's one-hot next to the action's."""
-    S = X.shape[0]
-    s = np.repeat(np.eye(S)[:, None, :], num_actions, 1)
-    a = np.repeat(np.eye(num_actions)[None], S, 0)
-    return np.concatenate([s, a], -1)
 
 
 def problem(name: str, num: int, length: int, seed: int):
@@ -166,7 +158,8 @@ def main(argv=None) -> int:
         zero = float(dp.expected_value_difference(mdp, r_true, np.zeros(mdp.num_states)))
         kinds = [("state", X)]
         if state_action:
-            kinds.append(("state-action", state_action_features(X, mdp.num_actions)))
+            one_hot = np.eye(mdp.num_states)  # the state's one-hot next to the action's
+            kinds.append(("state-action", state_action_features(one_hot, mdp.num_actions)))
         evds = {}
         for kind, feats in kinds:
             for method in methods:

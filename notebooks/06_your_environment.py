@@ -63,7 +63,13 @@ from matplotlib.figure import Figure
 
 import dgpirl_ppl as dp
 from dgpirl_ppl.experiments import ConvergenceWarning, policy_agreement, run_method
-from dgpirl_ppl.mdp import Demonstrations, TabularMDP, gymnasium_features, gymnasium_reward
+from dgpirl_ppl.mdp import (
+    Demonstrations,
+    TabularMDP,
+    gymnasium_features,
+    gymnasium_reward,
+    state_action_features,
+)
 from dgpirl_ppl.mdp.gymnasium import record
 
 # %matplotlib inline
@@ -372,9 +378,7 @@ print(f"episode lengths {c_lengths.min()} to {c_lengths.max()}; {int(c_ep.termin
       f"reached the goal; falls into the cliff: "
       f"{int(sum((r == -100).sum() for r in c_ep.rewards))}")  # fmt: skip
 state_features = gymnasium_features(cliff, "onehot")  # np.eye(c_S)
-sa_features = np.concatenate(
-    [np.repeat(np.eye(c_S)[:, None], c_A, 1), np.repeat(np.eye(c_A)[None], c_S, 0)], -1
-)
+sa_features = state_action_features(state_features, c_A)  # (S, A, S + A)
 rows, c_fits = [], {}
 for kind, X in (("state", state_features), ("state-action", sa_features)):
     for method in TWO:

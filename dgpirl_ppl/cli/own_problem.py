@@ -15,7 +15,7 @@ from typing import Any
 from .._compat import cliff_cells
 from ._args import ENV_DEFAULTS, ENV_ONLY, PROBABILISTIC, WORLD_DEFAULTS, WORLD_ONLY
 from .commands import _setup, _write_json
-from .problem import _check_features, _data_problem, _Problem, _state_action_features
+from .problem import _check_features, _data_problem, _Problem
 
 
 # -- fit on a user's own problem: --env, --data --------------------------------------
@@ -107,6 +107,7 @@ def _env_problem(args: argparse.Namespace) -> _Problem:
         gymnasium_reward,
         sample_demonstrations,
         soft_value_iteration,
+        state_action_features,
     )
 
     options = dict(args.env_option or [])
@@ -135,7 +136,7 @@ def _env_problem(args: argparse.Namespace) -> _Problem:
     if args.state_action:
         if X.ndim == 3:
             raise ValueError(f"--state-action: --features {kind} are state-action already")
-        X = _state_action_features(X, A)
+        X = state_action_features(X, A)
     policy = soft_value_iteration(mdp, 10.0 * r_true).policy
     key = jax.random.PRNGKey(args.seed)
     demos = sample_demonstrations(key, mdp, policy, num=args.expert_demos, length=args.length)

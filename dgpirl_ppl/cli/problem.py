@@ -24,15 +24,6 @@ class _Problem:
     marks: list[str] | None = None  # each cell's letter on the pictures
 
 
-def _state_action_features(X: Any, num_actions: int):
-    """(S, A, F + A): the (S, F) state features next to the action's one-hot."""
-    import numpy as np
-
-    S = X.shape[0]
-    actions = np.broadcast_to(np.eye(num_actions), (S, num_actions, num_actions))
-    return np.concatenate([np.repeat(X[:, None, :], num_actions, 1), actions], -1)
-
-
 def _check_features(X: Any, where: str, S: int, A: int):
     """``X`` as float64 (S, F) or (S, A, F) features; ``ValueError`` naming ``where``."""
     import numpy as np
@@ -79,7 +70,7 @@ def _data_problem(args: argparse.Namespace) -> _Problem:
     """
     import numpy as np
 
-    from ..mdp import Demonstrations, TabularMDP
+    from ..mdp import Demonstrations, TabularMDP, state_action_features
 
     path = Path(args.data)
     where = f"--data {path}"
@@ -285,7 +276,7 @@ def _data_problem(args: argparse.Namespace) -> _Problem:
     if args.state_action:
         if X.ndim == 3:
             raise ValueError(f"--state-action: {where}'s features are state-action already")
-        X = _state_action_features(X, A)
+        X = state_action_features(X, A)
     spec = dict(
         source="data",
         data=str(path),

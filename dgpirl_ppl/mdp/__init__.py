@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from .demos import Demonstrations, sample_demonstrations, state_action_counts
+from .features import state_action_features
 from .gymnasium import gymnasium_features, gymnasium_reward
 from .metrics import ValueScore, expected_value_difference, policy_return, value_score
 from .planning import (
@@ -26,6 +27,7 @@ __all__ = [
     "policy_return",
     "sample_demonstrations",
     "state_action_counts",
+    "state_action_features",
     "value_score",
     "Solution",
     "TabularMDP",

@@ -268,6 +268,11 @@ class Episodes:
         """The number of episodes."""
         return len(self.states)
 
+    @property
+    def lengths(self) -> np.ndarray:
+        """(num,) int64: each episode's number of steps (``len(states[i])``)."""
+        return np.array([len(s) for s in self.states], np.int64)
+
     def __repr__(self) -> str:
         steps = sum(len(s) for s in self.states)
         return (

@@ -65,6 +65,8 @@ def test_record_a_random_policy_in_frozenlake(lake):
     _consistent(ep, model, desc)
     demos = ep.demonstrations
     assert_array_equal(demos.lengths, [len(s) for s in ep.states])
+    assert_array_equal(ep.lengths, demos.lengths)
+    assert ep.lengths.shape == (100,) and ep.lengths.min() >= 1
     for i in (0, 57):
         T = len(ep.states[i])
         assert_array_equal(demos.states[i, :T], ep.states[i])
