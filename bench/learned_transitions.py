@@ -38,7 +38,7 @@ jax.config.update("jax_enable_x64", True)
 
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import header  # noqa: E402
+from _common import add_page_argument, header, write_pages  # noqa: E402
 
 import dgpirl_ppl as dp  # noqa: E402
 from dgpirl_ppl.experiments import ConvergenceWarning, run_method  # noqa: E402
@@ -70,8 +70,10 @@ def main(argv=None) -> int:
     p.add_argument("--methods", default="maxent,gpirl,dgpirl")
     p.add_argument("--features", choices=("readme", "tiles"), default="readme")
     p.add_argument("--scale", type=float, default=100.0, help="the expert's inverse temperature")
+    add_page_argument(p, "learned_transitions")
     args = p.parse_args(argv)
-    print(header("float64"), flush=True)
+    machine = header("float64")
+    print(machine, flush=True)
     env = gym.make("FrozenLake-v1", map_name="8x8", is_slippery=True)
     true = TabularMDP.from_gymnasium(env, discount=0.99)
     S, A = true.num_states, true.num_actions
@@ -79,16 +81,20 @@ def main(argv=None) -> int:
     expert = np.asarray(dp.soft_value_iteration(true, args.scale * r_true).policy)
     X = lake_features(env, args.features)
     zero = float(dp.expected_value_difference(true, r_true, np.zeros(S)))
-    print(
-        f"# FrozenLake-v1 8x8 slippery; expert: soft-optimal policy of {args.scale:g} x gymnasium_reward, "
-        f"{args.episodes} episodes of at most {args.max_steps} steps through env.step; "
-        f"features {args.features} {X.shape}; greedy EVD on the true MDP from its start; "
-        f"zero reward {zero:.4f}",
-        flush=True,
+    about = (
+        f"FrozenLake-v1 8x8 slippery; expert: the soft-optimal policy of {args.scale:g} x "
+        f"gymnasium_reward, {args.episodes} episodes of at most {args.max_steps} steps through "
+        f"env.step; features {args.features} {X.shape}; greedy EVD on the true MDP from its "
+        f"start; zero reward {zero:.4f}; TV: the learned model's total-variation distance to "
+        "the true one"
     )
-    print("| seed | steps | TV visited / all | method | EVD true model | EVD learned model "
-          "| difference | seconds true / learned | warnings true / learned |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|", flush=True)
+    print(f"# {about}", flush=True)
+    lines = [
+        "| seed | steps | TV visited / all | method | EVD true model | EVD learned model "
+        "| difference | seconds true / learned | warnings true / learned |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    print("\n".join(lines), flush=True)
     diffs: dict[str, list[float]] = {}
     for seed in [int(s) for s in args.seeds.split(",")]:
         ep = record(env, expert, args.episodes, max_steps=args.max_steps, seed=seed)
@@ -114,19 +120,29 @@ def main(argv=None) -> int:
                           if w.category is ConvergenceWarning}  # fmt: skip
                 fired.append(",".join(sorted(checks)) or "-")
             diffs.setdefault(method, []).append(evds[1] - evds[0])
-            print(
+            lines.append(
                 f"| {seed} | {steps} | {tv[visited].mean():.3f} / {tv.mean():.3f} | {method} | "
                 f"{evds[0]:.4f} | {evds[1]:.4f} | {evds[1] - evds[0]:+.4f} | "
-                f"{secs[0]:.1f} / {secs[1]:.1f} | {fired[0]} / {fired[1]} |",
-                flush=True,
+                f"{secs[0]:.1f} / {secs[1]:.1f} | {fired[0]} / {fired[1]} |"
             )
+            print(lines[-1], flush=True)
     print()
+    verdicts = []
     for method, d in diffs.items():
         worst = max(abs(v) for v in d)
-        print(
-            f"# {method}: learned - true EVD, mean {np.mean(d):+.4f}, largest |.| {worst:.4f} "
+        verdicts.append(
+            f"{method}: learned - true EVD, mean {np.mean(d):+.4f}, largest |.| {worst:.4f} "
             f"over {len(d)} seeds; within 0.05: {'yes' if worst <= 0.05 else 'NO'}"
         )
+        print(f"# {verdicts[-1]}")
+    tail = ["", "The target, the learned model's EVD within 0.05 of the true model's:", ""]
+    write_pages(
+        args.page,
+        "learned_transitions",
+        machine,
+        lines + tail + [f"- {v}" for v in verdicts],
+        about,
+    )
     return 0
 
 

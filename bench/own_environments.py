@@ -47,7 +47,7 @@ jax.config.update("jax_enable_x64", True)
 
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import header  # noqa: E402
+from _common import add_page_argument, header, write_pages  # noqa: E402
 
 import dgpirl_ppl as dp  # noqa: E402
 from dgpirl_ppl.experiments import ConvergenceWarning, run_method  # noqa: E402
@@ -138,20 +138,26 @@ def main(argv=None) -> int:
     p.add_argument("--length", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--dgpirl", default="{}", help="DGP-IRL's options, as JSON (default: none)")
+    add_page_argument(p, "own_environments")
     args = p.parse_args(argv)
     dgp_opts = json.loads(args.dgpirl)
     if "layers" in dgp_opts:
         dgp_opts["layers"] = tuple(dgp_opts["layers"])
     methods = args.methods.split(",")
-    print(header("float64"), flush=True)
-    print(
-        f"# experts: soft-optimal policy of 10 x gymnasium_reward; {args.num} demonstrations of "
-        f"{args.length} steps from the env's start, key {args.seed}; discount 0.99; greedy EVD; "
-        f"DGP-IRL options {dgp_opts or 'recommended'}",
-        flush=True,
+    machine = header("float64")
+    print(machine, flush=True)
+    about = (
+        f"experts: the soft-optimal policy of 10 x gymnasium_reward; {args.num} demonstrations "
+        f"of {args.length} steps from the environment's start, key {args.seed}; discount 0.99; "
+        f"greedy EVD; DGP-IRL options {dgp_opts or 'recommended'}; warnings: run_method's "
+        "ConvergenceWarning checks that fired"
     )
-    print("| problem | features | method | train EVD | zero EVD | seconds | warnings |")
-    print("|---|---|---|---|---|---|---|", flush=True)
+    print(f"# {about}", flush=True)
+    lines = [
+        "| problem | features | method | train EVD | zero EVD | seconds | warnings |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    print("\n".join(lines), flush=True)
     verdicts = []
     for name in args.problems.split(","):
         label, mdp, r_true, demos, X, state_action = problem(name, args.num, args.length, args.seed)
@@ -166,11 +172,11 @@ def main(argv=None) -> int:
                 options = dict(dgp_opts) if method == "dgpirl" else {}
                 evd, seconds, fired = fit_one(method, feats, mdp, demos, r_true, options)
                 evds[kind, method] = evd
-                print(
+                lines.append(
                     f"| {label} | {kind} {feats.shape} | {method} | {evd:.4f} | {zero:.4f} | "
-                    f"{seconds:.1f} | {', '.join(fired) or '-'} |",
-                    flush=True,
+                    f"{seconds:.1f} | {', '.join(fired) or '-'} |"
                 )
+                print(lines[-1], flush=True)
         if ("state", "dgpirl") in evds and ("state", "maxent") in evds:
             d, m = evds["state", "dgpirl"], evds["state", "maxent"]
             ok = d <= m + 0.05 * zero and d < zero
@@ -184,6 +190,8 @@ def main(argv=None) -> int:
     print()
     for line in verdicts:
         print("# " + line)
+    verdict_lines = ["", "The issue's targets:", ""] + [f"- {line}" for line in verdicts]
+    write_pages(args.page, "own_environments", machine, lines + verdict_lines, about)
     return 0
 
 
