@@ -12,7 +12,6 @@ keyword parameters, or ``run_method`` refuses it with the list of known ones.
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import math
 import numbers
 from collections.abc import Callable
@@ -27,7 +26,7 @@ from numpyro.infer.autoguide import AutoDelta, AutoNormal
 from .. import baselines, models
 from ..inference import PaperBound, PaperGuide
 from ..inference.engine.fit import positive_int
-from ..models.common import keyword_options
+from ..models.common import keyword_options, takes_any_option
 from ..models.deepgp import MIXED_REWARD_VARIANCE_FACTOR, mixed_features
 from ..models.structure import structure_of
 
@@ -223,19 +222,6 @@ SVI_OPTIONS = frozenset(
 def model_option_names(fn: Callable) -> frozenset[str]:
     """The keyword options ``fn(features, mdp, demos, **options)`` names in its signature."""
     return frozenset(keyword_options(fn) or ())
-
-
-def takes_any_option(fn: Callable) -> bool:
-    """Whether ``fn`` takes ``**kwargs`` (or has no signature to read)."""
-    params = _parameters(fn)
-    return params is None or any(p.kind is p.VAR_KEYWORD for p in params)
-
-
-def _parameters(fn: Callable) -> list | None:
-    try:
-        return list(inspect.signature(fn).parameters.values())
-    except (TypeError, ValueError):
-        return None
 
 
 def check_options(where: str, options: dict, *known: frozenset[str] | None) -> None:

@@ -332,9 +332,8 @@ def keyword_options(fn: Callable) -> dict[str, Any] | None:
         first three positional ones; None when the signature cannot be read.
         A ``**kwargs`` is not listed (it takes any name).
     """
-    try:
-        params = list(inspect.signature(fn).parameters.values())
-    except (TypeError, ValueError):
+    params = _parameters(fn)
+    if params is None:
         return None
     positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
     data = {p.name for p in positional[:3]}  # features, mdp, demos
@@ -342,3 +341,24 @@ def keyword_options(fn: Callable) -> dict[str, Any] | None:
         p.name: p.default for p in params
         if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in data
     }  # fmt: skip
+
+
+def takes_any_option(fn: Callable) -> bool:
+    """Whether ``fn`` takes ``**kwargs`` (or has no signature to read).
+
+    Args:
+        fn: a model (or any function).
+
+    Returns:
+        True when any keyword option may be passed to ``fn``.
+    """
+    params = _parameters(fn)
+    return params is None or any(p.kind is p.VAR_KEYWORD for p in params)
+
+
+def _parameters(fn: Callable) -> list | None:
+    """``fn``'s signature parameters, or None when it has no signature to read."""
+    try:
+        return list(inspect.signature(fn).parameters.values())
+    except (TypeError, ValueError):
+        return None
