@@ -5,8 +5,11 @@ Five toy-text problems (issue 42): CliffWalking-v1, CliffWalking-v1 with
 8x8 slippery and not. Each is the environment's model as a
 :class:`~dgpirl_ppl.mdp.TabularMDP` (``from_gymnasium``: terminal states
 absorbing, the environment's own start, discount 0.99); the expert is the
-soft-optimal policy of 10 x ``gymnasium_reward(env)``, 32 demonstrations of 20
-steps from the environment's start (``jax.random.PRNGKey(seed)``). The
+soft-optimal policy of 10 x ``gymnasium_reward(env)`` (``--expert soft``, close
+to uniform on slippery FrozenLake: its demonstrations' log-likelihood is the
+uniform policy's to 0.1 nat in 640 steps) or the optimal policy of the reward
+itself (``--expert optimal``), 32 demonstrations of 20 steps from the
+environment's start (``jax.random.PRNGKey(seed)``). The
 features are README-style (``features``): tiles or one-hots, and the row and
 column scaled to [0, 1] where the state is a cell. On CliffWalkingSlippery every
 method also fits a state-action model, features (S, A, F) = the state's
@@ -28,6 +31,7 @@ reward's).
 
     python bench/own_environments.py [--problems cliff,cliff_slippery,taxi,frozen,frozen_slippery]
         [--methods maxent,gpirl,dgpirl,mmp,mwal,learch] [--num 32] [--length 20] [--seed 0]
+        [--expert soft|optimal]
         [--dgpirl '{"steps": 1000}']
 """
 
@@ -104,12 +108,30 @@ def features(env) -> np.ndarray:
     raise ValueError(f"no features for {name}")
 
 
-def problem(name: str, num: int, length: int, seed: int):
+#: the experts ``--expert`` chooses from: the soft-optimal policy of 10 x the
+#: environment's reward, or the optimal (greedy) policy of the reward itself
+EXPERTS = ("soft", "optimal")
+EXPERT_NAMES = {
+    "soft": "the soft-optimal policy of 10 x gymnasium_reward",
+    "optimal": "the optimal (greedy) policy of gymnasium_reward",
+}
+
+
+def expert_policy(mdp, r_true, expert: str):
+    """(S, A) action probabilities of the expert named by ``--expert``."""
+    if expert == "soft":
+        return dp.soft_value_iteration(mdp, 10.0 * r_true).policy
+    if expert == "optimal":
+        return dp.value_iteration(mdp, r_true).policy
+    raise ValueError(f"expert must be one of {EXPERTS}; got {expert!r}")
+
+
+def problem(name: str, num: int, length: int, seed: int, expert: str = "soft"):
     env_id, make_opts, state_action = PROBLEMS[name]
     env = gym.make(env_id or _taxi_id(), **make_opts)
     mdp = TabularMDP.from_gymnasium(env, discount=0.99)
     r_true = gymnasium_reward(env)
-    policy = dp.soft_value_iteration(mdp, 10.0 * r_true).policy
+    policy = expert_policy(mdp, r_true, expert)
     demos = dp.sample_demonstrations(jax.random.PRNGKey(seed), mdp, policy, num=num, length=length)
     label = env.spec.id + ("" if not make_opts.get("is_slippery") else " slippery")
     if "map_name" in make_opts:
@@ -137,8 +159,9 @@ def main(argv=None) -> int:
     p.add_argument("--num", type=int, default=32)
     p.add_argument("--length", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--expert", choices=EXPERTS, default="soft")
     p.add_argument("--dgpirl", default="{}", help="DGP-IRL's options, as JSON (default: none)")
-    add_page_argument(p, "own_environments")
+    add_page_argument(p, "own_environments[_optimal]")
     args = p.parse_args(argv)
     dgp_opts = json.loads(args.dgpirl)
     if "layers" in dgp_opts:
@@ -147,7 +170,7 @@ def main(argv=None) -> int:
     machine = header("float64")
     print(machine, flush=True)
     about = (
-        f"experts: the soft-optimal policy of 10 x gymnasium_reward; {args.num} demonstrations "
+        f"experts: {EXPERT_NAMES[args.expert]}; {args.num} demonstrations "
         f"of {args.length} steps from the environment's start, key {args.seed}; discount 0.99; "
         f"greedy EVD; DGP-IRL options {dgp_opts or 'recommended'}; warnings: run_method's "
         "ConvergenceWarning checks that fired"
@@ -160,7 +183,9 @@ def main(argv=None) -> int:
     print("\n".join(lines), flush=True)
     verdicts = []
     for name in args.problems.split(","):
-        label, mdp, r_true, demos, X, state_action = problem(name, args.num, args.length, args.seed)
+        label, mdp, r_true, demos, X, state_action = problem(
+            name, args.num, args.length, args.seed, args.expert
+        )
         zero = float(dp.expected_value_difference(mdp, r_true, np.zeros(mdp.num_states)))
         kinds = [("state", X)]
         if state_action:
@@ -191,7 +216,8 @@ def main(argv=None) -> int:
     for line in verdicts:
         print("# " + line)
     verdict_lines = ["", "The issue's targets:", ""] + [f"- {line}" for line in verdicts]
-    write_pages(args.page, "own_environments", machine, lines + verdict_lines, about)
+    section = "own_environments" + ("" if args.expert == "soft" else f"_{args.expert}")
+    write_pages(args.page, section, machine, lines + verdict_lines, about)
     return 0
 
 

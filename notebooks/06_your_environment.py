@@ -108,7 +108,10 @@ print("quick run (DGPIRL_SMALL=1)" if SMALL else "full run")
 # tiles every feature is 0 or 1, and `run_method("dgpirl", ...)` then uses the
 # DGP-IRL authors' structure for binary features
 # (`recommended_options` below); on the mixed "tiles, row, col" features it keeps the
-# input-connected model with a tighter reward prior.
+# input-connected model and chooses its reward prior by the bound: a prior a
+# thousandth of the authors' from the prior's start, or the authors' started at
+# MaxEnt's reward, whichever fit ends at the lower loss
+# (`rm.options["reward_prior_losses"]`).
 
 
 # %%
@@ -525,8 +528,9 @@ pd.DataFrame([{"reward": label.replace("\n", ", "),
 #   0.250) pass although they score about the zero reward's EVD. The `reach`
 #   check, which tests where the demonstrations end, is skipped on a slippery
 #   map. The other warnings are `loss` on MaxEnt's two CliffWalking fits, its
-#   loss still falling at 300 steps: its state-feature fit scores 97.06, its
-#   state-action fit 0.00. So the checks catch some failed fits, not all, and
+#   loss still falling at 300 steps (its state-feature fit scores 97.06, its
+#   state-action fit 0.00), and on DGP-IRL's state-action fit there, which
+#   scores 0.00 too. So the checks catch some failed fits, not all, and
 #   a look at the learned reward itself (its EVD where a truth is known, its
 #   map) is still needed.
 # * **Learned against true transitions.** The logs try 155 of the 212
@@ -541,10 +545,10 @@ pd.DataFrame([{"reward": label.replace("\n", ", "),
 #   left at the start lead to the same states with the same probabilities but
 #   cost 34.0 and 1.0 on average. Both state rewards' greedy policies take up
 #   there, the truth's and both state-action rewards' take left. With state
-#   features MaxEnt and DGP-IRL score 97.06, with state-action features MaxEnt
-#   0.00 and DGP-IRL 53.65 (its greedy policy takes ↑ for → on the cell above
-#   the goal), against 150.71 for the zero reward. None of the expert's 64
-#   episodes falls into the cliff; 58 reach the goal.
+#   features MaxEnt and DGP-IRL score 97.06, with state-action features both
+#   0.00, their greedy policies the truth's on every cell, against 150.71 for
+#   the zero reward. None of the expert's 64 episodes falls into the cliff; 58
+#   reach the goal.
 # * **Transfer.** On 8 new maps (zero reward: 0.056 to 0.552, mean 0.299)
 #   MaxEnt and GPIRL score 0.000 on every map with both feature sets, DGP-IRL
 #   at most 0.005; on "tiles, row, col" MMP scores 0.116 on average, LEARCH

@@ -14,6 +14,7 @@ from numpyro.infer.autoguide import AutoDelta, AutoLaplaceApproximation
 
 from .. import baselines, models
 from ..inference import (
+    PaperGuide,
     fit,
     fit_batch,
     fit_gpirl,
@@ -34,6 +35,7 @@ from .settings import (
     BINARY_FEATURES_DGPIRL,
     GUIDES,
     METHODS,
+    MIXED_FEATURES_CANDIDATES,
     MIXED_FEATURES_DGPIRL,
     POSTERIORS,
     _restart_starts,
@@ -173,7 +175,13 @@ def run_method(
 
     ``**options`` override the recommended settings (:data:`METHODS`; for
     ``"dgpirl"`` on 0/1 features :data:`BINARY_FEATURES_DGPIRL`, on mixed
-    features :data:`MIXED_FEATURES_DGPIRL`), one key at a time:
+    features :data:`MIXED_FEATURES_DGPIRL`), one key at a time. On mixed
+    features DGP-IRL's reward prior is chosen by the bound unless the call sets
+    ``reward_variance_factor`` or ``init_params``: it is fitted with each prior
+    of :data:`~dgpirl_ppl.experiments.settings.MIXED_FEATURES_CANDIDATES` and
+    the fit whose loss ends lower is kept (MaxEnt's fit for the second start and
+    two fits: about three times one fit's seconds);
+    ``options["reward_prior_losses"]`` of the result holds each loss.
 
     ===================  ==========================================================
     option               what it sets (the probabilistic methods, fitted by SVI)
@@ -310,6 +318,13 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
             fit_checks(rm, mdp, demos)
         return rm
     plan = _svi_plan(method, options, features, mdp, demos)
+    if _selects_reward_prior(plan, options, features):
+        return _select_reward_prior(options, features, mdp, demos, seed)
+    return _svi_fit(plan, seed, features, mdp, demos)
+
+
+def _svi_fit(plan, seed, features, mdp, demos) -> RewardModel:
+    """The RewardModel of the SVI fit ``plan`` describes."""
     t0 = time.perf_counter()
     starts = _restart_starts(plan, seed, features, mdp, demos)
     settings = dict(steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss,
@@ -324,6 +339,54 @@ def _point_fit(method, features, mdp, demos, seed, options) -> RewardModel:
         result = fit(plan.model, plan.guide, features, mdp, demos, seed=seed, init_params=starts,
                      **settings)  # fmt: skip
     return _reward_model(plan, result, features, mdp, t0)
+
+
+def _selects_reward_prior(plan, options, features) -> bool:
+    """Whether run_method chooses DGP-IRL's reward prior by the bound
+    (:data:`MIXED_FEATURES_CANDIDATES`): mixed features, PaperGuide, and neither
+    the prior's scale nor the starting values set by the call."""
+    return (
+        plan.model is models.dgpirl
+        and isinstance(plan.guide, PaperGuide)
+        and not {"reward_variance_factor", "init_params"} & set(options)
+        and mixed_features(features)
+    )
+
+
+def _select_reward_prior(options, features, mdp, demos, seed) -> RewardModel:
+    """DGP-IRL fitted with each of :data:`MIXED_FEATURES_CANDIDATES`, the fit whose
+    loss ends lower kept; ``options["reward_prior_losses"]`` records every one."""
+    t0 = time.perf_counter()
+    fitted, losses = [], {}
+    for factor, start in MIXED_FEATURES_CANDIDATES:
+        opts = dict(options, reward_variance_factor=factor, warn=False)
+        plan = _svi_plan("dgpirl", opts, features, mdp, demos)
+        if start == "maxent":
+            size = np.shape(fitted[0].fit.params[f"{plan.guide.prefix}_f_loc"])[0]
+            f_start = _maxent_start(options, features, mdp, demos, seed, size)
+            plan.init_params = {f"{plan.guide.prefix}_f_loc": f_start}
+        rm = _svi_fit(plan, seed, features, mdp, demos)
+        loss = float(np.asarray(rm.fit.final_losses)[rm.fit.best_restart])
+        losses[f"{factor:g} from {start}"] = loss if np.isfinite(loss) else np.inf
+        fitted.append(rm)
+    best = fitted[int(np.argmin(list(losses.values())))]
+    best.seconds = time.perf_counter() - t0
+    best.options = dict(best.options, reward_prior_losses=losses)
+    if options.get("warn", True):
+        fit_checks(best, mdp, demos)
+    return best
+
+
+def _maxent_start(options, features, mdp, demos, seed, size) -> np.ndarray:
+    """(size,) MaxEnt's reward at DGP-IRL's inducing points (zeros at inert ones)."""
+    reward = _point_fit("maxent", features, mdp, demos, seed, {"warn": False}).reward
+    idx = np.asarray(
+        models.inducing_states(features, demos, options.get("num_inducing"),
+                               seed=options.get("model_seed", 0), inducing=options.get("inducing"))
+    )  # fmt: skip
+    start = np.zeros(size)
+    start[: len(idx)] = np.asarray(reward).reshape(-1)[idx]
+    return start
 
 
 def _reward_model(plan, result, features, mdp, t0) -> RewardModel:

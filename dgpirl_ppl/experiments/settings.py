@@ -35,6 +35,7 @@ __all__ = [
     "GPIRL_STARTS",
     "GUIDES",
     "METHODS",
+    "MIXED_FEATURES_CANDIDATES",
     "MIXED_FEATURES_DGPIRL",
     "POSTERIORS",
     "SVI_OPTIONS",
@@ -77,6 +78,22 @@ BINARY_FEATURES_DGPIRL: dict[str, Any] = dict(layers=(6,), input_connected=False
 #: policy misses the goal; neither the paper's object world nor binary world has
 #: mixed features, so their recommendation is unchanged.
 MIXED_FEATURES_DGPIRL: dict[str, Any] = dict(reward_variance_factor=MIXED_REWARD_VARIANCE_FACTOR)
+
+#: The reward priors :func:`~dgpirl_ppl.experiments.run_method` fits DGP-IRL with on
+#: mixed features when the call sets neither ``reward_variance_factor`` nor
+#: ``init_params`` (and the guide is PaperGuide), keeping the fit whose loss ends
+#: lower -- the better bound on the demonstrations' evidence, so an empirical-Bayes
+#: choice of the reward's prior scale between two candidates. Each is
+#: ``(reward_variance_factor, start of the reward GP's inducing outputs f~)``:
+#: :data:`MIXED_FEATURES_DGPIRL`'s tight prior from the prior's start (f~ = 0), and
+#: the authors' prior started at MaxEnt's reward at the inducing states (from
+#: f~ = 0 the authors' prior stops in a worse optimum there). DESIGN-NOTES.md,
+#: "Mixed features: the reward prior chosen by the bound": the tight prior is
+#: what weak (soft) experts need, the authors' what near-deterministic ones need.
+MIXED_FEATURES_CANDIDATES: tuple[tuple[float, str], ...] = (
+    (MIXED_REWARD_VARIANCE_FACTOR, "prior"),
+    (1.0, "maxent"),
+)
 
 #: run_method's ``posterior`` choices.
 POSTERIORS = (None, "auto", "nuts")

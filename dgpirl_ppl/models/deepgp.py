@@ -64,7 +64,7 @@ from .common import (
     observe_demonstrations,
     rationality_value,
 )
-from .setup import check_layers, check_num_inducing, num_points, points_name
+from .setup import check_layers, check_num_inducing, default_num_inducing, num_points, points_name
 from .starts import create_at_starts
 from .structure import LatentLayer, Structure
 
@@ -173,7 +173,7 @@ def configure(features: Any, mdp: Any, demos: Any = None, **options: Any) -> DGP
     demos = check_demos(demos, mdp)
     layers = check_layers(o["layers"])
     num_inducing = check_num_inducing(
-        o["num_inducing"], o["inducing"], num_points(X), points_name(X)
+        o["num_inducing"], o["inducing"], num_points(X), points_name(X), default_num_inducing(X)
     )
     inducing_size = o["inducing_size"]
     if inducing_size is not None and (
@@ -283,7 +283,7 @@ def dgpirl(
             topped up at random (the toolkit's "examplesplus"; every
             demonstrated state is kept, so K can exceed it). Default
             ``min(64, S)``. For state-action features: inducing pairs, the
-            demonstrated pairs topped up, default ``min(64, S * A)``.
+            demonstrated pairs topped up, default ``min(64 * A, S * A)``.
         inducing: (K,) explicit inducing state indices instead (for
             state-action features, indices ``s * A + a`` of pairs).
         inducing_size: pad the inducing set to this many points with inert

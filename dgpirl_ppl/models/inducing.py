@@ -19,7 +19,13 @@ import numpyro.distributions as dist
 
 from ..distributions import InducingGaussian
 from .common import concrete
-from .setup import check_num_inducing, choose_inducing, num_points, points_name
+from .setup import (
+    check_num_inducing,
+    choose_inducing,
+    default_num_inducing,
+    num_points,
+    points_name,
+)
 
 __all__ = ["InducingStates", "inducing_prior", "inducing_states", "inert_points"]
 
@@ -39,7 +45,7 @@ class InducingStates:
     Args:
         features: (S, F) or (S, A, F) features (concrete, to choose from).
         demos: the demonstrations, whose states (pairs) are always inducing.
-        num: K, the size of the set (None: ``min(64, S)``, or ``min(64, S * A)``).
+        num: K, the size of the set (None: ``min(64, S)``, or ``min(64 * A, S * A)``).
         seed: the seed of the random top-up.
         inducing: (K,) explicit indices instead (then nothing is chosen).
     """
@@ -61,7 +67,9 @@ class InducingStates:
                     "the fitted parameters (the inducing inputs) when features are traced"
                 )
             X = self._features
-            num = check_num_inducing(self._num, self._inducing, num_points(X), points_name(X))
+            num = check_num_inducing(
+                self._num, self._inducing, num_points(X), points_name(X), default_num_inducing(X)
+            )
             self._indices = choose_inducing(X, self._demos, num, self._inducing, self._seed)
         return self._indices
 
@@ -94,7 +102,7 @@ def inducing_states(
         features: (S, F) state features or (S, A, F) state-action features.
         demos: the demonstrations (:class:`~dgpirl_ppl.mdp.Demonstrations`, an
             (N, T, 2) array) or ``None``.
-        num: K, default ``min(64, S)`` (``min(64, S * A)`` for state-action
+        num: K, default ``min(64, S)`` (``min(64 * A, S * A)`` for state-action
             features).
         seed: seed of the random top-up.
         inducing: (K,) explicit state indices instead (pair indices ``s * A +

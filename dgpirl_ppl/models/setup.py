@@ -16,6 +16,7 @@ from ..gp.inducing import select_inducing_pairs
 
 __all__ = [
     "check_num_inducing",
+    "default_num_inducing",
     "choose_inducing",
     "latent_init",
     "check_layers",
@@ -28,13 +29,28 @@ __all__ = [
 DEFAULT_NUM_INDUCING = 64
 
 
+def default_num_inducing(features: Any) -> int:
+    """DGP-IRL's inducing points on ``features`` when ``num_inducing`` is not given:
+    ``min(64, S)`` for (S, F) state features (the toolkit's default), ``min(64 * A,
+    S * A)`` pairs for (S, A, F) state-action features -- 64 states' pairs (with 64
+    pairs, 16 states' worth, DGP-IRL's reward on CliffWalkingSlippery's pairs scored
+    116.7 against the zero reward's 150.7, with every pair 0.0; DESIGN-NOTES.md,
+    "State-action features: 64 states' pairs inducing"). GPIRL keeps the toolkit's
+    ``min(64, S * A)``: at 192 pairs its ten L-BFGS starts took 4x as long there
+    for the same EVD (0.0)."""
+    shape = np.shape(features)
+    per_state = shape[1] if len(shape) == 3 else 1
+    return min(DEFAULT_NUM_INDUCING * per_state, num_points(features))
+
+
 def check_num_inducing(
-    num_inducing: Any, inducing: Any, num_states: int, points: str = "states"
+    num_inducing: Any, inducing: Any, num_states: int, points: str = "states", default=None
 ) -> int:
     """The inducing-point count to use; ``ValueError`` for a bad request (before any compilation).
 
-    ``None`` means ``min(64, S)``, the toolkit's default. ``num_states`` is the
-    number of points the GP lives on: S, or S * A state-action pairs
+    ``None`` means ``default`` (:func:`default_num_inducing`; when not given
+    ``min(64, S)``, the toolkit's default). ``num_states`` is the number of
+    points the GP lives on: S, or S * A state-action pairs
     (``points="state-action pairs"``, named in the messages).
     """
     what = "state" if points == "states" else "state-action pair"
@@ -48,7 +64,7 @@ def check_num_inducing(
             raise ValueError(f"inducing must not repeat a {what}")
         return int(idx.size)
     if num_inducing is None:
-        return min(DEFAULT_NUM_INDUCING, num_states)
+        return min(DEFAULT_NUM_INDUCING, num_states) if default is None else int(default)
     if isinstance(num_inducing, bool) or int(num_inducing) != num_inducing or num_inducing < 1:
         raise ValueError(f"num_inducing must be a positive integer; got {num_inducing}")
     if num_inducing > num_states:

@@ -162,19 +162,24 @@ def _fit(problem, **options):
         warnings.simplefilter("always", ConvergenceWarning)
         rm = run_method("dgpirl", X, mdp, demos, **options)
     checks = [w.message.check for w in caught if w.category is ConvergenceWarning]
-    return float(dp.expected_value_difference(mdp, r_true, rm.reward)), checks, caught
+    return float(dp.expected_value_difference(mdp, r_true, rm.reward)), checks, caught, rm
 
 
 def test_dgpirl_learns_deterministic_frozen_lake(lake8):
-    evd, checks, _ = _fit(lake8)
+    evd, checks, _, rm = _fit(lake8)
     zero = lake8[-1]
     assert zero > 0.5
     assert evd <= 0.05 * zero
     assert "reach" not in checks and "agreement" not in checks
+    # The soft expert of 10 x the reward: of the two reward priors, the tight one bounds better.
+    assert _kept_the_lower_bound(rm.options) == "0.001 from prior"
+    loss = rm.fit.final_losses[rm.fit.best_restart]
+    assert loss == pytest.approx(rm.options["reward_prior_losses"]["0.001 from prior"])
 
 
 def test_the_authors_reward_prior_fails_there_and_says_so(lake8):
-    evd, checks, caught = _fit(lake8, reward_variance_factor=1.0)
+    evd, checks, caught, rm = _fit(lake8, reward_variance_factor=1.0)
+    assert "reward_prior_losses" not in rm.options  # the prior's scale given: nothing chosen
     assert evd == pytest.approx(lake8[-1], rel=1e-6)  # the zero reward's: the failure
     assert "reach" in checks
     reach = next(w for w in caught if getattr(w.message, "check", "") == "reach")
@@ -187,3 +192,39 @@ def test_the_authors_reward_prior_fails_there_and_says_so(lake8):
         run_method("dgpirl", X, mdp, demos, steps=5, reward_variance_factor=1.0, warn=False)
     with pytest.raises(TypeError, match="warn must be True or False"):
         run_method("maxent", X, mdp, demos, warn="yes")
+
+
+def _optimal_expert_problem(slippery: bool):
+    """32 demonstrations of 20 steps from the optimal (greedy) policy of the environment's reward."""
+    env, mdp, X, r_true = frozen_lake("8x8", slippery)
+    policy = dp.value_iteration(mdp, r_true).policy
+    demos = dp.sample_demonstrations(jax.random.PRNGKey(0), mdp, policy, num=32, length=20)
+    zero = float(dp.expected_value_difference(mdp, r_true, np.zeros(mdp.num_states)))
+    return mdp, X, r_true, demos, zero
+
+
+def _kept_the_lower_bound(options):
+    losses = options["reward_prior_losses"]
+    assert list(losses) == ["0.001 from prior", "1 from maxent"]
+    chosen = min(losses, key=losses.get)
+    assert options["reward_variance_factor"] == float(chosen.split()[0])
+    return chosen
+
+
+def test_an_optimal_expert_chooses_the_authors_prior_from_maxents_start():
+    # Beside the soft expert above: the authors' prior, started at MaxEnt's reward,
+    # bounds better and its greedy policy reaches the goal.
+    mdp, X, r_true, demos, zero = _optimal_expert_problem(slippery=False)
+    rm = run_method("dgpirl", X, mdp, demos, warn=False)
+    assert _kept_the_lower_bound(rm.options) == "1 from maxent"
+    assert float(dp.expected_value_difference(mdp, r_true, rm.reward)) <= 0.05 * zero
+
+
+@pytest.mark.slow
+def test_dgpirl_learns_slippery_frozen_lake_from_an_optimal_expert():
+    # Issue 42's silent failure: at the tight prior alone DGP-IRL scored the zero reward's EVD
+    # (0.4146) without a warning; the prior chosen by the bound reaches the goal as MaxEnt does.
+    mdp, X, r_true, demos, zero = _optimal_expert_problem(slippery=True)
+    rm = run_method("dgpirl", X, mdp, demos, warn=False)
+    assert _kept_the_lower_bound(rm.options) == "1 from maxent"
+    assert float(dp.expected_value_difference(mdp, r_true, rm.reward)) <= 0.05 * zero

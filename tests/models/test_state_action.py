@@ -24,6 +24,7 @@ from dgpirl_ppl import models
 from dgpirl_ppl.experiments import run_method
 from dgpirl_ppl.gp.inducing import demonstrated_pairs, select_inducing_pairs
 from dgpirl_ppl.inference import predict_reward
+from dgpirl_ppl.models.setup import default_num_inducing
 
 S, A = 4, 2
 
@@ -169,10 +170,13 @@ def test_inducing_pairs_are_the_demonstrated_pairs_topped_up(world):
     idx = np.asarray(models.inducing_states(X_sa, few, num=num, seed=3))
     assert len(idx) == num and set(pairs) <= set(idx) and idx.max() < S * A
     assert_allclose(idx, select_inducing_pairs(3, X_sa, few, num))
-    # every demonstrated pair is kept; the default count is min(64, S * A)
+    # every demonstrated pair is kept; the default count is min(64 * A, S * A): 64 states' pairs
     default = np.asarray(models.inducing_states(X_sa, demos))
     assert set(np.unique(demonstrated_pairs(demos, A))) <= set(default)
     assert len(default) == S * A
+    assert default_num_inducing(np.zeros((48, 4, 3))) == 192
+    assert default_num_inducing(np.zeros((200, 4, 3))) == 256
+    assert default_num_inducing(np.zeros((200, 3))) == default_num_inducing(np.zeros((64, 3))) == 64
     with pytest.raises(ValueError, match=r"inducing must index state-action pairs in \[0, 8\)"):
         models.inducing_states(X_sa, demos, inducing=np.array([0, 8]))
     with pytest.raises(ValueError, match="more inducing points than the 8 state-action pairs"):
