@@ -48,7 +48,7 @@ __all__ = [
 def as_demos(demos: Any) -> Demonstrations:
     if isinstance(demos, Demonstrations):
         return demos
-    return Demonstrations.from_array(np.asarray(demos))
+    return Demonstrations.from_array(demos)
 
 
 class ConvergenceWarning(UserWarning):

@@ -122,9 +122,18 @@ class Demonstrations:
     def from_array(cls, trajectories: Any) -> Demonstrations:
         """Build from an (N, T, 2) array of (state, action) pairs, -1 marking padding.
 
-        Padding must come at the end of a trajectory. For a list of episodes
-        of different lengths, use :meth:`from_episodes`.
+        Padding must come at the end of a trajectory. A sequence of episodes
+        of different lengths, each a (T_i, 2) sequence of (state, action)
+        pairs, is padded here (as :meth:`from_episodes` pads states and
+        actions given apart).
+
+        Example:
+            >>> Demonstrations.from_array([[[0, 1], [1, 2]], [[3, 0]]]).lengths.tolist()
+            [2, 1]
         """
+        episodes = _ragged_pairs(trajectories)
+        if episodes is not None:
+            return cls.from_episodes([e[:, 0] for e in episodes], [e[:, 1] for e in episodes])
         traj = _rectangular(trajectories, "trajectories", "(N, T, 2)")
         if traj.ndim != 3 or traj.shape[-1] != 2:
             raise ValueError(f"trajectories must have shape (N, T, 2); got {traj.shape}")
@@ -260,6 +269,22 @@ def sample_demonstrations(
     demos.states, demos.actions = states.astype(jnp.int32), actions.astype(jnp.int32)
     demos.lengths = jnp.full((int(num),), int(length), jnp.int32)
     return demos
+
+
+def _ragged_pairs(x: Any) -> list[np.ndarray] | None:
+    """The episodes of a sequence of (T_i, 2) pair sequences of different lengths
+    (None for anything else, which :func:`_rectangular` then reads or refuses)."""
+    if not isinstance(x, (list, tuple)) or len(x) < 2:
+        return None
+    try:
+        episodes = [np.asarray(e) for e in x]
+    except ValueError:
+        return None
+    if any(e.ndim != 2 or e.shape[-1] != 2 or e.dtype == object for e in episodes):
+        return None
+    if len({len(e) for e in episodes}) == 1:
+        return None  # rectangular: read as an (N, T, 2) array
+    return episodes
 
 
 def _rectangular(x: Any, name: str, shape: str) -> np.ndarray:

@@ -75,7 +75,7 @@ def test_ragged_input_to_the_rectangular_constructors():
     with pytest.raises(ValueError, match=r"actions must be a rectangular \(N, T\).*from_episodes"):
         dp.Demonstrations([[0, 1]], [[0, 1, 2], [3]])
     with pytest.raises(ValueError, match=r"trajectories must be a rectangular \(N, T, 2\).*"):
-        dp.Demonstrations.from_array([[[0, 1], [2, 3]], [[0, 1]]])
+        dp.Demonstrations.from_array([[[0, 1], [2, 3]], [[0, 1, 2]]])  # not (T_i, 2) pairs
     objects = np.empty(2, object)
     objects[:] = [np.arange(3), np.arange(1)]
     with pytest.raises(ValueError, match="states must be a rectangular.*from_episodes"):
@@ -101,3 +101,26 @@ def test_validate_names_the_episode_and_step():
         demos.validate(mdp, "trajs")
     # Padding is never checked.
     dp.Demonstrations([[0, 99]], [[0, 99]], lengths=[1]).validate(mdp)
+
+
+def test_from_array_pads_episodes_of_pairs_as_they_come():
+    """A list of (T_i, 2) (state, action) episodes of different lengths, as logs hold them."""
+    episodes = [np.array([[0, 1], [2, 3], [4, 0]]), [[5, 2]], np.array([[1, 1], [3, 0]])]
+    demos = dp.Demonstrations.from_array(episodes)
+    want = dp.Demonstrations.from_episodes([[0, 2, 4], [5], [1, 3]], [[1, 3, 0], [2], [1, 0]])
+    assert_array_equal(demos.as_array(), want.as_array())
+    assert_array_equal(demos.lengths, [3, 1, 2])
+    # ... and wherever demonstrations go, e.g. the likelihood.
+    succ, probs = ref.random_mdp(3, 6, 4, 2)
+    mdp = dp.TabularMDP(succ, probs, 0.9)
+    reward = np.linspace(-1.0, 1.0, 6)
+    assert float(dp.maxent_log_likelihood(mdp, reward, episodes)) == pytest.approx(
+        float(dp.maxent_log_likelihood(mdp, reward, want))
+    )
+    # run_method reads its demonstrations the same way.
+    from dgpirl_ppl.experiments.diagnostics import as_demos
+
+    assert_array_equal(as_demos(episodes).as_array(), want.as_array())
+    # A negative entry in an episode is refused by name (no -1 padding inside episodes).
+    with pytest.raises(ValueError, match=r"states\[1\]"):
+        dp.Demonstrations.from_array([[[0, 1], [2, 3]], [[-1, 0]]])
