@@ -180,7 +180,7 @@ def run_method(
     ``reward_variance_factor`` or ``init_params``: it is fitted with each prior
     of :data:`~dgpirl_ppl.experiments.settings.MIXED_FEATURES_CANDIDATES` and
     the fit whose loss ends lower is kept (MaxEnt's fit for the second start and
-    two fits: about three times one fit's seconds);
+    two fits: 1.5 to 2.5 times one fit's seconds on gymnasium's problems);
     ``options["reward_prior_losses"]`` of the result holds each loss.
 
     ===================  ==========================================================
