@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import functools
+import types
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -102,6 +103,22 @@ def test_plot_on_given_axes_and_grid_layout(tmp_path):
     assert plotting.plot_reward(hw, ax=axes) is fig
     with pytest.raises(ValueError, match="ax"):
         plotting.plot_reward(hw, ax=axes[:2])
+
+
+def test_a_grid_of_your_own_drawn_with_row_0_at_the_top():
+    # Any object with a shape will do; origin="upper" draws row 0 at the top (gymnasium's maps).
+    own = types.SimpleNamespace(shape=(3, 4), origin="upper")
+    reward = np.arange(12.0)
+    ax = plotting.plot_reward(own, reward, title="mine")
+    bottom, top = ax.get_ylim()
+    assert bottom > top  # y grows downward: row 0 at the top
+    assert ax.images[0].get_array()[0, 3] == 3.0  # [row, col], s = row * cols + col
+    lower = plotting.plot_reward(types.SimpleNamespace(shape=(3, 4)), reward)
+    assert lower.get_ylim()[0] < lower.get_ylim()[1]  # the default: row 0 at the bottom
+    fig = plotting.plot_rewards(own, {"a": reward, "b": -reward})
+    assert all(ax.get_ylim()[0] > ax.get_ylim()[1] for ax in fig.get_axes() if ax.images)
+    with pytest.raises(ValueError, match=r"world.origin must be one of \('lower', 'upper'\)"):
+        plotting.plot_reward(types.SimpleNamespace(shape=(3, 4), origin="top"), reward)
 
 
 def test_reward_grid_layout():

@@ -60,6 +60,19 @@ def _state_reward(world: Any, reward: Any) -> np.ndarray:
     return r
 
 
+#: Where a grid's row 0 is drawn, by a world's ``origin`` attribute: ``"lower"``
+#: (the default; the toolkit's drawings, y upward) or ``"upper"`` (as gymnasium
+#: renders its maps, row 0 at the top).
+ORIGINS = ("lower", "upper")
+
+
+def _origin(world: Any) -> str:
+    origin = getattr(world, "origin", "lower")
+    if origin not in ORIGINS:
+        raise ValueError(f"world.origin must be one of {ORIGINS}; got {origin!r}")
+    return origin
+
+
 def _panel_inches(world: Any) -> float:
     smallest, per_cell, largest = PANEL_INCHES
     return float(np.clip(per_cell * max(world.shape), smallest, largest))

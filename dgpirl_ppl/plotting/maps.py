@@ -30,6 +30,7 @@ from ._base import (
     _heatmap,
     _is_highway,
     _limits,
+    _origin,
     _panel_inches,
     _state_reward,
 )
@@ -59,6 +60,8 @@ def _draw_panels(
     if not _is_highway(world):
         im = _heatmap(axes[0], grid, cmap, norm)
         _draw_grid_layout(axes[0], world)
+        if _origin(world) == "upper":
+            axes[0].invert_yaxis()  # row 0 at the top, the layout's dots with it
         if label is not None:
             axes[0].set_title(label)
         return im
@@ -108,7 +111,12 @@ def plot_reward(
     """Draw a reward on a world's map.
 
     Args:
-        world: the world (``shape``, ``name``, ``layout``, ``params``).
+        world: the world (``shape``, ``name``, ``layout``, ``params``,
+            ``origin``). Any object with a ``shape`` (rows, columns) will do
+            for a grid of your own, e.g. ``types.SimpleNamespace(shape=(8, 8),
+            origin="upper")`` for a gymnasium map. ``origin`` (default
+            ``"lower"``, the toolkit's drawings): ``"upper"`` draws row 0 at
+            the top, as gymnasium renders its maps.
         reward: (S,) or (S, A) array (averaged over actions); by default
             ``world.reward``.
         ax: the axes to draw on (a grid world), or a sequence of ``speeds``
@@ -162,7 +170,7 @@ def plot_rewards(
     """Draw several rewards side by side on one shared colour scale.
 
     Args:
-        world: the world.
+        world: the world, as for :func:`plot_reward` (its ``origin`` too).
         rewards: ``{label: (S,) or (S, A) reward}``, e.g. ``{"truth": r,
             "DGP-IRL": r1, "GPIRL": r2}``, drawn in order.
         ncols: panels per row for the grid worlds (default: all in one row);
