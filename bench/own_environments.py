@@ -110,11 +110,11 @@ def features(env) -> np.ndarray:
 
 #: the experts ``--expert`` chooses from: the soft-optimal policy of 10 x the
 #: environment's reward, or the optimal (greedy) policy of the reward itself
-EXPERTS = ("soft", "optimal")
 EXPERT_NAMES = {
     "soft": "the soft-optimal policy of 10 x gymnasium_reward",
     "optimal": "the optimal (greedy) policy of gymnasium_reward",
 }
+EXPERTS = tuple(EXPERT_NAMES)
 
 
 def expert_policy(mdp, r_true, expert: str):
