@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
-from .demos import Demonstrations, sample_demonstrations, state_action_counts
+from .demos import (
+    Demonstrations,
+    demonstration_bucket,
+    sample_demonstrations,
+    state_action_counts,
+)
 from .features import state_action_features
 from .gymnasium import gymnasium_features, gymnasium_reward
 from .metrics import ValueScore, expected_value_difference, policy_return, value_score
@@ -21,6 +26,7 @@ __all__ = [
     "ConvergenceWarning",
     "Demonstrations",
     "ValueScore",
+    "demonstration_bucket",
     "expected_value_difference",
     "gymnasium_features",
     "gymnasium_reward",

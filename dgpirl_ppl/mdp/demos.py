@@ -13,7 +13,12 @@ from .checks import check_mdp, check_policy, check_start, default_start, is_trac
 from .logs import paired_episodes
 from .tabular import TabularMDP
 
-__all__ = ["Demonstrations", "sample_demonstrations", "state_action_counts"]
+__all__ = [
+    "Demonstrations",
+    "demonstration_bucket",
+    "sample_demonstrations",
+    "state_action_counts",
+]
 
 
 @jax.tree_util.register_pytree_node_class
@@ -143,6 +148,41 @@ class Demonstrations:
             raise ValueError("trajectories: padding (-1) must come after the valid steps")
         return cls(traj[..., 0], traj[..., 1], lengths.astype(np.int32))
 
+    def padded(self, num: int, length: int | None = None) -> Demonstrations:
+        """These demonstrations padded to ``num`` trajectories of ``length`` steps.
+
+        The added trajectories are empty (length 0) and the added steps are
+        padding, so every likelihood, count and check of the demonstrations
+        is unchanged (a sum gains exact zeros). A fit pads its
+        demonstrations to a few counts this way (:func:`demonstration_bucket`),
+        so that problems of one world size share one compiled program.
+
+        Args:
+            num: the number of trajectories, at least :attr:`num`.
+            length: the padded length, at least :attr:`length` (default: it).
+
+        Returns:
+            :class:`Demonstrations` of shape (``num``, ``length``); ``self``
+            where that is its shape already.
+        """
+        length = self.length if length is None else int(length)
+        N, T = self.num, self.length
+        if num < N or length < T:
+            raise ValueError(
+                f"padded: ({num}, {length}) is smaller than the demonstrations' ({N}, {T})"
+            )
+        if (num, length) == (N, T):
+            return self
+        widths = ((0, num - N), (0, length - T))
+        # numpy where the arrays are concrete: an eager jnp.pad compiles a
+        # program per shape, the cost padding is there to save
+        pad = jnp.pad if any(is_tracer(x) for x in self.tree_flatten()[0]) else _np_pad
+        obj = object.__new__(type(self))
+        obj.states = pad(self.states, widths)
+        obj.actions = pad(self.actions, widths)
+        obj.lengths = pad(self.lengths, widths[:1])
+        return obj
+
     @property
     def num(self) -> int:
         """N, the number of trajectories."""
@@ -192,6 +232,41 @@ class Demonstrations:
         return (
             f"Demonstrations(num={self.num}, length={self.length}, steps={int(self.lengths.sum())})"
         )
+
+
+#: The fewest (state, action) pairs a padded set of demonstrations holds
+#: (:func:`demonstration_bucket`): below, padding costs a fit nothing measurable.
+BUCKET_PAIRS = 512
+
+
+def demonstration_bucket(num: int, length: int) -> int:
+    """How many trajectories ``num`` demonstrations of ``length`` steps are padded to.
+
+    The power of two at or above both ``num`` and ``BUCKET_PAIRS / length``
+    (512 pairs): 4, 16 and 64 demonstrations of 8 steps are all padded to
+    64, and a fit on any of them runs one compiled program. The length is
+    not padded: a model may fix it (a likelihood's event shape).
+
+    Args:
+        num: N, the number of demonstrations.
+        length: T, their padded length.
+
+    Returns:
+        N', a Python int, for :meth:`Demonstrations.padded`.
+
+    Example:
+        >>> demonstration_bucket(4, 8), demonstration_bucket(100, 50), demonstration_bucket(3, 1000)
+        (64, 128, 4)
+    """
+    return _power_of_two(max(int(num), -(-BUCKET_PAIRS // max(int(length), 1))))
+
+
+def _power_of_two(n: int) -> int:
+    return 1 << max(int(n) - 1, 0).bit_length()
+
+
+def _np_pad(x: Any, widths: tuple) -> jax.Array:
+    return jnp.asarray(np.pad(np.asarray(x), widths))
 
 
 def state_action_counts(demos: Demonstrations, num_states: int, num_actions: int) -> jax.Array:

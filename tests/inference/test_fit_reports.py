@@ -65,10 +65,7 @@ def test_a_fit_warns_for_each_unconverged_step_without_a_callback(world, demos):
         start, frozen = _start(svi, init_key, args, None, kwargs)
     carry = _initial_carry(opt, start, frozen)
     chunk = _make_chunk_fn(opt, loss, capped, guide, args, kwargs, svi.constrain_fn)
-    assert (
-        "callback"
-        not in chunk.jitted.trace(carry, run_key, _chunk_inputs(0, 2, 2)).lower().as_text()
-    )
+    assert "callback" not in chunk.lower(carry, run_key, _chunk_inputs(0, 2, 2)).as_text()
     planner = jax.jit(lambda r: dp.soft_value_iteration(world.mdp, r, max_iter=3).v)
     assert "callback" in planner.lower(jnp.zeros(world.mdp.num_states)).as_text()
 

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
+import numpyro
+import numpyro.distributions as dist
 import optax
+import pytest
 from numpyro.infer.autoguide import AutoDelta
 
 import dgpirl_ppl as dp
@@ -38,33 +42,60 @@ def test_a_repeat_fit_reuses_the_program_and_its_bits():
                               np.asarray(again.params["w_auto_loc"]))  # fmt: skip
 
 
-def test_another_world_or_other_demonstrations_of_the_same_shapes_are_other_programs():
-    """The program text carries the problem's arrays, so equal shapes are not enough."""
+def test_other_demonstrations_and_counts_on_one_world_run_one_program():
+    """The demonstrations are inputs, padded to a bucket; the world's arrays are
+    constants: one world is one program, another world another, and each fit
+    gets the bits its own fresh compilation gets."""
     world = dp.worlds.objectworld(size=5, seed=7)
     demos = world.sample_demonstrations(jax.random.PRNGKey(3), num=3, length=5)
     _programs.clear()
     base = _fit(world, demos, seed=0)
     kept = _programs.size()
-    other_world = dp.worlds.objectworld(size=5, seed=8)
-    moved = _fit(other_world, demos, seed=0)
-    assert _programs.size() == 2 * kept
-    other_demos = world.sample_demonstrations(jax.random.PRNGKey(4), num=3, length=5)
-    _fit(world, other_demos, seed=0)
-    assert _programs.size() == 3 * kept
+    more = world.sample_demonstrations(jax.random.PRNGKey(4), num=9, length=5)
+    moved = _fit(world, more, seed=0)
+    assert _programs.size() == kept  # 3 and 9 demonstrations of 5 steps: both padded to 128
     assert not np.array_equal(np.asarray(base.params["w_auto_loc"]),
                               np.asarray(moved.params["w_auto_loc"]))  # fmt: skip
+    _fit(dp.worlds.objectworld(size=5, seed=8), demos, seed=0)
+    assert _programs.size() == 2 * kept  # another world's arrays: another program
+    _programs.clear()
+    fresh = _fit(world, more, seed=0)
+    np.testing.assert_array_equal(moved.losses, fresh.losses)
+    np.testing.assert_array_equal(
+        np.asarray(moved.params["w_auto_loc"]), np.asarray(fresh.params["w_auto_loc"])
+    )
 
 
-def test_every_call_goes_through_jit_and_a_shape_is_looked_up_once():
-    traces = []
+def test_padded_demonstrations_give_the_unpadded_fit():
+    world = dp.worlds.objectworld(size=5, seed=7)
+    demos = world.sample_demonstrations(jax.random.PRNGKey(3), num=3, length=5)
+    model = dp.models.maxent
+    fits = [
+        fit(model, AutoDelta(model), world.features, world.mdp, demos, steps=12,
+            optimizer=optax.adam(0.05), progress=False, pad_demonstrations=pad)
+        for pad in (True, False)
+    ]  # fmt: skip
+    np.testing.assert_allclose(fits[0].losses, fits[1].losses, rtol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(fits[0].params["w_auto_loc"]),
+        np.asarray(fits[1].params["w_auto_loc"]),
+        rtol=1e-10,
+    )
+    assert fits[0].model_args[2] is demos  # the result holds the demonstrations given
 
-    @jax.jit
-    def f(x):
-        traces.append(1)
-        return x * 2
 
-    run = _programs.Reusing(f)
-    np.testing.assert_array_equal(run(np.ones(3)), 2 * np.ones(3))
-    np.testing.assert_array_equal(run(np.ones(3)), 2 * np.ones(3))
-    np.testing.assert_array_equal(run(np.ones(4)), 2 * np.ones(4))  # another shape: its own
-    assert len(traces) == 2
+def test_a_model_that_fixes_the_demonstration_count_is_told_how_to_fit():
+    world = dp.worlds.objectworld(size=5, seed=7)
+    demos = world.sample_demonstrations(jax.random.PRNGKey(3), num=3, length=5)
+
+    def fixed(features, mdp, demos):
+        w = numpyro.sample("w", dist.Normal(jnp.zeros(features.shape[1]), 1.0).to_event(1))
+        with numpyro.plate("demonstrations", 3):  # the count written into the model
+            numpyro.sample("demos", dp.MaxEntIRL(mdp, features @ w, length=5), obs=demos.as_array())
+
+    with pytest.raises(ValueError) as err:
+        fit(fixed, AutoDelta(fixed), world.features, world.mdp, demos, steps=2, progress=False)
+    assert "pad_demonstrations=False" in "".join(getattr(err.value, "__notes__", []))
+    result = fit(fixed, AutoDelta(fixed), world.features, world.mdp, demos, steps=2,
+                 progress=False, pad_demonstrations=False)  # fmt: skip
+    assert np.isfinite(result.losses).all()

@@ -124,3 +124,23 @@ def test_from_array_pads_episodes_of_pairs_as_they_come():
     # A negative entry in an episode is refused by name (no -1 padding inside episodes).
     with pytest.raises(ValueError, match=r"states\[1\]"):
         dp.Demonstrations.from_array([[[0, 1], [2, 3]], [[-1, 0]]])
+
+
+def test_padded_demonstrations_keep_their_steps_and_likelihood():
+    world = dp.worlds.objectworld(size=4, seed=1)
+    demos = dp.Demonstrations.from_episodes([[0, 1, 2], [3]], [[1, 1, 0], [2]])
+    assert dp.mdp.demonstration_bucket(demos.num, demos.length) == 256  # 512 pairs at least
+    padded = demos.padded(8, 4)
+    assert (padded.num, padded.length) == (8, 4)
+    assert padded.as_array()[:2, :3].tolist() == demos.as_array().tolist()
+    assert (np.asarray(padded.as_array())[2:] == -1).all()
+    np.testing.assert_array_equal(
+        dp.state_action_counts(padded, 16, 5), dp.state_action_counts(demos, 16, 5)
+    )
+    reward = np.linspace(-1.0, 1.0, 16)
+    assert float(dp.maxent_log_likelihood(world.mdp, reward, padded)) == pytest.approx(
+        float(dp.maxent_log_likelihood(world.mdp, reward, demos)), rel=1e-12
+    )
+    assert demos.padded(2, 3) is demos
+    with pytest.raises(ValueError, match="smaller"):
+        demos.padded(1, 3)

@@ -1,10 +1,12 @@
 """Compiled programs reused across fits, by what they compute.
 
-A fit's chunk of steps is a fresh ``jax.jit`` of a closure over its problem, so
-JAX's in-memory cache (keyed by the function) never sees a repeat: fitting the
-same model on the same problem again (another seed, a rerun in a notebook, a
-sweep's next seed) traced, lowered and compiled the same program again, 2.5 s
-of a 4.2 s MaxEnt fit on a 32x32 world. :class:`Reusing` lowers on first call
+A fit's chunk of steps is a fresh ``jax.jit`` of a closure over its problem's
+world (its demonstrations are inputs, padded to a few counts by
+:func:`pad_demonstration_args`), so JAX's in-memory cache (keyed by the
+function) never sees a repeat: fitting the same model on the same world again
+(another seed, other demonstrations, a rerun in a notebook, a sweep's next
+seed) traced, lowered and compiled the same program again, 2.5 s of a 4.2 s
+MaxEnt fit on a 32x32 world. :class:`Reusing` lowers on first call
 and looks the program up by its StableHLO text and backend; a program seen
 before is run by the *first* fit's jitted function, which JAX has compiled
 already. Two programs share one only when their texts are equal, i.e. they are
@@ -25,7 +27,9 @@ from typing import Any
 import jax
 import numpy as np
 
-__all__ = ["Reusing", "clear", "size"]
+from ...mdp.demos import Demonstrations, demonstration_bucket
+
+__all__ = ["Reusing", "clear", "pad_demonstration_args", "size"]
 
 #: The first jitted function of each program, by ``(sha256 of its text, backend)``,
 #: least recently used first.
@@ -91,3 +95,16 @@ def clear() -> None:
     """Forget every kept program."""
     with _LOCK:
         _FIRST.clear()
+
+
+def pad_demonstration_args(args: Any) -> Any:
+    """``args`` with every :class:`~dgpirl_ppl.mdp.Demonstrations` in it padded to its
+    :func:`~dgpirl_ppl.mdp.demonstration_bucket` (the same likelihood; one shape
+    for many demonstration counts, so one program)."""
+
+    def pad(x: Any) -> Any:
+        if isinstance(x, Demonstrations):
+            return x.padded(demonstration_bucket(x.num, x.length))
+        return x
+
+    return jax.tree.map(pad, args, is_leaf=lambda x: isinstance(x, Demonstrations))

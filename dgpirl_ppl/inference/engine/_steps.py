@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from dgpirl_ppl.mdp import TabularMDP
+from dgpirl_ppl.mdp import Demonstrations, TabularMDP
 from dgpirl_ppl.mdp.planning import (
     convergence_reports,
     summarize_reports,
@@ -186,15 +186,48 @@ def _warn_chunk(reports, live, stacklevel: int = 2) -> None:
 
 
 def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn, average_from=None):
-    """A jitted ``(carry, key, (idx, mode)) -> (carry, (losses, reports))`` scan over
-    one chunk of the problem ``args`` (closed over; see :func:`_make_scan`)."""
+    """A ``(carry, key, (idx, mode)) -> (carry, (losses, reports))`` scan over one
+    chunk of the problem ``args`` (see :func:`_make_scan`), jitted with the
+    problem's :class:`~dgpirl_ppl.mdp.Demonstrations` as inputs and the rest
+    of ``args`` closed over (constants of the program). So fits on one world
+    with other demonstrations of the same shape (padded to a bucket by
+    :func:`~dgpirl_ppl.inference.fit`) are one program, which :class:`Reusing`
+    runs compiled once. The world's arrays stay constants: as inputs, XLA
+    could no longer fold what depends on them alone, which moves a fit's
+    roundoff (DESIGN-NOTES.md, "One program for a world's demonstrations")."""
     scan = _make_scan(opt, loss, model, guide, kwargs, constrain_fn, average_from)
+    nodes, tree = jax.tree.flatten(args, is_leaf=_is_demonstrations)
+    inputs = [x if _is_demonstrations(x) else None for x in nodes]
+
+    def rebuild(given):
+        return tree.unflatten(
+            [g if _is_demonstrations(x) else x for x, g in zip(nodes, given, strict=True)]
+        )
 
     @jax.jit
-    def chunk_fn(carry, base_key, xs):
-        return scan(carry, base_key, xs, args)
+    def chunk_fn(carry, base_key, xs, given):
+        return scan(carry, base_key, xs, rebuild(given))
 
-    return Reusing(chunk_fn)  # a repeat of the same fit runs the first one's program
+    return _ProblemChunk(Reusing(chunk_fn), inputs)
+
+
+def _is_demonstrations(x) -> bool:
+    return isinstance(x, Demonstrations)
+
+
+class _ProblemChunk:
+    """``chunk(carry, key, xs)``: the jitted chunk with one problem's demonstrations as inputs."""
+
+    def __init__(self, program: Reusing, arrays: list):
+        self.program, self.arrays = program, arrays
+
+    def __call__(self, carry, base_key, xs):
+        # the same program (another problem's of the same shapes) runs compiled
+        return self.program(carry, base_key, xs, self.arrays)
+
+    def lower(self, carry, base_key, xs):
+        """The program lowered for these inputs (``.as_text()``: its StableHLO)."""
+        return self.program.jitted.lower(carry, base_key, xs, self.arrays)
 
 
 def _make_batched_chunk_fn(opt, loss, model, guide, kwargs, constrain_fn, average_from=None):

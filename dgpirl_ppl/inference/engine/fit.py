@@ -59,6 +59,7 @@ from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
 from ...models.starts import create_at_starts
+from ._programs import pad_demonstration_args
 from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
 from ._steps import (
     _EVAL,
@@ -91,6 +92,14 @@ from .result import FitResult
 __all__ = ["FitResult", "fit"]
 
 
+#: Said with an error in a fit's first start on padded demonstrations.
+_PADDED_NOTE = (
+    "fit padded the demonstrations with empty trajectories (pad_demonstrations=True, "
+    "see dgpirl_ppl.mdp.demonstration_bucket); a model that fixes the number of "
+    "demonstrations needs pad_demonstrations=False"
+)
+
+
 # -- fit -------------------------------------------------------------------------
 @with_blas_threads
 def fit(
@@ -112,6 +121,7 @@ def fit(
     | None = None,
     warm_start: bool | str = "auto",
     average_from: int | None = None,
+    pad_demonstrations: bool = True,
     model_kwargs: Mapping[str, Any] | None = None,
     **kwargs: Any,
 ) -> FitResult:
@@ -180,6 +190,19 @@ def fit(
             kept. ``None`` (the default): the last iterate. Must be below
             ``steps``; a fit stopped early by ``tol`` averages the part of
             the tail it ran.
+        pad_demonstrations: pad every
+            :class:`~dgpirl_ppl.mdp.Demonstrations` among ``model_args``
+            with empty trajectories, to the count
+            :func:`~dgpirl_ppl.mdp.demonstration_bucket` gives (4, 16 or 64
+            demonstrations of 8 steps: 64), while fitting. The likelihood is
+            unchanged (it gains exact zeros), and the demonstrations are
+            inputs of the compiled steps (the world's arrays are constants),
+            so fits on one world with other demonstrations, or other numbers
+            of them, run one compiled program (DESIGN-NOTES.md, "One program
+            for a world's demonstrations").
+            ``False`` for a model that fixes the number of demonstrations
+            (a plate of its own size) or has a latent site per
+            demonstration. The result's ``model_args`` are those given.
         model_kwargs: keyword arguments of model and guide as a dict, for
             a model option whose name is one of ``fit``'s own (the model's
             ``seed``: ``model_kwargs={"seed": 3}``); merged with ``**kwargs``.
@@ -204,6 +227,9 @@ def fit(
     warm_start = _warm_start_mode(warm_start)
 
     t0 = time.perf_counter()
+    given_args = model_args
+    if pad_demonstrations:
+        model_args = pad_demonstration_args(model_args)
     guide = with_declared_starts(guide, model, model_args, model_kwargs)
     program = create_at_starts(model)  # its parameters created at its starts
     svi = SVI(program, guide, numpyro.optim.SGD(1.0), loss)
@@ -214,7 +240,12 @@ def fit(
         init_key, run_key = _restart_keys(int(seed) + r)
         if r > 0 and hasattr(guide, "prototype_trace"):
             svi = SVI(program, _fresh(guide), numpyro.optim.SGD(1.0), loss)
-        start, frozen = _start(svi, init_key, model_args, inits[r], model_kwargs)
+        try:
+            start, frozen = _start(svi, init_key, model_args, inits[r], model_kwargs)
+        except (ValueError, TypeError) as err:
+            if r == 0 and model_args is not given_args:
+                err.add_note(_PADDED_NOTE)
+            raise
         if chunk_fn is None:
             constrain_fn = svi.constrain_fn
             chunk_fn = _make_chunk_fn(
@@ -267,6 +298,6 @@ def fit(
                  warm_start=bool(solves), average_from=average_from)  # fmt: skip
     return _result(
         traces, steps_run, finals, rejected, results, window, tol, time.perf_counter() - t0,
-        seed=seed, info=info, model=model, guide=guide, model_args=model_args,
+        seed=seed, info=info, model=model, guide=guide, model_args=given_args,
         model_kwargs=model_kwargs,
     )  # fmt: skip
