@@ -121,6 +121,25 @@ def test_a_grid_of_your_own_drawn_with_row_0_at_the_top():
         plotting.plot_reward(types.SimpleNamespace(shape=(3, 4), origin="top"), reward)
 
 
+def test_a_state_action_reward_drawn_by_its_mean_best_or_one_action():
+    own = types.SimpleNamespace(shape=(2, 3))
+    reward = np.arange(24.0).reshape(6, 4) * np.array([1.0, -1.0, 3.0, 0.0])  # (S, A)
+    drawn = {
+        "mean": reward.mean(1),
+        "max": reward.max(1),
+        1: reward[:, 1],
+    }
+    for actions, want in drawn.items():
+        ax = plotting.plot_reward(own, reward, actions=actions)
+        np.testing.assert_array_equal(np.asarray(ax.images[0].get_array()).ravel(), want)
+    fig = plotting.plot_rewards(own, {"a": reward, "b": reward[:, 2]}, actions="max")
+    images = [ax.images[0] for ax in fig.get_axes() if ax.images]
+    np.testing.assert_array_equal(np.asarray(images[0].get_array()).ravel(), reward.max(1))
+    for bad, match in (("min", "actions must be one of"), (4, "no action 4"), (True, "actions")):
+        with pytest.raises(ValueError, match=match):
+            plotting.plot_reward(own, reward, actions=bad)
+
+
 def test_reward_grid_layout():
     world = gridworld(3, reward=np.arange(9.0))
     assert plotting.reward_grid(world, world.reward)[1, 2] == 5.0  # [y, x], s = y*n + x

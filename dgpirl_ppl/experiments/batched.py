@@ -11,8 +11,18 @@ from .. import baselines, models
 from ..inference import fit_batch
 from ..inference.engine.batch import per_problem_seeds
 from ..models import deepgp
-from .methods import RewardModel, _reward_model, _to_demos, run_method
-from .settings import _restart_starts, _svi_plan, binary_features
+from ..models.deepgp import mixed_features
+from .diagnostics import fit_checks
+from .methods import (
+    RewardModel,
+    _lowest_bound,
+    _maxent_start,
+    _reward_model,
+    _selects_reward_prior,
+    _to_demos,
+    run_method,
+)
+from .settings import MIXED_FEATURES_CANDIDATES, _restart_starts, _svi_plan, binary_features
 
 __all__ = ["run_method_batch", "common_inducing_size", "batchable"]
 
@@ -78,7 +88,10 @@ def run_method_batch(
     shape. For ``"dgpirl"`` the inducing sets are padded with inert points to
     :func:`common_inducing_size` (unless ``inducing_size`` or ``inducing`` is
     given, or the kernel is learned, where padding would not be exact), so
-    demonstration sets of one size form one group. The baselines and the
+    demonstration sets of one size form one group; on mixed features its
+    reward prior is chosen by the bound as :func:`run_method` chooses it,
+    each candidate a batch (``options["reward_prior_losses"]``). The
+    baselines and the
     toolkit's GPIRL scheme (its own L-BFGS) run one at a time, as does a fit
     with ``posterior=`` (see :func:`batchable`).
 
@@ -107,11 +120,12 @@ def run_method_batch(
         return [
             run_method(method, *p, seed=s, **options) for p, s in zip(problems, seeds, strict=True)
         ]
-    kinds = [method == "dgpirl" and binary_features(f) for f, _, _ in problems]
+    kinds = [_kind(method, f) for f, _, _ in problems]
     if len(set(kinds)) > 1:
-        # DGP-IRL's recommended structure differs on 0/1 features: a batch for each kind
+        # DGP-IRL's recommended structure differs on 0/1 features, and its reward
+        # prior on mixed ones: a batch for each kind
         out: list[Any] = [None] * n
-        for kind in (False, True):
+        for kind in dict.fromkeys(kinds):
             idx = [i for i, k in enumerate(kinds) if k == kind]
             part = run_method_batch(method, [problems[i] for i in idx], [seeds[i] for i in idx],
                                     devices=devices, block_size=block_size, lanes=lanes,
@@ -119,7 +133,26 @@ def run_method_batch(
             for i, rm in zip(idx, part, strict=True):
                 out[i] = rm
         return out
+    spread = dict(devices=devices, block_size=block_size, lanes=lanes)
     plan = _svi_plan(method, dict(options), *problems[0][:3])
+    if _selects_reward_prior(plan, options, problems[0][0]):
+        return _select_reward_prior_batch(problems, seeds, options, spread)
+    return _fit_group(plan, problems, seeds, spread)
+
+
+def _kind(method, features) -> str:
+    """The kind of features that decides DGP-IRL's recommended settings."""
+    if method != "dgpirl":
+        return "any"
+    return (
+        "binary" if binary_features(features) else "mixed" if mixed_features(features) else "other"
+    )
+
+
+def _fit_group(plan, problems, seeds, spread, inits=None) -> list[RewardModel]:
+    """One batched fit of ``plan`` over problems of one kind (``inits``: one
+    ``init_params`` per problem, default the plan's restarts' starts)."""
+    n = len(problems)
     kwargs = plan.model_kwargs
     if (
         plan.model is models.dgpirl
@@ -131,14 +164,14 @@ def run_method_batch(
             kwargs, inducing_size=common_inducing_size(problems, **kwargs)
         )
     t0 = time.perf_counter()
-    inits = [_restart_starts(plan, s, *p) for p, s in zip(problems, seeds, strict=True)]
+    if inits is None:
+        inits = [_restart_starts(plan, s, *p) for p, s in zip(problems, seeds, strict=True)]
     results = fit_batch(
         plan.model, plan.guide, problems,
         steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss, seeds=seeds,
         restarts=plan.restarts, progress=plan.progress, tol=plan.tol, window=plan.window,
         warm_start=plan.warm_start, average_from=plan.average_from,
-        init_params=inits, devices=devices, block_size=block_size, lanes=lanes,
-        model_kwargs=kwargs,
+        init_params=inits, model_kwargs=kwargs, **spread,
     )  # fmt: skip
     start_seconds = (time.perf_counter() - t0) - sum(r.seconds for r in results)
     out = []
@@ -149,4 +182,35 @@ def run_method_batch(
         rm.seconds += res.seconds + start_seconds / n
         rm.options["batch"] = res.info["batch"]
         out.append(rm)
+    return out
+
+
+def _select_reward_prior_batch(problems, seeds, options, spread) -> list[RewardModel]:
+    """:func:`run_method`'s choice of DGP-IRL's reward prior by the bound
+    (:data:`~dgpirl_ppl.experiments.settings.MIXED_FEATURES_CANDIDATES`) over a
+    batch: each candidate fitted as one batch (the authors' prior started at
+    MaxEnt's rewards, fitted as one batch too), each problem keeping the fit
+    whose loss ends lower; its ``seconds`` are its shares of all of them."""
+    fitted: list[list[RewardModel]] = []
+    maxent = None
+    for factor, start in MIXED_FEATURES_CANDIDATES:
+        opts = dict(options, reward_variance_factor=factor, warn=False)
+        plan = _svi_plan("dgpirl", opts, *problems[0][:3])
+        inits = None
+        if start == "maxent":
+            maxent = run_method_batch("maxent", problems, seeds, warn=False, **spread)
+            inits = [
+                _maxent_start(plan, first, options, features, demos, me.reward)
+                for (features, _, demos), first, me in zip(problems, fitted[0], maxent, strict=True)
+            ]  # fmt: skip
+        fitted.append(_fit_group(plan, problems, seeds, spread, inits))
+    out = []
+    for i, (_, mdp, demos) in enumerate(problems):
+        best = _lowest_bound([fits[i] for fits in fitted])
+        best.seconds = sum(fits[i].seconds for fits in fitted) + (
+            maxent[i].seconds if maxent else 0
+        )
+        if options.get("warn", True):
+            fit_checks(best, mdp, demos)
+        out.append(best)
     return out

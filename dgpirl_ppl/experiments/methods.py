@@ -183,31 +183,33 @@ def run_method(
     two fits: 1.5 to 2.5 times one fit's seconds on gymnasium's problems);
     ``options["reward_prior_losses"]`` of the result holds each loss.
 
-    ===================  ==========================================================
-    option               what it sets (the probabilistic methods, fitted by SVI)
-    ===================  ==========================================================
-    ``steps``            optimisation steps (maxent 300, gpirl and dgpirl 500)
-    ``lr``               Adam's learning rate (0.05; 0.02 for a user's AutoDelta)
-    ``optimizer``        an optax transformation instead of Adam
-    ``guide``            ``"paper"``, ``"autodelta"``, ``"autonormal"``, a guide
-                         class or instance (:data:`GUIDES`)
-    ``loss``             the objective (PaperBound for PaperGuide, else Trace_ELBO)
-    ``restarts``         restarts, run together as one batched program
-                         (:func:`~dgpirl_ppl.inference.fit_batch`), the best by
-                         the loss; with PaperGuide each starts from
-                         :meth:`~dgpirl_ppl.inference.PaperGuide.starts`
-    ``restart_jitter``   the noise of those starts on v~ (0.5)
-    ``tol``, ``window``  early stopping on the loss's relative change
-    ``init_params``      starting values (a dict or a FitResult)
-    ``warm_start``       the planner's warm start across steps (``"auto"``)
-    ``average_from``     average the iterates from this step on
-    ``average_tail``     the same as a trailing fraction of the steps
-    ``progress``         a progress bar
-    ``model_seed``       the model's own ``seed`` (e.g. dgpirl's random inducing
-                         top-up); ``seed`` is the fit's
-    any other            the model's keyword options (``layers=(6, 4)``); for a
-                         model of your own, its keyword parameters
-    ===================  ==========================================================
+    ========================  ==========================================================
+    option                    what it sets (the probabilistic methods, fitted by SVI)
+    ========================  ==========================================================
+    ``steps``                 optimisation steps (maxent 300, gpirl and dgpirl 500)
+    ``lr``                    Adam's learning rate (0.05; 0.02 for a user's AutoDelta)
+    ``optimizer``             an optax transformation instead of Adam
+    ``guide``                 ``"paper"``, ``"autodelta"``, ``"autonormal"``, a guide
+                              class or instance (:data:`GUIDES`)
+    ``loss``                  the objective (PaperBound for PaperGuide, else Trace_ELBO)
+    ``restarts``              restarts, run together as one batched program
+                              (:func:`~dgpirl_ppl.inference.fit_batch`), the best by
+                              the loss; with PaperGuide each starts from
+                              :meth:`~dgpirl_ppl.inference.PaperGuide.starts`
+    ``restart_jitter``        the noise of those starts on v~ (0.5)
+    ``tol``, ``window``       early stopping on the loss's relative change
+    ``init_params``           starting values (a dict or a FitResult)
+    ``warm_start``            the planner's warm start across steps (``"auto"``)
+    ``average_from``          average the iterates from this step on
+    ``average_tail``          the same as a trailing fraction of the steps
+    ``pad_demonstrations``    False for a model that fixes the number of
+                              demonstrations (see :func:`~dgpirl_ppl.inference.fit`)
+    ``progress``              a progress bar
+    ``model_seed``            the model's own ``seed`` (e.g. dgpirl's random inducing
+                              top-up); ``seed`` is the fit's
+    any other                 the model's keyword options (``layers=(6, 4)``); for a
+                              model of your own, its keyword parameters
+    ========================  ==========================================================
 
     ``"gpirl"`` runs :func:`~dgpirl_ppl.inference.fit_gpirl` (the toolkit's
     scheme): ``steps`` is L-BFGS's ``max_iter``, ``restarts`` its
@@ -337,7 +339,7 @@ def _svi_fit(plan, seed, features, mdp, demos) -> RewardModel:
                            init_params=[starts], **settings)[0]  # fmt: skip
     else:
         result = fit(plan.model, plan.guide, features, mdp, demos, seed=seed, init_params=starts,
-                     **settings)  # fmt: skip
+                     pad_demonstrations=plan.pad_demonstrations, **settings)  # fmt: skip
     return _reward_model(plan, result, features, mdp, t0)
 
 
@@ -357,36 +359,45 @@ def _select_reward_prior(options, features, mdp, demos, seed) -> RewardModel:
     """DGP-IRL fitted with each of :data:`MIXED_FEATURES_CANDIDATES`, the fit whose
     loss ends lower kept; ``options["reward_prior_losses"]`` records every one."""
     t0 = time.perf_counter()
-    fitted, losses = [], {}
+    fitted = []
     for factor, start in MIXED_FEATURES_CANDIDATES:
         opts = dict(options, reward_variance_factor=factor, warn=False)
         plan = _svi_plan("dgpirl", opts, features, mdp, demos)
         if start == "maxent":
-            size = np.shape(fitted[0].fit.params[f"{plan.guide.prefix}_f_loc"])[0]
-            f_start = _maxent_start(options, features, mdp, demos, seed, size)
-            plan.init_params = {f"{plan.guide.prefix}_f_loc": f_start}
-        rm = _svi_fit(plan, seed, features, mdp, demos)
-        loss = float(np.asarray(rm.fit.final_losses)[rm.fit.best_restart])
-        losses[f"{factor:g} from {start}"] = loss if np.isfinite(loss) else np.inf
-        fitted.append(rm)
-    best = fitted[int(np.argmin(list(losses.values())))]
+            reward = _point_fit("maxent", features, mdp, demos, seed, {"warn": False}).reward
+            plan.init_params = _maxent_start(plan, fitted[0], options, features, demos, reward)
+        fitted.append(_svi_fit(plan, seed, features, mdp, demos))
+    best = _lowest_bound(fitted)
     best.seconds = time.perf_counter() - t0
-    best.options = dict(best.options, reward_prior_losses=losses)
     if options.get("warn", True):
         fit_checks(best, mdp, demos)
     return best
 
 
-def _maxent_start(options, features, mdp, demos, seed, size) -> np.ndarray:
-    """(size,) MaxEnt's reward at DGP-IRL's inducing points (zeros at inert ones)."""
-    reward = _point_fit("maxent", features, mdp, demos, seed, {"warn": False}).reward
+def _lowest_bound(fitted: list[RewardModel]) -> RewardModel:
+    """Of one fit per :data:`MIXED_FEATURES_CANDIDATES`, the one whose final loss is
+    lowest, with ``options["reward_prior_losses"]`` recording every one's."""
+    losses = {}
+    for (factor, start), rm in zip(MIXED_FEATURES_CANDIDATES, fitted, strict=True):
+        loss = float(np.asarray(rm.fit.final_losses)[rm.fit.best_restart])
+        losses[f"{factor:g} from {start}"] = loss if np.isfinite(loss) else np.inf
+    best = fitted[int(np.argmin(list(losses.values())))]
+    best.options = dict(best.options, reward_prior_losses=losses)
+    return best
+
+
+def _maxent_start(plan, first: RewardModel, options, features, demos, reward) -> dict:
+    """``init_params`` starting DGP-IRL's f-tilde at MaxEnt's ``reward`` on its
+    inducing states (zeros at the inert points that pad them), sized as the
+    candidate fit ``first``'s."""
+    key = f"{plan.guide.prefix}_f_loc"
     idx = np.asarray(
         models.inducing_states(features, demos, options.get("num_inducing"),
                                seed=options.get("model_seed", 0), inducing=options.get("inducing"))
     )  # fmt: skip
-    start = np.zeros(size)
+    start = np.zeros(np.shape(first.fit.params[key])[0])
     start[: len(idx)] = np.asarray(reward).reshape(-1)[idx]
-    return start
+    return {key: start}
 
 
 def _reward_model(plan, result, features, mdp, t0) -> RewardModel:

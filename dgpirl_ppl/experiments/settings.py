@@ -119,6 +119,7 @@ _SVI_ONLY = (
     "warm_start",
     "average_from",
     "average_tail",
+    "pad_demonstrations",
 )
 #: Random starts of the recommended GPIRL: twice the toolkit's 5. On the original
 #: code's runs (``bench/vs_original.py``) 10 starts reached the original's EVD on
@@ -210,6 +211,7 @@ class _Plan:
     warm_start: bool | str = "auto"
     average_from: int | None = None
     warn: bool = True
+    pad_demonstrations: bool = True
 
 
 def _tail_start(settings: dict, steps: int) -> int | None:
@@ -232,7 +234,7 @@ def _tail_start(settings: dict, steps: int) -> int | None:
 SVI_OPTIONS = frozenset(
     {"steps", "lr", "optimizer", "restarts", "restart_jitter", "tol", "window", "progress",
      "init_params", "warm_start", "average_from", "average_tail", "loss", "guide", "warn",
-     "model_seed"}
+     "model_seed", "pad_demonstrations"}
 )  # fmt: skip
 
 
@@ -322,12 +324,15 @@ def _svi_plan(method, options, features=None, mdp=None, demos=None) -> _Plan:
     progress = bool(settings.pop("progress", False))
     init_params = settings.pop("init_params", None)
     warm_start = settings.pop("warm_start", "auto")  # checked by fit
+    pad = settings.pop("pad_demonstrations", True)
+    if not isinstance(pad, bool):
+        raise TypeError(f"pad_demonstrations must be True or False; got {pad!r}")
     warn = settings.pop("warn", True)
     if not isinstance(warn, bool):
         raise TypeError(f"warn must be True or False; got {warn!r}")
     average_from = _tail_start(settings, steps)
     return _Plan(name, model, guide, loss, optimizer, steps, lr, restarts, jitter, tol, window,
-                 progress, init_params, settings, warm_start, average_from, warn)  # fmt: skip
+                 progress, init_params, settings, warm_start, average_from, warn, pad)  # fmt: skip
 
 
 def _restart_starts(plan: _Plan, seed: int, features, mdp, demos):

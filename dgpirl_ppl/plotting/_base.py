@@ -6,7 +6,7 @@ grids, ``(length, lanes, speeds)`` for the highway) and optionally ``layout``
 
 This module holds what the plotting modules share: the colour constants
 (:data:`PALETTE`, :data:`CELL_COLOURS`, :data:`PANEL_INCHES`), a reward as an
-(S,) array (:func:`_state_reward`, averaging an (S, A) reward over actions),
+(S,) array (:func:`_state_reward`, summarising an (S, A) reward over actions),
 a colour scale's limits, and the primitives of a world's map -- an
 ``image[row, col]`` heat map with cell (col, row) centred on integer
 coordinates, objects as two-tone dots (primary colour outside, secondary
@@ -49,12 +49,29 @@ PANEL_INCHES = (3.2, 0.16, 6.0)
 
 
 # -- data helpers ------------------------------------------------------------
-def _state_reward(world: Any, reward: Any) -> np.ndarray:
-    """(S,) float array: the reward, averaged over actions if (S, A)."""
+#: How a state-action reward (S, A) is drawn on a map of states: its mean over
+#: actions, its largest (the best action's), or one action's (an int).
+ACTION_SUMMARIES = ("mean", "max")
+
+
+def _state_reward(world: Any, reward: Any, actions: str | int = "mean") -> np.ndarray:
+    """(S,) float array: the reward, summarised over actions if (S, A) (``actions``:
+    ``"mean"``, ``"max"`` or an action's index)."""
     r = np.asarray(reward, dtype=np.float64)
     S = int(np.prod(world.shape))
+    if isinstance(actions, bool) or not (
+        actions in ACTION_SUMMARIES or isinstance(actions, int | np.integer)
+    ):
+        raise ValueError(
+            f"actions must be one of {ACTION_SUMMARIES} or an action's index; got {actions!r}"
+        )
     if r.ndim == 2 and r.shape[0] == S:
-        r = r.mean(axis=1)
+        if isinstance(actions, str):
+            r = r.mean(axis=1) if actions == "mean" else r.max(axis=1)
+        elif 0 <= actions < r.shape[1]:
+            r = r[:, int(actions)]
+        else:
+            raise ValueError(f"actions: no action {actions} in a reward of {r.shape[1]} actions")
     if r.shape != (S,):
         raise ValueError(f"reward must have shape (S,) or (S, A) with S = {S}; got {r.shape}")
     return r

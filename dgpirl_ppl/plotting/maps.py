@@ -107,6 +107,7 @@ def plot_reward(
     vmin: float | None = None,
     vmax: float | None = None,
     colorbar: bool = True,
+    actions: str | int = "mean",
 ) -> Axes | Figure:
     """Draw a reward on a world's map.
 
@@ -117,8 +118,7 @@ def plot_reward(
             origin="upper")`` for a gymnasium map. ``origin`` (default
             ``"lower"``, the toolkit's drawings): ``"upper"`` draws row 0 at
             the top, as gymnasium renders its maps.
-        reward: (S,) or (S, A) array (averaged over actions); by default
-            ``world.reward``.
+        reward: (S,) or (S, A) array; by default ``world.reward``.
         ax: the axes to draw on (a grid world), or a sequence of ``speeds``
             axes (the highway); a new figure by default.
         title: the panel's title; by default the world's name.
@@ -126,13 +126,17 @@ def plot_reward(
         vmin: the colour scale's lower end; by default the reward's minimum.
         vmax: the colour scale's upper end; by default the reward's maximum.
         colorbar: whether to add a colour bar.
+        actions: how an (S, A) reward is drawn on the states: ``"mean"``
+            over actions (the default), ``"max"`` (the best action's, e.g.
+            where one action of a state risks a cliff and another does not),
+            or an action's index.
 
     Returns:
         The :class:`~matplotlib.axes.Axes` for a grid world; the
         :class:`~matplotlib.figure.Figure` (one panel per speed) for the highway.
     """
-    reward = world.reward if reward is None else reward
-    norm = Normalize(*_limits([_state_reward(world, reward)], vmin, vmax))
+    reward = _state_reward(world, world.reward if reward is None else reward, actions)
+    norm = Normalize(*_limits([reward], vmin, vmax))
     label = getattr(world, "name", None) if title is None else title
     if _is_highway(world):
         if ax is None:
@@ -166,6 +170,7 @@ def plot_rewards(
     vmin: float | None = None,
     vmax: float | None = None,
     colorbar: bool = True,
+    actions: str | int = "mean",
 ) -> Figure:
     """Draw several rewards side by side on one shared colour scale.
 
@@ -181,13 +186,14 @@ def plot_rewards(
         vmax: the shared colour scale's upper end; by default the greatest
             value of all rewards.
         colorbar: whether to add one colour bar for the figure.
+        actions: how an (S, A) reward is drawn, as for :func:`plot_reward`.
 
     Returns:
         The :class:`~matplotlib.figure.Figure`.
     """
     if not isinstance(rewards, Mapping) or len(rewards) == 0:
         raise ValueError("rewards must be a non-empty mapping {label: reward}")
-    values = {k: _state_reward(world, r) for k, r in rewards.items()}
+    values = {k: _state_reward(world, r, actions) for k, r in rewards.items()}
     norm = Normalize(*_limits(list(values.values()), vmin, vmax))
     if _is_highway(world):
         fig, groups, cax = _highway_figure(world, list(values), colorbar)

@@ -24,6 +24,7 @@ from dgpirl_ppl.experiments import (
     policy_agreement,
     recommended_options,
     run_method,
+    run_method_batch,
     terminal_reach,
 )
 from dgpirl_ppl.experiments.diagnostics import absorbing_states, deterministic
@@ -228,3 +229,34 @@ def test_dgpirl_learns_slippery_frozen_lake_from_an_optimal_expert():
     rm = run_method("dgpirl", X, mdp, demos, warn=False)
     assert _kept_the_lower_bound(rm.options) == "1 from maxent"
     assert float(dp.expected_value_difference(mdp, r_true, rm.reward)) <= 0.05 * zero
+
+
+@pytest.mark.slow
+def test_a_batch_chooses_each_problems_reward_prior_by_the_bound(lake8):
+    # run_method_batch makes run_method's choice, problem by problem: the soft expert
+    # keeps the tight prior, the optimal one the authors' from MaxEnt's start.
+    soft, optimal = lake8, _optimal_expert_problem(slippery=False)
+    fitted = run_method_batch("dgpirl", [(p[1], p[0], p[3]) for p in (soft, optimal)], warn=False)
+    for problem, rm, kept in zip(
+        (soft, optimal), fitted, ("0.001 from prior", "1 from maxent"), strict=True
+    ):
+        mdp, _, r_true, _, zero = problem
+        assert _kept_the_lower_bound(rm.options) == kept
+        assert float(dp.expected_value_difference(mdp, r_true, rm.reward)) <= 0.05 * zero
+        assert rm.seconds > 0
+
+
+def test_a_batch_fits_both_reward_priors_as_run_method_does(lake4):
+    mdp, X, r_true = lake4
+    optimal = dp.value_iteration(mdp, r_true).policy
+    problems = [
+        (X, mdp, dp.sample_demonstrations(jax.random.PRNGKey(k), mdp, optimal, num=8, length=8))
+        for k in (0, 1)
+    ]
+    fitted = run_method_batch("dgpirl", problems, steps=40, warn=False)
+    for (features, _, demos), rm in zip(problems, fitted, strict=True):
+        alone = run_method("dgpirl", features, mdp, demos, steps=40, warn=False)
+        chosen = _kept_the_lower_bound(rm.options)
+        assert chosen == _kept_the_lower_bound(alone.options)
+        for name, loss in alone.options["reward_prior_losses"].items():
+            assert rm.options["reward_prior_losses"][name] == pytest.approx(loss, rel=1e-6)

@@ -104,3 +104,25 @@ def test_posteriors_from_a_model_and_its_data(worlds):
         dp.inference.laplace_posterior(shrunk_linear)
     with pytest.raises(TypeError, match="a fit carries its own arguments"):
         dp.inference.laplace_posterior(post, w.features)
+
+
+def test_a_latent_site_per_demonstration_fits_unpadded(worlds):
+    w, demos = worlds[0], worlds[1]
+
+    def per_demo_rationality(features, mdp, demos=None):
+        wt = numpyro.sample("w", dist.Normal(jnp.zeros(features.shape[1]), 1.0).to_event(1))
+        r = numpyro.deterministic("reward", jnp.asarray(features) @ wt)
+        if demos is None:  # predicting the reward: no demonstrations
+            return
+        with numpyro.plate("demonstrations", demos.num):
+            beta = numpyro.sample("beta", dist.LogNormal(0.0, 0.5))  # one per demonstration
+            numpyro.factor("demos", jax.vmap(
+                lambda b, d: dp.MaxEntIRL(mdp, b * r, length=demos.length).log_prob(d)
+            )(beta, demos.as_array()))  # fmt: skip
+
+    rm = run_method(per_demo_rationality, w.features, w.mdp, demos, guide="autodelta", steps=3,
+                    pad_demonstrations=False, warn=False)  # fmt: skip
+    assert np.shape(rm.fit.params["beta_auto_loc"]) == (demos.num,)  # 12, not the padded 128
+    with pytest.raises(TypeError, match="pad_demonstrations must be True or False"):
+        run_method(per_demo_rationality, w.features, w.mdp, demos, guide="autodelta",
+                   pad_demonstrations=1)  # fmt: skip
