@@ -155,7 +155,8 @@ class Demonstrations:
         padding, so every likelihood, count and check of the demonstrations
         is unchanged (a sum gains exact zeros). A fit pads its
         demonstrations to a few counts this way (:func:`demonstration_bucket`),
-        so that problems of one world size share one compiled program.
+        so that its fits on one world with other numbers of demonstrations
+        share one compiled program.
 
         Args:
             num: the number of trajectories, at least :attr:`num`.
@@ -244,8 +245,8 @@ def demonstration_bucket(num: int, length: int) -> int:
 
     The power of two at or above both ``num`` and ``BUCKET_PAIRS / length``
     (512 pairs): 4, 16 and 64 demonstrations of 8 steps are all padded to
-    64, and a fit on any of them runs one compiled program. The length is
-    not padded: a model may fix it (a likelihood's event shape).
+    64, and fits on one world with any of them run one compiled program. The
+    length is not padded: a model may fix it (a likelihood's event shape).
 
     Args:
         num: N, the number of demonstrations.
