@@ -44,6 +44,7 @@
 # %%
 import os
 import time
+import types
 import warnings
 
 warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm, no ipywidgets
@@ -456,33 +457,29 @@ rounded(transfer, 3)
 # %% [markdown]
 # ## The learned rewards on the map
 #
-# Each panel is one reward on the 8×8 grid (the 4×4 one in the quick run), drawn
-# with the map's top row at the top as gymnasium renders it; the holes and the
-# goal are lettered. The true reward is the largest over actions of the (S, A)
-# truth: it pays only on the cells next to the goal. The learned rewards are
-# standardised (a reward is fixed only up to a shift and, for the greedy
-# planner, a scale), so every panel has its own colour scale, lighter higher.
+# Each panel is one reward on the 8×8 grid (the 4×4 one in the quick run),
+# drawn by `dp.plotting.plot_reward` on a grid of our own, an object with the
+# map's `shape` and `origin="upper"`, so that the map's top row is at the top
+# as gymnasium renders it; the holes and the goal are lettered. The true
+# reward is drawn by its largest value over actions (`actions="max"` on the
+# (S, A) truth): it pays only on the cells next to the goal. A reward is fixed
+# only up to a shift and, for the greedy planner, a scale, so every panel has
+# its own colour scale, lighter higher.
 
 
 # %%
-def standardise(r):
-    r = np.asarray(r, dtype=float)
-    return (r - r.mean()) / max(r.std(), 1e-12)
-
-
-panels = {"truth (max over actions)": r_true.max(1)}
+grid = types.SimpleNamespace(shape=(n, n), origin="upper")  # the map, row 0 at the top
+panels = {"truth (max over actions)": r_true}
 panels.update({f"{method}\n{name}": rm.reward for (name, method), rm in fits.items()})
 ncols = 1 + len(METHODS)
 fig = Figure(figsize=(2.1 * ncols, 2.4 * len(features)), layout="constrained")
 axes = fig.subplots(len(features), ncols, squeeze=False)
 axes[1, 0].set_visible(False)
 for ax, (label, r) in zip([axes[0, 0], *axes[:, 1:].ravel()], panels.items(), strict=True):
-    ax.imshow(standardise(r).reshape(n, n), cmap="gray", interpolation="nearest")
+    dp.plotting.plot_reward(grid, r, ax=ax, title=label, colorbar=False, actions="max")
+    ax.title.set_fontsize("small")
     for s in np.flatnonzero(np.isin(tile, [b"H", b"G"])):
         ax.text(s % n, s // n, tile[s].decode(), ha="center", va="center", color="tab:red")
-    ax.set_title(label, fontsize="small")
-    ax.set_xticks([])
-    ax.set_yticks([])
 fig
 
 # %% [markdown]
@@ -491,6 +488,7 @@ fig
 
 # %%
 goal = int(np.flatnonzero(tile == b"G")[0])
+panels["truth (max over actions)"] = r_true.max(1)  # (S,): the reward drawn above
 pd.DataFrame([{"reward": label.replace("\n", ", "),
                "largest on": f"{tile[np.argmax(r)].decode()} (state {np.argmax(r)})",
                "goal's rank": int((np.asarray(r) > r[goal]).sum()) + 1}
