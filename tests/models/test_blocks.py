@@ -84,6 +84,65 @@ def test_a_users_copy_of_dgpirl_is_dgpirl(world):
         assert_allclose(ours[name], theirs[name], rtol=1e-10, atol=1e-10, err_msg=name)
 
 
+def matern_by_hand(features, mdp, demos=None, *, inducing, num_demos=8, length=6):
+    """The Matérn-5/2 DGP-IRL as written before the blocks' defaults (notebook 02's
+    earlier version): every default computed and frozen by hand (lazily, so that a
+    transfer world reuses the training values), the demonstrations' site written
+    out, and the layer declared in a Structure."""
+    X = jnp.asarray(features)
+    D0 = latent_init(np.asarray(features), 2, 0)  # the PCA start
+    H0 = np.concatenate([D0, np.asarray(features)], 1)
+    lat = gp.default_hyperparameters(X)
+    rew = gp.default_hyperparameters(jnp.asarray(H0))
+    kernel = gp.ARDMatern52(frozen_param("kernel_variance_default", lambda _: lat.variance),
+                            frozen_param("kernel_inv_lengthscales_default",
+                                         lambda _: lat.inv_lengthscales))  # fmt: skip
+    D = latent_layer(dp.models.LatentLayer("V", "B", "D"), X, 2,
+                     W=frozen_param("W", lambda _: X[jnp.asarray(inducing)]), kernel=kernel,
+                     lam=frozen_param("lambda_default", lambda _: jnp.asarray(50.0 / D0.var())),
+                     init=lambda: D0[inducing].T)  # fmt: skip
+    Z = numpyro.param("Z", lambda _: jnp.asarray(H0[inducing]))
+    r = reward_gp(jnp.concatenate([D, X], 1), Z=Z, kernel=gp.ARDSquaredExponential(
+        frozen_param("reward_kernel_variance_default", lambda _: rew.variance),
+        frozen_param("reward_kernel_inv_lengthscales_default", lambda _: rew.inv_lengthscales)))  # fmt: skip
+    pairs = None if demos is None else demos.as_array()
+    n, T = (num_demos, length) if pairs is None else pairs.shape[:2]
+    with numpyro.plate("demonstrations", n):
+        numpyro.sample("demos", dp.MaxEntIRL(mdp, r, length=T), obs=pairs)
+
+
+matern_by_hand.structure = dp.models.Structure(
+    layers=(dp.models.LatentLayer("V", "B", "D"),), reward_inducing="f"
+)
+
+
+def matern_from_blocks(features, mdp, demos=None):
+    idx = inducing_states(features, demos)
+    D = latent_layer(1, features, 2, inducing=idx, kernel=gp.ARDMatern52)
+    r = reward_gp(jnp.concatenate([D, jnp.asarray(features)], 1), inducing=idx, noise=False)
+    observe_demonstrations(r, mdp, demos)
+
+
+def test_a_variant_written_by_hand_is_the_blocks_variant(world):
+    """The blocks' defaults are the choices a by-hand program makes (the inducing
+    states, the kernels' data-driven values, lambda, the PCA starts of v~ and Z):
+    the bound at the start to 1e-10, the fitted reward to 1e-8, on the training
+    world and on a transfer world, where the hand-written unobserved MaxEntIRL
+    site is the demonstrations' to PaperGuide, not a discrete latent."""
+    w, demos, new = world
+    args = (w.features, w.mdp, demos)
+    idx = np.asarray(inducing_states(w.features, demos))
+    hand = fit(matern_by_hand, PaperGuide(matern_by_hand), *args, steps=10, inducing=idx, **ADAM)
+    blocks = fit(matern_from_blocks, PaperGuide(matern_from_blocks), *args, steps=10, **ADAM)
+    assert_allclose(blocks.losses[0][0], hand.losses[0][0], rtol=1e-10)
+    for world_ in (w, new):  # the hand-written site needs an MDP to be run at all
+        assert_allclose(
+            predict_reward(blocks, world_.features),
+            predict_reward(hand, world_.features, world_.mdp, inducing=idx),
+            atol=1e-8,
+        )
+
+
 CONFIGS = {
     "default": {},
     "deep": {"layers": (3, 2)},

@@ -40,6 +40,7 @@ from numpyro.primitives import Messenger
 
 from ... import gp
 from ...distributions import GPConditional, InducingGaussian, LayerConditional
+from ...likelihood import MaxEntIRL
 from ...models import deepgp as dgp
 from ...models.starts import MARK, create_at_starts, mark_of, prior_point
 from ...models.structure import (
@@ -357,9 +358,10 @@ class _ReadLayers(Messenger):
         if msg["type"] != "sample" or msg["is_observed"] or msg["value"] is not None:
             return
         name, fn = msg["name"], msg["fn"]
-        if mark_of(msg).get("role") == "demonstrations":
+        if mark_of(msg).get("role") == "demonstrations" or isinstance(_unwrap(fn), MaxEntIRL):
             # unobserved (the program run without data, as for prediction): nothing
-            # of the guide's; a placeholder, the run is hidden and ends here
+            # of the guide's; a placeholder, the run is hidden and ends here. A
+            # MaxEntIRL site written by hand is demonstrations too.
             msg["value"] = jnp.zeros(fn.shape(), jnp.int32)
             return
         role, layer, plate = self._role(msg)
