@@ -171,7 +171,8 @@ def _fit_group(plan, problems, seeds, spread, inits=None) -> list[RewardModel]:
         steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss, seeds=seeds,
         restarts=plan.restarts, progress=plan.progress, tol=plan.tol, window=plan.window,
         warm_start=plan.warm_start, average_from=plan.average_from,
-        init_params=inits, model_kwargs=kwargs, **spread,
+        pad_demonstrations=plan.pad_demonstrations, init_params=inits, model_kwargs=kwargs,
+        **spread,
     )  # fmt: skip
     start_seconds = (time.perf_counter() - t0) - sum(r.seconds for r in results)
     out = []

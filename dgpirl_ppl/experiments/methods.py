@@ -332,14 +332,15 @@ def _svi_fit(plan, seed, features, mdp, demos) -> RewardModel:
     settings = dict(steps=plan.steps, optimizer=plan.optimizer, loss=plan.loss,
                     restarts=plan.restarts, progress=plan.progress, tol=plan.tol,
                     window=plan.window, warm_start=plan.warm_start,
-                    average_from=plan.average_from, model_kwargs=plan.model_kwargs)  # fmt: skip
+                    average_from=plan.average_from, pad_demonstrations=plan.pad_demonstrations,
+                    model_kwargs=plan.model_kwargs)  # fmt: skip
     if plan.restarts > 1:
         # the restarts as one batched program (those whose shapes agree)
         result = fit_batch(plan.model, plan.guide, [(features, mdp, demos)], seeds=seed,
                            init_params=[starts], **settings)[0]  # fmt: skip
     else:
         result = fit(plan.model, plan.guide, features, mdp, demos, seed=seed, init_params=starts,
-                     pad_demonstrations=plan.pad_demonstrations, **settings)  # fmt: skip
+                     **settings)  # fmt: skip
     return _reward_model(plan, result, features, mdp, t0)
 
 

@@ -41,13 +41,20 @@ def _evd(w, res):
 
 
 def test_maxent_batch_is_the_one_at_a_time_fits(world):
-    """Two demonstration counts: two groups, each compiled once; every parameter,
-    loss trace and EVD as fit gives them, problem by problem."""
+    """Two demonstration counts, padded to one (as fit pads them): one group,
+    compiled once, keeping the demonstrations as given; every parameter, loss
+    trace and EVD as fit gives them, problem by problem. Unpadded, two groups."""
     problems = _problems(world, [4, 4, 8])
     opts = dict(steps=40, optimizer=optax.adam(0.05), progress=False, tol=1e-6, window=5)
     batch = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems, seeds=[0, 1, 2],
                       **opts)  # fmt: skip
-    assert [r.info["batch"]["problems"] for r in batch] == [2, 2, 1]
+    assert [r.info["batch"]["problems"] for r in batch] == [3, 3, 3]
+    assert all(r.model_args[2] is args[2] for r, args in zip(batch, problems, strict=True))
+    unpadded = fit_batch(dp.models.maxent, AutoDelta(dp.models.maxent), problems,
+                         seeds=[0, 1, 2], pad_demonstrations=False, **opts)  # fmt: skip
+    assert [r.info["batch"]["problems"] for r in unpadded] == [2, 2, 1]
+    for res, alone in zip(batch, unpadded, strict=True):  # the same likelihood
+        assert_allclose(res.best_losses, alone.best_losses, rtol=1e-10)
     for args, s, res in zip(problems, [0, 1, 2], batch, strict=True):
         one = fit(dp.models.maxent, AutoDelta(dp.models.maxent), *args, seed=s, **opts)
         assert_allclose(res.params["w_auto_loc"], one.params["w_auto_loc"], rtol=1e-10, atol=1e-12)

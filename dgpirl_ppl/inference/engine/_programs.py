@@ -29,7 +29,7 @@ import numpy as np
 
 from ...mdp.demos import Demonstrations, demonstration_bucket
 
-__all__ = ["Reusing", "clear", "pad_demonstration_args", "size"]
+__all__ = ["PADDED_NOTE", "Reusing", "clear", "pad_demonstration_args", "size"]
 
 #: The first jitted function of each program, by ``(sha256 of its text, backend)``,
 #: least recently used first.
@@ -37,6 +37,13 @@ _FIRST: collections.OrderedDict[tuple[str, str], Any] = collections.OrderedDict(
 #: How many programs are kept (each holds its closure, e.g. a world's arrays).
 MAX_PROGRAMS = 8
 _LOCK = threading.Lock()
+
+#: Said with an error in the first start of a fit (or a batch) on padded demonstrations.
+PADDED_NOTE = (
+    "fit padded the demonstrations with empty trajectories (pad_demonstrations=True, "
+    "see dgpirl_ppl.mdp.demonstration_bucket); a model that fixes the number of "
+    "demonstrations needs pad_demonstrations=False"
+)
 
 
 class Reusing:
@@ -100,11 +107,16 @@ def clear() -> None:
 def pad_demonstration_args(args: Any) -> Any:
     """``args`` with every :class:`~dgpirl_ppl.mdp.Demonstrations` in it padded to its
     :func:`~dgpirl_ppl.mdp.demonstration_bucket` (the same likelihood; one shape
-    for many demonstration counts, so one program)."""
+    for many demonstration counts, so one program); ``args`` itself when none
+    needed padding."""
+    changed = []
 
     def pad(x: Any) -> Any:
         if isinstance(x, Demonstrations):
-            return x.padded(demonstration_bucket(x.num, x.length))
+            out = x.padded(demonstration_bucket(x.num, x.length))
+            changed.append(out is not x)
+            return out
         return x
 
-    return jax.tree.map(pad, args, is_leaf=lambda x: isinstance(x, Demonstrations))
+    out = jax.tree.map(pad, args, is_leaf=lambda x: isinstance(x, Demonstrations))
+    return out if any(changed) else args

@@ -52,6 +52,7 @@ from tqdm.auto import tqdm
 from dgpirl_ppl.mdp import TabularMDP
 
 from ...models.starts import create_at_starts
+from ._programs import PADDED_NOTE, pad_demonstration_args
 from ._starts import _first_same, _restart_inits, _same_start_message
 from ._steps import (
     _make_batched_chunk_fn,
@@ -147,6 +148,7 @@ def fit_batch(
     lanes: int | None = None,
     warm_start: bool | str = "auto",
     average_from: int | None = None,
+    pad_demonstrations: bool = True,
     model_kwargs: Mapping[str, Any] | None = None,
     **kwargs: Any,
 ) -> list[FitResult]:
@@ -200,6 +202,13 @@ def fit_batch(
             :func:`fit`.
         average_from: the step index from which the iterates are averaged
             (``None``: the last iterate), as for :func:`fit`.
+        pad_demonstrations: pad every problem's
+            :class:`~dgpirl_ppl.mdp.Demonstrations` with empty trajectories
+            to :func:`~dgpirl_ppl.mdp.demonstration_bucket`'s count while
+            fitting, as :func:`fit` does: problems with other numbers of
+            demonstrations (4, 16 and 64 of 8 steps) then have one shape and
+            run in one group, so as one compiled program. ``False`` for a
+            model that fixes the number of demonstrations.
         model_kwargs: keyword arguments of model and guide as a dict, merged
             with ``**kwargs``, as for :func:`fit`, the same for every problem.
         **kwargs: as for :func:`fit`, the same for every problem.
@@ -222,6 +231,11 @@ def fit_batch(
     if not problems:
         raise ValueError("problems is empty: give at least one tuple of model arguments")
     problems = _one_index_depth(problems)
+    if not isinstance(pad_demonstrations, bool):
+        raise TypeError(f"pad_demonstrations must be True or False; got {pad_demonstrations!r}")
+    given = problems  # the results keep the problems as given
+    if pad_demonstrations:
+        problems = [pad_demonstration_args(args) for args in problems]
     n = len(problems)
     seeds = per_problem_seeds(seeds, n)
     if init_params is not None and len(init_params) != n:
@@ -245,7 +259,12 @@ def fit_batch(
             init_key, run_key = _restart_keys(int(seeds[p]) + r)
             g = _fresh(guide) if (p, r) != (0, 0) and hasattr(guide, "prototype_trace") else guide
             svi = SVI(program, g, numpyro.optim.SGD(1.0), loss)
-            start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)
+            try:
+                start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)
+            except (ValueError, TypeError) as err:
+                if (p, r) == (0, 0) and args is not given[p]:
+                    err.add_note(PADDED_NOTE)
+                raise
             same = _first_same(start, starts)
             if same is not None and not warned_same:  # as fit warns, once
                 warned_same = True
@@ -340,7 +359,7 @@ def fit_batch(
                 info=info,
                 model=model,
                 guide=guide,
-                model_args=problems[p],
+                model_args=given[p],
                 model_kwargs=model_kwargs,
             )  # fmt: skip
         )

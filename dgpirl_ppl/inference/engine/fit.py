@@ -59,7 +59,7 @@ from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
 from ...models.starts import create_at_starts
-from ._programs import pad_demonstration_args
+from ._programs import PADDED_NOTE, pad_demonstration_args
 from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
 from ._steps import (
     _EVAL,
@@ -90,14 +90,6 @@ from .restarts import positive_int as positive_int
 from .result import FitResult
 
 __all__ = ["FitResult", "fit"]
-
-
-#: Said with an error in a fit's first start on padded demonstrations.
-_PADDED_NOTE = (
-    "fit padded the demonstrations with empty trajectories (pad_demonstrations=True, "
-    "see dgpirl_ppl.mdp.demonstration_bucket); a model that fixes the number of "
-    "demonstrations needs pad_demonstrations=False"
-)
 
 
 # -- fit -------------------------------------------------------------------------
@@ -244,7 +236,7 @@ def fit(
             start, frozen = _start(svi, init_key, model_args, inits[r], model_kwargs)
         except (ValueError, TypeError) as err:
             if r == 0 and model_args is not given_args:
-                err.add_note(_PADDED_NOTE)
+                err.add_note(PADDED_NOTE)
             raise
         if chunk_fn is None:
             constrain_fn = svi.constrain_fn
