@@ -12,6 +12,8 @@ one run, on the same machine:
   demonstration count, the inducing sets padded with inert points to one
   size, in blocks of at most ``--block-size`` fits, ``--lanes`` of them side
   by side on a device), optionally spread over ``--devices``;
+* every setting in one ``run_method_batch`` call (the demonstrations padded
+  to one count as ``fit`` pads them, so the counts share one group);
 
 each in a fresh process (imports and compilation included, as a new user
 runs a sweep), and for each setting the training EVD both ways (batched fits agree with the
@@ -74,9 +76,24 @@ def evd(world, reward) -> float:
 
 def job(kind: str, size: int, seeds: int, counts: list[int], steps: int, devices,
         block_size: int | None, lanes: int | None) -> dict:  # fmt: skip
-    """One measured sweep, run in a fresh process: ``one`` (run_method in a loop)
-    or ``batch`` (run_method_batch per demonstration count)."""
+    """One measured sweep, run in a fresh process: ``one`` (run_method in a loop),
+    ``batch`` (run_method_batch per demonstration count) or ``sweep`` (one
+    run_method_batch over every setting: the demonstrations padded to one count,
+    so one group)."""
     out = {}
+    if kind == "sweep":
+        probs = {n: problems(size, seeds, n) for n in counts}
+        t = time.perf_counter()
+        flat = [p for n in counts for _, p in probs[n]]
+        fits = run_method_batch("dgpirl", flat, seeds=list(range(seeds)) * len(counts),
+                                devices=devices, block_size=block_size, lanes=lanes,
+                                steps=steps)  # fmt: skip
+        seconds = time.perf_counter() - t
+        for i, n in enumerate(counts):
+            mine = fits[i * seeds : (i + 1) * seeds]
+            out[n] = dict(seconds=seconds, group=mine[0].options["batch"]["problems"],
+                          evd=[evd(w, rm.reward) for (w, _), rm in zip(probs[n], mine, strict=True)])  # fmt: skip
+        return out
     for n in counts:
         probs = problems(size, seeds, n)
         t = time.perf_counter()
@@ -175,7 +192,7 @@ def main() -> None:
         default=2,
         help="also run the batched seeds in this many joined processes (0: skip)",
     )
-    ap.add_argument("--job", choices=["one", "batch"], help=argparse.SUPPRESS)
+    ap.add_argument("--job", choices=["one", "batch", "sweep"], help=argparse.SUPPRESS)
     ap.add_argument("--join", help=argparse.SUPPRESS)  # coordinator,processes of a job
     ap.add_argument("--rank", type=int, default=0, help=argparse.SUPPRESS)
     add_page_argument(ap, "sweep_speed")
@@ -229,6 +246,13 @@ def main() -> None:
     say(f"| all {total} settings, a fresh process each way: one at a time / batched | "
         f"{w_one:.1f} / {w_batch:.1f} | {w_one / w_batch:.1f}x ({60 * total / w_one:.1f} / "
         f"{60 * total / w_batch:.1f} settings a minute) | |")  # fmt: skip
+    w_sweep, r_sweep = fresh("sweep", args, args.seeds, counts)
+    diffs = [np.max(np.abs(np.subtract(r_sweep[n]["evd"], r_batch[n]["evd"]))) for n in counts]
+    group = max(r_sweep[n]["group"] for n in counts)
+    say(f"| all {total} settings in one run_method_batch call ({group} problems in a group), "
+        f"a fresh process | {w_sweep:.1f} | "
+        f"{w_one / w_sweep:.1f}x ({60 * total / w_sweep:.1f} settings a minute) | max difference "
+        f"from batched per count {max(diffs):.3g} |")  # fmt: skip
     about = (f"DGP-IRL at its recommended settings on object world {args.size}x{args.size}, "
              f"seeds 0-{args.seeds - 1} x {args.demos} demonstrations; "
              f"{len(jax.local_devices())} device(s), {blocks}; seconds of wall time, each row a "

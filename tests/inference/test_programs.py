@@ -12,7 +12,7 @@ import pytest
 from numpyro.infer.autoguide import AutoDelta
 
 import dgpirl_ppl as dp
-from dgpirl_ppl.inference import fit
+from dgpirl_ppl.inference import fit, fit_batch
 from dgpirl_ppl.inference.engine import _programs
 
 
@@ -64,6 +64,36 @@ def test_other_demonstrations_and_counts_on_one_world_run_one_program():
     np.testing.assert_array_equal(
         np.asarray(moved.params["w_auto_loc"]), np.asarray(fresh.params["w_auto_loc"])
     )
+
+
+def _batch(worlds, num):
+    model = dp.models.maxent
+    problems = [(w.features, w.mdp, w.sample_demonstrations(jax.random.PRNGKey(i), num=num,
+                                                           length=5))
+                for i, w in enumerate(worlds)]  # fmt: skip
+    return fit_batch(model, AutoDelta(model), problems, steps=12, optimizer=optax.adam(0.05),
+                     seeds=[0, 1], progress=False)  # fmt: skip
+
+
+def test_a_later_batch_of_the_same_shapes_runs_the_first_batchs_executable():
+    """A batch's worlds are inputs: another call on other worlds of one size, with
+    another number of demonstrations padded to the same count, runs the first
+    call's compiled executable, and gets the bits a fresh compilation gets."""
+    worlds = [dp.worlds.objectworld(size=5, seed=s) for s in (7, 8)]
+    others = [dp.worlds.objectworld(size=5, seed=s) for s in (9, 10)]
+    _programs.clear()
+    _batch(worlds, 3)
+    kept = _programs.size()
+    assert kept >= 1
+    again = _batch(others, 9)  # 3 and 9 demonstrations of 5 steps: both padded to 128
+    assert _programs.size() == kept
+    _programs.clear()
+    fresh = _batch(others, 9)
+    for a, b in zip(again, fresh, strict=True):
+        np.testing.assert_array_equal(a.losses, b.losses)
+        np.testing.assert_array_equal(np.asarray(a.params["w_auto_loc"]),
+                                      np.asarray(b.params["w_auto_loc"]))  # fmt: skip
+    _programs.clear()
 
 
 def test_padded_demonstrations_give_the_unpadded_fit():

@@ -29,12 +29,15 @@ import numpy as np
 
 from ...mdp.demos import Demonstrations, demonstration_bucket
 
-__all__ = ["PADDED_NOTE", "Reusing", "clear", "pad_demonstration_args", "size"]
+__all__ = ["PADDED_NOTE", "Reusing", "clear", "compiled", "pad_demonstration_args", "size"]
 
 #: The first jitted function of each program, by ``(sha256 of its text, backend)``,
 #: least recently used first.
 _FIRST: collections.OrderedDict[tuple[str, str], Any] = collections.OrderedDict()
-#: How many programs are kept (each holds its closure, e.g. a world's arrays).
+#: The compiled executable of each batched program (fit_batch's blocks, compiled
+#: ahead of time), by ``(sha256 of its text, backend, device)``.
+_COMPILED: collections.OrderedDict[tuple[str, str, str], Any] = collections.OrderedDict()
+#: How many programs of each kind are kept (each holds its closure, e.g. a world's arrays).
 MAX_PROGRAMS = 8
 _LOCK = threading.Lock()
 
@@ -89,19 +92,48 @@ def _first(jitted: Any, lowered: Any) -> Any:
         return found
 
 
+def compiled(lowered: Any, device: Any = None) -> Any:
+    """``lowered.compile()``, or the executable compiled before for the same program
+    on the same device: a batch of another call (another seed's worlds, other
+    demonstrations padded to the same count) runs the first call's executable.
+
+    Args:
+        lowered: a ``jax.stages.Lowered`` (its StableHLO text is the key).
+        device: the device it runs on (``None``: the default one).
+
+    Returns:
+        The compiled executable.
+    """
+    text = hashlib.sha256(lowered.as_text().encode()).hexdigest()
+    key = (text, jax.default_backend(), "" if device is None else str(device))
+    with _LOCK:
+        found = _COMPILED.get(key)
+        if found is not None:
+            _COMPILED.move_to_end(key)
+            return found
+    found = lowered.compile()  # outside the lock: other programs compile meanwhile
+    with _LOCK:
+        found = _COMPILED.setdefault(key, found)
+        while len(_COMPILED) > MAX_PROGRAMS:
+            _COMPILED.popitem(last=False)
+        return found
+
+
 def size() -> int:
     """How many programs are kept.
 
     Returns:
-        The number of distinct programs whose first function is kept.
+        The number of distinct programs whose first function (fits) or
+        compiled executable (batched blocks) is kept.
     """
-    return len(_FIRST)
+    return len(_FIRST) + len(_COMPILED)
 
 
 def clear() -> None:
     """Forget every kept program."""
     with _LOCK:
         _FIRST.clear()
+        _COMPILED.clear()
 
 
 def pad_demonstration_args(args: Any) -> Any:

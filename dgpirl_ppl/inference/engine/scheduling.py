@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..._compat import coordination_client, lapack_unbatched
+from ._programs import compiled
 from ._steps import _EVAL, _SKIP, _STEP, _warn_chunk
 from .restarts import _relative_change
 
@@ -218,7 +219,9 @@ def _run_block(block: _Block, elements, programs, stop, *, steps, chunk, tol, wi
 def _program(block: _Block, programs: dict, *example):
     """The block's compiled program for its size and device (compiled once per
     group, size and device, by the first lane that asks, while the device's
-    other lanes wait for it; traced under :func:`~dgpirl_ppl._compat.lapack_unbatched` on CPU)."""
+    other lanes wait for it; traced under :func:`~dgpirl_ppl._compat.lapack_unbatched` on CPU;
+    the executable of an earlier call's block when the program is the same,
+    :func:`._programs.compiled`)."""
     key = (block.group, len(block.members), id(block.device))
     with _SHARED:
         entry = programs.setdefault(key, [threading.Lock(), None])
@@ -228,7 +231,7 @@ def _program(block: _Block, programs: dict, *example):
                    else jax.default_backend()) == "cpu"  # fmt: skip
             with _TRACING, lapack_unbatched() if cpu else contextlib.nullcontext():
                 lowered = block.fn.trace(*example).lower()
-            entry[1] = lowered.compile()
+            entry[1] = compiled(lowered, block.device)  # or another call's, if the same
     return entry[1]
 
 
