@@ -77,6 +77,24 @@ def test_autonormal_and_the_fast_posterior_on_a_users_program(worlds):
     assert rm.posterior.info["laplace"]["sites"] == ["V", "f"]  # the layers', as dgpirl's
 
 
+def test_an_autoguides_draws_on_another_world_take_its_states_from_the_model(worlds):
+    """An AutoNormal fit's per-state latents (B, D) are the training world's: on another
+    world, of another size or of the same size, the draws take the guide's global
+    latents (V, f, beta) and the model's conditionals for the rest, so they follow
+    the new world's features."""
+    w, demos, new = worlds
+    rm = run_method(matern_dgp, w.features, w.mdp, demos, guide="autonormal", steps=40)
+    train = rm.sample(30, seed=4)
+    bigger = rm.sample(30, seed=4, features=new.features)
+    assert bigger.shape == (30, new.num_states) and np.all(np.isfinite(bigger))
+    same_size = dp.worlds.objectworld(size=5, seed=3)
+    other = rm.sample(30, seed=4, features=same_size.features)
+    assert other.shape == train.shape and np.all(np.isfinite(other))
+    assert not np.allclose(other, train)  # not the training world's states' values
+    again = rm.sample(30, seed=4, features=w.features)  # the training world: the guide's own
+    np.testing.assert_allclose(again, train)
+
+
 def test_nuts_on_a_users_program(worlds):
     """posterior="nuts" from a PaperGuide fit of a user's deep-GP program: the chains
     run, and transfer draws need no internal site names."""

@@ -450,10 +450,12 @@ def test_sample_posterior_keeps_the_fitted_inducing_set_without_demos():
     draws = sample_posterior(res, world.features, world.mdp, num_samples=3)
     assert draws["V"].shape == (3, 2, K) and draws["reward"].shape == (3, world.num_states)
     assert np.all(np.isfinite(draws["reward"]))
-    # AutoNormal's per-state B and D cannot move to a world with other states.
+    # AutoNormal's per-state B and D are the training world's: on a world with
+    # other states the guide gives V and f, the model draws B and D given them.
     other = dp.worlds.objectworld(size=6, seed=1)
-    with pytest.raises(ValueError, match="site 'B' has shape"):
-        sample_posterior(res, other.features, other.mdp, num_samples=2)
+    moved = sample_posterior(res, other.features, other.mdp, num_samples=2)
+    assert moved["V"].shape == (2, 2, K) and moved["B"].shape == (2, other.num_states, 2)
+    assert np.all(np.isfinite(moved["reward"]))
 
 
 def test_restarts_from_one_start_warn():

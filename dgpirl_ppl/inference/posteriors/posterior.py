@@ -31,6 +31,7 @@ from numpyro.infer.autoguide import AutoContinuous, AutoGuide
 
 from ...models.common import check_features
 from ...models.structure import structure_of
+from .predict import global_latents
 
 __all__ = ["sample_posterior", "model_sites", "call_arguments"]
 
@@ -114,6 +115,24 @@ def _check_transfer(guide: Any, sites: dict[str, dict]) -> None:
             )
 
 
+def _local_sites(guide, fit_result, features, model, params, args, kwargs) -> set[str]:
+    """The latent sites on the states that an AutoGuide fitted on another world holds
+    (its per-state latents belong to the training world's states); empty on the
+    training world, for other guides, or without the training call."""
+    proto = getattr(guide, "prototype_trace", None)
+    train = fit_result.model_args
+    if not isinstance(guide, AutoGuide) or proto is None or not train:
+        return set()
+    if np.shape(train[0]) == np.shape(features) and np.array_equal(train[0], features):
+        return set()  # the training world's states: the guide's own values
+    kept = set(global_latents(model, params, args, kwargs))
+    return {
+        name
+        for name, site in proto.items()
+        if site["type"] == "sample" and not site.get("is_observed") and name not in kept
+    }
+
+
 def sample_posterior(
     fit_result: Any,
     features: Any,
@@ -185,7 +204,8 @@ def sample_posterior(
     # With the fitted params: frozen data-driven values (e.g. the inducing inputs,
     # chosen from the training demonstrations) keep their training shapes.
     sites = model_sites(handlers.substitute(model, data=params), args, kwargs)
-    _check_transfer(guide, sites)
+    local = _local_sites(guide, fit_result, features, model, params, args, kwargs)
+    _check_transfer(guide, {k: v for k, v in sites.items() if k not in local})
     if return_sites is None:
         return_sites = [
             n
@@ -193,6 +213,23 @@ def sample_posterior(
             if s["type"] == "deterministic" or not (s["observed"] or n == "demos")
         ]
     key_guide, key_model = jax.random.split(jax.random.PRNGKey(int(seed)))
+    if local:
+        # Another world: the guide's global latents (drawn on the training call),
+        # the per-state ones drawn by the model from their conditionals given them.
+        train_args, train_kwargs = fit_result.model_args, fit_result.model_kwargs or {}
+        if isinstance(guide, AutoContinuous):
+            draw = jax.jit(guide.sample_posterior, static_argnames="sample_shape")
+            latents = draw(key_guide, params, sample_shape=(int(num_samples),))
+        else:
+            latents = Predictive(guide, params=params, num_samples=int(num_samples))(
+                key_guide, *train_args, **train_kwargs
+            )
+        latents = {k: v for k, v in latents.items() if k in sites and k not in local}
+        predictive = Predictive(model, posterior_samples=latents, params=params,
+                                return_sites=list(return_sites), parallel=parallel)  # fmt: skip
+        out = predictive(key_model, *args, **kwargs)
+        out.update({k: v for k, v in latents.items() if k in return_sites and k not in out})
+        return out
     if isinstance(guide, AutoContinuous):
         # These guides do not look at the arguments, and AutoLaplaceApproximation
         # would rebuild its Hessian for every draw inside Predictive: draw once.
