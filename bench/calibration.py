@@ -14,6 +14,11 @@ posterior with
   fit's empirical-Bayes parameters do to NUTS from what the sampler does;
 * ``run_method(..., posterior="auto")`` (the Laplace posterior at the fit,
   linearised predictive),
+* ``auto_mean`` and ``auto_sample`` (opt-in): the same Laplace posterior with
+  ``predictive="mean"`` (each draw of the Gaussian sites run through the model,
+  the per-state latents at their conditional means, instead of the reward
+  linearised at the mode) and ``"sample"`` (those latents drawn from
+  p(B | V, X) and p(D | B)),
 * SVI with PaperGuide + PaperBound (the paper's family: q(f) a point mass),
 * SVI with AutoNormal and with AutoLowRankMultivariateNormal (Trace_ELBO).
 
@@ -41,7 +46,8 @@ included), and the measures of the Bayesian-IRL literature:
   reward, warm-up included).
 
     python bench/calibration.py [--reps 20] [--nuts-reps 20] [--methods nuts,auto,...]
-        [--structure ic|noic|deep] [--fit-structure ic|noic|deep] [--out calibration.jsonl]
+        [--structure ic|noic|deep] [--fit-structure ic|noic|deep] [--steps 500]
+        [--out calibration.jsonl]
 
 ``--structure`` is the DGP-IRL the truth is drawn from (:data:`STRUCTURES`:
 ``ic`` the recommended, input-connected ``layers=(2,)``; ``noic`` the same
@@ -89,8 +95,9 @@ STRUCTURES = {
 }
 MODEL = dict(STRUCTURES["ic"], inducing=np.arange(S))  # the truth's (main sets it)
 FIT = dict(MODEL)  # the fitted model's
+FIT_STEPS: dict = {}  # run_method's steps for the point fits (--steps; default its own, 500)
 METHODS = ("nuts", "auto", "paper", "autonormal", "lowrank", "prior")
-EXTRA = ("oracle",)  # opt-in: run with --methods
+EXTRA = ("oracle", "auto_mean", "auto_sample")  # opt-in: run with --methods
 NUTS_LIKE = ("nuts", "oracle")  # run on the first --nuts-reps repetitions only
 SVI = dict(steps=1500, optimizer=optax.adam(0.02), loss=Trace_ELBO(num_particles=4))
 
@@ -138,20 +145,21 @@ def infer(method: str, X, mdp, demos, rep: int, nuts_opts: dict):
         )["reward"]
         draws = np.asarray(draws)
         return draws, draws.mean(0), time.perf_counter() - t0, {}
-    if method in ("nuts", "auto", "oracle"):
-        opts = None if method == "auto" else nuts_opts
+    auto = method.startswith("auto")
+    if auto or method in NUTS_LIKE:
+        opts = {"predictive": method[5:] or "linear"} if auto else nuts_opts
         # The oracle: a fit that does not move (one step of size 0) keeps the
         # model's initial parameters, those the truth was drawn with.
-        hold = dict(steps=1, optimizer=optax.sgd(0.0)) if method == "oracle" else {}
-        posterior = "auto" if method == "auto" else "nuts"
+        hold = dict(steps=1, optimizer=optax.sgd(0.0)) if method == "oracle" else FIT_STEPS
         model = MODEL if method == "oracle" else FIT  # the oracle: the truth's own model
-        rm = run_method("dgpirl", X, mdp, demos, seed=rep, posterior=posterior, posterior_options=opts, **hold, **model)  # fmt: skip
+        rm = run_method("dgpirl", X, mdp, demos, seed=rep, posterior="auto" if auto else "nuts",
+                        posterior_options=opts, **hold, **model)  # fmt: skip
         draws = rm.sample(DRAWS, seed=rep)
-        extra = {} if method == "auto" else {"min_ess": min_ess(rm.posterior.samples["reward"])}
+        extra = {} if auto else {"min_ess": min_ess(rm.posterior.samples["reward"])}
         point = draws.mean(0) if method == "oracle" else rm.reward  # the oracle's fit: no estimate
         return draws, point, time.perf_counter() - t0, extra
     guide = {"paper": "paper", "autonormal": AutoNormal, "lowrank": AutoLowRankMultivariateNormal}[method]  # fmt: skip
-    opts = {} if method == "paper" else dict(SVI)
+    opts = dict(FIT_STEPS) if method == "paper" else dict(SVI)
     rm = run_method("dgpirl", X, mdp, demos, seed=rep, guide=guide, **opts, **FIT)
     draws = sample_posterior(rm.fit, X, mdp, num_samples=DRAWS, seed=rep)["reward"]
     return np.asarray(draws), rm.reward, time.perf_counter() - t0, {}
@@ -189,12 +197,15 @@ def main(argv=None):
     p.add_argument("--samples", type=int, default=500)
     p.add_argument("--structure", choices=sorted(STRUCTURES), default="ic")
     p.add_argument("--fit-structure", choices=sorted(STRUCTURES), default=None)
+    p.add_argument("--steps", type=int, default=None, help="steps of the point fits (500)")
     p.add_argument("--out", default="calibration.jsonl")
     add_page_argument(p, "calibration_STRUCTURE[_fit_FIT_STRUCTURE]")
     args = p.parse_args(argv)
     MODEL.update(STRUCTURES[args.structure])
     FIT.clear()
     FIT.update(MODEL, **STRUCTURES[args.fit_structure or args.structure])
+    FIT_STEPS.clear()
+    FIT_STEPS.update({} if args.steps is None else {"steps": args.steps})
     methods = [m for m in args.methods.split(",") if m]
     known = METHODS + EXTRA
     unknown = sorted(set(methods) - set(known))
