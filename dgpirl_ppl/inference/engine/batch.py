@@ -9,8 +9,13 @@ of the batch: its parameters are initialised as :func:`fit` initialises them
 have the same shapes are stacked, and each such group runs as one
 ``jit(vmap(scan))`` of :func:`fit`'s safe steps -- compiled once for the
 group (per block size and device), however many problems it holds.
-Elements of other shapes (another number of inducing states, of
-demonstrations) form their own groups rather than being refused.
+Every problem's demonstrations are padded to
+:func:`~dgpirl_ppl.mdp.demonstration_bucket`'s count first, as :func:`fit`
+pads them, so other demonstration counts of one length are one shape.
+Elements of other shapes (another number of inducing states, another world
+size) form their own groups rather than being refused, and a block whose
+program was compiled by an earlier call runs that executable
+(``_programs.compiled``).
 
 Each element keeps its own step count, early stopping (``tol``), rejection
 bookkeeping and final evaluation, so a problem's :class:`FitResult` is the one

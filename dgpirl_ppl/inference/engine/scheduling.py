@@ -221,7 +221,7 @@ def _program(block: _Block, programs: dict, *example):
     group, size and device, by the first lane that asks, while the device's
     other lanes wait for it; traced under :func:`~dgpirl_ppl._compat.lapack_unbatched` on CPU;
     the executable of an earlier call's block when the program is the same,
-    :func:`._programs.compiled`)."""
+    ``_programs.compiled``)."""
     key = (block.group, len(block.members), id(block.device))
     with _SHARED:
         entry = programs.setdefault(key, [threading.Lock(), None])
