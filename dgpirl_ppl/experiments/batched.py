@@ -201,8 +201,9 @@ def _select_reward_prior_batch(problems, seeds, options, spread) -> list[RewardM
         if start == "maxent":
             maxent = run_method_batch("maxent", problems, seeds, warn=False, **spread)
             inits = [
-                _maxent_start(plan, first, options, features, demos, me.reward)
-                for (features, _, demos), first, me in zip(problems, fitted[0], maxent, strict=True)
+                _maxent_start(plan, first, features, mdp, demos, me.reward)
+                for (features, mdp, demos), first, me in zip(problems, fitted[0], maxent,
+                                                             strict=True)
             ]  # fmt: skip
         fitted.append(_fit_group(plan, problems, seeds, spread, inits))
     out = []

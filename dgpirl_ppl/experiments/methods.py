@@ -366,7 +366,7 @@ def _select_reward_prior(options, features, mdp, demos, seed) -> RewardModel:
         plan = _svi_plan("dgpirl", opts, features, mdp, demos)
         if start == "maxent":
             reward = _point_fit("maxent", features, mdp, demos, seed, {"warn": False}).reward
-            plan.init_params = _maxent_start(plan, fitted[0], options, features, demos, reward)
+            plan.init_params = _maxent_start(plan, fitted[0], features, mdp, demos, reward)
         fitted.append(_svi_fit(plan, seed, features, mdp, demos))
     best = _lowest_bound(fitted)
     best.seconds = time.perf_counter() - t0
@@ -387,15 +387,13 @@ def _lowest_bound(fitted: list[RewardModel]) -> RewardModel:
     return best
 
 
-def _maxent_start(plan, first: RewardModel, options, features, demos, reward) -> dict:
+def _maxent_start(plan, first: RewardModel, features, mdp, demos, reward) -> dict:
     """``init_params`` starting DGP-IRL's f-tilde at MaxEnt's ``reward`` on its
-    inducing states (zeros at the inert points that pad them), sized as the
-    candidate fit ``first``'s."""
+    inducing states (the model's own choice for the plan's options; zeros at the
+    inert points that pad them), sized as the candidate fit ``first``'s."""
     key = f"{plan.guide.prefix}_f_loc"
-    idx = np.asarray(
-        models.inducing_states(features, demos, options.get("num_inducing"),
-                               seed=options.get("model_seed", 0), inducing=options.get("inducing"))
-    )  # fmt: skip
+    idx = np.asarray(models.deepgp.configure(features, mdp, demos, **plan.model_kwargs)
+                     .inducing_states)  # fmt: skip
     start = np.zeros(np.shape(first.fit.params[key])[0])
     start[: len(idx)] = np.asarray(reward).reshape(-1)[idx]
     return {key: start}

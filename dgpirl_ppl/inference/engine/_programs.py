@@ -20,6 +20,7 @@ reused by their StableHLO text").
 from __future__ import annotations
 
 import collections
+import contextlib
 import hashlib
 import threading
 from typing import Any
@@ -29,7 +30,7 @@ import numpy as np
 
 from ...mdp.demos import Demonstrations, demonstration_bucket
 
-__all__ = ["PADDED_NOTE", "Reusing", "clear", "compiled", "pad_demonstration_args", "size"]
+__all__ = ["Reusing", "clear", "compiled", "noting_padding", "pad_demonstration_args", "size"]
 
 #: The first jitted function of each program, by ``(sha256 of its text, backend)``,
 #: least recently used first.
@@ -42,7 +43,7 @@ MAX_PROGRAMS = 8
 _LOCK = threading.Lock()
 
 #: Said with an error in the first start of a fit (or a batch) on padded demonstrations.
-PADDED_NOTE = (
+_PADDED_NOTE = (
     "fit padded the demonstrations with empty trajectories (pad_demonstrations=True, "
     "see dgpirl_ppl.mdp.demonstration_bucket); a model that fixes the number of "
     "demonstrations needs pad_demonstrations=False"
@@ -152,3 +153,16 @@ def pad_demonstration_args(args: Any) -> Any:
 
     out = jax.tree.map(pad, args, is_leaf=lambda x: isinstance(x, Demonstrations))
     return out if any(changed) else args
+
+
+@contextlib.contextmanager
+def noting_padding(padded: bool):
+    """Add a note to a ``ValueError`` or ``TypeError`` raised inside when ``padded``
+    (the first start of a fit on demonstrations :func:`pad_demonstration_args`
+    padded: a model that fixes their number needs ``pad_demonstrations=False``)."""
+    try:
+        yield
+    except (ValueError, TypeError) as err:
+        if padded:
+            err.add_note(_PADDED_NOTE)
+        raise

@@ -57,7 +57,7 @@ from tqdm.auto import tqdm
 from dgpirl_ppl.mdp import TabularMDP
 
 from ...models.starts import create_at_starts
-from ._programs import PADDED_NOTE, pad_demonstration_args
+from ._programs import noting_padding, pad_demonstration_args
 from ._starts import _first_same, _restart_inits, _same_start_message
 from ._steps import (
     _make_batched_chunk_fn,
@@ -264,12 +264,8 @@ def fit_batch(
             init_key, run_key = _restart_keys(int(seeds[p]) + r)
             g = _fresh(guide) if (p, r) != (0, 0) and hasattr(guide, "prototype_trace") else guide
             svi = SVI(program, g, numpyro.optim.SGD(1.0), loss)
-            try:
+            with noting_padding((p, r) == (0, 0) and args is not given[p]):
                 start, frozen = _start(svi, init_key, args, inits[p][r], model_kwargs)
-            except (ValueError, TypeError) as err:
-                if (p, r) == (0, 0) and args is not given[p]:
-                    err.add_note(PADDED_NOTE)
-                raise
             same = _first_same(start, starts)
             if same is not None and not warned_same:  # as fit warns, once
                 warned_same = True

@@ -59,7 +59,7 @@ from numpyro.infer import SVI
 from tqdm.auto import tqdm
 
 from ...models.starts import create_at_starts
-from ._programs import PADDED_NOTE, pad_demonstration_args
+from ._programs import noting_padding, pad_demonstration_args
 from ._starts import _check_same_structure, _first_same, _restart_inits, _same_start_message
 from ._steps import (
     _EVAL,
@@ -232,12 +232,8 @@ def fit(
         init_key, run_key = _restart_keys(int(seed) + r)
         if r > 0 and hasattr(guide, "prototype_trace"):
             svi = SVI(program, _fresh(guide), numpyro.optim.SGD(1.0), loss)
-        try:
+        with noting_padding(r == 0 and model_args is not given_args):
             start, frozen = _start(svi, init_key, model_args, inits[r], model_kwargs)
-        except (ValueError, TypeError) as err:
-            if r == 0 and model_args is not given_args:
-                err.add_note(PADDED_NOTE)
-            raise
         if chunk_fn is None:
             constrain_fn = svi.constrain_fn
             chunk_fn = _make_chunk_fn(

@@ -213,35 +213,21 @@ def sample_posterior(
             if s["type"] == "deterministic" or not (s["observed"] or n == "demos")
         ]
     key_guide, key_model = jax.random.split(jax.random.PRNGKey(int(seed)))
-    if local:
-        # Another world: the guide's global latents (drawn on the training call),
-        # the per-state ones drawn by the model from their conditionals given them.
-        train_args, train_kwargs = fit_result.model_args, fit_result.model_kwargs or {}
+    if local or isinstance(guide, AutoContinuous):
         if isinstance(guide, AutoContinuous):
+            # These guides do not look at the arguments, and AutoLaplaceApproximation
+            # would rebuild its Hessian for every draw inside Predictive: draw once.
             draw = jax.jit(guide.sample_posterior, static_argnames="sample_shape")
             latents = draw(key_guide, params, sample_shape=(int(num_samples),))
-        else:
+        else:  # drawn on the training call, where its latents have their shapes
             latents = Predictive(guide, params=params, num_samples=int(num_samples))(
-                key_guide, *train_args, **train_kwargs
+                key_guide, *fit_result.model_args, **(fit_result.model_kwargs or {})
             )
-        latents = {k: v for k, v in latents.items() if k in sites and k not in local}
+        # On another world the latents on the states are drawn by the model from
+        # their conditionals given the guide's global ones.
+        latents = {k: v for k, v in latents.items() if k not in local}
         predictive = Predictive(model, posterior_samples=latents, params=params,
                                 return_sites=list(return_sites), parallel=parallel)  # fmt: skip
-        out = predictive(key_model, *args, **kwargs)
-        out.update({k: v for k, v in latents.items() if k in return_sites and k not in out})
-        return out
-    if isinstance(guide, AutoContinuous):
-        # These guides do not look at the arguments, and AutoLaplaceApproximation
-        # would rebuild its Hessian for every draw inside Predictive: draw once.
-        draw = jax.jit(guide.sample_posterior, static_argnames="sample_shape")
-        latents = draw(key_guide, params, sample_shape=(int(num_samples),))
-        predictive = Predictive(
-            model,
-            posterior_samples=latents,
-            params=params,
-            return_sites=list(return_sites),
-            parallel=parallel,
-        )
         out = predictive(key_model, *args, **kwargs)
         out.update({k: v for k, v in latents.items() if k in return_sites and k not in out})
         return out
