@@ -139,3 +139,24 @@ def test_command_line_refuses(capsys, argv, message):
         main(argv)
     assert exc.value.code == 2
     assert re.search(message, capsys.readouterr().err)
+
+
+def test_a_programs_inducing_inputs_must_match_its_fitted_inducing_outputs(tiny):
+    """W (or Z) computed from another world's features, beside a fitted V (or f)."""
+    from numpyro.handlers import seed, substitute
+
+    from dgpirl_ppl.models import latent_layer, observe_demonstrations, reward_gp
+
+    w, X, _ = tiny
+
+    def program(features, mdp, demos=None):
+        F = np.asarray(features)
+        observe_demonstrations(reward_gp(latent_layer(1, F, 2, W=F[::3]), Z=F[::4, :2]),
+                               mdp, demos)  # fmt: skip
+
+    fitted = {"V": np.zeros((2, 12)), "f": np.zeros(9)}  # fitted on 36 states
+    with pytest.raises(ValueError, match="site 'V' holds 12 inducing outputs, but W has 9 .*"
+                                         "the same points on every world"):  # fmt: skip
+        seed(substitute(program, data=fitted), 0)(X, w.mdp)
+    with pytest.raises(ValueError, match="site 'f' holds 9 inducing outputs, but Z has 7"):
+        seed(substitute(program, data={**fitted, "V": np.zeros((2, 9))}), 0)(X, w.mdp)

@@ -10,11 +10,9 @@ variant is the same blocks with other inputs, kernels, layers or extra sites::
         observe_demonstrations(r, mdp, demos)
 
 * :func:`latent_layer`: one latent layer (the paper's eq. 5), sites V, B, D;
-* :func:`reward_gp`: the reward GP on its inputs, site f and the
-  deterministic reward;
-* :func:`observe_demonstrations`: the demonstrations' MaxEnt-IRL likelihood
-  (site ``"demos"`` in the plate ``"demonstrations"``), optionally at a
-  rationality (inverse temperature);
+* :func:`reward_gp`: the reward GP on its inputs, site f and the deterministic reward;
+* :func:`observe_demonstrations`: the demonstrations' MaxEnt-IRL likelihood (site
+  ``"demos"`` in the plate ``"demonstrations"``), optionally at a rationality;
 * :func:`inducing_states`: the states whose inputs become inducing inputs;
 * :func:`~dgpirl_ppl.models.frozen_param`: a parameter fixed at its first value.
 
@@ -58,6 +56,7 @@ import numpyro.distributions as dist
 from .. import gp
 from ..distributions import GPConditional, MultivariateNormal, Normal
 from .common import (
+    check_inducing_count,
     concrete,
     feature_points,
     frozen_param,
@@ -226,8 +225,8 @@ def latent_layer(
             state-action inputs indices ``s * A + a`` into the S * A pairs):
             the inducing inputs W are the inputs at these points when the
             parameters are created.
-        W: (K, d) inducing inputs instead (any array: a constant, your own
-            ``numpyro.param``). Give exactly one of ``inducing`` and ``W``.
+        W: (K, d) inducing inputs instead, the same on every world (a constant, or
+            :func:`frozen_param` of the features). Exactly one of ``inducing`` and ``W``.
         kernel: a kernel instance (``kernel(x1, x2)``, ``.gram``, ``.diag``,
             a scalar ``.variance``), or a kernel class built with the
             data-driven defaults of the inputs (e.g. ``gp.ARDMatern52``);
@@ -336,6 +335,7 @@ def latent_layer(
             return _lead(numpyro.sample(layer.latent, zeros, infer=infer_d), lead)
     mom = gp.layer_moments(x, W, kern)
     V = numpyro.sample(layer.inducing, inducing_prior(mom.L_WW, width), infer=infer_v)
+    check_inducing_count(V, W, "W", layer.inducing)
     with numpyro.plate(plate, x.shape[0], dim=-1):
         scale = gp.fitc_scale(mom.sigma_b, kern.variance)
         B = numpyro.sample(
@@ -396,7 +396,7 @@ def reward_gp(
             indices ``s * A + a`` for state-action inputs): the
             inducing inputs Z are the inputs at these points when the
             parameters are created (``dgpirl``: the last layer's PCA start there).
-        Z: (K_r, d) inducing inputs instead. Give exactly one of the two.
+        Z: (K_r, d) inducing inputs instead, the same on every world (as ``W``). One of the two.
         kernel: as for :func:`latent_layer` (a kernel instance or class);
             default ``dgpirl``'s squared exponential.
         site: the name of the inducing outputs' site; the parameters are
@@ -446,4 +446,5 @@ def reward_gp(
         return numpyro.deterministic(reward, jnp.zeros(lead, dtype))
     L_ZZ, K_hZ = gp.dtc_factors(x, Z, kern)
     f = numpyro.sample(site, MultivariateNormal(jnp.zeros(K, dtype), scale_tril=L_ZZ), infer=infer)
+    check_inducing_count(f, Z, "Z", site)
     return numpyro.deterministic(reward, _lead(gp.dtc_mean(K_hZ, L_ZZ, f), lead))

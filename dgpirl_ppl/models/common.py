@@ -21,6 +21,7 @@ __all__ = [
     "concrete",
     "check_features",
     "check_transfer_features",
+    "check_inducing_count",
     "feature_points",
     "check_demos",
     "observe_demonstrations",
@@ -114,6 +115,28 @@ def check_transfer_features(trained: Any, features: Any) -> None:
         want = f"(S', F) = (S', {t[1]}), the state features it was fitted on"
     got = "state-action features" if len(n) == 3 else "state features"
     raise ValueError(f"features must have shape {want}; got {got} of shape {tuple(n)}")
+
+
+def check_inducing_count(value: Any, points: Any, argument: str, site: str) -> Any:
+    """``value``, a site over inducing points (V: (width, K), f: (K,)), when its last
+    axis has one entry per row of ``points`` (the (K, d) inducing inputs).
+
+    Raises:
+        ValueError: it has not: the site holds another program run's value (a fit's,
+            on another world) and ``argument`` (``W`` or ``Z``) was computed anew
+            from this run's inputs.
+    """
+    held, given = np.shape(value)[-1], np.shape(points)[0]
+    if held != given:
+        raise ValueError(
+            f"site {site!r} holds {held} inducing outputs, but {argument} has {given} "
+            f"inducing inputs in this run: {argument} must be the same points on every "
+            f"world the program runs on (a fitted {site!r} belongs to them); give "
+            f"{argument} as a constant, as dp.models.frozen_param(name, init) (kept at "
+            f"its first value, so a fit keeps the training world's), or give inducing= "
+            "state indices instead, whose inputs are kept from the first world"
+        )
+    return value
 
 
 def check_demos(demos: Any, mdp: TabularMDP | None) -> Demonstrations | None:

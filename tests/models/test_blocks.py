@@ -361,3 +361,31 @@ def test_explicit_inducing_inputs_start_at_their_pca_coordinates(world):
         2,
         len(idx),
     )
+
+
+def test_inducing_inputs_computed_from_each_worlds_features_are_refused_on_transfer(world):
+    """W (or Z) computed anew from another world's inputs does not match the fitted V
+    (or f): a ValueError that says how to keep them, where JAX's was a shape error
+    in a matrix product; kept with frozen_param, the same program transfers."""
+    w, demos, other = world
+
+    def fresh(features, mdp, demos=None):
+        X = jnp.asarray(features)
+        observe_demonstrations(reward_gp(latent_layer(1, X, 2, W=X[::3]), Z=X[::4, :2]),
+                               mdp, demos)  # fmt: skip
+
+    def kept(features, mdp, demos=None):
+        X = jnp.asarray(features)
+        W = frozen_param("my_W", lambda _key: X[::3])
+        Z = frozen_param("my_Z", lambda _key: X[::4, :2])
+        observe_demonstrations(reward_gp(latent_layer(1, X, 2, W=W), Z=Z), mdp, demos)
+
+    for model in (fresh, kept):
+        res = fit(model, PaperGuide(model), w.features, w.mdp, demos, steps=2, **ADAM)
+        assert predict_reward(res, w.features).shape == (w.num_states,)
+        if model is fresh:
+            with pytest.raises(ValueError, match="site 'V' holds 12 inducing outputs, but W has 9"):
+                predict_reward(res, other.features)
+        else:
+            r = predict_reward(res, other.features)
+            assert r.shape == (other.num_states,) and bool(jnp.all(jnp.isfinite(r)))
