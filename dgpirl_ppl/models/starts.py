@@ -80,7 +80,9 @@ def _unwrap(fn):
 
 def prior_point(fn: Any) -> jax.Array:
     """A deterministic point of a prior: its median for the (log-)normal
-    families, else its mean, broadcast to the site's shape."""
+    families, else its mean, broadcast to the site's shape, in a floating dtype
+    (``dist.Normal(0, 1)`` keeps integer parameters, and a start is a parameter's
+    first value: an integer one could not be differentiated)."""
     base = _unwrap(fn)
     if isinstance(base, dist.LogNormal):
         value = jnp.exp(base.loc)
@@ -92,6 +94,9 @@ def prior_point(fn: Any) -> jax.Array:
         value = factor * base.scale
     else:
         value = fn.mean
+    value = jnp.asarray(value)
+    if not jnp.issubdtype(value.dtype, jnp.inexact):
+        value = value.astype(jnp.result_type(float))
     return jnp.broadcast_to(value, fn.shape())
 
 

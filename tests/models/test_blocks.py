@@ -248,6 +248,26 @@ def test_paper_guide_fits_a_stack_with_a_site_after_the_reward(world):
     assert_allclose(start.params["paper_beta_loc"], 1.0)
 
 
+def test_a_site_with_integer_prior_parameters_gets_a_floating_start(world):
+    """``dist.Normal(0, 1)`` keeps integer parameters; its point mass (and any
+    scheme's start) is a float, so the fit differentiates it (it raised a
+    TypeError in jax.grad: an int64 parameter)."""
+    w, demos, _ = world
+
+    def shifted(features, mdp, demos=None):
+        idx = inducing_states(features, demos, num=8)
+        r = reward_gp(latent_layer(1, features, 2, inducing=idx), inducing=idx)
+        bias = numpyro.sample("bias", dist.Normal(0, 1))
+        observe_demonstrations(r + bias, mdp, demos)
+
+    assert dp.models.starts_run(shifted, w.features, w.mdp, demos).values["bias"].dtype == (
+        jnp.float64
+    )
+    res = fit(shifted, PaperGuide(shifted), w.features, w.mdp, demos, steps=3, **ADAM)
+    assert res.params["paper_bias_loc"].dtype == np.float64
+    assert np.all(np.isfinite(res.losses[0]))
+
+
 def test_a_site_paper_guide_cannot_give_a_point_mass_is_named(world):
     w, demos, _ = world
 
