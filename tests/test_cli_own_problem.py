@@ -201,6 +201,8 @@ def test_data_reads_dense_transitions_and_flat_episodes(tmp_path):
         ([*ENV, "--world", "objectworld"], "not allowed with argument"),
         ([*ENV, "--features", "nofile.npy"], "--features"),
         (["--world", "objectworld", "--expert-demos", "8"], "--expert-demos: for --env"),
+        (["--world", "objectworld", "--expert", "optimal"], "--expert: for --env"),
+        ([*ENV, "--expert", "best"], "invalid choice: 'best'"),
         (["--data", "no-such.npz"], "--data no-such.npz: no such file"),
         (["--data", "no-such.npz", "--length", "3"], "--length: for --env, not --data"),
     ],
@@ -228,6 +230,35 @@ def test_env_options_are_python_literals_where_they_parse():
 
     args = _parser().parse_args(["fit", *ENV, "--env-option", "map_name=8x8", "--out", "x"])
     assert args.env_option == [("is_slippery", False), ("map_name", "8x8")]
+    shell = [
+        "--env-option",
+        "is_slippery=false",
+        "--env-option",
+        "a=TRUE",
+        "--env-option",
+        "b=none",
+    ]
+    args = _parser().parse_args(["fit", "--env", "FrozenLake-v1", *shell, "--out", "x"])
+    assert args.env_option == [("is_slippery", False), ("a", True), ("b", None)]
+
+
+def test_an_expert_close_to_uniform_is_reported_and_the_optimal_one_is_offered(tmp_path):
+    """On slippery FrozenLake the soft expert is within 0.001 nats of uniform: the fit
+    warns (printed, and in result.json) and names --expert optimal, whose
+    demonstrations are the reward's optimal policy (log A nats from uniform)."""
+    slippery = ["--env", "FrozenLake-v1", "--expert-demos", "8", "--length", "10", *FIT]
+    results = {}
+    for expert in ("soft", "optimal"):
+        out = tmp_path / expert
+        assert main(["fit", *slippery, "--expert", expert, "--out", str(out)]) == 0
+        results[expert] = json.loads((out / "result.json").read_text())
+    soft, optimal = results["soft"], results["optimal"]
+    assert soft["expert_information"] < 0.02 and soft["expert"].startswith("soft-optimal")
+    notes = [w["message"] for w in soft["warnings"] if w["check"] == "expert"]
+    assert len(notes) == 1 and "close to uniform" in notes[0] and "--expert optimal" in notes[0]
+    assert optimal["expert_information"] == pytest.approx(np.log(4))
+    assert optimal["expert"].startswith("optimal (greedy) policy")
+    assert not [w for w in optimal["warnings"] if w["check"] == "expert"]
 
 
 def test_gymnasium_features_shapes():

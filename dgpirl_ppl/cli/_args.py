@@ -200,20 +200,33 @@ WORLD_DEFAULTS = {"demos": 64, "length": 8, "transfer": 4}
 WORLD_ONLY = {"size": None, "demos": None, "transfer": None, "determinism": None,
               "cars": None, "discrete": False}  # fmt: skip
 #: The flags for ``--env`` only (the value each has when not given).
-ENV_ONLY = {"env_option": None, "expert_demos": None, "features": None}
-#: ``--env``'s defaults: demonstrations, their length, the features.
-ENV_DEFAULTS = {"expert_demos": 32, "length": 20, "features": "auto"}
+ENV_ONLY = {"env_option": None, "expert": None, "expert_demos": None, "features": None}
+#: ``--env``'s defaults: the expert, its demonstrations, their length, the features.
+ENV_DEFAULTS = {"expert": "soft", "expert_demos": 32, "length": 20, "features": "auto"}
+#: ``--expert``'s choices: what each demonstrates.
+EXPERTS = {
+    "soft": "soft-optimal policy of 10 x gymnasium_reward(env)",
+    "optimal": "optimal (greedy) policy of gymnasium_reward(env)",
+}
+#: Below this many nats per demonstrated state from the uniform policy (the mean
+#: KL divergence), ``--env``'s expert is reported as close to uniform: the soft
+#: expert on slippery FrozenLake is within 0.001, on the deterministic 8x8 map 0.08.
+EXPERT_INFORMATION_FLOOR = 0.02
 
 
 def _env_option(text: str) -> tuple[str, object]:
     """``KEY=VALUE``, the value a Python literal where it parses as one (``False``,
-    ``0.5``, ``[1, 2]``), else the text (``8x8``)."""
+    ``0.5``, ``[1, 2]``; also ``true``, ``false`` and ``none`` in any case, as a
+    shell user writes them), else the text (``8x8``)."""
     key, sep, value = text.partition("=")
     key = key.strip()
     if not sep or not key.isidentifier():
         raise argparse.ArgumentTypeError(
             f"expected KEY=VALUE (e.g. is_slippery=False); got {text!r}"
         )
+    words = {"true": True, "false": False, "none": None}
+    if value.strip().lower() in words:
+        return key, words[value.strip().lower()]
     try:
         parsed = ast.literal_eval(value.strip())
     except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
@@ -235,12 +248,19 @@ def _add_own_problem(p: argparse.ArgumentParser) -> None:
         "(e.g. map_name=8x8, is_slippery=False); repeatable",
     )
     group.add_argument(
+        "--expert",
+        choices=tuple(EXPERTS),
+        default=None,
+        help="who demonstrates: soft (default), the soft-optimal policy of 10 x the "
+        "environment's reward (close to uniform where the reward is small and far, as on "
+        "slippery FrozenLake: reported), or optimal, the reward's optimal policy",
+    )
+    group.add_argument(
         "--expert-demos",
         type=_positive,
         default=None,
         metavar="N",
-        help="demonstrations of the soft-optimal policy of 10 x the environment's reward, "
-        "from its start (default 32)",
+        help="demonstrations of the expert (--expert), from the environment's start (default 32)",
     )
     group.add_argument(
         "--features",

@@ -13,7 +13,15 @@ from pathlib import Path
 from typing import Any
 
 from .._compat import cliff_cells
-from ._args import ENV_DEFAULTS, ENV_ONLY, PROBABILISTIC, WORLD_DEFAULTS, WORLD_ONLY
+from ._args import (
+    ENV_DEFAULTS,
+    ENV_ONLY,
+    EXPERT_INFORMATION_FLOOR,
+    EXPERTS,
+    PROBABILISTIC,
+    WORLD_DEFAULTS,
+    WORLD_ONLY,
+)
 from .commands import _setup, _write_json
 from .problem import _check_features, _data_problem, _Problem
 
@@ -108,6 +116,7 @@ def _env_problem(args: argparse.Namespace) -> _Problem:
         sample_demonstrations,
         soft_value_iteration,
         state_action_features,
+        value_iteration,
     )
 
     options = dict(args.env_option or [])
@@ -137,9 +146,26 @@ def _env_problem(args: argparse.Namespace) -> _Problem:
         if X.ndim == 3:
             raise ValueError(f"--state-action: --features {kind} are state-action already")
         X = state_action_features(X, A)
-    policy = soft_value_iteration(mdp, 10.0 * r_true).policy
+    if args.expert == "optimal":
+        policy = value_iteration(mdp, r_true).policy
+    else:
+        policy = soft_value_iteration(mdp, 10.0 * r_true).policy
     key = jax.random.PRNGKey(args.seed)
     demos = sample_demonstrations(key, mdp, policy, num=args.expert_demos, length=args.length)
+    information = _expert_information(policy, demos)
+    notes = []
+    if information < EXPERT_INFORMATION_FLOOR:
+        notes.append(
+            f"the expert, the {EXPERTS[args.expert]}, is close to uniform here: its "
+            f"action distribution is {information:.2g} nats from the uniform one per "
+            "demonstrated state, so its demonstrations say little about the reward, and "
+            "an EVD measures how a method extrapolates beyond them"
+            + (
+                "; --expert optimal demonstrates the reward's optimal policy"
+                if args.expert == "soft"
+                else ""
+            )  # fmt: skip
+        )
     grid, marks = _grid(env, S)
     shown = ", ".join(f"{k}={v}" for k, v in options.items())
     label = f"{args.env}" + (f" ({shown})" if shown else "")
@@ -153,9 +179,20 @@ def _env_problem(args: argparse.Namespace) -> _Problem:
         features=kind,
         demos=args.expert_demos,
         length=args.length,
-        expert="soft-optimal policy of 10 x gymnasium_reward(env), from mdp.start",
+        expert=f"{EXPERTS[args.expert]}, from mdp.start",
+        expert_information=information,
     )
-    return _Problem(label, spec, mdp, X, demos, r_true, grid, marks)
+    return _Problem(label, spec, mdp, X, demos, r_true, grid, marks, notes)
+
+
+def _expert_information(policy: Any, demos: Any) -> float:
+    """The mean KL divergence (nats) of the (S, A) ``policy`` from the uniform one over
+    the demonstrated states: 0 for a uniform expert, log A for a deterministic one."""
+    import numpy as np
+
+    pi = np.asarray(policy, np.float64)[np.asarray(demos.states)[np.asarray(demos.mask)]]
+    logs = np.log(np.where(pi > 0, pi * pi.shape[-1], 1.0))
+    return float(np.mean(np.sum(pi * logs, -1)))
 
 
 #: The keys ``--data`` reads (anything else is reported and ignored).
@@ -221,10 +258,12 @@ def _fit_own(args: argparse.Namespace, source: str, opts: dict[str, Any]) -> int
         f"features {X.shape}; {demos.num} demonstrations of {demos.length} steps, seed {args.seed}",
         flush=True,
     )
+    for note in problem.notes:
+        print(f"  warning (expert): {note}", flush=True)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
         rm = run_method(args.method, X, mdp, demos, seed=args.seed, **opts)
-    fired = []
+    fired = [{"check": "expert", "message": note} for note in problem.notes]
     for w in caught:
         if issubclass(w.category, ConvergenceWarning):
             fired.append({"check": getattr(w.message, "check", ""), "message": str(w.message)})

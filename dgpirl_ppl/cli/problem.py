@@ -22,6 +22,7 @@ class _Problem:
     reward: Any = None  # the true reward, (S,) or (S, A), for EVD; None: no EVD
     grid: tuple[int, int] | None = None  # (rows, cols) where the states are cells, row-major
     marks: list[str] | None = None  # each cell's letter on the pictures
+    notes: list[str] = dataclasses.field(default_factory=list)  # warnings about the problem
 
 
 def _check_features(X: Any, where: str, S: int, A: int):
