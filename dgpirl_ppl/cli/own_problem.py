@@ -155,16 +155,13 @@ def _env_problem(args: argparse.Namespace) -> _Problem:
     information = _expert_information(policy, demos)
     notes = []
     if information < EXPERT_INFORMATION_FLOOR:
+        other = "; --expert optimal demonstrates the reward's optimal policy"
         notes.append(
             f"the expert, the {EXPERTS[args.expert]}, is close to uniform here: its "
             f"action distribution is {information:.2g} nats from the uniform one per "
             "demonstrated state, so its demonstrations say little about the reward, and "
             "an EVD measures how a method extrapolates beyond them"
-            + (
-                "; --expert optimal demonstrates the reward's optimal policy"
-                if args.expert == "soft"
-                else ""
-            )  # fmt: skip
+            + (other if args.expert == "soft" else "")
         )
     grid, marks = _grid(env, S)
     shown = ", ".join(f"{k}={v}" for k, v in options.items())

@@ -225,8 +225,8 @@ def latent_layer(
             state-action inputs indices ``s * A + a`` into the S * A pairs):
             the inducing inputs W are the inputs at these points when the
             parameters are created.
-        W: (K, d) inducing inputs instead, the same on every world (a constant, or
-            :func:`frozen_param` of the features). Exactly one of ``inducing`` and ``W``.
+        W: (K, d) inducing inputs instead, the same on every world (a constant or a
+            :func:`~dgpirl_ppl.models.frozen_param`). Exactly one of ``inducing``, ``W``.
         kernel: a kernel instance (``kernel(x1, x2)``, ``.gram``, ``.diag``,
             a scalar ``.variance``), or a kernel class built with the
             data-driven defaults of the inputs (e.g. ``gp.ARDMatern52``);
