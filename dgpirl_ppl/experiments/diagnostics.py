@@ -64,9 +64,10 @@ class ConvergenceWarning(UserWarning):
       demonstrated action no more often than a uniformly random policy would,
       or ties every action wherever the demonstrations go
       (:func:`policy_agreement`). Every method.
-    * ``"reach"``: on a deterministic MDP, the demonstrations end in absorbing states (a goal, a
-      terminal state of ``from_gymnasium``), none of which the learned reward's
-      greedy policy reaches more often than a uniformly random policy does
+    * ``"reach"``: the demonstrations end in absorbing states (a goal, a
+      terminal state of ``from_gymnasium``; on a stochastic MDP those where
+      they end by choice), none of which the learned reward's greedy policy
+      reaches more often than a uniformly random policy does
       (:func:`terminal_reach`). Every method.
 
     Turn them off with ``run_method(..., warn=False)`` (which skips the checks)
@@ -215,11 +216,13 @@ def _push(mdp: Any, policy: np.ndarray, d: np.ndarray, steps: int) -> np.ndarray
 def terminal_reach(mdp: Any, reward: Any, demos: Any, *, solution: Any = None) -> dict[str, Any]:
     """Whether the learned reward's greedy policy gets where the demonstrations end.
 
-    No true reward needed; deterministic MDPs only (every action has one
-    successor), where a demonstration ends where its demonstrator chose to go:
-    in a stochastic one the ends are partly accidents (a slippery map's holes,
-    which a good policy reaches less often than a random one).
-    Take the demonstrations whose last state is absorbing
+    No true reward needed. On a deterministic MDP (every action has one
+    successor) a demonstration ends where its demonstrator chose to go; on a
+    stochastic one the ends are partly accidents (a slippery map's holes, which
+    a good policy reaches less often than a random one), so only the absorbing
+    states where the demonstrations end :data:`CHOSEN_END_RATIO` times as often
+    as a uniform policy would, from their starts within their length (and at
+    least twice), count. Take the demonstrations whose last state is absorbing
     (:func:`absorbing_states`: a goal, a hole, a terminal state of
     :meth:`~dgpirl_ppl.mdp.TabularMDP.from_gymnasium`), grouped by that state.
     For each such end state: the probability that the greedy policy of
@@ -244,7 +247,7 @@ def terminal_reach(mdp: Any, reward: Any, demos: Any, *, solution: Any = None) -
         chance's, the two probabilities within ``steps`` steps; ``demos`` the
         demonstrations that end in an absorbing state, ``ends`` how many
         distinct states they end in. ``demos`` 0 (``reach``, ``chance`` NaN,
-        ``state`` None) where none does or the MDP is not deterministic.
+        ``state`` None) where none does (none by choice, on a stochastic MDP).
     """
     demos = as_demos(demos)
     absorbing = absorbing_states(mdp)
@@ -253,13 +256,15 @@ def terminal_reach(mdp: Any, reward: Any, demos: Any, *, solution: Any = None) -
     last = states[np.arange(states.shape[0]), np.maximum(lengths - 1, 0)]
     ends = (lengths > 0) & absorbing[last]
     steps = 2 * int(states.shape[1])
-    if not ends.any() or not deterministic(mdp):
+    S, A = absorbing.shape[0], int(mdp.num_actions)
+    if ends.any() and not deterministic(mdp):
+        ends &= _chosen_ends(mdp, states[lengths > 0, 0], last[ends], int(states.shape[1]))[last]
+    if not ends.any():
         return {"reach": math.nan, "chance": math.nan, "state": None, "demos": 0, "ends": 0,
                 "steps": steps}  # fmt: skip
     if solution is None:
         solution = value_iteration(mdp, jax.numpy.asarray(reward))
     greedy = np.asarray(solution.policy, np.float64)
-    S, A = greedy.shape
     first, target = states[ends, 0], last[ends]
     d0 = np.zeros((first.size, S))
     d0[np.arange(first.size), first] = 1.0
@@ -273,6 +278,25 @@ def terminal_reach(mdp: Any, reward: Any, demos: Any, *, solution: Any = None) -
     best = int(np.argmax([r - c for r, c in per]))
     return {"reach": per[best][0], "chance": per[best][1], "state": int(targets[best]),
             "demos": int(ends.sum()), "ends": int(targets.size), "steps": steps}  # fmt: skip
+
+
+#: On a stochastic MDP, an absorbing state counts as an end the demonstrations
+#: chose (:func:`terminal_reach`) where at least this many times as many of them
+#: end there as a uniformly random policy would, in their length, from their starts.
+CHOSEN_END_RATIO = 2.0
+
+
+def _chosen_ends(mdp: Any, starts: np.ndarray, ends: np.ndarray, length: int) -> np.ndarray:
+    """(S,) bool: the absorbing states where at least two demonstrations end, and
+    :data:`CHOSEN_END_RATIO` times as many as a uniform policy's share from ``starts``
+    (the demonstrations' first states) within ``length`` steps: where a stochastic
+    MDP's demonstrations end by choice, not by accident (a slippery map's holes)."""
+    S, A = absorbing_states(mdp).shape[0], int(mdp.num_actions)
+    d0 = np.zeros((starts.size, S))
+    d0[np.arange(starts.size), starts] = 1.0
+    chance = _push(mdp, np.full((S, A), 1.0 / A), d0, length).mean(0)
+    count = np.bincount(ends, minlength=S)
+    return (count >= 2) & (count / starts.size >= CHOSEN_END_RATIO * chance)
 
 
 def _stacklevel() -> int:

@@ -90,10 +90,25 @@ def test_terminal_reach_against_dense_powers(lake4):
     assert terminal_reach(mdp, beside, short)["demos"] == 0
 
 
-def test_terminal_reach_skips_stochastic_mdps():
+def test_terminal_reach_on_a_stochastic_mdp_counts_the_ends_chosen():
+    """On a slippery map a demonstration's end is partly an accident: only the
+    absorbing states where the demonstrations end at least twice as often as a
+    uniform policy would (and at least twice) count."""
     _, mdp, _, r_true = frozen_lake("4x4", slippery=True)
-    demos = one_demo([0, 4, 8, 12], [1, 1, 1, 1])  # ends in the hole 12
+    demos = one_demo([0, 4, 8, 12], [1, 1, 1, 1])  # one end, in the hole 12
     assert terminal_reach(mdp, r_true, demos)["demos"] == 0
+    key = jax.random.PRNGKey(0)
+    expert = dp.sample_demonstrations(key, mdp, dp.value_iteration(mdp, r_true).policy,
+                                      num=32, length=20)  # fmt: skip
+    good = terminal_reach(mdp, r_true, expert)
+    assert good["state"] == 15 and good["reach"] > good["chance"]
+    beside = np.zeros(16)
+    beside[14] = 1.0  # the largest reward beside the goal
+    bad = terminal_reach(mdp, beside, expert)
+    assert bad["state"] == 15 and bad["demos"] == good["demos"] > 0
+    assert bad["reach"] <= bad["chance"]  # the check fires
+    uniform = dp.sample_demonstrations(key, mdp, np.full((16, 4), 0.25), num=32, length=20)
+    assert terminal_reach(mdp, beside, uniform)["demos"] == 0  # ends by chance: no verdict
 
 
 def test_policy_agreement(lake4):
