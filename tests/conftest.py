@@ -47,8 +47,27 @@ if not os.environ.get("DGPIRL_TEST_NO_CACHE") and "JAX_COMPILATION_CACHE_DIR" no
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 
 import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+
+@pytest.fixture
+def without_persistent_cache():
+    """JAX's persistent compilation cache off for one test, back on after it: one
+    test's compilation crashed jaxlib's executable serialisation (a segmentation
+    fault in the cache write) four times in full runs of the suite, never alone
+    (DESIGN-NOTES.md, "One test of the suite without the persistent cache")."""
+    from jax.experimental.compilation_cache import compilation_cache
+
+    before = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    compilation_cache.reset_cache()  # JAX decides once whether it uses the cache
+    try:
+        yield
+    finally:
+        jax.config.update("jax_enable_compilation_cache", before)
+        compilation_cache.reset_cache()
 
 
 def pytest_configure(config):

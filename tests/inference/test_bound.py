@@ -273,7 +273,7 @@ def test_bound_terms_name_the_paper_terms(setting):
     )
 
 
-def test_bound_terms_and_point_values_of_a_fit_result(setting):
+def test_bound_terms_and_point_values_of_a_fit_result(setting, without_persistent_cache):
     """``bound_terms(result)`` and ``point_values(result)``: the long calls, at the fit."""
     from dgpirl_ppl.inference import bound_terms, fit, point_values
 

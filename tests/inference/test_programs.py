@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -77,65 +75,25 @@ def _batch(worlds, num):
                      seeds=[0, 1], progress=False)  # fmt: skip
 
 
-@contextlib.contextmanager
-def _persistent_cache(folder):
-    """JAX's persistent compilation cache in ``folder`` (``None``: off) inside, as before after."""
-    from jax.experimental.compilation_cache import compilation_cache
-
-    names = ("jax_compilation_cache_dir", "jax_enable_compilation_cache",
-             "jax_persistent_cache_min_compile_time_secs")  # fmt: skip
-    before = {name: getattr(jax.config, name) for name in names}
-    if folder is not None:
-        jax.config.update("jax_compilation_cache_dir", str(folder))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_enable_compilation_cache", folder is not None)
-    compilation_cache.reset_cache()  # JAX decides once whether it uses the cache
-    try:
-        yield
-    finally:
-        for name, value in before.items():
-            jax.config.update(name, value)
-        compilation_cache.reset_cache()
-
-
 def test_a_later_batch_of_the_same_shapes_runs_the_first_batchs_executable():
     """A batch's worlds are inputs: another call on other worlds of one size, with
     another number of demonstrations padded to the same count, runs the first
-    call's compiled executable, and gets the bits a fresh compilation gets
-    (with JAX's persistent cache off: with it on, the cache keeps the executable)."""
+    call's compiled executable, and gets the bits a fresh compilation gets."""
     worlds = [dp.worlds.objectworld(size=5, seed=s) for s in (7, 8)]
     others = [dp.worlds.objectworld(size=5, seed=s) for s in (9, 10)]
-    with _persistent_cache(None):
-        assert not _programs.persistent_cache_on()
-        _programs.clear()
-        _batch(worlds, 3)
-        kept = _programs.size()
-        assert kept >= 1
-        again = _batch(others, 9)  # 3 and 9 demonstrations of 5 steps: both padded to 128
-        assert _programs.size() == kept
-        _programs.clear()
-        fresh = _batch(others, 9)
-        _programs.clear()
+    _programs.clear()
+    _batch(worlds, 3)
+    kept = _programs.size()
+    assert kept >= 1
+    again = _batch(others, 9)  # 3 and 9 demonstrations of 5 steps: both padded to 128
+    assert _programs.size() == kept
+    _programs.clear()
+    fresh = _batch(others, 9)
     for a, b in zip(again, fresh, strict=True):
         np.testing.assert_array_equal(a.losses, b.losses)
         np.testing.assert_array_equal(np.asarray(a.params["w_auto_loc"]),
                                       np.asarray(b.params["w_auto_loc"]))  # fmt: skip
-
-
-def test_with_the_persistent_cache_on_a_batch_keeps_no_executable(tmp_path):
-    """With JAX's persistent cache on, a later batch of the same program reads it
-    from the cache: no executable compiled ahead of time stays in memory."""
-    worlds = [dp.worlds.objectworld(size=5, seed=s) for s in (7, 8)]
-    with _persistent_cache(tmp_path):
-        assert _programs.persistent_cache_on()
-        _programs.clear()
-        first = _batch(worlds, 3)
-        assert _programs.size() == 0
-        again = _batch(worlds, 3)
-        assert _programs.size() == 0
-    assert any(tmp_path.iterdir())  # the batch's program went to the cache
-    for a, b in zip(first, again, strict=True):
-        np.testing.assert_array_equal(a.losses, b.losses)
+    _programs.clear()
 
 
 def test_padded_demonstrations_give_the_unpadded_fit():

@@ -15,13 +15,6 @@ bits a fresh compilation gives. Nothing is compiled outside ``jax.jit``'s own
 dispatch (no ``Lowered.compile()``), so JAX's persistent cache, when on, is
 read and written exactly as without reuse (DESIGN-NOTES.md, "Compiled programs
 reused by their StableHLO text").
-
-A batch's block is compiled ahead of time (:func:`compiled`), and its
-executable is kept across calls only while JAX's persistent cache is off:
-with the cache on, a later call's compilation is a read of the cache, and
-executables kept from ``Lowered.compile()`` alongside the cache's writes
-came with a rare crash inside those writes (DESIGN-NOTES.md, "One executable
-for a sweep's batches").
 """
 
 from __future__ import annotations
@@ -37,15 +30,7 @@ import numpy as np
 
 from ...mdp.demos import Demonstrations, demonstration_bucket
 
-__all__ = [
-    "Reusing",
-    "clear",
-    "compiled",
-    "noting_padding",
-    "pad_demonstration_args",
-    "persistent_cache_on",
-    "size",
-]
+__all__ = ["Reusing", "clear", "compiled", "noting_padding", "pad_demonstration_args", "size"]
 
 #: The first jitted function of each program, by ``(sha256 of its text, backend)``,
 #: least recently used first.
@@ -112,8 +97,6 @@ def compiled(lowered: Any, device: Any = None) -> Any:
     """``lowered.compile()``, or the executable compiled before for the same program
     on the same device: a batch of another call (another seed's worlds, other
     demonstrations padded to the same count) runs the first call's executable.
-    With JAX's persistent cache on (:func:`persistent_cache_on`) nothing is
-    kept: the cache holds the executable, and a repeat reads it from there.
 
     Args:
         lowered: a ``jax.stages.Lowered`` (its StableHLO text is the key).
@@ -122,8 +105,6 @@ def compiled(lowered: Any, device: Any = None) -> Any:
     Returns:
         The compiled executable.
     """
-    if persistent_cache_on():
-        return lowered.compile()  # a repeat is a read of the cache (see the module docstring)
     text = hashlib.sha256(lowered.as_text().encode()).hexdigest()
     key = (text, jax.default_backend(), "" if device is None else str(device))
     with _LOCK:
@@ -137,16 +118,6 @@ def compiled(lowered: Any, device: Any = None) -> Any:
         while len(_COMPILED) > MAX_PROGRAMS:
             _COMPILED.popitem(last=False)
         return found
-
-
-def persistent_cache_on() -> bool:
-    """Whether JAX's persistent compilation cache is on (a cache folder is set and
-    ``jax_enable_compilation_cache`` is true).
-
-    Returns:
-        bool: whether compiled programs are written to (and read from) disk.
-    """
-    return bool(jax.config.jax_enable_compilation_cache and jax.config.jax_compilation_cache_dir)
 
 
 def size() -> int:

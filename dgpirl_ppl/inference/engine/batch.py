@@ -15,8 +15,7 @@ pads them, so other demonstration counts of one length are one shape.
 Elements of other shapes (another number of inducing states, another world
 size) form their own groups rather than being refused, and a block whose
 program was compiled by an earlier call runs that executable
-(``_programs.compiled``; with JAX's persistent cache on, the cache holds it
-and a later call reads it from there).
+(``_programs.compiled``).
 
 Each element keeps its own step count, early stopping (``tol``), rejection
 bookkeeping and final evaluation, so a problem's :class:`FitResult` is the one
