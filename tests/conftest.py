@@ -54,10 +54,11 @@ jax.config.update("jax_enable_x64", True)
 
 @pytest.fixture
 def without_persistent_cache():
-    """JAX's persistent compilation cache off for one test, back on after it: one
-    test's compilation crashed jaxlib's executable serialisation (a segmentation
-    fault in the cache write) four times in full runs of the suite, never alone
-    (DESIGN-NOTES.md, "One test of the suite without the persistent cache")."""
+    """JAX's persistent compilation cache off for one test, back on after it: the
+    tests of one module crashed jaxlib's executable (de)serialisation (a
+    segmentation fault in the cache) five times in full runs of the suite, never
+    alone (DESIGN-NOTES.md, "One test module of the suite without the persistent
+    cache")."""
     from jax.experimental.compilation_cache import compilation_cache
 
     before = jax.config.jax_enable_compilation_cache

@@ -97,6 +97,12 @@ def _bound_of_layer(X, mdp, demos, p, *, K_WW, K_XW, var, lam, reward_kernel, rv
     return L_M + L_G - kl + L_B + const
 
 
+@pytest.fixture(autouse=True)
+def _no_persistent_cache(without_persistent_cache):
+    """Every test here runs with JAX's persistent cache off (DESIGN-NOTES.md, "One
+    test module of the suite without the persistent cache")."""
+
+
 @pytest.fixture(scope="module")
 def setting():
     w = dp.worlds.objectworld(size=6, seed=3)
@@ -273,7 +279,7 @@ def test_bound_terms_name_the_paper_terms(setting):
     )
 
 
-def test_bound_terms_and_point_values_of_a_fit_result(setting, without_persistent_cache):
+def test_bound_terms_and_point_values_of_a_fit_result(setting):
     """``bound_terms(result)`` and ``point_values(result)``: the long calls, at the fit."""
     from dgpirl_ppl.inference import bound_terms, fit, point_values
 
