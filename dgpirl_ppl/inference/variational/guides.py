@@ -39,6 +39,7 @@ from numpyro.handlers import block, seed, substitute, trace
 from numpyro.primitives import Messenger
 
 from ... import gp
+from ..._compat import lapack_unbatched
 from ...distributions import GPConditional, InducingGaussian, LayerConditional
 from ...likelihood import MaxEntIRL
 from ...models import deepgp as dgp
@@ -266,7 +267,8 @@ class PaperGuide:
             tr = trace(seed(substitute(self, data=params), key)).get_trace(*args, **kwargs)
             return {k: s["value"] for k, s in tr.items() if s["type"] == "sample"}
 
-        draws = jax.vmap(one)(keys)
+        with lapack_unbatched():  # batched LAPACK on XLA:CPU (jaxlib 0.10): see _compat
+            draws = jax.vmap(one)(keys)
         return {k: v.reshape(tuple(sample_shape) + v.shape[1:]) for k, v in draws.items()}
 
     def median(self, params: dict, *args: Any, **kwargs: Any) -> dict:
