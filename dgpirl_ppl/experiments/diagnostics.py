@@ -291,7 +291,7 @@ def _chosen_ends(mdp: Any, starts: np.ndarray, ends: np.ndarray, length: int) ->
     :data:`CHOSEN_END_RATIO` times as many as a uniform policy's share from ``starts``
     (the demonstrations' first states) within ``length`` steps: where a stochastic
     MDP's demonstrations end by choice, not by accident (a slippery map's holes)."""
-    S, A = absorbing_states(mdp).shape[0], int(mdp.num_actions)
+    S, A = int(mdp.num_states), int(mdp.num_actions)
     d0 = np.zeros((starts.size, S))
     d0[np.arange(starts.size), starts] = 1.0
     chance = _push(mdp, np.full((S, A), 1.0 / A), d0, length).mean(0)
