@@ -227,10 +227,13 @@ pd.DataFrame({
 #   action no more often than a uniformly random policy would (the table's
 #   *agreement* column is that fraction, over the steps where the greedy choice
 #   matters, next to chance's);
-# * `"reach"`: on a deterministic MDP, the greedy policy reaches none of the
-#   absorbing states the demonstrations end in more often than a random policy
-#   (not checked here: the lake is slippery, where an episode's end is partly an
-#   accident).
+# * `"reach"`: the greedy policy reaches none of the absorbing states the
+#   demonstrations end in more often than a random policy; on a stochastic MDP
+#   such as this slippery lake only the ends the demonstrations reach at least
+#   twice as often as a random policy would count (a hole is partly an
+#   accident). A recorded episode stops at its terminal state, which is not a
+#   demonstrated step, so the fits below get the episodes themselves
+#   (`run_method(method, X, mdp, ep)`), whose `ends` the check reads.
 #
 # The helper below records them into the table's *warnings* column and keeps
 # one message of each kind to print.
@@ -259,7 +262,7 @@ def fit(method, X, mdp, demos, **options):
 fits, rows = {}, []
 for name, X in features.items():
     for method in METHODS:
-        rm, seconds, fired = fit(method, X, mdp, demos)
+        rm, seconds, fired = fit(method, X, mdp, ep)  # the episodes: their ends too
         fits[name, method] = rm
         agree = policy_agreement(mdp, rm.reward, demos)
         rows.append({"features": name, "method": method, "EVD": evd(mdp, r_true, rm.reward),
@@ -278,7 +281,7 @@ weak = logs[10.0].demonstrations
 X = features["tiles, row, col"]
 rows = []
 for method in WEAK:
-    rm, seconds, fired = fit(method, X, mdp, weak)
+    rm, seconds, fired = fit(method, X, mdp, logs[10.0])
     agree = policy_agreement(mdp, rm.reward, weak)
     rows.append({"method": method, "EVD, scale 100": table.loc[("tiles, row, col", method), "EVD"],
                  "EVD, scale 10": evd(mdp, r_true, rm.reward), "agreement": agree["agreement"],
@@ -336,7 +339,7 @@ for s, a in np.argwhere(r_true > 0):
 rows = []
 for name, X in features.items():
     for method in TWO:
-        rm, seconds, fired = fit(method, X, learned, demos)
+        rm, seconds, fired = fit(method, X, learned, ep)
         rows.append({"features": name, "method": method,
                      "EVD, true model": table.loc[(name, method), "EVD"],
                      "EVD, learned model": evd(mdp, r_true, rm.reward),
@@ -386,7 +389,7 @@ sa_features = state_action_features(state_features, c_A)  # (S, A, S + A)
 rows, c_fits = [], {}
 for kind, X in (("state", state_features), ("state-action", sa_features)):
     for method in TWO:
-        rm, seconds, fired = fit(method, X, c_mdp, c_ep.demonstrations)
+        rm, seconds, fired = fit(method, X, c_mdp, c_ep)
         c_fits[kind, method] = rm
         rows.append({"features": f"{kind} {X.shape}", "method": method,
                      "reward": str(rm.reward.shape), "EVD": evd(c_mdp, c_true, rm.reward),

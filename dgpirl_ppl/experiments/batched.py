@@ -12,7 +12,7 @@ from ..inference import fit_batch
 from ..inference.engine.batch import per_problem_seeds
 from ..models import deepgp
 from ..models.deepgp import mixed_features
-from .diagnostics import fit_checks
+from .diagnostics import episode_ends, fit_checks
 from .methods import (
     RewardModel,
     _lowest_bound,
@@ -113,6 +113,14 @@ def run_method_batch(
         one :class:`RewardModel` per problem, in order; ``seconds`` is its
         share of its group's wall time.
     """
+    ends = [episode_ends(d) for _, _, d in problems]
+    if options.get("warn", True) and any(e is not None for e in ends):
+        # logged episodes: the checks read where each ended (terminal_reach's ends)
+        fitted = run_method_batch(method, problems, seeds, devices=devices,
+                                  block_size=block_size, lanes=lanes, **dict(options, warn=False))  # fmt: skip
+        for rm, (_, mdp, demos), e in zip(fitted, problems, ends, strict=True):
+            fit_checks(rm, mdp, _to_demos(demos), ends=e)
+        return fitted
     problems = [(f, m, _to_demos(d)) for f, m, d in problems]
     n = len(problems)
     seeds = per_problem_seeds(seeds, n)

@@ -34,6 +34,7 @@ import numpy as np
 
 from ..inference.engine.fit import REPORT_TOL
 from ..mdp import Demonstrations, value_iteration
+from ..mdp.gymnasium import Episodes
 
 __all__ = [
     "ConvergenceWarning",
@@ -48,7 +49,17 @@ __all__ = [
 def as_demos(demos: Any) -> Demonstrations:
     if isinstance(demos, Demonstrations):
         return demos
+    if isinstance(demos, Episodes):
+        return demos.demonstrations
     return Demonstrations.from_array(demos)
+
+
+def episode_ends(demos: Any) -> np.ndarray | None:
+    """(N,) the state each demonstration's episode ended in after its last step
+    (-1: not known), where ``demos`` are :class:`~dgpirl_ppl.mdp.gymnasium.Episodes`
+    (:attr:`~dgpirl_ppl.mdp.gymnasium.Episodes.ends`); None for demonstrations,
+    whose last state is where they end."""
+    return demos.ends if isinstance(demos, Episodes) else None
 
 
 class ConvergenceWarning(UserWarning):
@@ -213,7 +224,9 @@ def _push(mdp: Any, policy: np.ndarray, d: np.ndarray, steps: int) -> np.ndarray
     return d
 
 
-def terminal_reach(mdp: Any, reward: Any, demos: Any, *, solution: Any = None) -> dict[str, Any]:
+def terminal_reach(
+    mdp: Any, reward: Any, demos: Any, *, solution: Any = None, ends: Any = None
+) -> dict[str, Any]:
     """Whether the learned reward's greedy policy gets where the demonstrations end.
 
     No true reward needed. On a deterministic MDP (every action has one
@@ -240,6 +253,14 @@ def terminal_reach(mdp: Any, reward: Any, demos: Any, *, solution: Any = None) -
         demos: :class:`~dgpirl_ppl.mdp.Demonstrations` or an (N, T, 2) array.
         solution: the greedy :func:`~dgpirl_ppl.mdp.value_iteration` of ``reward``
             on ``mdp``, if already computed.
+        ends: (N,) integers, the state each demonstration's episode ended in
+            after its last step, -1 where not known (there its last state
+            counts): logged episodes stop where the environment terminates
+            them, and the terminal state itself is not among the
+            demonstrations (no action is taken there;
+            :attr:`~dgpirl_ppl.mdp.gymnasium.Episodes.ends`). ``demos`` may
+            be the :class:`~dgpirl_ppl.mdp.gymnasium.Episodes` themselves,
+            whose ends are then read when ``ends`` is None.
 
     Returns:
         ``{"reach", "chance", "state", "demos", "ends", "steps"}``: for the end
@@ -249,11 +270,24 @@ def terminal_reach(mdp: Any, reward: Any, demos: Any, *, solution: Any = None) -
         distinct states they end in. ``demos`` 0 (``reach``, ``chance`` NaN,
         ``state`` None) where none does (none by choice, on a stochastic MDP).
     """
+    if ends is None:
+        ends = episode_ends(demos)
     demos = as_demos(demos)
     absorbing = absorbing_states(mdp)
     states = np.asarray(demos.states)
     lengths = np.asarray(demos.lengths)
     last = states[np.arange(states.shape[0]), np.maximum(lengths - 1, 0)]
+    if ends is not None:  # where the episodes ended after their last steps
+        after = np.asarray(ends)
+        S = absorbing.shape[0]
+        if after.shape != (states.shape[0],) or not np.issubdtype(after.dtype, np.integer):
+            raise ValueError(
+                f"ends must be ({states.shape[0]},) integers, one per demonstration; got "
+                f"shape {after.shape}, dtype {after.dtype}"
+            )
+        if ((after < -1) | (after >= S)).any():
+            raise ValueError(f"ends must be states in [0, {S}) or -1 (not known)")
+        last = np.where(after >= 0, after, last)
     ends = (lengths > 0) & absorbing[last]
     steps = 2 * int(states.shape[1])
     S, A = absorbing.shape[0], int(mdp.num_actions)
@@ -315,9 +349,10 @@ def _warn(check: str, message: str) -> None:
     warnings.warn(w, stacklevel=_stacklevel())
 
 
-def fit_checks(rm: Any, mdp: Any, demos: Any) -> None:
+def fit_checks(rm: Any, mdp: Any, demos: Any, ends: Any = None) -> None:
     """run_method's checks of a fit (see :class:`ConvergenceWarning`): ``rm`` a
-    :class:`~dgpirl_ppl.experiments.RewardModel` (its ``method``, ``fit``, ``reward``)."""
+    :class:`~dgpirl_ppl.experiments.RewardModel` (its ``method``, ``fit``, ``reward``);
+    ``ends`` as for :func:`terminal_reach`."""
     name = rm.method
     falling = loss_still_falling(rm.fit) if rm.fit is not None else None
     if falling is not None:
@@ -371,7 +406,7 @@ def fit_checks(rm: Any, mdp: Any, demos: Any) -> None:
             f"where its choice matters, no more often than a uniformly random policy would "
             f"({agree['chance']:.1%}): the reward does not explain the demonstrations; {advice}",
         )
-    reach = terminal_reach(mdp, rm.reward, demos, solution=solution)
+    reach = terminal_reach(mdp, rm.reward, demos, solution=solution, ends=ends)
     if reach["demos"] and reach["reach"] <= reach["chance"]:
         _warn(
             "reach",

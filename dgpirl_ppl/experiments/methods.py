@@ -27,7 +27,7 @@ from ..inference import (
 from ..models.common import check_features, check_transfer_features
 from ..models.deepgp import mixed_features
 from ..models.structure import structure_of
-from .diagnostics import ConvergenceWarning, fit_checks
+from .diagnostics import ConvergenceWarning, episode_ends, fit_checks
 from .diagnostics import as_demos as _to_demos
 from .settings import (
     _GPIRL_SCHEME,
@@ -199,11 +199,14 @@ def run_method(
     ``restart_jitter``        the noise of those starts on v~ (0.5)
     ``tol``, ``window``       early stopping on the loss's relative change
     ``init_params``           starting values (a dict or a FitResult)
-    ``warm_start``            the planner's warm start across steps (``"auto"``)
+    ``warm_start``            the planner's warm start across steps (``"auto"``;
+                              maxent 0, every size)
     ``average_from``          average the iterates from this step on
     ``average_tail``          the same as a trailing fraction of the steps
     ``pad_demonstrations``    False for a model that fixes the number of
                               demonstrations (see :func:`~dgpirl_ppl.inference.fit`)
+    ``world_inputs``          one compiled program for every world of one size (True
+                              for maxent; see :func:`~dgpirl_ppl.inference.fit`)
     ``progress``              a progress bar
     ``model_seed``            the model's own ``seed`` (e.g. dgpirl's random inducing
                               top-up); ``seed`` is the fit's
@@ -234,7 +237,11 @@ def run_method(
             needed where the expert prefers one of two actions that lead to
             the same next-state distribution).
         mdp: the :class:`~dgpirl_ppl.mdp.TabularMDP`.
-        demos: :class:`~dgpirl_ppl.mdp.Demonstrations` or an (N, T, 2) array.
+        demos: :class:`~dgpirl_ppl.mdp.Demonstrations`, an (N, T, 2) array, or
+            logged :class:`~dgpirl_ppl.mdp.gymnasium.Episodes`
+            (:func:`~dgpirl_ppl.mdp.gymnasium.record`'s): their demonstrations
+            are fitted, and the ``"reach"`` check reads where each episode
+            ended (its terminal state, not among the demonstrations).
         seed: the fit's seed.
         **options: override the recommended settings
             (:func:`recommended_options`), each its own key; the table above
@@ -271,7 +278,10 @@ def run_method(
         raise TypeError(f"posterior_options must be a dict; got {type(posterior_options).__name__}")
     if not isinstance(warn, bool):
         raise TypeError(f"warn must be True or False; got {warn!r}")
-    rm = _point_fit(method, features, mdp, demos, seed, dict(options, warn=warn))
+    ends = episode_ends(demos)  # logged episodes: the checks read where each ended
+    rm = _point_fit(method, features, mdp, demos, seed, dict(options, warn=warn and ends is None))
+    if warn and ends is not None:
+        fit_checks(rm, mdp, _to_demos(demos), ends=ends)
     if posterior is None:
         return rm
     t0 = time.perf_counter()
@@ -340,7 +350,7 @@ def _svi_fit(plan, seed, features, mdp, demos) -> RewardModel:
                            init_params=[starts], **settings)[0]  # fmt: skip
     else:
         result = fit(plan.model, plan.guide, features, mdp, demos, seed=seed, init_params=starts,
-                     **settings)  # fmt: skip
+                     world_inputs=plan.world_inputs, **settings)  # fmt: skip
     return _reward_model(plan, result, features, mdp, t0)
 
 
@@ -409,7 +419,8 @@ def _reward_model(plan, result, features, mdp, t0) -> RewardModel:
     if plan.average_from is not None:
         options["average_from"] = plan.average_from
     if not isinstance(plan.warm_start, str):  # recorded where the caller chose (fit checked it)
-        options["warm_start"] = bool(plan.warm_start)
+        ws = plan.warm_start
+        options["warm_start"] = bool(ws) if isinstance(ws, bool | np.bool_) else int(ws)
     if plan.model is models.dgpirl and options.get("reward_variance_factor") is None:
         # the model's default on these features (MIXED_FEATURES_DGPIRL on mixed ones)
         options["reward_variance_factor"] = models.deepgp.default_reward_variance_factor(features)

@@ -49,7 +49,18 @@ __all__ = [
 #: GPIRL is fitted as the toolkit fits it (:func:`~dgpirl_ppl.inference.fit_gpirl`);
 #: its data-driven variant (``hyperparameters="data"``) by SVI with these settings.
 METHODS: dict[str, dict[str, Any]] = {
-    "maxent": dict(model=models.maxent, guide="autodelta", steps=300, lr=0.05),
+    # world_inputs: one compiled program for every world of one size; warm_start=0: each
+    # step's soft solve starts from the last step's on worlds of any size, where it can
+    # (fit's docstring; DESIGN-NOTES.md, "MaxEnt: one program per world size,
+    # warm-started")
+    "maxent": dict(
+        model=models.maxent,
+        guide="autodelta",
+        steps=300,
+        lr=0.05,
+        world_inputs=True,
+        warm_start=0,
+    ),
     "gpirl": dict(model=models.gpirl, guide="autodelta", steps=500, lr=0.05),
     "dgpirl": dict(
         model=models.dgpirl, guide="paper", steps=500, lr=0.05, layers=(2,), input_connected=True
@@ -120,6 +131,7 @@ _SVI_ONLY = (
     "average_from",
     "average_tail",
     "pad_demonstrations",
+    "world_inputs",
 )
 #: Random starts of the recommended GPIRL: twice the toolkit's 5. On the original
 #: code's runs (``bench/vs_original.py``) 10 starts reached the original's EVD on
@@ -208,10 +220,11 @@ class _Plan:
     progress: bool
     init_params: Any
     model_kwargs: dict
-    warm_start: bool | str = "auto"
+    warm_start: bool | str | int = "auto"
     average_from: int | None = None
     warn: bool = True
     pad_demonstrations: bool = True
+    world_inputs: bool = False
 
 
 def _tail_start(settings: dict, steps: int) -> int | None:
@@ -234,7 +247,7 @@ def _tail_start(settings: dict, steps: int) -> int | None:
 SVI_OPTIONS = frozenset(
     {"steps", "lr", "optimizer", "restarts", "restart_jitter", "tol", "window", "progress",
      "init_params", "warm_start", "average_from", "average_tail", "loss", "guide", "warn",
-     "model_seed", "pad_demonstrations"}
+     "model_seed", "pad_demonstrations", "world_inputs"}
 )  # fmt: skip
 
 
@@ -327,12 +340,16 @@ def _svi_plan(method, options, features=None, mdp=None, demos=None) -> _Plan:
     pad = settings.pop("pad_demonstrations", True)
     if not isinstance(pad, bool):
         raise TypeError(f"pad_demonstrations must be True or False; got {pad!r}")
+    world_inputs = settings.pop("world_inputs", False)
+    if not isinstance(world_inputs, bool):
+        raise TypeError(f"world_inputs must be True or False; got {world_inputs!r}")
     warn = settings.pop("warn", True)
     if not isinstance(warn, bool):
         raise TypeError(f"warn must be True or False; got {warn!r}")
     average_from = _tail_start(settings, steps)
     return _Plan(name, model, guide, loss, optimizer, steps, lr, restarts, jitter, tol, window,
-                 progress, init_params, settings, warm_start, average_from, warn, pad)  # fmt: skip
+                 progress, init_params, settings, warm_start, average_from, warn, pad,
+                 world_inputs)  # fmt: skip
 
 
 def _restart_starts(plan: _Plan, seed: int, features, mdp, demos):

@@ -273,6 +273,19 @@ class Episodes:
         """(num,) int64: each episode's number of steps (``len(states[i])``)."""
         return np.array([len(s) for s in self.states], np.int64)
 
+    @property
+    def ends(self) -> np.ndarray:
+        """(num,) int64: the terminal state each episode ended in
+        (``next_states[i][-1]``) where it ``terminated``, -1 where it was
+        truncated. Not among the demonstrations (no action is taken there):
+        :func:`~dgpirl_ppl.experiments.run_method`, given the episodes
+        themselves, reads these for its ``"reach"`` check."""
+        return np.array(
+            [int(n[-1]) if t and len(n) else -1 for n, t in zip(self.next_states, self.terminated,
+                                                              strict=True)],
+            np.int64,
+        )  # fmt: skip
+
     def __repr__(self) -> str:
         steps = sum(len(s) for s in self.states)
         return (

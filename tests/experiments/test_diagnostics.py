@@ -111,6 +111,46 @@ def test_terminal_reach_on_a_stochastic_mdp_counts_the_ends_chosen():
     assert terminal_reach(mdp, beside, uniform)["demos"] == 0  # ends by chance: no verdict
 
 
+def test_logged_episodes_show_the_reach_check_where_they_ended(monkeypatch):
+    """Episodes from record stop at the terminal state, which is not among their
+    demonstrations: the demonstrations alone end nowhere absorbing, the episodes
+    (or their ends) end in the goal, and run_method given the episodes checks
+    with those ends and fits their demonstrations."""
+    from dgpirl_ppl.experiments import methods
+    from dgpirl_ppl.mdp.gymnasium import record
+
+    env, mdp, X, r_true = frozen_lake("4x4")
+    ep = record(env, dp.value_iteration(mdp, r_true).policy.argmax(-1), 3, max_steps=20, seed=0)
+    assert ep.terminated.all() and (ep.ends == 15).all()
+    beside = np.zeros(16)
+    beside[14] = 1.0  # the largest reward beside the goal
+    assert terminal_reach(mdp, beside, ep.demonstrations)["demos"] == 0  # invisible
+    for given in (dict(demos=ep), dict(demos=ep.demonstrations, ends=ep.ends)):
+        bad = terminal_reach(mdp, beside, given.pop("demos"), **given)
+        assert bad["demos"] == 3 and bad["state"] == 15 and bad["reach"] <= bad["chance"]
+    good = terminal_reach(mdp, r_true, ep)
+    assert good["reach"] > good["chance"]
+    truncated = record(env, np.zeros(16, int), 2, max_steps=3, seed=0)  # walks into the wall
+    assert (truncated.ends == -1).all()
+    with pytest.raises(ValueError, match="ends must be"):
+        terminal_reach(mdp, beside, ep.demonstrations, ends=np.array([15, 15]))
+    with pytest.raises(ValueError, match="ends must be states"):
+        terminal_reach(mdp, beside, ep.demonstrations, ends=np.array([15, 15, 16]))
+
+    seen = []
+    monkeypatch.setattr(methods, "fit_checks", lambda rm, mdp, demos, ends=None: seen.append(ends))
+    from_ep = run_method("mwal", X, mdp, ep, iterations=5)
+    from_demos = run_method("mwal", X, mdp, ep.demonstrations, iterations=5, warn=False)
+    np.testing.assert_array_equal(from_ep.reward, from_demos.reward)
+    assert len(seen) == 1 and (seen[0] == 15).all()
+    from dgpirl_ppl.experiments import batched
+
+    monkeypatch.setattr(batched, "fit_checks", lambda rm, mdp, demos, ends=None: seen.append(ends))
+    (in_batch,) = run_method_batch("mwal", [(X, mdp, ep)], iterations=5)
+    np.testing.assert_array_equal(in_batch.reward, from_demos.reward)
+    assert len(seen) == 2 and (seen[1] == 15).all()
+
+
 def test_policy_agreement(lake4):
     mdp, _, r_true = lake4
     states, actions = [0, 4, 8, 9, 13, 14, 15], [1, 1, 2, 1, 2, 2, 0]
@@ -273,5 +313,8 @@ def test_a_batch_fits_both_reward_priors_as_run_method_does(lake4):
         alone = run_method("dgpirl", features, mdp, demos, steps=40, warn=False)
         chosen = _kept_the_lower_bound(rm.options)
         assert chosen == _kept_the_lower_bound(alone.options)
+        # equal up to the batch's roundoff, which 40 steps of DGP-IRL amplify: started
+        # from MaxEnt's reward (cold, or warm-started, 4e-9 apart) the second candidate's
+        # losses were 46.41 and 45.96, and a batch and its lone fits 3.5e-6 apart
         for name, loss in alone.options["reward_prior_losses"].items():
-            assert rm.options["reward_prior_losses"][name] == pytest.approx(loss, rel=1e-6)
+            assert rm.options["reward_prior_losses"][name] == pytest.approx(loss, rel=1e-4)

@@ -66,6 +66,41 @@ def test_other_demonstrations_and_counts_on_one_world_run_one_program():
     )
 
 
+def test_world_inputs_run_one_program_for_every_world_of_one_size():
+    """fit(world_inputs=True): the features and the MDP's arrays are inputs too, so
+    another world of the same shapes runs the first world's program, and each fit
+    is its constant-folded fit's up to roundoff; run_method's maxent opts in."""
+    worlds = [dp.worlds.objectworld(size=5, seed=s) for s in (7, 8)]
+    demos = [w.sample_demonstrations(jax.random.PRNGKey(3), num=3, length=5) for w in worlds]
+    model = dp.models.maxent
+
+    def run(w, d, world_inputs):
+        return fit(model, AutoDelta(model), w.features, w.mdp, d, steps=12, progress=False,
+                   optimizer=optax.adam(0.05), world_inputs=world_inputs)  # fmt: skip
+
+    _programs.clear()
+    first = run(worlds[0], demos[0], True)
+    kept = _programs.size()
+    second = run(worlds[1], demos[1], True)
+    assert _programs.size() == kept  # another world: the same program
+    for w, d, got in zip(worlds, demos, (first, second), strict=True):
+        folded = run(w, d, False)
+        np.testing.assert_allclose(got.losses, folded.losses, rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(got.params["w_auto_loc"]),
+                                   np.asarray(folded.params["w_auto_loc"]), rtol=1e-4, atol=1e-6)  # fmt: skip
+    assert not np.allclose(first.losses, second.losses)
+    _programs.clear()
+    rm = dp.experiments.run_method("maxent", worlds[0].features, worlds[0].mdp, demos[0],
+                                   steps=12, warn=False)  # fmt: skip
+    kept = _programs.size()
+    dp.experiments.run_method("maxent", worlds[1].features, worlds[1].mdp, demos[1],
+                              steps=12, warn=False)  # fmt: skip
+    assert _programs.size() == kept
+    assert rm.reward.shape == (25,)
+    with pytest.raises(TypeError, match="world_inputs must be True or False"):
+        run(worlds[0], demos[0], "yes")
+
+
 def _batch(worlds, num):
     model = dp.models.maxent
     problems = [(w.features, w.mdp, w.sample_demonstrations(jax.random.PRNGKey(i), num=num,

@@ -164,7 +164,23 @@ def test_warm_start_is_refused_where_it_cannot_work(world, demos):
         _maxent_fit(world, demos, optimizer=optax.lbfgs(), warm_start=True)
     with pytest.raises(ValueError, match="runs no soft value iteration"):
         fit(_gauss, AutoDelta(_gauss), jnp.ones(3), steps=2, progress=False, warm_start=True)
-    with pytest.raises(TypeError, match="warm_start must be True, False or 'auto'"):
+    with pytest.raises(TypeError, match="warm_start must be True, False, 'auto' or an integer"):
         run_method("maxent", world.features, world.mdp, demos, steps=2, warm_start="yes")
-    with pytest.raises(TypeError, match="warm_start must be True, False or 'auto'"):
-        _maxent_fit(world, demos, warm_start=1)
+    for bad in (-1, 1.5):
+        with pytest.raises(TypeError, match="warm_start must be True, False, 'auto' or an int"):
+            _maxent_fit(world, demos, warm_start=bad)
+
+
+def test_an_integer_warm_starts_mdps_of_that_many_states_where_it_can(world, demos):
+    """warm_start=n: "auto" with n states in place of WARM_START_STATES, never
+    refusing; run_method's maxent uses 0 (warm on any size, cold under a line
+    search, where True would refuse)."""
+    S = world.mdp.num_states
+    assert _maxent_fit(world, demos, warm_start=S).info["warm_start"]
+    assert not _maxent_fit(world, demos, warm_start=S + 1).info["warm_start"]
+    assert not _maxent_fit(world, demos, optimizer=optax.lbfgs(), warm_start=0).info["warm_start"]
+    rm = run_method("maxent", world.features, world.mdp, demos, steps=4, warn=False)
+    assert rm.fit.info["warm_start"] and rm.options["warm_start"] == 0
+    lbfgs = run_method("maxent", world.features, world.mdp, demos, steps=4, warn=False,
+                       optimizer=optax.lbfgs())  # fmt: skip
+    assert not lbfgs.fit.info["warm_start"]

@@ -88,20 +88,23 @@ def _select(pred, a, b):
 WARM_START_STATES = 4096
 
 
-def _warm_start_mode(value) -> bool | str:
-    """``warm_start`` checked: True, False or ``"auto"``."""
+def _warm_start_mode(value) -> bool | int:
+    """``warm_start`` checked: True, False, or the least number of states an
+    MDP needs to be warm-started where it can be (``"auto"``:
+    :data:`WARM_START_STATES`; an integer >= 0 its own)."""
     if isinstance(value, str) and value == "auto":
-        return "auto"
+        return WARM_START_STATES
     if isinstance(value, bool | np.bool_):
         return bool(value)
-    raise TypeError(f"warm_start must be True, False or 'auto'; got {value!r}")
+    if isinstance(value, int | np.integer) and value >= 0:
+        return int(value)
+    raise TypeError(f"warm_start must be True, False, 'auto' or an integer >= 0; got {value!r}")
 
 
-def _large_mdp(tree) -> bool:
-    """Whether ``tree`` (a model's arguments) holds an MDP of at least
-    :data:`WARM_START_STATES` states."""
+def _large_mdp(tree, states: int) -> bool:
+    """Whether ``tree`` (a model's arguments) holds an MDP of at least ``states`` states."""
     leaves = jax.tree.leaves(tree, is_leaf=lambda x: isinstance(x, TabularMDP))
-    return any(isinstance(x, TabularMDP) and x.num_states >= WARM_START_STATES for x in leaves)
+    return any(isinstance(x, TabularMDP) and x.num_states >= states for x in leaves)
 
 
 def _warm_starts(opt, loss, model, guide, args, kwargs, constrain_fn, start, key, mode) -> tuple:
@@ -111,12 +114,13 @@ def _warm_starts(opt, loss, model, guide, args, kwargs, constrain_fn, start, key
     carried zero is not a constant XLA can fold). ``opt`` must be initialised
     (its ``linesearch`` known).
 
-    ``mode`` True: the solves must be warm-startable (``ValueError``
-    otherwise); ``"auto"``: those of at least :data:`WARM_START_STATES` states,
-    where they can be (else no starts; without such an MDP among the
-    arguments, the loss is not traced at all); False: none.
+    ``mode`` (:func:`_warm_start_mode`) True: the solves must be
+    warm-startable (``ValueError`` otherwise); an integer n: those of at least
+    n states, where they can be (else no starts; without such an MDP among
+    the arguments, the loss is not traced at all); False: none.
     """
-    if not mode or (mode == "auto" and not _large_mdp((args, kwargs))):
+    lenient = mode is not True and mode is not False
+    if mode is False or (lenient and not _large_mdp((args, kwargs), mode)):
         return ()
     strict = mode is True
     if opt.linesearch:
@@ -149,7 +153,7 @@ def _warm_starts(opt, loss, model, guide, args, kwargs, constrain_fn, start, key
         if strict:
             raise ValueError("warm_start=True: the loss runs no soft value iteration to warm-start")
         return ()
-    if mode == "auto" and min(v.shape[0] for v in found) < WARM_START_STATES:
+    if lenient and min(v.shape[0] for v in found) < mode:
         return ()
     return tuple(jnp.zeros(v.shape, v.dtype) for v in found)
 
@@ -185,7 +189,9 @@ def _warn_chunk(reports, live, stacklevel: int = 2) -> None:
                          stacklevel=stacklevel + 1)  # fmt: skip
 
 
-def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn, average_from=None):
+def _make_chunk_fn(
+    opt, loss, model, guide, args, kwargs, constrain_fn, average_from=None, world_inputs=False
+):
     """A ``(carry, key, (idx, mode)) -> (carry, (losses, reports))`` scan over one
     chunk of the problem ``args`` (see :func:`_make_scan`), jitted with the
     problem's :class:`~dgpirl_ppl.mdp.Demonstrations` as inputs and the rest
@@ -194,21 +200,28 @@ def _make_chunk_fn(opt, loss, model, guide, args, kwargs, constrain_fn, average_
     :func:`~dgpirl_ppl.inference.fit`) are one program, which :class:`Reusing`
     runs compiled once. The world's arrays stay constants: as inputs, XLA
     could no longer fold what depends on them alone, which moves a fit's
-    roundoff (DESIGN-NOTES.md, "One program for a world's demonstrations")."""
+    roundoff (DESIGN-NOTES.md, "One program for a world's demonstrations").
+    With ``world_inputs`` every array among ``args`` (the features, the MDP's
+    arrays) is an input too, so fits on other worlds of the same shapes run
+    one program as well (DESIGN-NOTES.md, "MaxEnt: one program per world
+    size, warm-started")."""
     scan = _make_scan(opt, loss, model, guide, kwargs, constrain_fn, average_from)
     nodes, tree = jax.tree.flatten(args, is_leaf=_is_demonstrations)
-    inputs = [x if _is_demonstrations(x) else None for x in nodes]
+    taken = [_is_demonstrations(x) or (world_inputs and _is_array(x)) for x in nodes]
+    inputs = [x if t else None for x, t in zip(nodes, taken, strict=True)]
 
     def rebuild(given):
-        return tree.unflatten(
-            [g if _is_demonstrations(x) else x for x, g in zip(nodes, given, strict=True)]
-        )
+        return tree.unflatten([g if t else x for x, g, t in zip(nodes, given, taken, strict=True)])
 
     @jax.jit
     def chunk_fn(carry, base_key, xs, given):
         return scan(carry, base_key, xs, rebuild(given))
 
     return _ProblemChunk(Reusing(chunk_fn), inputs)
+
+
+def _is_array(x) -> bool:
+    return isinstance(x, np.ndarray | jax.Array)
 
 
 def _is_demonstrations(x) -> bool:

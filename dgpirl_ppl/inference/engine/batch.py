@@ -151,7 +151,7 @@ def fit_batch(
     devices: Sequence[Any] | str | None = None,
     block_size: int | None = None,
     lanes: int | None = None,
-    warm_start: bool | str = "auto",
+    warm_start: bool | str | int = "auto",
     average_from: int | None = None,
     pad_demonstrations: bool = True,
     model_kwargs: Mapping[str, Any] | None = None,
@@ -202,7 +202,7 @@ def fit_batch(
             restart stops early, as for :func:`fit`.
         window: steps per averaging window, as for :func:`fit`.
         chunk_size: steps per compiled chunk, as for :func:`fit`.
-        warm_start: ``"auto"``, ``True`` or ``False``: start each step's soft
+        warm_start: ``"auto"``, ``True``, ``False`` or an integer: start each step's soft
             value iterations from the previous step's solutions, as for
             :func:`fit`.
         average_from: the step index from which the iterates are averaged

@@ -111,9 +111,10 @@ def fit(
     | FitResult
     | Sequence[Mapping[str, Any] | FitResult]
     | None = None,
-    warm_start: bool | str = "auto",
+    warm_start: bool | str | int = "auto",
     average_from: int | None = None,
     pad_demonstrations: bool = True,
+    world_inputs: bool = False,
     model_kwargs: Mapping[str, Any] | None = None,
     **kwargs: Any,
 ) -> FitResult:
@@ -171,7 +172,11 @@ def fit(
             ``WARM_START_STATES`` (4,096) states and so is every solve, and
             is cold otherwise (so a model that builds its MDP inside,
             from arguments that are not one, is fitted cold: pass ``True``);
-            ``False`` never. ``info["warm_start"]`` says what was done.
+            an integer n >= 0 as ``"auto"`` with n states in place of 4,096
+            (``run_method("maxent")`` uses 0: on a 32x32 world a MaxEnt fit
+            took a quarter less time warm, with the same EVDs to four
+            digits); ``False`` never. ``info["warm_start"]`` says what was
+            done.
         average_from: return the mean of the iterates instead of the last one
             (Polyak-Ruppert tail averaging): the points at which the steps
             from this step index on (0-based; 0 averages them all) found a
@@ -195,6 +200,16 @@ def fit(
             ``False`` for a model that fixes the number of demonstrations
             (a plate of its own size) or has a latent site per
             demonstration. The result's ``model_args`` are those given.
+        world_inputs: make every array among ``model_args`` (the features,
+            the MDP's arrays) an input of the compiled steps as well, so that
+            a fit on another world of the same shapes runs the same compiled
+            program instead of compiling its own (a MaxEnt fit on a new
+            32x32 world: about 0.7 s instead of 2.3 s). The default keeps
+            them constants, which XLA folds: the two differ in roundoff only,
+            which a non-convex fit can amplify, so ``run_method`` turns it on
+            for ``maxent`` alone (its concave likelihood ends at one optimum).
+            A model that reads its arguments' values while it is traced
+            (``np.asarray(features)``) needs the default.
         model_kwargs: keyword arguments of model and guide as a dict, for
             a model option whose name is one of ``fit``'s own (the model's
             ``seed``: ``model_kwargs={"seed": 3}``); merged with ``**kwargs``.
@@ -209,6 +224,8 @@ def fit(
     """
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
         raise TypeError(f"seed must be an integer; got {seed!r}")
+    if not isinstance(world_inputs, bool | np.bool_):
+        raise TypeError(f"world_inputs must be True or False; got {world_inputs!r}")
     model_kwargs = merge_model_kwargs(model_kwargs, kwargs)
     steps, restarts, window, chunk, loss = _settings(
         model, guide, steps, restarts, window, tol, chunk_size, loss
@@ -236,9 +253,8 @@ def fit(
             start, frozen = _start(svi, init_key, model_args, inits[r], model_kwargs)
         if chunk_fn is None:
             constrain_fn = svi.constrain_fn
-            chunk_fn = _make_chunk_fn(
-                opt, loss, model, guide, model_args, model_kwargs, constrain_fn, average_from
-            )
+            chunk_fn = _make_chunk_fn(opt, loss, model, guide, model_args, model_kwargs,
+                                      constrain_fn, average_from, world_inputs)  # fmt: skip
         if r == 0:
             starts = [start]
         else:
