@@ -520,20 +520,24 @@ pd.DataFrame([{"reward": label.replace("\n", ", "),
 #   structure for binary features, score as "tiles, row, col" does for MaxEnt
 #   and GPIRL, a little better for DGP-IRL (0.0000 against 0.0075) and MWAL,
 #   worse for MMP and LEARCH.
-# * **Which warned.** On FrozenLake one check fired, `agreement`, on LEARCH
-#   with the tiles: its greedy policy takes the demonstrated action 0.249 of
-#   the time against chance's 0.286 (EVD 0.4138), and on its fit of the
-#   scale-10 logs (0.2450 against 0.2504). The other fits' policies agree more
-#   often than chance, the other scale-10 fits by at most 0.02, so MMP on the
-#   tiles (0.343 against 0.291) and MWAL on "tiles, row, col" (0.350 against
-#   0.250) pass although they score about the zero reward's EVD. The `reach`
-#   check, which tests where the demonstrations end, is skipped on a slippery
-#   map. The other warnings are `loss` on MaxEnt's two CliffWalking fits, its
-#   loss still falling at 300 steps (its state-feature fit scores 97.06, its
-#   state-action fit 0.00), and on DGP-IRL's state-action fit there, which
-#   scores 0.00 too. So the checks catch some failed fits, not all, and
-#   a look at the learned reward itself (its EVD where a truth is known, its
-#   map) is still needed.
+# * **Which warned.** On FrozenLake two checks fired, both on fits with the
+#   tiles that score about the zero reward's EVD. `reach` on MMP (EVD 0.4146)
+#   and LEARCH (0.4138): the 14 episodes that end on the goal end there by
+#   choice (more than twice as often as a random policy would), and neither
+#   reward's greedy policy reaches it more often than a random one (MMP's
+#   message above: probability 0.000 against 0.002). `agreement` on LEARCH
+#   too: its greedy policy takes the demonstrated action 0.249 of the time
+#   against chance's 0.286, and on its fit of the scale-10 logs (0.2450
+#   against 0.2504), whose episodes never reach the goal, so `reach` has no
+#   end to test there. The other fits' policies agree more often than chance,
+#   the other scale-10 fits by at most 0.02, so MWAL on "tiles, row, col"
+#   (0.350 against 0.250, EVD 0.4008) passes although it scores about the
+#   zero reward's EVD. The other warnings are `loss` on MaxEnt's two
+#   CliffWalking fits, its loss still falling at 300 steps (its state-feature
+#   fit scores 97.06, its state-action fit 0.00), and on DGP-IRL's
+#   state-action fit there, which scores 0.00 too. So the checks catch some
+#   failed fits, not all, and a look at the learned reward itself (its EVD
+#   where a truth is known, its map) is still needed.
 # * **Learned against true transitions.** The logs try 155 of the 212
 #   state-action pairs of non-terminal states; the learned model is 0.211 from
 #   the true one in total variation on those (0.392 over all pairs, where an
