@@ -20,7 +20,9 @@ At scale 10 the expert is close to uniform on this map (its largest action
 probability averages 0.27, and few episodes reach the goal): there is little
 to learn from its logs with either model.
 
-The target: the learned model's EVD within 0.05 of the true model's.
+The target: the learned model's EVD within 0.05 of the true model's. ``--page``
+writes the section ``learned_transitions`` (README features) or
+``learned_transitions_tiles`` (``--features tiles``).
 """
 
 from __future__ import annotations
@@ -70,7 +72,7 @@ def main(argv=None) -> int:
     p.add_argument("--methods", default="maxent,gpirl,dgpirl")
     p.add_argument("--features", choices=("readme", "tiles"), default="readme")
     p.add_argument("--scale", type=float, default=100.0, help="the expert's inverse temperature")
-    add_page_argument(p, "learned_transitions")
+    add_page_argument(p, "learned_transitions", "learned_transitions_tiles")
     args = p.parse_args(argv)
     machine = header("float64")
     print(machine, flush=True)
@@ -138,7 +140,7 @@ def main(argv=None) -> int:
     tail = ["", "The target, the learned model's EVD within 0.05 of the true model's:", ""]
     write_pages(
         args.page,
-        "learned_transitions",
+        "learned_transitions" + ("" if args.features == "readme" else f"_{args.features}"),
         machine,
         lines + tail + [f"- {v}" for v in verdicts],
         about,
