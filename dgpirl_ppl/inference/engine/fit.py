@@ -204,7 +204,7 @@ def fit(
             the MDP's arrays) an input of the compiled steps as well, so that
             a fit on another world of the same shapes runs the same compiled
             program instead of compiling its own (a MaxEnt fit on a new
-            32x32 world: about 0.7 s instead of 2.3 s). The default keeps
+            32x32 world: about 1 s instead of 2.3 s). The default keeps
             them constants, which XLA folds: the two differ in roundoff only,
             which a non-convex fit can amplify, so ``run_method`` turns it on
             for ``maxent`` alone (its concave likelihood ends at one optimum).
