@@ -11,8 +11,9 @@ temporary folder for the whole run (made by the first process, inherited by
 every child through ``JAX_COMPILATION_CACHE_DIR``, removed at the end),
 compiles each of them once. Set ``JAX_COMPILATION_CACHE_DIR`` yourself to
 keep a cache between runs; ``DGPIRL_TEST_NO_CACHE=1`` turns it off. For the
-same reason XLA compiles without LLVM optimisation (``XLA_FLAGS``, inherited by
-the children too; ``DGPIRL_TEST_DEFAULT_XLA=1`` keeps XLA's defaults).
+same reason XLA compiles without its fusion emitters and LLVM optimisation
+(``XLA_FLAGS``, inherited by the children too; ``DGPIRL_TEST_DEFAULT_XLA=1``
+keeps XLA's defaults): on 2 cores that halves the suite's time.
 
 With ``pytest -n`` (pytest-xdist; the README's command uses a worker per
 core, at most four) the tests known to take longest -- the notebook runs,
@@ -29,14 +30,10 @@ import tempfile
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 # Compile fast rather than run fast: the suite's programs run for milliseconds,
-# and LLVM's optimisation lengthens a fit's compile time (tests/inference/test_bound.py
-# alone: 52 s at level 0 against 70 s with XLA's defaults). XLA's legacy emitters
-# (--xla_cpu_use_fusion_emitters=false) were faster still (30 s), but the suite's
-# workers crashed inside XLA's compile and executable serialisation eight times with
-# them, always in that module's late compiles (DESIGN-NOTES.md, "One test module of
-# the suite without the persistent cache"), so the suite keeps XLA's own emitters.
+# and XLA's fusion emitters and LLVM optimisation double a fit's compile time
+# (a 3-step AutoNormal fit of dgpirl: 32 s -> 16 s, the same loss to the digit).
 # Flags already in XLA_FLAGS come after ours, so they win.
-_FAST_COMPILE = "--xla_backend_optimization_level=0"
+_FAST_COMPILE = "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"
 _XLA_FLAGS = os.environ.get("XLA_FLAGS", "")
 if not os.environ.get("DGPIRL_TEST_DEFAULT_XLA") and not _XLA_FLAGS.startswith(_FAST_COMPILE):
     # (children inherit the flags already prepended: add them once)
@@ -53,13 +50,6 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-# Eager operations run inline, not dispatched asynchronously (read when the CPU
-# client is made, so before any computation): the suite's workers crashed inside
-# jaxlib (compiling, or (de)serialising an executable for the cache) while earlier
-# eager work may still have been running (DESIGN-NOTES.md, "One test module of the
-# suite without the persistent cache"). DGPIRL_TEST_ASYNC_DISPATCH=1 keeps JAX's default.
-if not os.environ.get("DGPIRL_TEST_ASYNC_DISPATCH"):
-    jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 
 @pytest.fixture
