@@ -165,7 +165,8 @@ print(lap.fit)
 # hyperparameters) and puts a Gaussian over the latents that do not live on the
 # states, V and f: at the mode of the log joint with B and D at their conditional
 # means (a few Newton steps from the fitted point), with the exact Hessian through
-# the planner as precision, and the reward linearised around the mode. It takes
+# the planner as precision (raised to the prior's where it is lower: no direction
+# wider than the prior), and the reward linearised around the mode. It takes
 # seconds on top of the fit; the time below includes the paper fit's.
 
 # %%
@@ -177,7 +178,7 @@ results["fast (laplace_posterior)"] = (draws, paper_seconds + time.perf_counter(
 info = fast.info["laplace"]
 print(f"{info['dimension']} Gaussian dimensions ({', '.join(info['sites'])}), "
       f"{info['newton_steps']} Newton steps, largest gradient entry {info['max_abs_grad']:.1e}, "
-      f"{info['clipped']} clipped directions")  # fmt: skip
+      f"{info['clipped']} directions raised to the prior's precision")  # fmt: skip
 
 # %% [markdown]
 # ## 5. NUTS
@@ -226,15 +227,15 @@ dp.inference.identified_diagnostics(nuts, mdp).round(3)
 
 # %% [markdown]
 # The centred reward and the soft policy pass the usual thresholds (R-hat at most
-# 1.01, bulk ESS at least 100 per chain): R-hat 1.006 for both, bulk ESS 1,170
-# and 1,102 of 2,000 draws, no divergences, trees of median depth 6 (47 leapfrog
+# 1.01, bulk ESS at least 100 per chain): R-hat 1.004 and 1.005, bulk ESS 697
+# and 753 of 2,000 draws, no divergences, trees of median depth 5 (37 leapfrog
 # steps per draw on average). The reward itself, whose level only the prior
-# informs, mixes more slowly: R-hat 1.017, over the threshold, and bulk ESS 346,
+# informs, mixes more slowly: R-hat 1.025, over the threshold, and bulk ESS 165,
 # short of 400, so its level carries a larger Monte-Carlo error than the rest;
 # longer chains would settle it. The comparisons below lean on the posterior mean and the centred
 # reward. (Notebook 04 runs the same sampler at its own fit: there the centred
 # reward and the soft policy pass, and the reward's level passes too, with R-hat
-# 1.007 and bulk ESS 521.)
+# 1.007 and bulk ESS 528.)
 
 # %% [markdown]
 # ## Side by side
@@ -275,23 +276,23 @@ pd.DataFrame(rows).set_index("scheme").round(3)
 # rewards (EVD 0.39 and 0.37); the paper's guide and the fast posterior (a Laplace
 # approximation a few Newton steps from the paper fit's point) both reach 1.31,
 # and AutoNormal 1.59. So NUTS at the paper fit's hyperparameters finds a better
-# posterior-mean reward than the fit's own point. The fast posterior costs 18 s on
-# top of the 10 s fit, NUTS 167 s. Laplace's MAP fit ran to its 1000-step limit
+# posterior-mean reward than the fit's own point. The fast posterior costs 21 s on
+# top of the 8 s fit, NUTS 143 s. Laplace's MAP fit ran to its 1000-step limit
 # without meeting its stopping tolerance (`converged=False` above; AutoNormal's
 # too, at its 2000 steps), so its mode, and the curvature it takes there, are
 # approximate. The centred means are closest to NUTS's for AutoNormal (0.20 on
-# average) and Laplace (0.37); the paper's guide and the fast posterior are 0.59
-# and 0.64 away. The standard deviations of the centred reward, averaged over
-# states: 0 for the paper's guide, 0.40 for AutoNormal, 1.00 for Laplace, 0.74
-# for the fast posterior and 0.60 for NUTS. On the reward itself every family
-# with a spread is wider (1.18 for NUTS), the reward's level being left to the
+# average) and Laplace (0.40); the paper's guide and the fast posterior are 0.54
+# and 0.61 away. The standard deviations of the centred reward, averaged over
+# states: 0 for the paper's guide, 0.40 for AutoNormal, 1.00 for Laplace, 0.69
+# for the fast posterior and 0.61 for NUTS. On the reward itself every family
+# with a spread is wider (1.24 for NUTS), the reward's level being left to the
 # prior.
 
 # %% [markdown]
 # Centred posterior means on one colour scale (top) and standard deviations of the
 # centred reward on another (bottom): zero everywhere for the paper's point-mass
 # reward, about two thirds of NUTS's for mean-field AutoNormal, about 1.7 times
-# NUTS's for Laplace over every latent, and about a fifth above NUTS's for the fast
+# NUTS's for Laplace over every latent, and about 14% above NUTS's for the fast
 # posterior.
 
 # %%
@@ -317,8 +318,8 @@ plt.show()
 # %% [markdown]
 # Reading the comparison: points on the diagonal agree with NUTS. The centred means
 # of Laplace, the paper's guide and the fast posterior lie along steeper lines
-# than the diagonal (more extreme rewards than NUTS's mean: up to 2.5 where NUTS
-# has 1.9, down to −3.1 where it has −1.3); AutoNormal's lie nearest the
+# than the diagonal (more extreme rewards than NUTS's mean: up to about 2.4 where
+# NUTS has 1.9, down to about −2.9 where it has −1.3); AutoNormal's lie nearest the
 # diagonal, yet its reward's EVD is the worst of the five (1.59): a mean reward
 # close to NUTS's state by state is not one that makes the agent act as NUTS's
 # does. On the right, the fast posterior lies above the diagonal in most states

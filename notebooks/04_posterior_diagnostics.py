@@ -149,14 +149,14 @@ print(f"step size per chain: {stats['step_size'].mean('draw').values.round(4).to
 
 # %% [markdown]
 # On what the demonstrations identify, **these chains have converged** by the
-# thresholds above: R-hat is at most 1.005 over every state of the centred reward
-# and every action of the soft policy, whose smallest bulk ESS are 1,299 and 1,437
-# of 2,000 draws (tail ESS at least 1,391). The reward itself, whose level only the
+# thresholds above: R-hat is at most 1.006 over every state of the centred reward
+# and every action of the soft policy, whose smallest bulk ESS are 965 and 1,121
+# of 2,000 draws (tail ESS at least 1,145). The reward itself, whose level only the
 # prior informs, mixes more slowly but passes too: R-hat 1.007 with a bulk ESS of
-# 521. The weakly identified latents lag, as expected: V, B and D reach R-hat 1.026
-# with a bulk ESS of 127 to 131, f 1.024 and 159; they are not reported on. There
-# are no divergences, trees of depth 6.0 on average (at most 6, under the cap of
-# 10) and step sizes of 0.076 to 0.093. Started from a uniform draw with a
+# 528. The weakly identified latents lag, as expected: V, B and D reach R-hat
+# 1.050 to 1.051 with a bulk ESS of 78, f 1.033 and 120; they are not reported on.
+# There are no divergences, trees of depth 5.9 on average (at most 9, under the
+# cap of 10) and step sizes of 0.089 to 0.105. Started from a uniform draw with a
 # diagonal mass matrix instead, the same sampler took trees of depth 8 (255
 # leapfrog steps) on every draw and had not converged after 2 × 300 draws (R-hat
 # 1.025 on the reward; `DESIGN-NOTES.md` has the comparison).
@@ -228,11 +228,11 @@ ax.figure
 
 # %% [markdown]
 # (Squares mark the start states; the paths are offset slightly so that they do not
-# hide each other.) Here one of the 16 demonstrations has k above 0.7: number 15
-# (k 0.78), half of whose steps are in states that no other demonstration visits;
-# the next, number 1 (k 0.69), has a quarter, and number 7 (k 0.61) none, while
-# number 8, with three quarters, has k 0.43; over all 16 the rank correlation of
-# k and novelty is 0.43.
+# hide each other.) Here one of the 16 demonstrations has k above 0.7: number 1
+# (k 0.85), a quarter of whose steps are in states that no other demonstration
+# visits; the next, number 8 (k 0.62), has three quarters, while numbers 10 and 7
+# (k 0.61 and 0.60) have none; over all 16 the rank correlation of k and novelty
+# is 0.25.
 #
 # ## Posterior predictive demonstrations
 #
@@ -257,6 +257,9 @@ lo, hi = np.quantile(rep_visits, [0.05, 0.95], axis=0)
 inside = np.mean((visits >= lo) & (visits <= hi))
 print(f"{len(rep_visits)} replicated sets of demonstrations")
 print(f"observed visits inside the 90% predictive interval: {100 * inside:.0f}% of states")
+top_state = int(np.argmax(visits))
+print(f"most visited state {top_state}: {visits[top_state]} visits, predictive mean "
+      f"{rep_visits.mean(0)[top_state]:.1f} (90% interval {lo[top_state]:.0f} to {hi[top_state]:.0f})")  # fmt: skip
 
 # %%
 display(dp.plotting.plot_rewards(
@@ -276,23 +279,29 @@ plt.show()
 # reward explains (the posterior undervalues them); far below, the reverse. With a
 # handful of trajectories the predictive intervals are wide, so this check detects
 # gross misfit only. Here every state's observed count is inside its 90% interval,
-# but the intervals span most of the range: the most visited state (15 visits) has
-# a predictive mean of about 8.
+# but the intervals span most of the range: the most visited state (state 5, 15
+# visits) has a predictive mean of 8.2 and a 90% interval from 1 to 18.
 #
 # ## Where the reward is uncertain
 #
 # The posterior standard deviation should be largest where the demonstrations say
-# least. For the reward itself it lies between about 1.05 and 1.4 in every state: most
+# least. For the reward itself it lies between 1.05 and 1.38 in every state: most
 # of it is common to all states, the reward's overall level, which the MaxEnt
 # likelihood cannot see. The centred reward r − mean_s r removes that shift (the
 # map shows its posterior mean and standard deviation): its standard deviation
-# falls from 0.5 to 0.85 in states visited at most twice to about 0.4 in the most
-# visited ones.
+# is 0.51 to 0.85 in states visited at most twice and 0.41 to 0.53 in those
+# visited 7 to 15 times.
 
 # %%
 std = reward_draws.std(0)
 centred_draws = reward_draws - reward_draws.mean(1, keepdims=True)
 centred_std = centred_draws.std(0)
+print(f"posterior std of the reward: {std.min():.2f} to {std.max():.2f} over the states")
+for few, many in [(0, 2), (3, 6), (7, visits.max())]:
+    where = (visits >= few) & (visits <= many)
+    if where.any():
+        print(f"centred reward's std in states visited {few} to {many} times: "
+              f"{centred_std[where].min():.2f} to {centred_std[where].max():.2f}")  # fmt: skip
 display(dp.plotting.plot_reward_uncertainty(world, centred_draws.mean(0), centred_std))
 fig, ax = plt.subplots(figsize=(4.2, 3.2), layout="constrained")
 jitter = np.random.default_rng(0).uniform(-0.15, 0.15, visits.size)

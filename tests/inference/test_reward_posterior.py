@@ -127,6 +127,68 @@ def test_auto_posterior_draws_on_training_and_transfer_worlds(method):
     assert_allclose(rm.predict(world.features), rm.reward)
 
 
+def _prior_precision(fit, sites):
+    """The Gaussian sites' prior precision, block-diagonal in theta's order (each
+    site's rows of its MultivariateNormal, flattened row-major), from their
+    scale_tril by numpy."""
+    from numpyro.handlers import seed, substitute, trace
+
+    model = substitute(fit.model, data={k: np.asarray(v) for k, v in fit.params.items()})
+    tr = trace(seed(model, 0)).get_trace(*fit.model_args, **(fit.model_kwargs or {}))
+    blocks = []
+    for name in sites:
+        fn, rows = tr[name]["fn"], int(np.prod(np.shape(tr[name]["value"])[:-1]))
+        while not hasattr(fn, "scale_tril"):
+            fn = fn.base_dist
+        L = np.broadcast_to(np.asarray(fn.scale_tril), (rows,) + np.shape(fn.scale_tril)[-2:])
+        blocks += [np.linalg.inv(Li @ Li.T) for Li in L]
+    from scipy.linalg import block_diag
+
+    return block_diag(*blocks)
+
+
+def test_the_laplace_posterior_is_no_wider_than_the_prior():
+    """floor="prior": P^(1/2) Sigma P^(1/2) has no eigenvalue above 1 (P the prior
+    precision of V and f, built here by numpy from their factors); the saddle-free
+    rule (a number as floor) exceeds it on this short fit, along the directions
+    the prior rule counts as clipped, and agrees with it along the others."""
+    world = dp.worlds.objectworld(6, seed=1)
+    demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=6, length=6)
+    fit = run_method("dgpirl", world.features, world.mdp, demos, steps=20).fit
+    bounded, free = (laplace_posterior(fit, floor=f) for f in ("prior", 1e-8))
+    info = bounded.info["laplace"]
+    assert info["floor"] == "prior" and free.info["laplace"]["floor"] == 1e-8
+    assert_allclose(bounded.guide.loc, free.guide.loc)  # the same mode
+    P = _prior_precision(fit, info["sites"])
+    R = np.linalg.cholesky(P)
+
+    def whitened(post):
+        return np.linalg.eigvalsh(R.T @ np.asarray(post.guide.covariance) @ R)
+
+    assert np.max(whitened(bounded)) <= 1 + 1e-8
+    assert np.max(whitened(free)) > 1.01  # the old rule was wider than the prior
+    assert 0 < info["clipped"] < info["dimension"]
+    # At a proper mode (no negative curvature: the old rule took H itself) the
+    # prior rule only caps the whitened variances at 1.
+    assert free.info["laplace"]["clipped"] == 0
+    assert_allclose(
+        np.sort(whitened(bounded)), np.minimum(np.sort(whitened(free)), 1.0), rtol=1e-6, atol=1e-9
+    )
+
+
+def test_the_prior_bound_needs_gaussian_priors(tiny):
+    """A horseshoe's half-Cauchy scales are no Gaussian on the reals: their curvature at
+    the mode bounds nothing, so the saddle-free rule is used (and said); MaxEnt's
+    Normal weights take the bound."""
+    X, mdp, demos, _ = tiny
+    plain = run_method("maxent", X, mdp, demos, steps=20, posterior="auto")
+    assert plain.posterior.info["laplace"]["floor"] == "prior"
+    shrunk = run_method("maxent", X, mdp, demos, steps=20, posterior="auto", prior="horseshoe")
+    info = shrunk.posterior.info["laplace"]
+    assert info["floor"] == dp.inference.posteriors.reward_posterior.EIGEN_FLOOR
+    assert set(info["sites"]) >= {"w_tau", "w_lambda"}
+
+
 def test_nuts_posterior_through_run_method():
     world = dp.worlds.objectworld(5, seed=1)
     demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=6, length=6)
@@ -199,6 +261,9 @@ def test_posterior_errors(tiny):
         laplace_posterior(rm.fit, newton_steps=-1)
     with pytest.raises(ValueError, match="not global latent sites"):
         laplace_posterior(rm.fit, sites=["nope"])
+    for floor in ("exact", 0.0, 1.5, True):
+        with pytest.raises(ValueError, match='floor must be "prior" or lie in'):
+            laplace_posterior(rm.fit, floor=floor)
     with pytest.raises(TypeError, match="posterior must come from"):
         posterior_rewards(rm.fit, 3)
     post = laplace_posterior(rm.fit)

@@ -18,10 +18,19 @@ toolkit's GPIRL scheme, ...) into a posterior over rewards in seconds:
 3. **The mode** is refined from the fitted point by damped Newton steps
    (a few; a PaperGuide fit is already close), and the **precision** is the
    exact negative Hessian there (``jax.hessian`` through the implicit
-   planner). Where the curvature is not positive (a saddle, or a mode not
-   reached) the precision takes the eigenvalue's absolute value, raised to
-   at least ``floor`` x the largest (``info["clipped"]`` counts such
-   directions; 0 at a proper mode).
+   planner), **bounded below by the prior's** (``floor="prior"``, the
+   default): in the coordinates where the Gaussian sites' prior precision P
+   is the identity, every eigenvalue of the precision below 1 is raised to 1.
+   A direction in which the likelihood's curvature is negative (the reward
+   is not linear in ``V``: a saddle, or a mode not reached) then keeps the
+   prior's width instead of a wider one, so no interval is wider than the
+   prior's along any direction of the Gaussian. ``info["clipped"]`` counts
+   the raised directions. The bound needs every Gaussian site's prior to be
+   a Gaussian on the reals (``V``, ``f``, ``u``, ``w``: then P is the prior's
+   own precision); with a number as ``floor``, or a prior of another kind
+   (a horseshoe's half-Cauchy scales, whose curvature at the mode says
+   nothing of their width), the precision takes each eigenvalue's absolute
+   value, raised to at least ``floor`` x the largest.
 
 Draws are made the NumPyro way: :class:`LaplaceGuide` is a guide (one
 multivariate normal over the flattened global sites, the rest as point
@@ -44,6 +53,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpyro.distributions as dist
 from jax.flatten_util import ravel_pytree
 from numpyro.distributions import constraints
 from numpyro.distributions.transforms import biject_to
@@ -79,7 +89,7 @@ def laplace_posterior(
     *args: Any,
     sites: Sequence[str] | None = None,
     newton_steps: int = NEWTON_STEPS,
-    floor: float = EIGEN_FLOOR,
+    floor: float | str = "prior",
     predictive: str = "linear",
     model_kwargs: dict | None = None,
 ) -> Any:
@@ -98,9 +108,13 @@ def laplace_posterior(
             docstring); every other global latent stays at its fitted value.
         newton_steps: at most this many damped Newton steps refine the mode
             from the fitted point (0: the fitted point itself).
-        floor: the precision's eigenvalues are replaced by their absolute
-            values, raised to at least ``floor`` x the largest (a saddle or a
-            flat direction stays finite).
+        floor: ``"prior"`` (default): the precision is bounded below by the
+            Gaussian sites' prior precision (no direction wider than the
+            prior; see the module docstring); a number in (0, 1): the
+            precision's eigenvalues are replaced by their absolute values,
+            raised to at least ``floor`` x the largest (a saddle or a flat
+            direction stays finite; the rule, with :data:`EIGEN_FLOOR`, for
+            priors that are not Gaussian on the reals).
         predictive: how a draw of the Gaussian sites becomes a reward:
             ``"linear"`` (default, :class:`LinearizedReward`: the reward
             linearised at the mode), ``"mean"`` (the model, its per-state
@@ -115,15 +129,16 @@ def laplace_posterior(
         (num, S') draws on any world) and
         :func:`~dgpirl_ppl.inference.predict_reward` (the reward at the mode).
         ``info["laplace"]`` holds ``sites``, ``newton_steps`` run,
-        ``clipped`` eigenvalues, the log joint before and after refining,
+        ``clipped`` eigenvalues, ``floor`` (the rule used: ``"prior"`` or
+        the number), the log joint before and after refining,
         the gradient's largest entry at the mode, and ``seconds``.
     """
     if isinstance(newton_steps, bool) or int(newton_steps) != newton_steps or newton_steps < 0:
         raise ValueError(f"newton_steps must be a non-negative integer; got {newton_steps!r}")
     if predictive not in PREDICTIVES:
         raise ValueError(f"predictive must be one of {PREDICTIVES}; got {predictive!r}")
-    if not 0.0 < float(floor) < 1.0:
-        raise ValueError(f"floor must lie in (0, 1); got {floor!r}")
+    if floor != "prior" and (isinstance(floor, (str, bool)) or not 0.0 < float(floor) < 1.0):
+        raise ValueError(f'floor must be "prior" or lie in (0, 1); got {floor!r}')
     fit_result = as_fit(fit_result, args, model_kwargs, "laplace_posterior")
     t0 = time.perf_counter()
     return _laplace_at(fit_result, _split(fit_result, sites), newton_steps, floor, predictive, t0)
@@ -133,7 +148,7 @@ def _laplace_at(
     fit_result: Any,
     split: _Split,
     newton_steps: int = NEWTON_STEPS,
-    floor: float = EIGEN_FLOOR,
+    floor: float | str = "prior",
     predictive: str = "linear",
     t0: float | None = None,
 ) -> Any:
@@ -167,7 +182,7 @@ def _laplace_at(
         if float(jnp.max(jnp.abs(g))) <= 1e-8 * (1.0 + abs(float(lp))):
             steps -= 1
             break
-        evals, evecs, _ = _saddle_free(H, floor)
+        evals, evecs, _ = _saddle_free(H, EIGEN_FLOOR if floor == "prior" else floor)
         step = (evecs / evals) @ (evecs.T @ g)
         for _ in range(30):  # backtrack until the log joint does not fall
             new = theta + step
@@ -180,9 +195,7 @@ def _laplace_at(
             break
         theta, lp, g = new, new_lp, new_g
         H = -hessian(theta)
-    evals, evecs, clipped = _saddle_free(H, floor)
-    # The covariance U diag(1/e) U^T, and its Cholesky factor for the draws.
-    cov = (evecs / evals) @ evecs.T
+    cov, clipped, floor = _covariance(H, floor, model, split, unravel, theta)
     scale_tril = jnp.linalg.cholesky(0.5 * (cov + cov.T))
     if not bool(jnp.all(jnp.isfinite(scale_tril))):
         raise FloatingPointError("laplace_posterior: the covariance has no Cholesky factor")
@@ -200,6 +213,7 @@ def _laplace_at(
         "dimension": int(theta.shape[0]),
         "newton_steps": int(steps),
         "clipped": clipped,
+        "floor": floor,
         "log_joint_fitted": float(lp0),
         "log_joint_mode": float(lp),
         "max_abs_grad": float(jnp.max(jnp.abs(g))),
@@ -221,6 +235,7 @@ class _Split:
     fixed: dict
     structure: Structure
     transforms: dict  # Gaussian sites not on the reals: their bijection from it
+    gaussian_prior: bool  # every Gaussian site's prior a Gaussian on the reals
 
 
 def _split(fit_result: Any, sites: Sequence[str] | None) -> _Split:
@@ -245,29 +260,40 @@ def _split(fit_result: Any, sites: Sequence[str] | None) -> _Split:
             f"sites {unknown} are not global latent sites of the model; choose from {latent}"
         )
     fixed = {k: start[k] for k in latent if k not in gaussian}
-    transforms = _transforms(model, params, args, kwargs, gaussian)
-    return _Split(args, kwargs, params, plate, start, gaussian, fixed, sites_of, transforms)
+    transforms, gaussian_prior = _site_priors(model, params, args, kwargs, gaussian)
+    return _Split(
+        args, kwargs, params, plate, start, gaussian, fixed, sites_of, transforms, gaussian_prior
+    )
 
 
-def _transforms(model, params, args, kwargs, names) -> dict[str, Any]:
-    """``{site: biject_to(support)}`` of the named sites whose support is not the reals."""
+def _site_priors(model, params, args, kwargs, names) -> tuple[dict[str, Any], bool]:
+    """``{site: biject_to(support)}`` of the named sites whose support is not the reals,
+    and whether every named site's prior is a Gaussian on the reals (a ``Normal`` or
+    ``MultivariateNormal``, maybe made independent: its Hessian is its precision)."""
     with block():
         tr = trace(seed(substitute(model, data=params), 0)).get_trace(*args, **kwargs)
-    out = {}
+    out, gaussian = {}, True
     for name in names:
-        support = tr[name]["fn"].support
+        fn = tr[name]["fn"]
+        support = fn.support
         if support is not constraints.real and not (
             isinstance(support, constraints.independent)
             and support.base_constraint is constraints.real
         ):
             out[name] = biject_to(support)
-    return out
+        while isinstance(fn, (dist.Independent, dist.ExpandedDistribution)):
+            fn = fn.base_dist
+        gaussian &= name not in out and isinstance(fn, (dist.Normal, dist.MultivariateNormal))
+    return out, gaussian
 
 
-def _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs, transforms=None):
+def _collapsed_log_joint(
+    model, params, fixed, plate, unravel, args, kwargs, transforms=None, only=None
+):
     """theta -> log joint with the per-state latents at their conditional means; the
     sites in ``transforms`` are ``transform(theta's slice)``, their density in
-    theta's space (the log Jacobian added)."""
+    theta's space (the log Jacobian added). ``only``: score those sites alone
+    (the Gaussian sites' prior)."""
     transforms = transforms or {}
 
     def log_joint(theta):
@@ -282,6 +308,8 @@ def _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs, tra
         for site in tr.values():
             if site["type"] != "sample" or not site["is_observed"]:
                 continue  # the per-state latents: at their means, not scored
+            if only is not None and site["name"] not in only:
+                continue
             lp = site["fn"].log_prob(site["value"])
             if site.get("mask") is not None:
                 lp = jnp.where(site["mask"], lp, 0.0)
@@ -291,6 +319,36 @@ def _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs, tra
         return total
 
     return log_joint
+
+
+def _covariance(H, floor, model, split: _Split, unravel, theta):
+    """``(covariance, clipped directions, the floor rule used)`` of precision ``H``."""
+    if floor == "prior" and split.gaussian_prior:
+        prior = _collapsed_log_joint(
+            model, split.params, split.fixed, split.plate, unravel,
+            split.args, split.kwargs, split.transforms, only=set(split.gaussian),
+        )  # fmt: skip
+        P = -jax.hessian(prior)(theta)
+        L = jnp.linalg.cholesky(0.5 * (P + P.T))
+        if bool(jnp.all(jnp.isfinite(L))):
+            return (*_bounded_by(H, L), "prior")
+    if floor == "prior":  # a prior off the reals or not Gaussian (a horseshoe's scales)
+        floor = EIGEN_FLOOR  # its Hessian at the mode is no bound on its width
+    evals, evecs, clipped = _saddle_free(H, floor)
+    # The covariance U diag(1/e) U^T.
+    return (evecs / evals) @ evecs.T, clipped, float(floor)
+
+
+def _bounded_by(H: jax.Array, L: jax.Array) -> tuple[jax.Array, int]:
+    """The covariance of precision H raised to at least L L^T (in L's whitened
+    coordinates, eigenvalues below 1 set to 1), and how many were raised."""
+    Li_H = jax.scipy.linalg.solve_triangular(L, 0.5 * (H + H.T), lower=True)
+    M = jax.scipy.linalg.solve_triangular(L, Li_H.T, lower=True)  # L^-1 H L^-T
+    evals, evecs = jnp.linalg.eigh(0.5 * (M + M.T))
+    raised = jnp.maximum(evals, 1.0)
+    # Sigma = L^-T U diag(1/e) U^T L^-1
+    A = jax.scipy.linalg.solve_triangular(L.T, evecs, lower=False)
+    return (A / raised) @ A.T, int(jnp.sum(evals < 1.0))
 
 
 def _saddle_free(H: jax.Array, floor: float) -> tuple[jax.Array, jax.Array, int]:
