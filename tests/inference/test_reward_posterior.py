@@ -45,11 +45,9 @@ def _numpy_log_joint(w, X, P, demos):
     return norm.logpdf(w).sum() + np.log(pi[s, a]).sum()
 
 
-def test_maxent_laplace_is_the_mode_and_hessian_of_the_log_joint(tiny):
-    X, mdp, demos, P = tiny
-    rm = run_method("maxent", X, mdp, demos, steps=40, posterior="auto")
-    post = rm.posterior
-    assert isinstance(post.guide, LaplaceGuide) and post.info["laplace"]["sites"] == ["w"]
+def _assert_mode_and_hessian(post, X, P, demos):
+    """post's mean is the mode of the numpy log joint and its precision the negative
+    Hessian there (central finite differences)."""
     mode = np.asarray(post.guide.loc)
     h, F = 1e-4, len(mode)
     eye = np.eye(F) * h
@@ -65,13 +63,52 @@ def test_maxent_laplace_is_the_mode_and_hessian_of_the_log_joint(tiny):
     )  # fmt: skip
     precision = np.linalg.inv(np.asarray(post.guide.covariance))
     assert_allclose(precision, -hess, rtol=1e-4, atol=1e-6)
+
+
+def test_maxent_laplace_is_the_mode_and_hessian_of_the_log_joint(tiny):
+    X, mdp, demos, P = tiny
+    rm = run_method("maxent", X, mdp, demos, steps=40, posterior="auto")
+    post = rm.posterior
+    assert isinstance(post.guide, LaplaceGuide) and post.info["laplace"]["sites"] == ["w"]
+    _assert_mode_and_hessian(post, X, P, demos)
     assert post.info["laplace"]["clipped"] == 0
+    mode = np.asarray(post.guide.loc)
 
     draws = rm.sample(4000, seed=3)
     assert draws.shape == (4000, 10)
     # Draws of r = X w: mean X mode, covariance X Sigma X^T (sampling error ~ 1/sqrt(4000)).
     assert_allclose(draws.mean(0), X @ mode, atol=0.1)
     assert_allclose(np.cov(draws.T), X @ np.asarray(post.guide.covariance) @ X.T, atol=0.1)
+
+
+def test_a_posterior_on_another_world_of_the_same_size_runs_the_first_ones_program(tiny):
+    """The Laplace programs take the world as inputs: a second world of the same
+    shapes compiles nothing new, and its posterior is its own (numpy's mode and
+    Hessian of its log joint; the same as with no program kept)."""
+    from dgpirl_ppl.inference.engine import _programs
+
+    X, mdp, demos, P = tiny
+    # Another world: its features, transitions' probabilities and demonstrations
+    # (the successor lists and their predecessor index keep their shapes).
+    rng = np.random.default_rng(5)
+    probs = rng.dirichlet(np.ones(3), size=(10, 3))
+    mdp_b = dp.TabularMDP(np.asarray(mdp.successors), probs, 0.9)
+    X_b = rng.normal(size=(10, 3))
+    policy = dp.soft_value_iteration(mdp_b, X_b @ np.array([-1.0, 0.5, 0.8])).policy
+    demos_b = dp.sample_demonstrations(jax.random.PRNGKey(6), mdp_b, policy, num=12, length=6)
+    fit_a = run_method("maxent", X, mdp, demos, steps=40).fit
+    fit_b = run_method("maxent", X_b, mdp_b, demos_b, steps=40).fit
+    _programs.clear()
+    laplace_posterior(fit_a)
+    kept = _programs.size()
+    assert kept == 2  # the log joint's and the prior's
+    post = laplace_posterior(fit_b)
+    assert _programs.size() == kept
+    _assert_mode_and_hessian(post, X_b, ref.dense(np.asarray(mdp.successors), probs), demos_b)
+    _programs.clear()
+    alone = laplace_posterior(fit_b)
+    assert_allclose(post.guide.loc, alone.guide.loc, rtol=1e-10)
+    assert_allclose(post.guide.covariance, alone.guide.covariance, rtol=1e-10)
 
 
 def test_dgpirl_laplace_log_joint_is_the_paper_bound_up_to_a_constant():

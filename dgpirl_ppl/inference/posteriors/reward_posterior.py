@@ -17,7 +17,7 @@ toolkit's GPIRL scheme, ...) into a posterior over rewards in seconds:
    is the exact log joint.
 3. **The mode** is refined from the fitted point by damped Newton steps
    (a few; a PaperGuide fit is already close), and the **precision** is the
-   exact negative Hessian there (``jax.hessian`` through the implicit
+   exact negative Hessian there (Hessian-vector products through the implicit
    planner), **bounded below by the prior's** (``floor="prior"``, the
    default): in the coordinates where the Gaussian sites' prior precision P
    is the identity, every eigenvalue of the precision below 1 is raised to 1.
@@ -60,6 +60,7 @@ from numpyro.distributions.transforms import biject_to
 from numpyro.handlers import block, seed, substitute, trace
 
 from ...models.structure import Structure, structure_of
+from ..engine._programs import Reusing
 from .laplace_guide import LaplaceGuide as LaplaceGuide
 from .laplace_guide import LinearizedReward as LinearizedReward
 from .point import as_fit
@@ -155,7 +156,7 @@ def _laplace_at(
     """:func:`laplace_posterior` of ``fit_result`` with its sites already split
     (:func:`nuts_posterior` splits once for both); ``t0`` starts its seconds."""
     t0 = time.perf_counter() if t0 is None else t0
-    args, kwargs, params, plate = split.args, split.kwargs, split.params, split.plate
+    params, plate = split.params, split.plate
     gaussian, fixed, start = split.gaussian, split.fixed, split.start
     transforms = split.transforms
     theta0, unravel = ravel_pytree(
@@ -167,17 +168,15 @@ def _laplace_at(
         }
     )
     model = fit_result.model
-    log_joint = _collapsed_log_joint(model, params, fixed, plate, unravel, args, kwargs, transforms)
-    value_and_grad = jax.jit(jax.value_and_grad(log_joint))
-    hessian = jax.jit(jax.hessian(log_joint))
+    value_grad_hessian = _value_grad_hessian(model, split, unravel)
 
-    theta, (lp0, g) = theta0, value_and_grad(theta0)
+    theta = theta0
+    lp0, g, H = value_grad_hessian(theta0)
     if not np.isfinite(float(lp0)):
         raise FloatingPointError(
             "laplace_posterior: the log joint is not finite at the fitted point"
         )
-    lp, steps = lp0, 0
-    H = -hessian(theta)
+    lp, steps, H = lp0, 0, -H
     for steps in range(1, int(newton_steps) + 1):
         if float(jnp.max(jnp.abs(g))) <= 1e-8 * (1.0 + abs(float(lp))):
             steps -= 1
@@ -186,15 +185,14 @@ def _laplace_at(
         step = (evecs / evals) @ (evecs.T @ g)
         for _ in range(30):  # backtrack until the log joint does not fall
             new = theta + step
-            new_lp, new_g = value_and_grad(new)
+            new_lp, new_g, new_H = value_grad_hessian(new)
             if np.isfinite(float(new_lp)) and float(new_lp) >= float(lp):
                 break
             step = 0.5 * step
         else:
             steps -= 1
             break
-        theta, lp, g = new, new_lp, new_g
-        H = -hessian(theta)
+        theta, lp, g, H = new, new_lp, new_g, -new_H
     cov, clipped, floor = _covariance(H, floor, model, split, unravel, theta)
     scale_tril = jnp.linalg.cholesky(0.5 * (cov + cov.T))
     if not bool(jnp.all(jnp.isfinite(scale_tril))):
@@ -321,14 +319,43 @@ def _collapsed_log_joint(
     return log_joint
 
 
+def _value_grad_hessian(model, split: _Split, unravel, only=None):
+    """``theta -> (log joint, its gradient, its Hessian)`` at ``split``'s problem (the
+    collapsed log joint of :func:`_collapsed_log_joint`; ``only``: of those sites alone).
+
+    One jitted program whose inputs are theta, the arrays among the model's
+    arguments (the world's features and MDP, the demonstrations), the params
+    and the fixed sites, run through :class:`~dgpirl_ppl.inference.engine._programs.Reusing`:
+    a posterior on another world of the same shapes (a sweep's next seed, a
+    calibration's next repetition) runs the first one's compiled program.
+    The Hessian's rows are Hessian-vector products (forward over reverse, as
+    ``jax.hessian``) taken one after another (``lax.map``), which compiles
+    in less than half the time of ``jax.hessian``'s batched rows and a
+    separate value and gradient (DESIGN-NOTES.md, "The fast posterior is a
+    Laplace approximation at the fit"). The rows are ``jax.hessian``'s
+    columns; every use here symmetrises the Hessian.
+    """
+    leaves, tree = jax.tree.flatten(split.args)
+    taken = [isinstance(x, np.ndarray | jax.Array) for x in leaves]
+    given = [x if t else None for x, t in zip(leaves, taken, strict=True)]
+
+    def value_grad_hessian(theta, given, params, fixed):
+        args = tree.unflatten([g if t else x for x, g, t in zip(leaves, given, taken, strict=True)])
+        log_joint = _collapsed_log_joint(
+            model, params, fixed, split.plate, unravel, args, split.kwargs, split.transforms, only
+        )  # fmt: skip
+        (lp, g), tangent = jax.linearize(jax.value_and_grad(log_joint), theta)
+        H = jax.lax.map(lambda v: tangent(v)[1], jnp.eye(theta.shape[0], dtype=theta.dtype))
+        return lp, g, H
+
+    program = Reusing(jax.jit(value_grad_hessian))
+    return lambda theta: program(theta, given, split.params, split.fixed)
+
+
 def _covariance(H, floor, model, split: _Split, unravel, theta):
     """``(covariance, clipped directions, the floor rule used)`` of precision ``H``."""
     if floor == "prior" and split.gaussian_prior:
-        prior = _collapsed_log_joint(
-            model, split.params, split.fixed, split.plate, unravel,
-            split.args, split.kwargs, split.transforms, only=set(split.gaussian),
-        )  # fmt: skip
-        P = -jax.hessian(prior)(theta)
+        P = -_value_grad_hessian(model, split, unravel, only=set(split.gaussian))(theta)[2]
         L = jnp.linalg.cholesky(0.5 * (P + P.T))
         if bool(jnp.all(jnp.isfinite(L))):
             return (*_bounded_by(H, L), "prior")
