@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import jax
 import numpy as np
@@ -111,6 +112,7 @@ def test_a_posterior_on_another_world_of_the_same_size_runs_the_first_ones_progr
     assert_allclose(post.guide.covariance, alone.guide.covariance, rtol=1e-10)
 
 
+@pytest.mark.filterwarnings("ignore:laplace_posterior. 0 damped Newton steps")  # on purpose
 def test_dgpirl_laplace_log_joint_is_the_paper_bound_up_to_a_constant():
     """Collapsed at q(D) = delta(A v~), the Laplace target differs from PaperBound by a
     constant in (v~, f~): shown at the fit and at a perturbed point."""
@@ -211,6 +213,34 @@ def test_the_laplace_posterior_is_no_wider_than_the_prior():
     assert_allclose(
         np.sort(whitened(bounded)), np.minimum(np.sort(whitened(free)), 1.0), rtol=1e-6, atol=1e-9
     )
+
+
+def test_a_posterior_whose_newton_steps_end_off_the_mode_warns(tiny):
+    X, mdp, demos, _ = tiny
+    fit = run_method("maxent", X, mdp, demos, steps=1, warn=False).fit
+    with pytest.warns(dp.ConvergenceWarning, match="0 damped Newton steps did not reach a mode"):
+        laplace_posterior(fit, newton_steps=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", dp.ConvergenceWarning)
+        post = laplace_posterior(fit)  # MaxEnt's log joint is concave: Newton reaches its mode
+    assert post.info["laplace"]["max_abs_grad"] < 1e-6
+
+
+def test_the_prior_bound_raises_the_eigenvalues_below_the_priors():
+    """_bounded_by against numpy: with P = L L^T and L^-1 H L^-T = U diag(e) U^T, the
+    covariance is L^-T U diag(1 / max(e, 1)) U^T L^-1; eigenvalues at 1 up to
+    roundoff (either side) are not counted as raised."""
+    from dgpirl_ppl.inference.posteriors.reward_posterior import _bounded_by
+
+    rng = np.random.default_rng(0)
+    L = np.tril(rng.normal(size=(5, 5)), -1) + np.diag(rng.uniform(0.5, 2.0, 5))
+    U = np.linalg.qr(rng.normal(size=(5, 5)))[0]
+    e = np.array([1 - 1e-12, 1 + 1e-12, 0.5, -0.3, 2.0])
+    H = L @ U @ np.diag(e) @ U.T @ L.T
+    cov, raised = _bounded_by(H, L)
+    A = np.linalg.solve(L.T, U)
+    assert_allclose(cov, A @ np.diag(1 / np.maximum(e, 1.0)) @ A.T, rtol=1e-8, atol=1e-10)
+    assert raised == 2
 
 
 def test_the_prior_bound_needs_gaussian_priors(tiny):

@@ -25,7 +25,9 @@ toolkit's GPIRL scheme, ...) into a posterior over rewards in seconds:
    is not linear in ``V``: a saddle, or a mode not reached) then keeps the
    prior's width instead of a wider one, so no interval is wider than the
    prior's along any direction of the Gaussian. ``info["clipped"]`` counts
-   the raised directions. The bound needs every Gaussian site's prior to be
+   the directions raised by more than :data:`RAISED_TOL` (those the
+   likelihood does not inform sit at 1 up to roundoff and are not counted).
+   The bound needs every Gaussian site's prior to be
    a Gaussian on the reals (``V``, ``f``, ``u``, ``w``: then P is the prior's
    own precision); with a number as ``floor``, or a prior of another kind
    (a horseshoe's half-Cauchy scales, whose curvature at the mode says
@@ -47,6 +49,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -59,6 +62,7 @@ from numpyro.distributions import constraints
 from numpyro.distributions.transforms import biject_to
 from numpyro.handlers import block, seed, substitute, trace
 
+from ...mdp.reports import ConvergenceWarning
 from ...models.structure import Structure, structure_of
 from ..engine._programs import Reusing
 from .laplace_guide import LaplaceGuide as LaplaceGuide
@@ -72,6 +76,13 @@ PREDICTIVES = ("linear", "mean", "sample")
 NEWTON_STEPS = 10
 #: laplace_posterior's default floor on the precision's eigenvalues, relative to the largest.
 EIGEN_FLOOR = 1e-8
+#: How far below the prior's (1, whitened) an eigenvalue of the precision must lie for
+#: ``info["clipped"]`` to count it as raised: directions the likelihood does not
+#: inform are 1 up to roundoff, on either side.
+RAISED_TOL = 1e-6
+#: laplace_posterior warns (:class:`~dgpirl_ppl.mdp.ConvergenceWarning`) when its
+#: Newton steps end with a gradient entry above this times 1 + |log joint|.
+MODE_TOL = 1e-3
 
 __all__ = ["LaplaceGuide", "LinearizedReward", "laplace_posterior"]
 
@@ -108,7 +119,10 @@ def laplace_posterior(
         sites: the latent sites to make Gaussian (default: see the module
             docstring); every other global latent stays at its fitted value.
         newton_steps: at most this many damped Newton steps refine the mode
-            from the fitted point (0: the fitted point itself).
+            from the fitted point (0: the fitted point itself). Where they end
+            with the gradient's largest entry above :data:`MODE_TOL` x (1 +
+            |log joint|), a :class:`~dgpirl_ppl.mdp.ConvergenceWarning` says
+            the Gaussian is not at a mode.
         floor: ``"prior"`` (default): the precision is bounded below by the
             Gaussian sites' prior precision (no direction wider than the
             prior; see the module docstring); a number in (0, 1): the
@@ -193,6 +207,18 @@ def _laplace_at(
             steps -= 1
             break
         theta, lp, g, H = new, new_lp, new_g, -new_H
+    grad = float(jnp.max(jnp.abs(g)))
+    if grad > MODE_TOL * (1.0 + abs(float(lp))):
+        warnings.warn(
+            ConvergenceWarning(
+                f"laplace_posterior: {steps} damped Newton steps did not reach a mode of "
+                f"the log joint (its largest gradient entry is {grad:.3g}, the log joint "
+                f"{float(lp):.6g}): the Gaussian is centred where the fit and the steps "
+                "ended, not at a mode, and roundoff can move that point; fit longer "
+                "(steps=) or pass more newton_steps"
+            ),
+            stacklevel=3,
+        )
     cov, clipped, floor = _covariance(H, floor, model, split, unravel, theta)
     scale_tril = jnp.linalg.cholesky(0.5 * (cov + cov.T))
     if not bool(jnp.all(jnp.isfinite(scale_tril))):
@@ -368,14 +394,15 @@ def _covariance(H, floor, model, split: _Split, unravel, theta):
 
 def _bounded_by(H: jax.Array, L: jax.Array) -> tuple[jax.Array, int]:
     """The covariance of precision H raised to at least L L^T (in L's whitened
-    coordinates, eigenvalues below 1 set to 1), and how many were raised."""
+    coordinates, eigenvalues below 1 set to 1), and how many were raised by more
+    than :data:`RAISED_TOL`."""
     Li_H = jax.scipy.linalg.solve_triangular(L, 0.5 * (H + H.T), lower=True)
     M = jax.scipy.linalg.solve_triangular(L, Li_H.T, lower=True)  # L^-1 H L^-T
     evals, evecs = jnp.linalg.eigh(0.5 * (M + M.T))
     raised = jnp.maximum(evals, 1.0)
     # Sigma = L^-T U diag(1/e) U^T L^-1
     A = jax.scipy.linalg.solve_triangular(L.T, evecs, lower=False)
-    return (A / raised) @ A.T, int(jnp.sum(evals < 1.0))
+    return (A / raised) @ A.T, int(jnp.sum(evals < 1.0 - RAISED_TOL))
 
 
 def _saddle_free(H: jax.Array, floor: float) -> tuple[jax.Array, jax.Array, int]:
