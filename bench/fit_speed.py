@@ -13,7 +13,13 @@ starting from the previous step's solution), one after the other, each in
 its own process. The recommended setting, ``"auto"``, is the cold fit below
 4,096 states and the warm one from there (64x64 and 128x128 here).
 
+``--posterior`` times ``run_method(..., posterior="auto")`` instead (the fit
+at the recommended warm start, then the Laplace posterior at it), and a
+second ``laplace_posterior`` of the same fit in the same process, which runs
+the first one's compiled programs (page section ``fit_speed_posterior``).
+
     python bench/fit_speed.py [--sizes 16,32,64,128] [--steps N] [--warm-start both|off|on]
+    python bench/fit_speed.py --posterior [--sizes 16,32,64]
 """
 
 from __future__ import annotations
@@ -54,6 +60,52 @@ def job(size: int, steps: int, warm: bool) -> dict:
                 planner_ms=median_ms(vg, reward))  # fmt: skip
 
 
+def posterior_job(size: int, steps: int) -> dict:
+    """``run_method(..., posterior="auto")`` timed, then a second Laplace at its fit."""
+    import dgpirl_ppl as dp
+    from dgpirl_ppl.experiments import run_method
+    from dgpirl_ppl.inference import laplace_posterior
+
+    t0 = time.perf_counter()
+    world = dp.worlds.objectworld(size=size, seed=0)
+    demos = world.sample_demonstrations(jax.random.PRNGKey(0), num=16, length=8)
+    rm = run_method("dgpirl", world.features, world.mdp, demos, seed=0, steps=steps,
+                    posterior="auto")  # fmt: skip
+    seconds = time.perf_counter() - t0
+    t = time.perf_counter()
+    again = laplace_posterior(rm.fit)
+    info = again.info["laplace"]
+    return dict(seconds=seconds, fit_seconds=rm.seconds, posterior_seconds=rm.posterior_seconds,
+                again_seconds=time.perf_counter() - t, dimension=info["dimension"],
+                newton_steps=info["newton_steps"])  # fmt: skip
+
+
+def posterior_table(args) -> int:
+    machine = header("float64")
+    print(machine)
+    about = ("object world, 16 demonstrations of length 8, DGP-IRL recommended, "
+             'run_method(..., posterior="auto"); a fresh process each')  # fmt: skip
+    print(f"# {about}")
+    lines = [
+        "| grid | S | wall s (fresh process) | fit s | posterior s | again s "
+        "| Gaussian dimension | Newton steps |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    print("\n".join(lines))
+    for n in [int(v) for v in args.sizes.split(",")]:
+        t = time.perf_counter()
+        cmd = [sys.executable, __file__, "--job", str(n), "--steps", str(args.steps), "--posterior"]
+        out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        wall = time.perf_counter() - t
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        lines.append(f"| {n}x{n} | {n * n} | {wall:.1f} | {r['fit_seconds']:.1f} | "
+                     f"{r['posterior_seconds']:.1f} | {r['again_seconds']:.1f} | "
+                     f"{r['dimension']} | {r['newton_steps']} |")  # fmt: skip
+        print(lines[-1], flush=True)
+    write_pages(args.page, "fit_speed_posterior", machine, lines, about)
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="16,32,64,128")
@@ -61,13 +113,25 @@ def main(argv=None) -> int:
     p.add_argument("--warm-start", default="both", choices=["both", "off", "on"])
     p.add_argument("--job", type=int, help=argparse.SUPPRESS)
     p.add_argument("--warm", action="store_true", help=argparse.SUPPRESS)
-    add_page_argument(p, "fit_speed")
+    p.add_argument(
+        "--posterior",
+        action="store_true",
+        help='time run_method(..., posterior="auto") (section fit_speed_posterior)',
+    )
+    add_page_argument(p, "fit_speed", "fit_speed_posterior")
     args = p.parse_args(argv)
     if args.steps is None:
         args.steps = recommended_steps("dgpirl")
     if args.job is not None:
-        print(json.dumps(job(args.job, args.steps, args.warm)))
+        run = (
+            posterior_job(args.job, args.steps)
+            if args.posterior
+            else job(args.job, args.steps, args.warm)
+        )
+        print(json.dumps(run))
         return 0
+    if args.posterior:
+        return posterior_table(args)
     machine = header("float64")
     print(machine)
     about = "object world, 16 demonstrations of length 8, DGP-IRL recommended; a fresh process each"

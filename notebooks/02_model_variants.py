@@ -422,29 +422,32 @@ pd.DataFrame(rows).set_index(["variant", "scheme"]).round(2)
 #   reward's scale trade off, and the two schemes settle at different points of
 #   that trade-off. The paper fit with β = 3.70 transfers worst of the paper fits
 #   (27.08); its fast posterior, which holds β at that value, has a posterior-mean
-#   reward that transfers much better (14.38).
+#   reward that transfers much better (11.62).
 # * **AutoNormal against the paper's guide.** For the three deep models
 #   AutoNormal's training EVD is higher (1.50, 1.67, 1.63 against 1.28, 1.03,
 #   1.32) and its intervals narrower than the fast posterior's (1.60, 1.55, 1.45
-#   against 2.69, 3.56, 1.47): a mean-field Gaussian over every per-state B and D,
+#   against 2.69, 3.83, 1.49): a mean-field Gaussian over every per-state B and D,
 #   fitted to a noisy ELBO in 500 steps (its losses, the −ELBO, are on another
 #   scale than PaperBound's and are not comparable).
 # * **The fast posterior's mean is not uniformly better than the fit's point.**
 #   On the training world it is lower for the Matérn DGP (1.11 against 1.28) and
-#   the learned β (0.67 against 1.32), higher for the three layers (1.14 against
+#   the learned β (1.22 against 1.32), higher for the three layers (1.08 against
 #   1.03) and the horseshoe (1.94 against 1.09); on the transfer world it is worse
-#   for all but the learned β. The horseshoe's is by far the widest (6.04, against
+#   for all but the learned β. For the three layers and the learned β,
+#   `laplace_posterior` warned: its ten Newton steps ended off a mode (largest
+#   gradient entries 12.1 and 15.8), so those two Gaussians sit where the 500-step
+#   fits and the steps left them, a point roundoff can move. The horseshoe's is by far the widest (6.04, against
 #   0.96 for AutoNormal): a Gaussian over the standardised weights and the
 #   logarithms of the half-Cauchy scales, at the MAP point.
 # * **NUTS, with this few draws, has not mixed**: for the centred reward the
-#   largest R-hat is 1.07 for both (Matérn DGP and horseshoe MaxEnt), the
-#   smallest bulk ESS 23 and 31 of 100 draws, far from the usual R-hat ≤ 1.01;
-#   the horseshoe's chains diverged 6 times, and the Matérn DGP's trees used 253
+#   largest R-hat is 1.10 (Matérn DGP) and 1.06 (horseshoe MaxEnt), the
+#   smallest bulk ESS 19 and 24 of 100 draws, far from the usual R-hat ≤ 1.01;
+#   the horseshoe's chains diverged once, and the Matérn DGP's trees used 251
 #   of at most 255 leapfrog steps per draw on average. Its posterior means
-#   transfer about as the fits they start from (1.77 against 1.73, 0.78 against
-#   0.83); on the training world the Matérn DGP's does worse (1.54 against 0.49)
-#   and the horseshoe's about as well (0.46 against 0.50), at far more seconds
-#   than the fits. Longer chains (notebooks 03 and 04) are what makes
+#   transfer as the fits they start from (1.77 against 1.73, 0.83 against
+#   0.83); on the training world they do worse (1.54 against 0.49 for the
+#   Matérn DGP, 0.68 against 0.50 for the horseshoe), at far more seconds
+#   than the fits (57 and 28 s against 5 s). Longer chains (notebooks 03 and 04) are what makes
 #   NUTS the reference.
 # * **`converged`.** Every SVI fit ran its 500 steps. The deep models' fits print
 #   `converged=False`, as above: a fixed step budget, the loss still moving by more

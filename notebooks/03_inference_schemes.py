@@ -227,15 +227,15 @@ dp.inference.identified_diagnostics(nuts, mdp).round(3)
 
 # %% [markdown]
 # The centred reward and the soft policy pass the usual thresholds (R-hat at most
-# 1.01, bulk ESS at least 100 per chain): R-hat 1.004 and 1.005, bulk ESS 697
-# and 753 of 2,000 draws, no divergences, trees of median depth 5 (37 leapfrog
+# 1.01, bulk ESS at least 100 per chain): R-hat 1.005 and 1.007, bulk ESS 1017
+# and 1157 of 2,000 draws, no divergences, trees of median depth 5 (47 leapfrog
 # steps per draw on average). The reward itself, whose level only the prior
-# informs, mixes more slowly: R-hat 1.025, over the threshold, and bulk ESS 165,
+# informs, mixes more slowly: R-hat 1.023, over the threshold, and bulk ESS 197,
 # short of 400, so its level carries a larger Monte-Carlo error than the rest;
 # longer chains would settle it. The comparisons below lean on the posterior mean and the centred
 # reward. (Notebook 04 runs the same sampler at its own fit: there the centred
 # reward and the soft policy pass, and the reward's level passes too, with R-hat
-# 1.007 and bulk ESS 528.)
+# 1.006 and bulk ESS 656.)
 
 # %% [markdown]
 # ## Side by side
@@ -273,26 +273,28 @@ pd.DataFrame(rows).set_index("scheme").round(3)
 
 # %% [markdown]
 # Read out: Laplace (over every latent) and NUTS give the best posterior-mean
-# rewards (EVD 0.39 and 0.37); the paper's guide and the fast posterior (a Laplace
+# rewards (EVD 0.68 and 0.37); the paper's guide and the fast posterior (a Laplace
 # approximation a few Newton steps from the paper fit's point) both reach 1.31,
 # and AutoNormal 1.59. So NUTS at the paper fit's hyperparameters finds a better
-# posterior-mean reward than the fit's own point. The fast posterior costs 21 s on
-# top of the 8 s fit, NUTS 143 s. Laplace's MAP fit ran to its 1000-step limit
+# posterior-mean reward than the fit's own point. The fast posterior costs 10.5 s on
+# top of the 11 s fit (its seconds above include the fit's), NUTS 141 s. Laplace's MAP fit ran to its 1000-step limit
 # without meeting its stopping tolerance (`converged=False` above; AutoNormal's
 # too, at its 2000 steps), so its mode, and the curvature it takes there, are
-# approximate. The centred means are closest to NUTS's for AutoNormal (0.20 on
-# average) and Laplace (0.40); the paper's guide and the fast posterior are 0.54
+# approximate; that fit is not repeatable from run to run either (its loss and
+# EVD move between builds of this notebook, e.g. 13.51 and 13.40), while the
+# others are. The centred means are closest to NUTS's for AutoNormal (0.21 on
+# average) and Laplace (0.39); the paper's guide and the fast posterior are 0.55
 # and 0.61 away. The standard deviations of the centred reward, averaged over
-# states: 0 for the paper's guide, 0.40 for AutoNormal, 1.00 for Laplace, 0.69
+# states: 0 for the paper's guide, 0.40 for AutoNormal, 0.99 for Laplace, 0.69
 # for the fast posterior and 0.61 for NUTS. On the reward itself every family
-# with a spread is wider (1.24 for NUTS), the reward's level being left to the
+# with a spread is wider (1.23 for NUTS), the reward's level being left to the
 # prior.
 
 # %% [markdown]
 # Centred posterior means on one colour scale (top) and standard deviations of the
 # centred reward on another (bottom): zero everywhere for the paper's point-mass
-# reward, about two thirds of NUTS's for mean-field AutoNormal, about 1.7 times
-# NUTS's for Laplace over every latent, and about 14% above NUTS's for the fast
+# reward, about two thirds of NUTS's for mean-field AutoNormal, about 1.6 times
+# NUTS's for Laplace over every latent, and about 13% above NUTS's for the fast
 # posterior.
 
 # %%
@@ -319,7 +321,7 @@ plt.show()
 # Reading the comparison: points on the diagonal agree with NUTS. The centred means
 # of Laplace, the paper's guide and the fast posterior lie along steeper lines
 # than the diagonal (more extreme rewards than NUTS's mean: up to about 2.4 where
-# NUTS has 1.9, down to about −2.9 where it has −1.3); AutoNormal's lie nearest the
+# NUTS has 1.9, down to about −2.8 where it has −1.3); AutoNormal's lie nearest the
 # diagonal, yet its reward's EVD is the worst of the five (1.59): a mean reward
 # close to NUTS's state by state is not one that makes the agent act as NUTS's
 # does. On the right, the fast posterior lies above the diagonal in most states

@@ -149,14 +149,14 @@ print(f"step size per chain: {stats['step_size'].mean('draw').values.round(4).to
 
 # %% [markdown]
 # On what the demonstrations identify, **these chains have converged** by the
-# thresholds above: R-hat is at most 1.006 over every state of the centred reward
-# and every action of the soft policy, whose smallest bulk ESS are 965 and 1,121
-# of 2,000 draws (tail ESS at least 1,145). The reward itself, whose level only the
-# prior informs, mixes more slowly but passes too: R-hat 1.007 with a bulk ESS of
-# 528. The weakly identified latents lag, as expected: V, B and D reach R-hat
-# 1.050 to 1.051 with a bulk ESS of 78, f 1.033 and 120; they are not reported on.
-# There are no divergences, trees of depth 5.9 on average (at most 9, under the
-# cap of 10) and step sizes of 0.089 to 0.105. Started from a uniform draw with a
+# thresholds above: R-hat is at most 1.008 over every state of the centred reward
+# and 1.005 over every action of the soft policy, whose smallest bulk ESS are 1,151
+# and 1,046 of 2,000 draws (tail ESS at least 1,131). The reward itself, whose level
+# only the prior informs, passes too: R-hat 1.006 with a bulk ESS of 656. The
+# weakly identified latents lag, as expected: V, B and D reach R-hat 1.031 to
+# 1.032 with a bulk ESS of about 102, f 1.033 and 109; they are not reported on.
+# There are no divergences, trees of depth 6.0 on average (at most 6, under the
+# cap of 10) and step sizes of 0.081 to 0.093. Started from a uniform draw with a
 # diagonal mass matrix instead, the same sampler took trees of depth 8 (255
 # leapfrog steps) on every draw and had not converged after 2 × 300 draws (R-hat
 # 1.025 on the reward; `DESIGN-NOTES.md` has the comparison).
@@ -228,11 +228,11 @@ ax.figure
 
 # %% [markdown]
 # (Squares mark the start states; the paths are offset slightly so that they do not
-# hide each other.) Here one of the 16 demonstrations has k above 0.7: number 1
-# (k 0.85), a quarter of whose steps are in states that no other demonstration
-# visits; the next, number 8 (k 0.62), has three quarters, while numbers 10 and 7
-# (k 0.61 and 0.60) have none; over all 16 the rank correlation of k and novelty
-# is 0.25.
+# hide each other.) Here one of the 16 demonstrations has k above 0.7: number 15
+# (k 0.79), half of whose steps are in states that no other demonstration
+# visits; the next, number 1 (k 0.59), has a quarter, number 14 (k 0.51) none and
+# number 8 (k 0.49) three quarters; over all 16 the rank correlation of k and
+# novelty is 0.56.
 #
 # ## Posterior predictive demonstrations
 #
@@ -285,11 +285,11 @@ plt.show()
 # ## Where the reward is uncertain
 #
 # The posterior standard deviation should be largest where the demonstrations say
-# least. For the reward itself it lies between 1.05 and 1.38 in every state: most
+# least. For the reward itself it lies between 1.04 and 1.36 in every state: most
 # of it is common to all states, the reward's overall level, which the MaxEnt
 # likelihood cannot see. The centred reward r − mean_s r removes that shift (the
 # map shows its posterior mean and standard deviation): its standard deviation
-# is 0.51 to 0.85 in states visited at most twice and 0.41 to 0.53 in those
+# is 0.51 to 0.86 in states visited at most twice and 0.40 to 0.51 in those
 # visited 7 to 15 times.
 
 # %%
