@@ -80,28 +80,42 @@ def posterior_job(size: int, steps: int) -> dict:
                 newton_steps=info["newton_steps"])  # fmt: skip
 
 
-def posterior_table(args) -> int:
+def fresh_job(size: int, steps: int, *flags: str) -> tuple[float, dict]:
+    """One job in a fresh process: (its wall seconds, its result)."""
+    t = time.perf_counter()
+    cmd = [sys.executable, __file__, "--job", str(size), "--steps", str(steps), *flags]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    return time.perf_counter() - t, json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def start_table(about: str, head: list[str]) -> tuple[str, list[str]]:
+    """Print the machine line, ``about`` and the table's head; (machine line, lines)."""
     machine = header("float64")
     print(machine)
+    print(f"# {about}")
+    print("\n".join(head))
+    return machine, list(head)
+
+
+def add_row(lines: list[str], *cells) -> None:
+    """Append the table row of ``cells`` to ``lines`` and print it."""
+    lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    print(lines[-1], flush=True)
+
+
+def posterior_table(args) -> int:
     about = ("object world, 16 demonstrations of length 8, DGP-IRL recommended, "
              'run_method(..., posterior="auto"); a fresh process each')  # fmt: skip
-    print(f"# {about}")
-    lines = [
+    machine, lines = start_table(about, [
         "| grid | S | wall s (fresh process) | fit s | posterior s | again s "
         "| Gaussian dimension | Newton steps |",
         "|---|---|---|---|---|---|---|---|",
-    ]
-    print("\n".join(lines))
+    ])  # fmt: skip
     for n in [int(v) for v in args.sizes.split(",")]:
-        t = time.perf_counter()
-        cmd = [sys.executable, __file__, "--job", str(n), "--steps", str(args.steps), "--posterior"]
-        out = subprocess.run(cmd, capture_output=True, text=True, check=True)
-        wall = time.perf_counter() - t
-        r = json.loads(out.stdout.strip().splitlines()[-1])
-        lines.append(f"| {n}x{n} | {n * n} | {wall:.1f} | {r['fit_seconds']:.1f} | "
-                     f"{r['posterior_seconds']:.1f} | {r['again_seconds']:.1f} | "
-                     f"{r['dimension']} | {r['newton_steps']} |")  # fmt: skip
-        print(lines[-1], flush=True)
+        wall, r = fresh_job(n, args.steps, "--posterior")
+        add_row(lines, f"{n}x{n}", n * n, f"{wall:.1f}", f"{r['fit_seconds']:.1f}",
+                f"{r['posterior_seconds']:.1f}", f"{r['again_seconds']:.1f}", r["dimension"],
+                r["newton_steps"])  # fmt: skip
     write_pages(args.page, "fit_speed_posterior", machine, lines, about)
     return 0
 
@@ -132,30 +146,20 @@ def main(argv=None) -> int:
         return 0
     if args.posterior:
         return posterior_table(args)
-    machine = header("float64")
-    print(machine)
     about = "object world, 16 demonstrations of length 8, DGP-IRL recommended; a fresh process each"
-    print(f"# {about}")
-    lines = [
+    machine, lines = start_table(about, [
         "| grid | S | warm start | wall s (fresh process) | fit s | steps | EVD "
         "| planner value+grad ms | planner x steps / fit |",
         "|---|---|---|---|---|---|---|---|---|",
-    ]
-    print("\n".join(lines))
+    ])  # fmt: skip
     warms = {"both": [False, True], "off": [False], "on": [True]}[args.warm_start]
     for n in [int(v) for v in args.sizes.split(",")]:
         for warm in warms:
-            t = time.perf_counter()
-            cmd = [sys.executable, __file__, "--job", str(n), "--steps", str(args.steps)]
-            out = subprocess.run(cmd + (["--warm"] if warm else []), capture_output=True,
-                                 text=True, check=True)  # fmt: skip
-            wall = time.perf_counter() - t
-            r = json.loads(out.stdout.strip().splitlines()[-1])
+            wall, r = fresh_job(n, args.steps, *(["--warm"] if warm else []))
             share = r["planner_ms"] * r["steps"] / 1e3 / r["fit_seconds"]
-            lines.append(f"| {n}x{n} | {n * n} | {'yes' if warm else 'no'} | {wall:.1f} | "
-                         f"{r['fit_seconds']:.1f} | {r['steps']} | {r['evd']:.2f} | "
-                         f"{r['planner_ms']:.2f} | {share:.0%} |")  # fmt: skip
-            print(lines[-1], flush=True)
+            add_row(lines, f"{n}x{n}", n * n, "yes" if warm else "no", f"{wall:.1f}",
+                    f"{r['fit_seconds']:.1f}", r["steps"], f"{r['evd']:.2f}",
+                    f"{r['planner_ms']:.2f}", f"{share:.0%}")  # fmt: skip
     write_pages(args.page, "fit_speed", machine, lines, about)
     return 0
 
