@@ -81,7 +81,7 @@ EIGEN_FLOOR = 1e-8
 #: inform are 1 up to roundoff, on either side.
 RAISED_TOL = 1e-6
 #: laplace_posterior warns (:class:`~dgpirl_ppl.mdp.ConvergenceWarning`) when its
-#: Newton steps end with a gradient entry above this times 1 + |log joint|.
+#: Newton steps end with a gradient entry above this times ``1 + abs(log joint)``.
 MODE_TOL = 1e-3
 
 __all__ = ["LaplaceGuide", "LinearizedReward", "laplace_posterior"]
@@ -120,8 +120,8 @@ def laplace_posterior(
             docstring); every other global latent stays at its fitted value.
         newton_steps: at most this many damped Newton steps refine the mode
             from the fitted point (0: the fitted point itself). Where they end
-            with the gradient's largest entry above :data:`MODE_TOL` x (1 +
-            |log joint|), a :class:`~dgpirl_ppl.mdp.ConvergenceWarning` says
+            with the gradient's largest entry above :data:`MODE_TOL` x
+            ``(1 + abs(log joint))``, a :class:`~dgpirl_ppl.mdp.ConvergenceWarning` says
             the Gaussian is not at a mode.
         floor: ``"prior"`` (default): the precision is bounded below by the
             Gaussian sites' prior precision (no direction wider than the
