@@ -701,3 +701,63 @@ def test_bad_average_from_is_refused(bad):
     with pytest.raises(ValueError if isinstance(bad, int) and not isinstance(bad, bool)
                        else TypeError, match="average_from"):  # fmt: skip
         _bowl_fit(-4.0, 30, 0.9, average_from=bad)
+
+
+# -- the same fit in every process ---------------------------------------------
+SITES_CHILD = """
+import json, sys
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpyro, numpyro.distributions as dist, optax
+from numpyro.infer.autoguide import AutoNormal
+from dgpirl_ppl.inference.engine.fit import fit
+NAMES = [f"site_{i}" for i in range(8)]
+def many_sites():
+    for i, name in enumerate(NAMES):
+        numpyro.sample(name, dist.Normal(3.0 ** i, 10.0 ** (i - 3)))
+res = fit(many_sites, AutoNormal(many_sites), steps=5, optimizer=optax.adam(0.1),
+          progress=False, seed=3)
+print(json.dumps({"order": list(set(NAMES)), "losses": [float(x).hex() for x in res.losses.ravel()]}))
+"""
+
+
+def _in_process_with_hash_seed(code: str, hash_seed: str) -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, timeout=300)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_a_trace_elbo_fit_gives_the_same_bits_in_processes_with_other_string_hashes():
+    """NumPyro's Trace_ELBO sums its sites' terms in the order of a set of their
+    names, which follows the process's string hash; fit sums them in the names'
+    order, so the same script gives the same losses to the bit in every process."""
+    one, two = (_in_process_with_hash_seed(SITES_CHILD, seed) for seed in ("1", "2"))
+    assert one["order"] != two["order"]  # the set's order did change
+    assert one["losses"] == two["losses"]
+
+
+def test_site_ordered_keeps_the_objective_and_leaves_other_losses_alone():
+    from dgpirl_ppl.inference.engine.restarts import site_ordered
+
+    plain = Trace_ELBO(num_particles=3)
+    ordered = site_ordered(plain)
+    assert ordered is not plain and ordered.num_particles == 3
+    assert site_ordered(CountingELBO()).__class__ is CountingELBO
+    assert site_ordered(Trace_ELBO(sum_sites=False)).sum_sites is False
+    guide = AutoNormal(gauss_model)
+    y = jnp.asarray([0.5, -1.0, 2.0])
+    key = jax.random.PRNGKey(0)
+    svi = numpyro.infer.SVI(gauss_model, guide, numpyro.optim.Adam(0.1), plain)
+    params = svi.get_params(svi.init(key, y))
+    want = plain.loss(key, params, gauss_model, guide, y)
+    got = ordered.loss(key, params, gauss_model, guide, y)
+    assert_allclose(got, want, rtol=1e-6)
+    res = fit(gauss_model, AutoNormal(gauss_model), y, steps=2, progress=False)
+    assert res.info["loss"] == "Trace_ELBO"

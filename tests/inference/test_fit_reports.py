@@ -170,9 +170,10 @@ def test_a_second_process_finds_the_fits_programs_in_the_cache(tmp_path):
            if not k.startswith(("JAX_COMPILATION_CACHE", "JAX_PERSISTENT_CACHE",
                                 "JAX_ENABLE_COMPILATION_CACHE"))}  # fmt: skip
     env.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
-    # One string hash for both: NumPyro's Trace_ELBO adds its sites' terms in the
-    # order of a set of their names, so its program's text (not its value) changes
-    # with the hash seed of the process (DESIGN-NOTES.md).
+    # One string hash for both: NumPyro's Trace_ELBO takes its sites' terms in the
+    # order of a set of their names, so its program's text (not its value: fit sums
+    # the terms in the names' order) changes with the hash seed of the process
+    # (DESIGN-NOTES.md).
     env["PYTHONHASHSEED"] = "0"
     script = tmp_path / "child.py"
     script.write_text(CHILD)

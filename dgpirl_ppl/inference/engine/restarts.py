@@ -115,12 +115,49 @@ def _settings(model, guide, steps, restarts, window, tol, chunk_size, loss):
         if chunk_size is None
         else min(positive_int("chunk_size", chunk_size), steps)
     )
-    loss = Trace_ELBO() if loss is None else loss
+    loss = site_ordered(Trace_ELBO() if loss is None else loss)
     if not callable(getattr(loss, "loss", None)):
         raise TypeError(
             f"loss must have a loss(rng_key, params, model, guide, ...) method; got {loss!r}"
         )
     return steps, restarts, window, chunk, loss
+
+
+class _SiteOrderedELBO(Trace_ELBO):
+    """NumPyro's ``Trace_ELBO`` with its per-site terms summed in the order of
+    the sites' names (the same terms; only the order of the additions differs)."""
+
+    def __init__(self, like: Trace_ELBO):
+        super().__init__(
+            num_particles=like.num_particles,
+            vectorize_particles=like.vectorize_particles,
+            multi_sample_guide=like.multi_sample_guide,
+            sum_sites=False,
+        )
+
+    def loss_with_mutable_state(self, *args, **kwargs):
+        out = super().loss_with_mutable_state(*args, **kwargs)
+        terms = out["loss"]
+        total = sum((terms[name] for name in sorted(terms)), start=jnp.array(0.0))
+        return {**out, "loss": total}
+
+
+def site_ordered(loss):
+    """``loss``, or where it is a plain ``Trace_ELBO`` summing its sites, the same
+    objective summed in the order of the sites' names.
+
+    NumPyro's ``Trace_ELBO`` (0.22) sums its per-site terms over a ``set`` of
+    site names, whose order follows Python's string hash and so changes from
+    process to process (``PYTHONHASHSEED``): the loss's last bits, and with them
+    a fit that amplifies roundoff, differed between two runs of the same script.
+    Summed in the names' order they are the same bits in every process; the
+    program's text still lists the per-site subtractions in the set's order, so
+    a persistent compilation cache finds it only under the same hash seed. A
+    subclass of ``Trace_ELBO`` is left as it is (it may count or change its own
+    calls)."""
+    if type(loss) is Trace_ELBO and loss.sum_sites:
+        return _SiteOrderedELBO(loss)
+    return loss
 
 
 def _average_from(value, steps: int) -> int | None:
@@ -148,7 +185,7 @@ def _info(optimizer, loss, guide, model, opt, **settings) -> dict:
     """FitResult.info: what was fitted, and how."""
     return {
         "optimizer": _describe(optimizer) if optimizer is not None else "optax.adam(1e-2)",
-        "loss": type(loss).__name__,
+        "loss": "Trace_ELBO" if isinstance(loss, _SiteOrderedELBO) else type(loss).__name__,
         "guide": type(guide).__name__,
         "model": getattr(model, "__name__", type(model).__name__),
         **settings,
