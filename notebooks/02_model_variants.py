@@ -447,7 +447,7 @@ pd.DataFrame(rows).set_index(["variant", "scheme"]).round(2)
 #   transfer as the fits they start from (1.77 against 1.73, 0.83 against
 #   0.83); on the training world they do worse (1.54 against 0.49 for the
 #   Matérn DGP, 0.68 against 0.50 for the horseshoe), at far more seconds
-#   than the fits (57 and 28 s against 5 s). Longer chains (notebooks 03 and 04) are what makes
+#   than the fits (59 and 30 s against 7 and 4 s). Longer chains (notebooks 03 and 04) are what makes
 #   NUTS the reference.
 # * **`converged`.** Every SVI fit ran its 500 steps. The deep models' fits print
 #   `converged=False`, as above: a fixed step budget, the loss still moving by more

@@ -276,14 +276,12 @@ pd.DataFrame(rows).set_index("scheme").round(3)
 # rewards (EVD 0.68 and 0.37); the paper's guide and the fast posterior (a Laplace
 # approximation a few Newton steps from the paper fit's point) both reach 1.31,
 # and AutoNormal 1.59. So NUTS at the paper fit's hyperparameters finds a better
-# posterior-mean reward than the fit's own point. The fast posterior costs 10.5 s on
-# top of the 11 s fit (its seconds above include the fit's), NUTS 141 s. Laplace's MAP fit ran to its 1000-step limit
-# without meeting its stopping tolerance (`converged=False` above; AutoNormal's
-# too, at its 2000 steps), so its mode, and the curvature it takes there, are
-# approximate; that fit is not repeatable from run to run either (its loss and
-# EVD move between builds of this notebook, e.g. 13.51 and 13.40), while the
-# others are. The centred means are closest to NUTS's for AutoNormal (0.21 on
-# average) and Laplace (0.39); the paper's guide and the fast posterior are 0.55
+# posterior-mean reward than the fit's own point. The fast posterior costs 8.5 s on
+# top of the 7.5 s fit (its seconds above include the fit's), NUTS 117 s. Laplace's
+# MAP fit ran to its 1000-step limit without meeting its stopping tolerance
+# (`converged=False` above; AutoNormal's too, at its 2000 steps), so its mode, and
+# the curvature it takes there, are approximate. The centred means are closest to
+# NUTS's for AutoNormal (0.21 on average) and Laplace (0.40); the paper's guide and the fast posterior are 0.55
 # and 0.61 away. The standard deviations of the centred reward, averaged over
 # states: 0 for the paper's guide, 0.40 for AutoNormal, 0.99 for Laplace, 0.69
 # for the fast posterior and 0.61 for NUTS. On the reward itself every family
