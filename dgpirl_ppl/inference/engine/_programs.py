@@ -30,7 +30,16 @@ import numpy as np
 
 from ...mdp.demos import Demonstrations, demonstration_bucket
 
-__all__ = ["Reusing", "clear", "compiled", "noting_padding", "pad_demonstration_args", "size"]
+__all__ = [
+    "Reusing",
+    "clear",
+    "compiled",
+    "is_array",
+    "noting_padding",
+    "pad_demonstration_args",
+    "program_inputs",
+    "size",
+]
 
 #: The first jitted function of each program, by ``(sha256 of its text, backend)``,
 #: least recently used first.
@@ -135,6 +144,30 @@ def clear() -> None:
     with _LOCK:
         _FIRST.clear()
         _COMPILED.clear()
+
+
+def is_array(x: Any) -> bool:
+    """Whether ``x`` is a numpy or JAX array."""
+    return isinstance(x, np.ndarray | jax.Array)
+
+
+def program_inputs(args: Any, take: Any, is_leaf: Any = None) -> tuple[list, Any]:
+    """``(given, rebuild)``: the leaves of the pytree ``args`` that ``take(leaf)``
+    picks, as a jitted program's inputs (None in the other leaves' places), and
+    ``rebuild(given)``, ``args`` again with ``given`` in those places and the other
+    leaves as they were (constants of a program that calls it when traced).
+
+    A program that takes ``given`` and rebuilds ``args`` inside is one program for
+    every problem whose picked leaves have the same shapes (and whose others are
+    equal), so :class:`Reusing` runs it compiled once."""
+    leaves, tree = jax.tree.flatten(args, is_leaf=is_leaf)
+    taken = [bool(take(x)) for x in leaves]
+    given = [x if t else None for x, t in zip(leaves, taken, strict=True)]
+
+    def rebuild(given: list) -> Any:
+        return tree.unflatten([g if t else x for x, g, t in zip(leaves, given, taken, strict=True)])
+
+    return given, rebuild
 
 
 def pad_demonstration_args(args: Any) -> Any:

@@ -37,7 +37,7 @@ from dgpirl_ppl.mdp.planning import (
     warn_unconverged,
 )
 
-from ._programs import Reusing
+from ._programs import Reusing, is_array, program_inputs
 
 #: Step modes: padding of the last chunk, an optimisation step, an evaluation only.
 _SKIP, _STEP, _EVAL = 0, 1, 2
@@ -206,22 +206,15 @@ def _make_chunk_fn(
     one program as well (DESIGN-NOTES.md, "MaxEnt: one program per world
     size, warm-started")."""
     scan = _make_scan(opt, loss, model, guide, kwargs, constrain_fn, average_from)
-    nodes, tree = jax.tree.flatten(args, is_leaf=_is_demonstrations)
-    taken = [_is_demonstrations(x) or (world_inputs and _is_array(x)) for x in nodes]
-    inputs = [x if t else None for x, t in zip(nodes, taken, strict=True)]
-
-    def rebuild(given):
-        return tree.unflatten([g if t else x for x, g, t in zip(nodes, given, taken, strict=True)])
+    inputs, rebuild = program_inputs(
+        args, lambda x: _is_demonstrations(x) or (world_inputs and is_array(x)), _is_demonstrations
+    )
 
     @jax.jit
     def chunk_fn(carry, base_key, xs, given):
         return scan(carry, base_key, xs, rebuild(given))
 
     return _ProblemChunk(Reusing(chunk_fn), inputs)
-
-
-def _is_array(x) -> bool:
-    return isinstance(x, np.ndarray | jax.Array)
 
 
 def _is_demonstrations(x) -> bool:

@@ -64,7 +64,7 @@ from numpyro.handlers import block, seed, substitute, trace
 
 from ...mdp.reports import ConvergenceWarning
 from ...models.structure import Structure, structure_of
-from ..engine._programs import Reusing
+from ..engine._programs import Reusing, is_array, program_inputs
 from .laplace_guide import LaplaceGuide as LaplaceGuide
 from .laplace_guide import LinearizedReward as LinearizedReward
 from .point import as_fit
@@ -361,12 +361,10 @@ def _value_grad_hessian(model, split: _Split, unravel, only=None):
     Laplace approximation at the fit"). The rows are ``jax.hessian``'s
     columns; every use here symmetrises the Hessian.
     """
-    leaves, tree = jax.tree.flatten(split.args)
-    taken = [isinstance(x, np.ndarray | jax.Array) for x in leaves]
-    given = [x if t else None for x, t in zip(leaves, taken, strict=True)]
+    given, rebuild = program_inputs(split.args, is_array)
 
     def value_grad_hessian(theta, given, params, fixed):
-        args = tree.unflatten([g if t else x for x, g, t in zip(leaves, given, taken, strict=True)])
+        args = rebuild(given)
         log_joint = _collapsed_log_joint(
             model, params, fixed, split.plate, unravel, args, split.kwargs, split.transforms, only
         )  # fmt: skip
