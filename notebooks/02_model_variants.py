@@ -108,7 +108,8 @@ print(f"constant reward: EVD {evd(world, np.zeros(world.num_states)):.1f} on the
 #
 # * `layers=(4,)`: a wider latent layer; `layers=(4, 2)`: a second layer on top
 #   of the first (sites `V2`, `B2`, `D2`), whose inducing inputs live in the
-#   first layer's latent space and are learned;
+#   first layer's latent space and are learned (on such a stack the reward GP's
+#   inducing inputs are held at their start: `learn_reward_inducing`);
 # * `input_connected=False`: the reward GP reads D alone;
 # * `learn_kernel=True, noise=False`: the plain ARD squared exponential, with the
 #   latent kernel's variance and inverse squared lengthscales latent under
@@ -404,7 +405,7 @@ pd.DataFrame(rows).set_index(["variant", "scheme"]).round(2)
 #
 # * **Built-in variants.** All learn the training world (EVD 0.36 to 2.26, against
 #   30.8 for a constant reward) and explain the held-out demonstrations about
-#   equally well (−0.959 to −1.003 per step). Transfer spreads them more, from
+#   equally well (−0.954 to −1.003 per step). Transfer spreads them more, from
 #   5.86 (learned SE kernel) to 18.34 (`layers=(4,)`), against 43.9 for a
 #   constant reward; the recommended setting gets 12.22. The best training EVD
 #   (`layers=(4,)`, 0.357) has the worst transfer.

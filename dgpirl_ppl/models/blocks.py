@@ -404,7 +404,7 @@ def reward_gp(
             ``{site}_kernel_*`` otherwise.
         reward: the name of the deterministic reward site.
         learn_inducing: whether Z (from ``inducing``) is fitted (default, as
-            ``dgpirl``) or fixed.
+            ``dgpirl`` on one latent layer) or fixed (as on more).
         learn_kernel: the default kernel's variance and inverse squared
             lengthscales as log-normal sites centred on their defaults, as
             for :func:`latent_layer`.

@@ -15,7 +15,8 @@ K_WW^-1 K_WX)``, then the MaxEnt-IRL likelihood of the demonstrations. ``V``
 holds ``v^m`` as its rows (the paper's V transposed). A deeper stack
 ``layers=(m1, m2, ...)`` repeats the latent layer on top of the previous D:
 sites ``"V2", "B2", "D2"``, ... whose inducing inputs ``W2`` live in the
-previous latent space and are learned.
+previous latent space and are learned; on such a stack the reward GP's
+inducing inputs Z are held at their start (``learn_reward_inducing``).
 
 Fixed by default at the authors' data-driven values (kept as untrained
 parameters so transfer reuses them): the inducing inputs W (a subset of the
@@ -138,6 +139,7 @@ class DGPConfig:
     planner_tol: float | None = None
     rationality: Any = 1.0
     features: Any = None  # as given: the first layer's inputs (numpy stays numpy)
+    learn_reward_inducing: bool = True
 
     @property
     def num_states(self) -> int:
@@ -198,6 +200,9 @@ def configure(features: Any, mdp: Any, demos: Any = None, **options: Any) -> DGP
         raise ValueError(
             f"reward_variance_factor must be a positive number or None; got {reward_variance_factor!r}"
         )
+    learn_z = o["learn_reward_inducing"]
+    if learn_z is not None and not isinstance(learn_z, bool | np.bool_):
+        raise ValueError(f"learn_reward_inducing must be True, False or None; got {learn_z!r}")
     return DGPConfig(
         X, mdp, demos, layers, num_inducing, o["inducing"],
         None if inducing_size is None else int(inducing_size), bool(o["input_connected"]),
@@ -206,6 +211,7 @@ def configure(features: Any, mdp: Any, demos: Any = None, **options: Any) -> DGP
         float(o["reward_lengthscale_factor"]), float(reward_variance_factor), int(o["seed"]),
         o["num_demos"], o["length"], check_planner_tol(o["planner_tol"]),
         check_rationality(o["rationality"]), features,
+        learn_reward_inducing=len(layers) == 1 if learn_z is None else bool(learn_z),
     )  # fmt: skip
 
 
@@ -248,6 +254,7 @@ def dgpirl(
     input_connected: bool = False,
     learn_kernel: bool = False,
     learn_lambda: bool = False,
+    learn_reward_inducing: bool | None = None,
     noise: bool = True,
     lambda_factor: float = 50.0,
     latent_lengthscale_factor: float = 10.0,
@@ -296,6 +303,13 @@ def dgpirl(
             reward GP (the paper's input-connected option).
         learn_kernel: latent kernel hyperparameters with log-normal priors.
         learn_lambda: latent lambda with a log-normal prior.
+        learn_reward_inducing: whether the reward GP's inducing inputs Z are
+            fitted (empirical Bayes) or held at their start (the last layer's
+            initial D at the inducing states, with X when input-connected).
+            ``None`` (default): fitted on one latent layer (the paper's and the
+            authors' code's), held on two or more, where fitting them made the
+            fast posterior and NUTS over-confident (DESIGN-NOTES.md, "Deep
+            stacks hold the reward GP's inducing inputs").
         noise: use the toolkit's uniform-noise kernel variant (default True).
         lambda_factor: lambda = lambda_factor / var(D_init) (default 50).
         latent_lengthscale_factor: the latent layers' kernels' inverse
@@ -346,7 +360,7 @@ def _program(features: Any, mdp: Any, demos: Any = None, **options: Any) -> None
         h = jnp.concatenate([h, cfg.X.astype(h.dtype)], -1)
     r = reward_gp(
         h, **shared, lengthscale_factor=cfg.reward_lengthscale_factor,
-        variance_factor=cfg.reward_variance_factor,
+        variance_factor=cfg.reward_variance_factor, learn_inducing=cfg.learn_reward_inducing,
     )  # fmt: skip
     beta = rationality_value(cfg.rationality)
     observe_demonstrations(

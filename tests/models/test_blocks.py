@@ -48,11 +48,13 @@ def world():
 
 
 def my_dgpirl(features, mdp, demos=None):
-    """dgpirl(layers=(3, 2), input_connected=True), written from the public blocks."""
+    """dgpirl(layers=(3, 2), input_connected=True), written from the public blocks
+    (on two latent layers dgpirl holds the reward GP's Z at its start)."""
     idx = inducing_states(features, demos)
     D = latent_layer(1, features, 3, inducing=idx)
     D2 = latent_layer(2, D, 2, inducing=idx)
-    r = reward_gp(jnp.concatenate([D2, jnp.asarray(features)], 1), inducing=idx)
+    r = reward_gp(jnp.concatenate([D2, jnp.asarray(features)], 1), inducing=idx,
+                  learn_inducing=False)  # fmt: skip
     observe_demonstrations(r, mdp, demos)
 
 
@@ -143,14 +145,16 @@ def test_a_variant_written_by_hand_is_the_blocks_variant(world):
         )
 
 
+#: The deep stacks' records were made when every stack fitted the reward GP's Z.
 CONFIGS = {
     "default": {},
-    "deep": {"layers": (3, 2)},
+    "deep": {"layers": (3, 2), "learn_reward_inducing": True},
     "ic": {"layers": (2,), "input_connected": True},
     "learned": {"learn_kernel": True, "learn_lambda": True},
     "pad": {"inducing_size": 40, "num_inducing": 20},
-    "deep3": {"layers": (3, 2, 2), "input_connected": True, "latent_lengthscale_factor": 5.0},
-}
+    "deep3": {"layers": (3, 2, 2), "input_connected": True, "latent_lengthscale_factor": 5.0,
+              "learn_reward_inducing": True},
+}  # fmt: skip
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))
@@ -202,6 +206,29 @@ def test_blocks_defaults_are_dgpirls(world):
     assert_allclose(starts.values["D"], D0)
     assert {"W", "lambda_default", "kernel_variance_default"} <= starts.frozen
     assert "Z" not in starts.frozen  # learned, as dgpirl's
+
+
+@pytest.mark.parametrize(
+    "options, learned",
+    [({}, True), (dict(layers=(3, 2)), False), (dict(layers=(3, 2), learn_reward_inducing=True), True),
+     (dict(learn_reward_inducing=False), False)],
+)  # fmt: skip
+def test_dgpirl_fits_the_reward_gps_inducing_inputs_on_one_latent_layer_only(
+    world, options, learned
+):
+    w, demos, _ = world
+    starts = dp.models.starts_run(dp.models.dgpirl, w.features, w.mdp, demos, **options)
+    assert ("Z" in starts.frozen) is not learned
+    res = fit(dp.models.dgpirl, PaperGuide(dp.models.dgpirl), w.features, w.mdp, demos,
+              steps=3, **options, **ADAM)  # fmt: skip
+    moved = not np.array_equal(res.params["Z"], starts.params["Z"])
+    assert moved is learned
+
+
+def test_a_bad_learn_reward_inducing_is_refused(world):
+    w, demos, _ = world
+    with pytest.raises(ValueError, match="learn_reward_inducing"):
+        dp.models.starts_run(dp.models.dgpirl, w.features, w.mdp, demos, learn_reward_inducing="no")
 
 
 def test_a_raw_trace_creates_the_parameters_a_fit_creates(world):
