@@ -240,7 +240,7 @@ def _laplace_at(
         "floor": floor,
         "log_joint_fitted": float(lp0),
         "log_joint_mode": float(lp),
-        "max_abs_grad": float(jnp.max(jnp.abs(g))),
+        "max_abs_grad": grad,
         "seconds": time.perf_counter() - t0,
     }
     return dataclasses.replace(fit_result, model=model, guide=lg, info=info)
