@@ -56,6 +56,15 @@ CASES = [
     ("non-integer demonstrations", lambda w, X, d: (X, w.mdp, np.array([[[1.5, 0], [1, 1]]])),
      TypeError, "states must be an integer array"),
     ("not an MDP", lambda w, X, d: (X, "grid", d), TypeError, "mdp must be a TabularMDP"),
+    ("complex features", lambda w, X, d: (X + 1j, w.mdp, d), ValueError,
+     r"features must be a real array; got dtype complex128"),
+    ("string features", lambda w, X, d: (X.astype(str), w.mdp, d), ValueError,
+     r"features must be a real array; got dtype <U"),
+    ("demonstrated state beyond int32", lambda w, X, d: (X, w.mdp, np.array([[[2**32 + 3, 0]]])),
+     ValueError, "states must be non-negative at every valid step, and within the int32 range; "
+     "got 4294967299"),
+    ("infinite demonstrated state", lambda w, X, d: (X, w.mdp, np.array([[[np.inf, 0.0]]])),
+     TypeError, "states must be an integer array; got dtype float64 holding non-integral"),
 ]  # fmt: skip
 
 
@@ -160,3 +169,77 @@ def test_a_programs_inducing_inputs_must_match_its_fitted_inducing_outputs(tiny)
         seed(substitute(program, data=fitted), 0)(X, w.mdp)
     with pytest.raises(ValueError, match="site 'f' holds 9 inducing outputs, but Z has 7"):
         seed(substitute(program, data={**fitted, "V": np.zeros((2, 9))}), 0)(X, w.mdp)
+
+
+@pytest.fixture(scope="module")
+def fitted(tiny):
+    """One short fit of each kind of predictor: DGP-IRL with the paper's guide (its compiled
+    transfer program), an autoguide, and a baseline."""
+    w, X, demos = tiny
+    fits = {
+        "dgpirl": run_method("dgpirl", X, w.mdp, demos, steps=2, warn=False),
+        "maxent": run_method("maxent", X, w.mdp, demos, steps=2, warn=False),
+        "mmp": run_method("mmp", X, w.mdp, demos, iterations=2, warn=False),
+    }
+    return X, fits
+
+
+@pytest.mark.parametrize("method", ["dgpirl", "maxent", "mmp"])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda X: _with(X, 3, np.nan), "features contains non-finite values"),
+        (lambda X: X[:0], r"features must have at least one row \(a state\)"),
+        (lambda X: X + 0j, "features must be a real array; got dtype complex128"),
+        (lambda X: "abc", "features must be a real array; got dtype <U3"),
+    ],
+    ids=["NaN", "no rows", "complex", "a string"],
+)
+def test_predict_refuses_bad_features_without_an_mdp(fitted, method, change, message):
+    """Without an MDP to check against (the paper guide's compiled transfer program
+    returned a NaN reward here once)."""
+    X, fits = fitted
+    with pytest.raises(ValueError, match=message):
+        fits[method].predict(change(X))
+
+
+def test_sample_refuses_a_non_integer_seed(fitted):
+    with pytest.raises(ValueError, match="seed must be an integer; got 1.5"):
+        fitted[1]["dgpirl"].sample(2, seed=1.5)
+
+
+def test_demonstrations_refuse_what_int32_cannot_hold_and_take_whole_float_lengths():
+    from dgpirl_ppl.mdp import Demonstrations
+
+    with pytest.raises(
+        ValueError, match=r"states must .* int32 range; got 4294967301 \(episode 0, step 1\)"
+    ):
+        Demonstrations(np.array([[0, 2**32 + 5]]), np.array([[1, 1]]))
+    with pytest.raises(ValueError, match="actions must be non-negative .*got -2"):
+        Demonstrations(np.array([[0, 1]]), np.array([[1, -2]]))
+    d = Demonstrations(np.array([[0.0, np.nan]]), np.array([[1, 7]]), lengths=[1.0])
+    assert d.lengths.tolist() == [1] and d.states.tolist() == [[0, 0]]  # padding is ignored
+    with pytest.raises(TypeError, match="lengths must be integers"):
+        Demonstrations(np.array([[0, 1]]), np.array([[1, 1]]), lengths=[1.5])
+
+
+def test_sample_demonstrations_names_a_key_that_is_no_key(tiny):
+    w = tiny[0]
+    policy = np.full((25, 5), 0.2)
+    with pytest.raises(TypeError, match=r"key must be a jax.random key .*got int"):
+        dp.sample_demonstrations(0, w.mdp, policy, num=2, length=3)
+    typed = dp.sample_demonstrations(jax.random.key(0), w.mdp, policy, num=2, length=3)
+    raw = dp.sample_demonstrations(jax.random.PRNGKey(0), w.mdp, policy, num=2, length=3)
+    assert typed.states.shape == raw.states.shape == (2, 3)
+
+
+def test_from_dense_names_P():
+    P = np.zeros((2, 1, 2))
+    P[:, 0, 0] = 0.5
+    with pytest.raises(
+        ValueError, match=r"P rows must sum to 1 within 1e-06; P\[0, 0\] sums to 0.5"
+    ):
+        dp.TabularMDP.from_dense(P)
+    P[:, 0, 0], P[:, 0, 1] = 1.5, -0.5
+    with pytest.raises(ValueError, match="P must be non-negative; found -0.5"):
+        dp.TabularMDP.from_dense(P)

@@ -110,7 +110,48 @@ def test_data_fit_from_logged_transitions(tmp_path):
     mdp = TabularMDP.from_transitions(arrays["states"], arrays["actions"], arrays["next_states"],
                                       16, 4, discount=0.99, start=arrays["start"])  # fmt: skip
     assert result["evd_train"] == pytest.approx(_evd(mdp, arrays["reward"], reward), rel=1e-9)
+    assert result["evd_model"].startswith("estimated from the logged transitions")
     assert not (out / "rewards.png").exists()  # no grid known
+
+
+def test_data_fit_says_where_its_evd_and_action_count_come_from(tmp_path, capsys):
+    """Logged dynamics: the EVD is the estimated model's (printed), A is inferred from
+    the logs (printed) unless the (S, A) reward gives it."""
+    arrays = _logged_problem()
+    keep = arrays["actions"] < 2  # logs that try actions 0 and 1 only
+    for key in ("states", "actions", "next_states"):
+        arrays[key] = arrays[key][keep]
+    arrays["demos"] = np.array(arrays["demos"])
+    arrays["demos"][..., 1] %= 2  # demonstrated actions 0 and 1 only
+    arrays["demos"][arrays["demos"][..., 0] < 0] = -1  # the padding -1 again
+    no_reward = {k: v for k, v in arrays.items() if k != "reward"}
+    argv = ["fit", "--data", _data(tmp_path, **no_reward), "--method", "mmp", "--iterations",
+            "2", "--out", str(tmp_path / "a")]  # fmt: skip
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "A = 2 actions, the largest logged or demonstrated action plus one" in out, out
+    argv[2] = _data(tmp_path, **dict(arrays, reward=np.zeros((16, 4))))
+    argv[-1] = str(tmp_path / "b")
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "4 actions" in out and "A = 2" not in out, out
+    assert "the EVD is measured in the model estimated from the logged transitions" in out
+    result = json.loads((tmp_path / "b" / "result.json").read_text())
+    assert result["actions"] == 4 and result["evd_model"].startswith("estimated from")
+
+
+def test_data_without_a_valid_step_is_named(tmp_path, capsys):
+    arrays = dict(_logged_problem(), demos=-np.ones((2, 3, 2), np.int64))
+    err = _error(["fit", "--data", _data(tmp_path, **arrays), *FIT, "--out", "x"], capsys)
+    assert "dgpirl-ppl fit: error: --data" in err and "demos hold no valid steps" in err, err
+
+
+def test_warning_advice_reads_as_flags():
+    from dgpirl_ppl.cli.own_problem import _as_flags, _shown
+
+    assert _as_flags("pass more steps (steps=600, say)") == "pass more steps (--steps 600, say)"
+    assert _as_flags("try more steps= (or restarts=), x") == "try more --steps, x"
+    assert _shown(-4.8e-14, 0.9) == "0" and _shown(-0.25, 0.9) == "-0.25"
 
 
 def _data(tmp_path, **arrays) -> str:
@@ -195,6 +236,7 @@ def test_data_reads_dense_transitions_and_flat_episodes(tmp_path):
     [
         (["--env", "NoSuchEnv-v0"], "--env NoSuchEnv-v0: Environment `NoSuchEnv` doesn't exist"),
         ([*ENV, "--env-option", "colour=1"], "--env-option"),
+        ([*ENV, "--env-option", "map_name=5x5"], "--env-option: FrozenLake-v1 refused"),
         (["--env", "CartPole-v1"], "exposes its model"),
         ([*ENV, "--env-option", "is_slippery"], "KEY=VALUE"),
         ([*ENV, "--demos", "8"], "--demos: for --world, not --env; use --expert-demos"),

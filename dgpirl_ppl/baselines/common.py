@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dgpirl_ppl.mdp import Demonstrations, TabularMDP, occupancy, value_iteration
+from dgpirl_ppl.mdp.checks import real_values
 
 __all__ = [
     "COST_SCALE",
@@ -125,8 +126,10 @@ class LinearRewardModel:
         Returns:
             (S',) float64 array; (S', A) for state-action features.
         """
-        x = np.asarray(features, dtype=np.float64)
+        x = real_values(features, "features").astype(np.float64)  # real, finite
         F, A = self.weights.shape[0], self.num_actions
+        if x.ndim in (2, 3) and x.shape[0] < 1:
+            raise ValueError(f"features must have at least one row (a state); got {x.shape}")
         if A is None and (x.ndim != 2 or x.shape[1] != F):
             kind = " (state-action features; it was learned on state features)"
             raise ValueError(
@@ -138,8 +141,6 @@ class LinearRewardModel:
                 f"features must have shape (S', A, F) = (S', {A}, {F}), the state-action "
                 f"features it was learned on; got {x.shape}"
             )
-        if not np.all(np.isfinite(x)):
-            raise ValueError("features contains non-finite values")
         return link_reward(x @ self.weights + self.bias, self.link)
 
 
@@ -187,10 +188,7 @@ def check_inputs(features: Any, mdp: Any, demos: Any, seed: Any = 0) -> np.ndarr
         raise TypeError(f"demos must be Demonstrations; got {type(demos).__name__}")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
         raise ValueError(f"seed must be an integer; got {seed!r}")
-    x = np.asarray(features)
-    if not (np.issubdtype(x.dtype, np.floating) or np.issubdtype(x.dtype, np.integer)):
-        if x.dtype != bool:
-            raise ValueError(f"features must be a real array; got dtype {x.dtype}")
+    x = real_values(features, "features")  # real and finite
     S, A = mdp.num_states, mdp.num_actions
     if x.ndim == 3:
         if x.shape[0] != S or x.shape[1] != A or x.shape[2] < 1:
@@ -204,8 +202,6 @@ def check_inputs(features: Any, mdp: Any, demos: Any, seed: Any = 0) -> np.ndarr
             f"(or (S, A, F) state-action features); got {x.shape}"
         )
     x = x.astype(np.float64)
-    if not np.all(np.isfinite(x)):
-        raise ValueError("features contains non-finite values")
     demos.validate(mdp, "demos")
     if int(np.asarray(demos.lengths).sum()) == 0:
         raise ValueError("demos hold no valid steps")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,8 @@ def _setup(args: argparse.Namespace) -> None:
     import jax
 
     jax.config.update("jax_enable_x64", not getattr(args, "float32", False))
+    if getattr(args, "float32", False):  # asked for: run_method's advice to switch is not news
+        warnings.filterwarnings("ignore", message="run_method: fitting in float32")
     if hasattr(args, "no_cache"):
         use_compilation_cache(not args.no_cache)
 

@@ -7,6 +7,7 @@ the other two sources here.
 from __future__ import annotations
 
 import argparse
+import re
 import time
 import warnings
 from pathlib import Path
@@ -80,6 +81,21 @@ def _make_env(env_id: str, options: dict[str, Any]):
         raise ValueError(f"--env {env_id}: {err}") from None
     except TypeError as err:
         raise ValueError(f"--env-option: {env_id} does not take {options}: {err}") from None
+    except (KeyError, ValueError, IndexError) as err:  # a value the environment refuses
+        raise ValueError(
+            f"--env-option: {env_id} refused {options}: {type(err).__name__}: {err}"
+        ) from None
+
+
+def _as_flags(message: str) -> str:
+    """A warning's advice in the command line's terms: ``--steps 600`` for ``steps=600``."""
+    message = message.replace("more steps= (or restarts=)", "more --steps")
+    return re.sub(r"\bsteps=(\d+)", r"--steps \1", message)
+
+
+def _shown(evd: float, scale: float) -> str:
+    """An EVD for the terminal: roundoff below 1e-9 of the zero reward's shown as 0."""
+    return f"{0.0 if abs(evd) <= 1e-9 * max(1.0, abs(scale)) else evd:.4g}"
 
 
 def _grid(env: Any, num_states: int) -> tuple[tuple[int, int] | None, list[str] | None]:
@@ -264,7 +280,7 @@ def _fit_own(args: argparse.Namespace, source: str, opts: dict[str, Any]) -> int
     for w in caught:
         if issubclass(w.category, ConvergenceWarning):
             fired.append({"check": getattr(w.message, "check", ""), "message": str(w.message)})
-            print(f"  warning ({fired[-1]['check']}): {w.message}", flush=True)
+            print(f"  warning ({fired[-1]['check']}): {_as_flags(str(w.message))}", flush=True)
         else:  # not ours to keep: shown as they would have been
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
     learned = np.asarray(rm.reward, np.float64)
@@ -292,6 +308,11 @@ def _fit_own(args: argparse.Namespace, source: str, opts: dict[str, Any]) -> int
         evd_train=evd,
         evd_zero=zero,
         evd_planner="greedy (value iteration), from mdp.start (uniform where none)",
+        evd_model={
+            "transitions": "key 'transitions'",
+            "logged transitions": "estimated from "
+            "the logged transitions (TabularMDP.from_transitions)",
+        }.get(problem.spec.get("dynamics"), "the environment's (TabularMDP.from_gymnasium)"),
         seconds=float(rm.seconds),
         seconds_total=time.perf_counter() - t0,
         warnings=fired,
@@ -306,9 +327,16 @@ def _fit_own(args: argparse.Namespace, source: str, opts: dict[str, Any]) -> int
         print(f"  no true reward (key 'reward'): no EVD; fit {row['seconds']:.1f} s")
     else:
         print(
-            f"  training EVD {evd:.4g} (zero reward {zero:.4g}); fit {row['seconds']:.1f} s, "
-            f"total {row['seconds_total']:.1f} s"
+            f"  training EVD {_shown(evd, zero)} (zero reward {_shown(zero, zero)}); "
+            f"fit {row['seconds']:.1f} s, total {row['seconds_total']:.1f} s"
         )
+        if problem.spec.get("dynamics") == "logged transitions":
+            print(
+                "  note: the EVD is measured in the model estimated from the logged transitions, "
+                "where a pair the logs never tried stays put: a reward paying on such pairs scores "
+                "otherwise there than in the environment (to score it in the environment's "
+                "model: dgpirl_ppl.expected_value_difference(mdp, reward, np.load('reward.npy')))"
+            )
     print(f"wrote {', '.join(str(out / f) for f in files)}")
     return 0
 

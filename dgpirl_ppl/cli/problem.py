@@ -168,7 +168,8 @@ def _data_problem(args: argparse.Namespace) -> _Problem:
                 if lengths.size == 0 or lengths.min() < 1 or lengths.sum() != s_flat.size:
                     raise ValueError(
                         f"key 'episode_lengths': expected (N,) positive lengths summing to "
-                        f"len(episode_states) = {s_flat.size}; got {lengths.tolist()[:8]}"
+                        f"len(episode_states) = {s_flat.size}; got {lengths.size} lengths "
+                        f"summing to {int(lengths.sum())}, the least {int(lengths.min(initial=0))}"
                     )
                 if a_flat.size != s_flat.size:
                     raise ValueError(
@@ -187,6 +188,11 @@ def _data_problem(args: argparse.Namespace) -> _Problem:
             text = str(err)
             raise ValueError(text if text.startswith(where) else f"{where}: {text}") from None
         mask = np.asarray(demos.mask)
+        if not mask.any():
+            raise ValueError(
+                f"{where}: {demo_key} hold no valid steps: every demonstration is empty "
+                "(length 0, or -1 padding throughout)"
+            )
         demo_max = int(np.asarray(demos.actions)[mask].max(initial=0))
 
         # the dynamics
@@ -208,6 +214,8 @@ def _data_problem(args: argparse.Namespace) -> _Problem:
                     f"have A = {X.shape[1]}"
                 )
             num_actions, a_from = int(X.shape[1]), "the (S, A, F) features of 'features'"
+        if num_actions is None and "reward" in keys and np.ndim(npz["reward"]) == 2:
+            num_actions, a_from = int(np.shape(npz["reward"])[1]), "the (S, A) key 'reward'"
         if "transitions" in keys:
             dynamics = "transitions"
             want = f"(S, A, S) = ({S}, A, {S}) probabilities"
@@ -237,6 +245,10 @@ def _data_problem(args: argparse.Namespace) -> _Problem:
                 )
             if num_actions is None:
                 num_actions = 1 + max(int(logs[1].max()), demo_max)
+                print(
+                    f"note: {where}: A = {num_actions} actions, {a_from} plus one (give key "
+                    "'num_actions' where the problem has more)"
+                )
             try:
                 mdp = TabularMDP.from_transitions(
                     *logs, S, num_actions, discount=discount, start=start

@@ -10,7 +10,9 @@ from typing import Any
 from .. import baselines, models
 from ..inference import fit_batch
 from ..inference.engine.batch import per_problem_seeds
+from ..mdp import TabularMDP
 from ..models import deepgp
+from ..models.common import check_features
 from ..models.deepgp import mixed_features
 from .diagnostics import episode_ends, fit_checks
 from .methods import (
@@ -113,13 +115,18 @@ def run_method_batch(
         one :class:`RewardModel` per problem, in order; ``seconds`` is its
         share of its group's wall time.
     """
-    ends = [episode_ends(d) for _, _, d in problems]
-    if options.get("warn", True) and any(e is not None for e in ends):
-        # logged episodes: the checks read where each ended (terminal_reach's ends)
+    problems = _checked_problems(problems)
+    if not isinstance(options.get("warn", True), bool):
+        raise TypeError(f"warn must be True or False; got {options['warn']!r}")
+    if options.get("warn", True):
+        # the checks after every fit, each warning naming its problem; logged
+        # episodes' checks read where each ended (terminal_reach's ends)
         fitted = run_method_batch(method, problems, seeds, devices=devices,
                                   block_size=block_size, lanes=lanes, **dict(options, warn=False))  # fmt: skip
-        for rm, (_, mdp, demos), e in zip(fitted, problems, ends, strict=True):
-            fit_checks(rm, mdp, _to_demos(demos), ends=e)
+        name = method if isinstance(method, str) else getattr(method, "__name__", "model")
+        for i, (rm, (_, mdp, demos)) in enumerate(zip(fitted, problems, strict=True)):
+            who = f"run_method_batch({name!r}), problems[{i}]"
+            fit_checks(rm, mdp, _to_demos(demos), ends=episode_ends(demos), who=who)
         return fitted
     problems = [(f, m, _to_demos(d)) for f, m, d in problems]
     n = len(problems)
@@ -155,6 +162,36 @@ def _kind(method, features) -> str:
     return (
         "binary" if binary_features(features) else "mixed" if mixed_features(features) else "other"
     )
+
+
+def _checked_problems(problems: Any) -> list[tuple[Any, Any, Any]]:
+    """``problems`` as a list of ``(features, mdp, demos)``, each checked before
+    any fit; errors name ``problems[i]``."""
+    if isinstance(problems, str | bytes) or not isinstance(problems, Sequence):
+        raise TypeError(
+            "problems must be a sequence of (features, mdp, demos) triples; got "
+            f"{type(problems).__name__}"
+        )
+    if len(problems) == 0:
+        raise ValueError("problems is empty: give at least one (features, mdp, demos) triple")
+    checked = []
+    for i, p in enumerate(problems):
+        if isinstance(p, str | bytes) or not isinstance(p, Sequence) or len(p) != 3:
+            size = f" of length {len(p)}" if isinstance(p, Sequence) else ""
+            raise ValueError(
+                f"problems[{i}] must be a (features, mdp, demos) triple; got a "
+                f"{type(p).__name__}{size}"
+            )
+        features, mdp, demos = p
+        try:
+            if not isinstance(mdp, TabularMDP):
+                raise TypeError(f"mdp must be a TabularMDP; got {type(mdp).__name__}")
+            check_features(features, mdp)
+            _to_demos(demos).validate(mdp)
+        except (TypeError, ValueError) as err:
+            raise type(err)(f"problems[{i}]: {err}") from None
+        checked.append((features, mdp, demos))
+    return checked
 
 
 def _fit_group(plan, problems, seeds, spread, inits=None) -> list[RewardModel]:

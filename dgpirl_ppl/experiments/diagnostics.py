@@ -349,18 +349,20 @@ def _warn(check: str, message: str) -> None:
     warnings.warn(w, stacklevel=_stacklevel())
 
 
-def fit_checks(rm: Any, mdp: Any, demos: Any, ends: Any = None) -> None:
+def fit_checks(rm: Any, mdp: Any, demos: Any, ends: Any = None, who: str | None = None) -> None:
     """run_method's checks of a fit (see :class:`ConvergenceWarning`): ``rm`` a
     :class:`~dgpirl_ppl.experiments.RewardModel` (its ``method``, ``fit``, ``reward``);
-    ``ends`` as for :func:`terminal_reach`."""
+    ``ends`` as for :func:`terminal_reach`; ``who`` the warnings' opening words
+    (default ``run_method('<method>')``)."""
     name = rm.method
+    who = who or f"run_method({name!r})"
     falling = loss_still_falling(rm.fit) if rm.fit is not None else None
     if falling is not None:
         m = falling["means"]
         steps = falling["steps"]
         _warn(
             "loss",
-            f"run_method({name!r}): the fit did not converge and its loss was still falling "
+            f"{who}: the fit did not converge and its loss was still falling "
             f"when its {steps} steps ran out (the mean loss of its last {len(m)} windows: "
             + " -> ".join(f"{v:.6g}" for v in m)
             + f", a fall of {falling['fall']:.1e} relative in the last): the reward is not "
@@ -378,9 +380,17 @@ def fit_checks(rm: Any, mdp: Any, demos: Any, ends: Any = None) -> None:
         if rm.fit is not None
         else "another method (maxent, gpirl, dgpirl)"
     )
+    state_action = (
+        ""
+        if np.ndim(rm.reward) == 2
+        # not already state-action
+        else (
+            " (state-action features (S, A, F) where it prefers one of two actions with the "
+            "same outcome)"
+        )
+    )
     advice = (
-        f"try {more}, features that describe what the expert cares about (state-action "
-        "features (S, A, F) where it prefers one of two actions with the same outcome), or "
+        f"try {more}, features that describe what the expert cares about{state_action}, or "
         "more demonstrations; where the demonstrations themselves look random, no reward "
         "can be learned from them"
     )
@@ -394,14 +404,14 @@ def fit_checks(rm: Any, mdp: Any, demos: Any, ends: Any = None) -> None:
     if agree["steps"] == 0:
         _warn(
             "agreement",
-            f"run_method({name!r}): the learned reward's greedy policy ties every action in "
+            f"{who}: the learned reward's greedy policy ties every action in "
             f"every demonstrated state ({agree['all_steps']} steps): the reward is flat where "
             f"the demonstrations go and does not explain them; {advice}",
         )
     elif agree["agreement"] <= agree["chance"]:
         _warn(
             "agreement",
-            f"run_method({name!r}): the learned reward's greedy policy takes the demonstrated "
+            f"{who}: the learned reward's greedy policy takes the demonstrated "
             f"action in {agree['agreement']:.1%} of the {agree['steps']} demonstrated steps "
             f"where its choice matters, no more often than a uniformly random policy would "
             f"({agree['chance']:.1%}): the reward does not explain the demonstrations; {advice}",
@@ -410,7 +420,7 @@ def fit_checks(rm: Any, mdp: Any, demos: Any, ends: Any = None) -> None:
     if reach["demos"] and reach["reach"] <= reach["chance"]:
         _warn(
             "reach",
-            f"run_method({name!r}): {reach['demos']} demonstrations end in absorbing states "
+            f"{who}: {reach['demos']} demonstrations end in absorbing states "
             f"(a goal, a terminal state), and the learned reward's greedy policy, started where "
             f"they began, reaches none of those {reach['ends']} states more often than a "
             f"uniformly random policy does (at best state {reach['state']}: probability "

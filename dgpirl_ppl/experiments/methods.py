@@ -116,6 +116,13 @@ class RewardModel:
         instead (a transfer world; ``mdp``, optional, checks the row count),
         or (num, S*, A) from (S*, A, F) after a fit on state-action features.
         """
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+            raise ValueError(f"seed must be an integer; got {seed!r}")
+        if self.baseline is not None:
+            raise ValueError(
+                f"{self.method}: a baseline's reward is a point estimate, with no posterior "
+                "to sample; the probabilistic methods (maxent, gpirl, dgpirl) can be sampled"
+            )
         trained = getattr(self.fit, "model_args", None)
         if features is not None and trained:
             check_transfer_features(trained[0], features)  # the kind it was fitted on

@@ -27,6 +27,37 @@ def check_mdp(mdp: Any) -> None:
         raise TypeError(f"mdp must be a TabularMDP; got {type(mdp).__name__}")
 
 
+def real_values(x: Any, name: str) -> np.ndarray | None:
+    """``x`` as a NumPy array of real numbers (bool, integer or float), or ``None``
+    where it is traced.
+
+    An object array of numbers becomes float64. Raises ``ValueError`` naming
+    ``name`` for nested sequences of different lengths, strings, other objects
+    and complex numbers (whose imaginary part a cast would drop silently), and
+    for NaN or infinite entries.
+    """
+    if is_tracer(x):
+        return None
+    try:
+        arr = np.asarray(x)
+    except ValueError:  # a ragged nesting
+        raise ValueError(
+            f"{name} must be a rectangular array of numbers; got nested sequences of "
+            "different lengths"
+        ) from None
+    if arr.dtype == object:
+        try:
+            arr = arr.astype(np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a real array; got dtype object") from None
+    kind = arr.dtype.kind
+    if kind not in "biuf":
+        raise ValueError(f"{name} must be a real array; got dtype {arr.dtype}")
+    if kind == "f" and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains non-finite values")
+    return arr
+
+
 def _float_array(x: Any, name: str) -> jax.Array:
     x = jnp.asarray(x)
     if not jnp.issubdtype(x.dtype, jnp.floating):
@@ -97,13 +128,21 @@ def check_start(mdp: TabularMDP, start: Any, dtype) -> jax.Array:
 
 def solver_options(tol: Any, max_iter: Any, dtype, discount: float) -> tuple[float, int]:
     """A planner's ``(tol, max_iter)``: the defaults filled in (:func:`default_tol` of
-    ``dtype``; enough iterations for plain value iteration at ``discount`` to
-    reach 1e-14 relative), both checked."""
+    ``dtype``; twice the iterations plain value iteration at ``discount`` needs
+    to reach 1e-14 relative), both checked.
+
+    Twice: the Anderson-accelerated solves (soft value iteration, policy
+    values, occupancies) spend one evaluation on every mixed candidate their
+    safeguard rejects, and on a deterministic cycle of 8 to 12 states at
+    discount 0.99 they reject about every other one (5,035 to 5,126 evaluations
+    to a policy value where plain iteration takes 2,750), so the plain count
+    (3,308) stopped them short.
+    """
     tol = default_tol(dtype) if tol is None else float(tol)
     if not tol > 0:
         raise ValueError(f"tol must be positive; got {tol}")
     if max_iter is None:
-        max_iter = int(np.ceil(np.log(1e-14) / np.log(max(discount, 1e-3)))) + 100
+        max_iter = 2 * int(np.ceil(np.log(1e-14) / np.log(max(discount, 1e-3)))) + 100
     if int(max_iter) < 1:
         raise ValueError(f"max_iter must be >= 1; got {max_iter}")
     return tol, int(max_iter)

@@ -49,27 +49,24 @@ class Demonstrations:
             raise ValueError(
                 f"actions must have the same shape as states {states_np.shape}; got {actions_np.shape}"
             )
-        for name, arr in (("states", states_np), ("actions", actions_np)):
-            if not np.issubdtype(arr.dtype, np.integer):
-                if np.issubdtype(arr.dtype, np.floating) and np.all(arr == np.round(arr)):
-                    continue
-                raise TypeError(f"{name} must be an integer array; got dtype {arr.dtype}")
         N, T = states_np.shape
         if lengths is None:
-            lengths_np = np.full((N,), T, np.int32)
+            lengths_np = np.full((N,), T, np.int64)
         else:
-            lengths_np = np.asarray(lengths)
+            lengths_np = _whole(np.asarray(lengths), "lengths", "integers")
             if lengths_np.shape != (N,):
                 raise ValueError(f"lengths must have shape (N,) = ({N},); got {lengths_np.shape}")
-            if not np.issubdtype(lengths_np.dtype, np.integer):
-                raise TypeError(f"lengths must be integers; got dtype {lengths_np.dtype}")
             if lengths_np.min(initial=0) < 0 or lengths_np.max(initial=0) > T:
                 raise ValueError(f"lengths must lie in [0, T] = [0, {T}]")
         mask = np.arange(T)[None, :] < lengths_np[:, None]
-        if (states_np[mask] < 0).any():
-            raise ValueError("states must be non-negative at every valid step")
-        if (actions_np[mask] < 0).any():
-            raise ValueError("actions must be non-negative at every valid step")
+        for name, arr in (("states", states_np), ("actions", actions_np)):
+            valid = _whole(arr[mask], name, "an integer array")  # padding may hold anything
+            if valid.size and (valid.min() < 0 or valid.max() > _INT32_MAX):
+                i, t = np.argwhere(mask)[int(np.argmax((valid < 0) | (valid > _INT32_MAX)))]
+                raise ValueError(
+                    f"{name} must be non-negative at every valid step, and within the int32 "
+                    f"range; got {arr[i, t].item()!r} (episode {i}, step {t})"
+                )
         self.states = jnp.asarray(np.where(mask, states_np, 0), jnp.int32)
         self.actions = jnp.asarray(np.where(mask, actions_np, 0), jnp.int32)
         self.lengths = jnp.asarray(lengths_np, jnp.int32)
@@ -214,7 +211,7 @@ class Demonstrations:
             (np.asarray(self.actions), mdp.num_actions, "take action", "actions"),
         )
         for arr, n, verb, what in checks:
-            bad = mask & (arr >= n)
+            bad = mask & ((arr < 0) | (arr >= n))
             if bad.any():
                 i, t = np.argwhere(bad)[0]  # the first, in episode then step order
                 more = int(bad.sum()) - 1
@@ -330,6 +327,13 @@ def sample_demonstrations(
         :class:`Demonstrations` with (N, T) states and actions.
     """
     check_mdp(mdp)
+    dtype = getattr(key, "dtype", None)
+    typed = dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key)
+    if not (typed or (np.shape(key) == (2,) and dtype == np.uint32)):
+        raise TypeError(
+            f"key must be a jax.random key (jax.random.key(0) or jax.random.PRNGKey(0)); got "
+            f"{type(key).__name__}" + (f" of shape {key.shape}" if hasattr(key, "shape") else "")
+        )
     for name, val in (("num", num), ("length", length)):
         if isinstance(val, bool) or int(val) != val or val < 1:
             raise ValueError(f"{name} must be a positive integer; got {val}")
@@ -361,6 +365,23 @@ def _ragged_pairs(x: Any) -> list[np.ndarray] | None:
     if len({len(e) for e in episodes}) == 1:
         return None  # rectangular: read as an (N, T, 2) array
     return episodes
+
+
+_INT32_MAX = int(np.iinfo(np.int32).max)
+
+
+def _whole(arr: np.ndarray, name: str, kind: str) -> np.ndarray:
+    """``arr`` as int64 where it holds whole numbers (integral finite floats too), else a
+    ``TypeError`` naming ``name``."""
+    if np.issubdtype(arr.dtype, np.integer) and arr.dtype != bool:
+        return arr.astype(np.int64)
+    if np.issubdtype(arr.dtype, np.floating) and np.all(np.isfinite(arr)):
+        if np.all(arr == np.round(arr)) and np.all(np.abs(arr) < 2.0**62):
+            return arr.astype(np.int64)
+    raise TypeError(
+        f"{name} must be {kind}; got dtype {arr.dtype}"
+        + (" holding non-integral or non-finite values" if arr.dtype.kind == "f" else "")
+    )
 
 
 def _rectangular(x: Any, name: str, shape: str) -> np.ndarray:

@@ -383,8 +383,8 @@ def record(env: Any, policy: Any, num: int, *, max_steps: int, seed: int | None 
     """
     S, A = _space_size(env, "observation_space"), _space_size(env, "action_space")
     num, max_steps = _positive("num", num), _positive("max_steps", max_steps)
-    if seed is not None and (isinstance(seed, bool) or int(seed) != seed):
-        raise ValueError(f"seed must be an integer or None; got {seed!r}")
+    if seed is not None and (isinstance(seed, bool) or int(seed) != seed or seed < 0):
+        raise ValueError(f"seed must be a non-negative integer or None; got {seed!r}")
     rng = np.random.default_rng(seed)
     act = _actor(policy, S, A, rng)
     if seed is not None and hasattr(getattr(env, "action_space", None), "seed"):

@@ -288,8 +288,8 @@ def soft_value_iteration(
             float64, 1e-5 in float32; floored at 8 ulps of max|V|). The error
             in the returned V is then at most ``tol / (1 - discount)`` (the
             Bellman operator is a max-norm contraction of modulus ``discount``).
-        max_iter: iteration cap (default: enough for plain iteration to reach
-            1e-14 relative accuracy).
+        max_iter: iteration cap (default: twice what plain iteration needs to
+            reach 1e-14 relative accuracy, :func:`~dgpirl_ppl.mdp.checks.solver_options`).
         init: (S,) starting values (a warm start; gradients do not flow through it).
             Without one, the start is zero, or inside a :func:`warm_starts`
             block the block's.

@@ -134,6 +134,14 @@ class TabularMDP:
             raise TypeError(f"P must be a real array; got dtype {P.dtype}")
         if not np.all(np.isfinite(P)):
             raise ValueError("P contains non-finite values")
+        if P.size and P.min() < 0:
+            raise ValueError(f"P must be non-negative; found {P.min()}")
+        err = np.abs(P.sum(-1) - 1.0)
+        if err.size and err.max() > PROB_ATOL:
+            s, a = np.unravel_index(np.argmax(err), err.shape)
+            raise ValueError(
+                f"P rows must sum to 1 within {PROB_ATOL}; P[{s}, {a}] sums to {P[s, a].sum():.9g}"
+            )
         nnz = (P != 0).sum(-1)
         k = int(max(1, nnz.max())) if max_successors is None else int(max_successors)
         if nnz.max() > k:

@@ -15,6 +15,7 @@ import numpyro.distributions as dist
 from .. import gp
 from ..likelihood import MaxEntIRL, as_demonstrations
 from ..mdp import Demonstrations, TabularMDP
+from ..mdp.checks import real_values
 from .starts import MARK, in_starts_run
 
 __all__ = [
@@ -62,10 +63,8 @@ def check_features(features: Any, mdp: Any) -> jax.Array:
     """
     if mdp is not None and not isinstance(mdp, TabularMDP):
         raise TypeError(f"mdp must be a TabularMDP or None; got {type(mdp).__name__}")
-    X_np = concrete(features)
-    if X_np is not None and not np.all(np.isfinite(X_np)):
-        raise ValueError("features contains non-finite values")
-    X = jnp.asarray(features)
+    X_np = real_values(features, "features")
+    X = jnp.asarray(features if X_np is None or isinstance(features, jax.Array) else X_np)
     if X.ndim not in (2, 3):
         raise ValueError(
             f"features must have shape (S, F) (state features) or (S, A, F) (state-action "
@@ -80,6 +79,8 @@ def check_features(features: Any, mdp: Any) -> jax.Array:
         )
     if X.shape[-1] < 1 or X.shape[1] < 1:
         raise ValueError(f"features must have at least one column; got shape {X.shape}")
+    if X.shape[0] < 1:
+        raise ValueError(f"features must have at least one row (a state); got shape {X.shape}")
     if not jnp.issubdtype(X.dtype, jnp.floating):
         X = X.astype(jnp.result_type(float))
     return X
@@ -150,8 +151,8 @@ def check_demos(demos: Any, mdp: TabularMDP | None) -> Demonstrations | None:
     demos = as_demonstrations(demos, mdp, "demos")
     if not isinstance(demos.lengths, jax.core.Tracer) and int(np.asarray(demos.lengths).sum()) == 0:
         raise ValueError(
-            f"demos hold no valid steps ({demos.num} demonstrations of length {demos.length}); "
-            "pass demos=None to simulate them"
+            "demos hold no valid steps: every demonstration is empty (length 0, or -1 "
+            "padding throughout)"
         )
     return demos
 

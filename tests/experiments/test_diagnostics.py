@@ -145,10 +145,63 @@ def test_logged_episodes_show_the_reach_check_where_they_ended(monkeypatch):
     assert len(seen) == 1 and (seen[0] == 15).all()
     from dgpirl_ppl.experiments import batched
 
-    monkeypatch.setattr(batched, "fit_checks", lambda rm, mdp, demos, ends=None: seen.append(ends))
+    monkeypatch.setattr(
+        batched, "fit_checks", lambda rm, mdp, demos, ends=None, who=None: seen.append(ends)
+    )
     (in_batch,) = run_method_batch("mwal", [(X, mdp, ep)], iterations=5)
     np.testing.assert_array_equal(in_batch.reward, from_demos.reward)
     assert len(seen) == 2 and (seen[1] == 15).all()
+
+
+def test_run_method_batch_names_its_problems(lake4, monkeypatch):
+    """Bad problems are refused as problems[i] before any fit, and each check's warning
+    says which problem it is about."""
+    from dgpirl_ppl.experiments import batched
+
+    mdp, X, _ = lake4
+    demos = one_demo([0, 4, 8, 9, 13, 14], [1, 1, 2, 1, 2, 2])
+    with pytest.raises(ValueError, match="problems is empty"):
+        run_method_batch("mwal", [])
+    with pytest.raises(ValueError, match=r"problems\[0\] must be a \(features, mdp, demos\) "
+                                         "triple; got a tuple of length 2"):  # fmt: skip
+        run_method_batch("mwal", [(X, mdp)])
+    with pytest.raises(ValueError, match=r"problems\[1\]: features has 5 rows but the MDP has 16"):
+        run_method_batch("mwal", [(X, mdp, demos), (X[:5], mdp, demos)])
+    with pytest.raises(TypeError, match=r"problems\[0\]: mdp must be a TabularMDP; got str"):
+        run_method_batch("mwal", [(X, "lake", demos)])
+    with pytest.raises(ValueError, match=r"problems\[0\]: demos visit state 20"):
+        run_method_batch("mwal", [(X, mdp, one_demo([20], [0]))])
+    seen = []
+    monkeypatch.setattr(batched, "fit_checks", lambda *a, who=None, **k: seen.append(who))
+    run_method_batch("mwal", [(X, mdp, demos)] * 2, iterations=2)
+    assert seen == [
+        "run_method_batch('mwal'), problems[0]",
+        "run_method_batch('mwal'), problems[1]",
+    ]
+
+
+def test_the_checks_advice_leaves_out_state_action_features_a_fit_already_had(lake4):
+    """A zero reward ties every action where the demonstrations go: the advice offers
+    state-action features to a state reward only, and opens with ``who``."""
+    from dgpirl_ppl.experiments.diagnostics import fit_checks
+    from dgpirl_ppl.experiments.methods import RewardModel
+
+    mdp, _, _ = lake4
+    demos = one_demo([0, 4, 8, 9, 13, 14], [1, 1, 2, 1, 2, 2])
+    for shape, offered in (((16,), True), ((16, 4), False)):
+        rm = RewardModel("mwal", np.zeros(shape), 0.0)
+        with pytest.warns(ConvergenceWarning) as caught:
+            fit_checks(rm, mdp, demos, who="mine")
+        text = " ".join(str(w.message) for w in caught)
+        assert text.startswith("mine: ") and ("(S, A, F)" in text) == offered, text
+
+
+def test_a_baselines_reward_has_no_posterior_to_sample(lake4):
+    mdp, X, _ = lake4
+    rm = run_method("mwal", X, mdp, one_demo([0, 4, 8], [1, 1, 2]), iterations=2, warn=False)
+    with pytest.raises(ValueError, match="mwal: a baseline's reward is a point estimate, with no "
+                                         r"posterior to sample; the probabilistic methods \(maxent"):  # fmt: skip
+        rm.sample(2)
 
 
 def test_policy_agreement(lake4):

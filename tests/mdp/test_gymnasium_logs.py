@@ -133,6 +133,8 @@ def test_record_errors(lake):
         record(env, uniform, 0, max_steps=10)
     with pytest.raises(ValueError, match="max_steps must be a positive integer"):
         record(env, uniform, 1, max_steps=0)
+    with pytest.raises(ValueError, match="seed must be a non-negative integer or None; got -1"):
+        record(env, uniform, 1, max_steps=10, seed=-1)
     with pytest.raises(ValueError, match=r"policy must be a callable .* got shape \(16, 3\)"):
         record(env, np.full((16, 3), 1 / 3), 1, max_steps=10)
     with pytest.raises(ValueError, match="policy rows must be probability distributions"):

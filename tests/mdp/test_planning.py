@@ -298,3 +298,22 @@ def test_warm_started_solutions_carry_no_derivative():
     ) / 2e-6
     assert_allclose(grad[4], fd, rtol=1e-6)
     assert_allclose(kept, dp.soft_value_iteration(mdp, reward, tol=1e-12).v, atol=1e-10)
+
+
+@pytest.mark.parametrize("n", [8, 9, 12])
+def test_accelerated_solves_converge_on_a_deterministic_cycle_within_the_default_cap(n):
+    """On a cycle of 8-12 states at discount 0.99 the safeguard rejects about every other
+    Anderson candidate (5,035-5,126 evaluations where plain iteration takes 2,750): the
+    default cap of plain iteration's count (3,308) stopped policy_value 7.5e-5 short."""
+    P = np.zeros((n, 1, n))
+    P[np.arange(n), 0, (np.arange(n) + 1) % n] = 1.0
+    mdp = dp.TabularMDP.from_dense(P, 0.99)
+    r = np.zeros(n)
+    r[0], r[-1] = -1.0, -100.0
+    M = np.eye(n) - 0.99 * P[:, 0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", dp.mdp.ConvergenceWarning)
+        v = np.asarray(dp.policy_value(mdp, np.zeros(n, int), r))
+        d = np.asarray(dp.occupancy(mdp, np.zeros(n, int)))
+    np.testing.assert_allclose(v, np.linalg.solve(M, r), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(d, np.linalg.solve(M.T, np.full(n, 1 / n)), rtol=0, atol=1e-12)

@@ -8,6 +8,7 @@ import weakref
 from typing import Any
 
 import jax
+import numpy as np
 from numpyro.handlers import block, condition, seed, substitute, trace
 from numpyro.primitives import Messenger
 
@@ -175,6 +176,8 @@ def predict_reward(
         check_features(features, mdp)
         if sites.predicts_without_mdp:
             mdp = None  # nothing to simulate: the reward is all we want
+    elif isinstance(features, str | bytes) or np.ndim(features) in (2, 3):
+        check_features(features, None)  # values, kind and rows (a user's may be no array)
 
     if isinstance(guide, PaperGuide) and mdp is None:
         # PaperGuide's prediction as one compiled program, kept for the guide's
