@@ -14,7 +14,7 @@ learned model is from the true one (total-variation distance, mean over the
 visited state-action pairs and over all pairs).
 
     python bench/learned_transitions.py [--episodes 32] [--max-steps 100]
-        [--seeds 0,1,2] [--methods maxent,gpirl,dgpirl] [--features readme|tiles] [--scale 100]
+        [--seeds 0-9] [--methods maxent,gpirl,dgpirl] [--features readme|tiles] [--scale 100]
 
 At scale 10 the expert is close to uniform on this map (its largest action
 probability averages 0.27, and few episodes reach the goal): there is little
@@ -59,6 +59,14 @@ def lake_features(env, kind: str) -> np.ndarray:
     return np.column_stack([tiles, row / (n - 1), col / (n - 1)]).astype(float)
 
 
+def seed_list(text: str) -> list[int]:
+    """``"0-9"`` or ``"0,1,2"`` as a list of seeds."""
+    if "-" in text:
+        lo, hi = (int(x) for x in text.split("-"))
+        return list(range(lo, hi + 1))
+    return [int(x) for x in text.split(",")]
+
+
 def total_variation(a: TabularMDP, b: TabularMDP) -> np.ndarray:
     """(S, A) total-variation distance between two MDPs' next-state distributions."""
     return 0.5 * np.abs(np.asarray(a.to_dense()) - np.asarray(b.to_dense())).sum(-1)
@@ -68,7 +76,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--episodes", type=int, default=32)
     p.add_argument("--max-steps", type=int, default=100)
-    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--seeds", default="0-9", help="seeds: a range a-b or a list a,b,c")
     p.add_argument("--methods", default="maxent,gpirl,dgpirl")
     p.add_argument("--features", choices=("readme", "tiles"), default="readme")
     p.add_argument("--scale", type=float, default=100.0, help="the expert's inverse temperature")
@@ -98,7 +106,8 @@ def main(argv=None) -> int:
     ]
     print("\n".join(lines), flush=True)
     diffs: dict[str, list[float]] = {}
-    for seed in [int(s) for s in args.seeds.split(",")]:
+    seeds = seed_list(args.seeds)
+    for seed in seeds:
         ep = record(env, expert, args.episodes, max_steps=args.max_steps, seed=seed)
         demos = ep.demonstrations
         learned = TabularMDP.from_transitions(
@@ -132,9 +141,12 @@ def main(argv=None) -> int:
     verdicts = []
     for method, d in diffs.items():
         worst = max(abs(v) for v in d)
+        within = sum(abs(v) <= 0.05 for v in d)
+        missed = [str(k) for k, v in zip(seeds, d, strict=True) if abs(v) > 0.05]
         verdicts.append(
-            f"{method}: learned - true EVD, mean {np.mean(d):+.4f}, largest |.| {worst:.4f} "
-            f"over {len(d)} seeds; within 0.05: {'yes' if worst <= 0.05 else 'NO'}"
+            f"{method}: learned - true EVD, mean {np.mean(d):+.4f}, largest |.| {worst:.4f}; "
+            f"within 0.05 on {within} of {len(d)} seeds"
+            + ("" if not missed else f" (not on seed{'s' * (len(missed) > 1)} {', '.join(missed)})")
         )
         print(f"# {verdicts[-1]}")
     tail = ["", "The target, the learned model's EVD within 0.05 of the true model's:", ""]
