@@ -7,6 +7,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
+
 from .. import baselines, models
 from ..inference import fit_batch
 from ..inference.engine.batch import per_problem_seeds
@@ -115,7 +117,7 @@ def run_method_batch(
         one :class:`RewardModel` per problem, in order; ``seconds`` is its
         share of its group's wall time.
     """
-    problems = _checked_problems(problems)
+    problems = _checked_problems(problems, isinstance(method, str))
     if not isinstance(options.get("warn", True), bool):
         raise TypeError(f"warn must be True or False; got {options['warn']!r}")
     if options.get("warn", True):
@@ -164,9 +166,11 @@ def _kind(method, features) -> str:
     )
 
 
-def _checked_problems(problems: Any) -> list[tuple[Any, Any, Any]]:
+def _checked_problems(problems: Any, ours: bool) -> list[tuple[Any, Any, Any]]:
     """``problems`` as a list of ``(features, mdp, demos)``, each checked before
-    any fit; errors name ``problems[i]``."""
+    any fit (the features where ``ours``, the library's methods, or where they
+    are an array of 2 or 3 dimensions: a user's model may take others); errors
+    name ``problems[i]``."""
     if isinstance(problems, str | bytes) or not isinstance(problems, Sequence):
         raise TypeError(
             "problems must be a sequence of (features, mdp, demos) triples; got "
@@ -186,7 +190,8 @@ def _checked_problems(problems: Any) -> list[tuple[Any, Any, Any]]:
         try:
             if not isinstance(mdp, TabularMDP):
                 raise TypeError(f"mdp must be a TabularMDP; got {type(mdp).__name__}")
-            check_features(features, mdp)
+            if ours or np.ndim(features) in (2, 3):
+                check_features(features, mdp)
             _to_demos(demos).validate(mdp)
         except (TypeError, ValueError) as err:
             raise type(err)(f"problems[{i}]: {err}") from None
