@@ -237,7 +237,7 @@ def test_from_dense_names_P():
     P = np.zeros((2, 1, 2))
     P[:, 0, 0] = 0.5
     with pytest.raises(
-        ValueError, match=r"P rows must sum to 1 within 1e-06; P\[0, 0\] sums to 0.5"
+        ValueError, match=r"P rows must sum to 1 within 1e-06; row \(s=0, a=0\) sums to 0.5"
     ):
         dp.TabularMDP.from_dense(P)
     P[:, 0, 0], P[:, 0, 1] = 1.5, -0.5

@@ -87,6 +87,14 @@ def _make_env(env_id: str, options: dict[str, Any]):
         ) from None
 
 
+#: Where ``result.json``'s EVD is measured, by the problem's dynamics.
+_EVD_MODELS = {
+    "env": "the environment's (TabularMDP.from_gymnasium)",
+    "transitions": "key 'transitions'",
+    "logged transitions": "estimated from the logged transitions (TabularMDP.from_transitions)",
+}
+
+
 def _as_flags(message: str) -> str:
     """A warning's advice in the command line's terms: ``--steps 600`` for ``steps=600``."""
     message = message.replace("more steps= (or restarts=)", "more --steps")
@@ -308,11 +316,7 @@ def _fit_own(args: argparse.Namespace, source: str, opts: dict[str, Any]) -> int
         evd_train=evd,
         evd_zero=zero,
         evd_planner="greedy (value iteration), from mdp.start (uniform where none)",
-        evd_model={
-            "transitions": "key 'transitions'",
-            "logged transitions": "estimated from "
-            "the logged transitions (TabularMDP.from_transitions)",
-        }.get(problem.spec.get("dynamics"), "the environment's (TabularMDP.from_gymnasium)"),
+        evd_model=_EVD_MODELS.get(problem.spec.get("dynamics"), _EVD_MODELS["env"]),
         seconds=float(rm.seconds),
         seconds_total=time.perf_counter() - t0,
         warnings=fired,

@@ -118,18 +118,23 @@ def run_method_batch(
         share of its group's wall time.
     """
     problems = _checked_problems(problems, isinstance(method, str))
-    if not isinstance(options.get("warn", True), bool):
-        raise TypeError(f"warn must be True or False; got {options['warn']!r}")
-    if options.get("warn", True):
+    warn = options.pop("warn", True)
+    if not isinstance(warn, bool):
+        raise TypeError(f"warn must be True or False; got {warn!r}")
+    spread = dict(devices=devices, block_size=block_size, lanes=lanes)
+    fitted = _run_batch(method, problems, seeds, spread, dict(options, warn=False))
+    if warn:
         # the checks after every fit, each warning naming its problem; logged
         # episodes' checks read where each ended (terminal_reach's ends)
-        fitted = run_method_batch(method, problems, seeds, devices=devices,
-                                  block_size=block_size, lanes=lanes, **dict(options, warn=False))  # fmt: skip
         name = method if isinstance(method, str) else getattr(method, "__name__", "model")
         for i, (rm, (_, mdp, demos)) in enumerate(zip(fitted, problems, strict=True)):
             who = f"run_method_batch({name!r}), problems[{i}]"
             fit_checks(rm, mdp, _to_demos(demos), ends=episode_ends(demos), who=who)
-        return fitted
+    return fitted
+
+
+def _run_batch(method, problems, seeds, spread, options) -> list[RewardModel]:
+    """:func:`run_method_batch` on checked problems, without the checks after the fits."""
     problems = [(f, m, _to_demos(d)) for f, m, d in problems]
     n = len(problems)
     seeds = per_problem_seeds(seeds, n)
@@ -144,13 +149,11 @@ def run_method_batch(
         out: list[Any] = [None] * n
         for kind in dict.fromkeys(kinds):
             idx = [i for i, k in enumerate(kinds) if k == kind]
-            part = run_method_batch(method, [problems[i] for i in idx], [seeds[i] for i in idx],
-                                    devices=devices, block_size=block_size, lanes=lanes,
-                                    **options)  # fmt: skip
+            part = _run_batch(method, [problems[i] for i in idx], [seeds[i] for i in idx],
+                              spread, options)  # fmt: skip
             for i, rm in zip(idx, part, strict=True):
                 out[i] = rm
         return out
-    spread = dict(devices=devices, block_size=block_size, lanes=lanes)
     plan = _svi_plan(method, dict(options), *problems[0][:3])
     if _selects_reward_prior(plan, options, problems[0][0]):
         return _select_reward_prior_batch(problems, seeds, options, spread)
@@ -249,7 +252,7 @@ def _select_reward_prior_batch(problems, seeds, options, spread) -> list[RewardM
         plan = _svi_plan("dgpirl", opts, *problems[0][:3])
         inits = None
         if start == "maxent":
-            maxent = run_method_batch("maxent", problems, seeds, warn=False, **spread)
+            maxent = _run_batch("maxent", problems, seeds, spread, {"warn": False})
             inits = [
                 _maxent_start(plan, first, features, mdp, demos, me.reward)
                 for (features, mdp, demos), first, me in zip(problems, fitted[0], maxent,
@@ -257,12 +260,10 @@ def _select_reward_prior_batch(problems, seeds, options, spread) -> list[RewardM
             ]  # fmt: skip
         fitted.append(_fit_group(plan, problems, seeds, spread, inits))
     out = []
-    for i, (_, mdp, demos) in enumerate(problems):
+    for i in range(len(problems)):
         best = _lowest_bound([fits[i] for fits in fitted])
         best.seconds = sum(fits[i].seconds for fits in fitted) + (
             maxent[i].seconds if maxent else 0
         )
-        if options.get("warn", True):
-            fit_checks(best, mdp, demos)
         out.append(best)
     return out

@@ -380,15 +380,10 @@ def fit_checks(rm: Any, mdp: Any, demos: Any, ends: Any = None, who: str | None 
         if rm.fit is not None
         else "another method (maxent, gpirl, dgpirl)"
     )
-    state_action = (
-        ""
-        if np.ndim(rm.reward) == 2
-        # not already state-action
-        else (
-            " (state-action features (S, A, F) where it prefers one of two actions with the "
-            "same outcome)"
-        )
-    )
+    state_action = " (state-action features (S, A, F) where it prefers one of two actions "
+    state_action += "with the same outcome)"
+    if np.ndim(rm.reward) == 2:  # the fit had state-action features already
+        state_action = ""
     advice = (
         f"try {more}, features that describe what the expert cares about{state_action}, or "
         "more demonstrations; where the demonstrations themselves look random, no reward "

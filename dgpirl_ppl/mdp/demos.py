@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .checks import check_mdp, check_policy, check_start, default_start, is_tracer
-from .logs import paired_episodes
+from .logs import _INT32_MAX, paired_episodes
 from .tabular import TabularMDP
 
 __all__ = [
@@ -365,9 +365,6 @@ def _ragged_pairs(x: Any) -> list[np.ndarray] | None:
     if len({len(e) for e in episodes}) == 1:
         return None  # rectangular: read as an (N, T, 2) array
     return episodes
-
-
-_INT32_MAX = int(np.iinfo(np.int32).max)
 
 
 def _whole(arr: np.ndarray, name: str, kind: str) -> np.ndarray:

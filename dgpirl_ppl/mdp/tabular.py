@@ -18,6 +18,22 @@ __all__ = ["TabularMDP", "PROB_ATOL", "START_ATOL", "predecessor_index"]
 #: Rows of ``probs`` must sum to one within this absolute tolerance.
 PROB_ATOL = 1e-6
 
+
+def _check_distributions(p: np.ndarray, name: str) -> None:
+    """``ValueError`` naming ``name`` unless every (s, a) row of ``p`` (S, A, K) is a
+    distribution: non-negative, summing to 1 within :data:`PROB_ATOL`."""
+    if p.size and p.min() < 0:
+        raise ValueError(f"{name} must be non-negative; found {p.min()}")
+    row_sums = p.sum(-1)
+    err = np.abs(row_sums - 1.0)
+    if err.size and err.max() > PROB_ATOL:
+        s, a = np.unravel_index(np.argmax(err), err.shape)
+        raise ValueError(
+            f"{name} rows must sum to 1 within {PROB_ATOL}; row (s={s}, a={a}) sums to "
+            f"{row_sums[s, a]:.9g}"
+        )
+
+
 #: A start distribution must sum to one within this absolute tolerance (or, where
 #: its dtype is coarser, ``S`` times its machine epsilon: float32's 1.2e-7 each).
 START_ATOL = 1e-8
@@ -134,14 +150,7 @@ class TabularMDP:
             raise TypeError(f"P must be a real array; got dtype {P.dtype}")
         if not np.all(np.isfinite(P)):
             raise ValueError("P contains non-finite values")
-        if P.size and P.min() < 0:
-            raise ValueError(f"P must be non-negative; found {P.min()}")
-        err = np.abs(P.sum(-1) - 1.0)
-        if err.size and err.max() > PROB_ATOL:
-            s, a = np.unravel_index(np.argmax(err), err.shape)
-            raise ValueError(
-                f"P rows must sum to 1 within {PROB_ATOL}; P[{s}, {a}] sums to {P[s, a].sum():.9g}"
-            )
+        _check_distributions(P, "P")
         nnz = (P != 0).sum(-1)
         k = int(max(1, nnz.max())) if max_successors is None else int(max_successors)
         if nnz.max() > k:
@@ -394,16 +403,7 @@ def _validate(successors: Any, probs: Any, discount: Any):
             raise TypeError(f"probs must be a float array; got dtype {probs_np.dtype}")
         if not np.all(np.isfinite(probs_np)):
             raise ValueError("probs contains non-finite values")
-        if probs_np.min() < 0:
-            raise ValueError(f"probs must be non-negative; found {probs_np.min()}")
-        row_sums = probs_np.sum(-1)
-        err = np.abs(row_sums - 1.0)
-        if err.max() > PROB_ATOL:
-            s, a = np.unravel_index(np.argmax(err), err.shape)
-            raise ValueError(
-                f"probs rows must sum to 1 within {PROB_ATOL}; row (s={s}, a={a}) sums to "
-                f"{row_sums[s, a]:.9g}"
-            )
+        _check_distributions(probs_np, "probs")
         succ_np = succ_np.astype(np.int32)
         if not np.issubdtype(probs_np.dtype, np.floating):
             probs_np = probs_np.astype(np.float64)
